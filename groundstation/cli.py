@@ -1,0 +1,57 @@
+"""The ``groundstation`` command: a thin dispatcher over ``groundstation/commands/``.
+
+Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``
+and imports its heavy dependencies inside ``run`` so that ``groundstation --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: Command modules under groundstation.commands, in the order ``--help`` lists them.
+COMMAND_MODULES = (
+    "fly",
+    "target",
+    "estimate",
+    "profile",
+    "fit_weights",
+    "logs",
+    "replay",
+    "plot",
+    "export",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="groundstation",
+        description="Perch a Crazyflie under a ceiling target with nested ArUco markers.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"groundstation.commands.{name}")
+        except ModuleNotFoundError as exc:  # a command still being written
+            if exc.name != f"groundstation.commands.{name}":
+                raise
+            continue
+        p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""The small dataclasses that flow down the pipeline and over the telemetry bus.
+
+Data flows camera -> vision -> estimation -> planner -> radio; each stage's output record is
+defined here so that every stage, the logbook and the dashboard speak the same types. Every
+record produced from a camera frame carries that frame's ``capture_time_s`` (the pipeline's
+monotonic clock), so the age of anything the planner acts on is known.
+
+``coalesce = True`` marks high-rate records: a slow subscriber of the bus only ever sees the
+newest one of each type (like Textual's ``Message.can_replace``); ``False`` marks records that
+must all be delivered (events, phase changes).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from groundstation.frames import PoseError
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One camera image with the time it was captured (pipeline clock, seconds)."""
+
+    coalesce: ClassVar[bool] = True
+    image: np.ndarray
+    capture_time_s: float
+    index: int
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class MarkerMeasurement:
+    """One detected marker, its OpenCV pose and the drone-to-target error it implies."""
+
+    coalesce: ClassVar[bool] = True
+    marker: str  # profile name of the marker, e.g. "large" / "small"
+    dictionary: str
+    id: int
+    corners_px: np.ndarray  # (4, 2), OpenCV corner order
+    rvec: np.ndarray  # (3,), R_CM as Rodrigues
+    tvec_m: np.ndarray  # (3,), marker origin in C
+    reprojection_error_px: float
+    error: PoseError  # unfiltered drone-to-target error from this marker alone
+    vision_tilt_deg: float  # diagnostic: tilt that PnP recovered vs gravity-up
+    capture_time_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class FrameDetections:
+    """Everything vision found in one frame (possibly nothing)."""
+
+    coalesce: ClassVar[bool] = True
+    frame_index: int
+    capture_time_s: float
+    measurements: tuple[MarkerMeasurement, ...]
+    processing_time_s: float = 0.0
+
+    def by_marker(self) -> dict[str, MarkerMeasurement]:
+        return {m.marker: m for m in self.measurements}
+
+
+class TrackStatus(str, enum.Enum):
+    MEASURED = "measured"  # updated by a measurement in this frame
+    COASTING = "coasting"  # predicted through a missed frame, within n_max
+    LOST = "lost"  # no valid estimate
+
+
+@dataclass(frozen=True, slots=True)
+class TrackState:
+    """One marker's Kalman track after a frame."""
+
+    marker: str
+    status: TrackStatus
+    raw: PoseError | None  # the measurement of this frame, if any
+    filtered: PoseError | None  # None when lost
+    missed_frames: int = 0
+    rejected: int = 0  # measurements rejected by the gate so far
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateRecord:
+    """The estimation stage's output for one frame: per-marker tracks and the merged error."""
+
+    coalesce: ClassVar[bool] = True
+    frame_index: int
+    capture_time_s: float
+    stage: int | None  # 1 large only, 2 both, 3 small only, None: no valid track
+    tracks: dict[str, TrackState]
+    merged: PoseError | None
+    # Merged error predicted forward to ``predicted_to_s`` (set by consumers asking for "now").
+    predicted_to_s: float | None = None
+
+    def age_s(self, now_s: float) -> float:
+        return now_s - self.capture_time_s
+
+
+# ---- Drone telemetry (radio -> pipeline) --------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class DroneState:
+    """State estimate in W (metres, degrees, right-handed; see docs/frames.md)."""
+
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    x_m: float
+    y_m: float
+    z_m: float
+    vx_mps: float
+    vy_mps: float
+    vz_mps: float
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryState:
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    voltage_v: float
+    power_state: str  # "battery", "charging", "charged", "low_power", "shutdown"
+    low: bool
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorState:
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    can_arm: bool
+    armed: bool
+    auto_armed: bool
+    can_fly: bool
+    flying: bool
+    tumbled: bool
+    locked: bool
+    crashed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    connected: bool
+    link_quality_pct: float
+    uplink_rssi_dbm: float | None
+    latency_ms: float | None
+    setpoint_rate_hz: float
+    last_packet_age_s: float
+
+
+# ---- Commands (planner -> radio) ----------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSetpoint:
+    """Absolute position and yaw in W, streamed by the setpoint streamer."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    yaw_deg: float
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSetpoint:
+    """Roll/pitch in degrees, yaw rate in deg/s, thrust as the firmware's 0..65535 command."""
+
+    roll_deg: float
+    pitch_deg: float
+    yaw_rate_dps: float
+    thrust: int
+
+
+@dataclass(frozen=True, slots=True)
+class StopMotors:
+    """Stop setpoint, then notify-setpoint-stop (keeps the firmware out of the locked state)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Land:
+    """High-level land where the drone is."""
+
+    height_m: float = 0.0
+    duration_s: float = 3.0
+
+
+Command = PositionSetpoint | AttitudeSetpoint | StopMotors | Land
+
+
+# ---- Planner and run events ---------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class PhaseChange:
+    coalesce: ClassVar[bool] = False
+    time_s: float
+    phase: str
+    previous: str | None
+    reason: str
+    attempt: int
+
+
+@dataclass(frozen=True, slots=True)
+class PlannerTick:
+    """The planner's decision on one clock tick."""
+
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    phase: str
+    time_in_phase_s: float
+    attempt: int
+    command: Command | None
+    error: PoseError | None
+    estimate_age_s: float | None
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A log-worthy event: warnings, operator actions, safe exits."""
+
+    coalesce: ClassVar[bool] = False
+    time_s: float
+    level: str  # "info", "warning", "error"
+    text: str
+    data: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class SimTruth:
+    """Simulator ground truth (only in dry runs)."""
+
+    coalesce: ClassVar[bool] = True
+    time_s: float
+    x_m: float
+    y_m: float
+    z_m: float
+    roll_deg: float
+    pitch_deg: float
+    yaw_deg: float
+    error: PoseError
+    attached: bool
+    crashed: bool
