@@ -30,6 +30,8 @@ class Frame:
     capture_time_s: float
     index: int
     source: str = ""
+    # Simulator only: the true error at capture time (None for real cameras).
+    truth: PoseError | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +60,7 @@ class FrameDetections:
     capture_time_s: float
     measurements: tuple[MarkerMeasurement, ...]
     processing_time_s: float = 0.0
+    truth: PoseError | None = None  # copied from the Frame (simulator only)
 
     def by_marker(self) -> dict[str, MarkerMeasurement]:
         return {m.marker: m for m in self.measurements}
@@ -93,6 +96,7 @@ class EstimateRecord:
     merged: PoseError | None
     # Merged error predicted forward to ``predicted_to_s`` (set by consumers asking for "now").
     predicted_to_s: float | None = None
+    truth: PoseError | None = None  # copied from the frame (simulator only)
 
     def age_s(self, now_s: float) -> float:
         return now_s - self.capture_time_s
