@@ -4,6 +4,12 @@
 type has ``coalesce = True`` replaces the pending record of the same type (so a slow dashboard
 sees only the newest estimate), while the others (events, phase changes) queue up to a bound,
 beyond which the oldest is dropped and counted.
+
+A subscriber that must see every record (the logbook) subscribes with ``coalesce=False``: then
+nothing is replaced, every record queues in publication order up to ``max_events`` and only an
+overflow drops (the oldest, counted in ``dropped``). ``publish`` stays O(1) per subscriber, so
+even that subscriber cannot slow the publisher; it can only lose records if it falls behind by
+more than its bound, and then it knows how many.
 """
 
 from __future__ import annotations
@@ -17,12 +23,21 @@ from typing import Any
 class Subscription:
     """One subscriber's buffer. Iterate it with ``async for``."""
 
-    def __init__(self, bus: "TelemetryBus", types: tuple[type, ...] | None, max_events: int):
+    def __init__(
+        self,
+        bus: "TelemetryBus",
+        types: tuple[type, ...] | None,
+        max_events: int,
+        coalesce: bool = True,
+    ):
+        if max_events < 1:
+            raise ValueError(f"max_events must be >= 1, got {max_events}")
         self._bus = bus
         self._types = types
         self._latest: OrderedDict[type, Any] = OrderedDict()
         self._events: deque[tuple[int, Any]] = deque()
         self._max_events = max_events
+        self.coalesce = coalesce
         self._wakeup = asyncio.Event()
         self._seq = 0
         self._latest_seq: dict[type, int] = {}
@@ -34,7 +49,7 @@ class Subscription:
 
     def offer(self, record: Any) -> None:
         self._seq += 1
-        if getattr(record, "coalesce", False):
+        if self.coalesce and getattr(record, "coalesce", False):
             kind = type(record)
             self._latest.pop(kind, None)
             self._latest[kind] = record
@@ -94,9 +109,14 @@ class TelemetryBus:
         self._subs: list[Subscription] = []
         self.published = 0
 
-    def subscribe(self, *types: type, max_events: int = 1000) -> Subscription:
-        """Subscribe to the given record types (all when none). Call on the event loop."""
-        sub = Subscription(self, types or None, max_events)
+    def subscribe(
+        self, *types: type, max_events: int = 1000, coalesce: bool = True
+    ) -> Subscription:
+        """Subscribe to the given record types (all when none). Call on the event loop.
+
+        ``coalesce=False`` queues every record (none replaced), bounded by ``max_events``.
+        """
+        sub = Subscription(self, types or None, max_events, coalesce)
         self._subs.append(sub)
         return sub
 

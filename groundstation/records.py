@@ -61,6 +61,9 @@ class FrameDetections:
     measurements: tuple[MarkerMeasurement, ...]
     processing_time_s: float = 0.0
     truth: PoseError | None = None  # copied from the Frame (simulator only)
+    # The drone attitude that levelled this frame's errors; logged so replay reuses it exactly.
+    roll_deg: float | None = None
+    pitch_deg: float | None = None
 
     def by_marker(self) -> dict[str, MarkerMeasurement]:
         return {m.marker: m for m in self.measurements}

@@ -1,4 +1,9 @@
-"""Profile section owned by the radio."""
+"""Profile section owned by the radio.
+
+Rates and timeouts are in pipeline-clock seconds (a ScaledClock makes them simulated seconds)
+except ``connect_timeout_s``, which bounds cflib's own connection set-up: cflib retries TOC
+requests on wall-clock timers, so that one is wall seconds.
+"""
 
 from __future__ import annotations
 
@@ -11,8 +16,42 @@ from groundstation.strict import StrictModel
 
 class RadioSettings(StrictModel):
     uri: str = Field("radio://0/80/2M/E7E7E7E7E7", description="cflib URI; sim:// for dry runs.")
-    setpoint_rate_hz: float = Field(50.0, ge=10, le=200)
-    telemetry_rate_hz: float = Field(50.0, ge=1, le=100)
-    toc_cache_dir: Path = Field(Path("~/.cache/groundstation/toc"))
+    setpoint_rate_hz: float = Field(
+        50.0, ge=10, le=200,
+        description="Rate the sender thread streams the newest setpoint at (firmware watchdog: "
+        "level-out after 0.5 s, motor cut-off after 2 s without setpoints).",
+    )
+    telemetry_rate_hz: float = Field(
+        50.0, ge=1, le=100,
+        description="State-estimate log block rate; cflib periods are 10 ms multiples.",
+    )
+    status_rate_hz: float = Field(
+        10.0, ge=1, le=100, description="Battery + supervisor log block rate."
+    )
+    toc_cache_dir: Path = Field(
+        Path("~/.cache/groundstation/toc"),
+        description="cflib read-write TOC cache: a reconnect to the same firmware skips the "
+        "TOC download.",
+    )
     link_timeout_s: float = Field(0.5, gt=0, le=1.0, description="No packet for this long = lost.")
-    command_timeout_s: float = Field(2.0, gt=0)
+    command_timeout_s: float = Field(
+        2.0, gt=0, description="Extra time a command may take beyond its own duration."
+    )
+    connect_timeout_s: float = Field(
+        20.0, gt=0,
+        description="Wall seconds allowed for link set-up and TOC download (cflib's timers are "
+        "wall-clock).",
+    )
+    low_battery_v: float = Field(
+        3.3, gt=2.5, lt=4.3,
+        description="Battery voltage below which BatteryState.low is set (the firmware's "
+        "pm.state low-power also sets it).",
+    )
+    takeoff_tolerance_m: float = Field(
+        0.10, gt=0, description="Height error accepted as 'takeoff/land reached'."
+    )
+    landed_height_m: float = Field(
+        0.05, gt=0,
+        description="Height above the land target under which a drone counts as landed when "
+        "the supervisor does not say so.",
+    )

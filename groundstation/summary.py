@@ -1,0 +1,48 @@
+"""The end-of-run summary and the exit status that says what happened."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+#: Process exit status per outcome: 0 only when perched.
+EXIT_STATUS = {
+    "perched": 0,
+    "landed": 1,
+    "aborted": 2,
+    "crashed": 3,
+    "error": 4,
+}
+
+
+@dataclass
+class RunSummary:
+    outcome: str  # "perched", "landed", "aborted", "crashed" or "error"
+    reason: str = ""
+    final_error_cm: float | None = None  # gear-to-target horizontal distance at attachment (truth)
+    time_to_perch_s: float | None = None
+    attempts: int = 0
+    frames_seen: int = 0
+    frames_dropped: int = 0
+    frames_processed: int = 0
+    setpoint_rate_hz: float = 0.0
+    duration_s: float = 0.0
+    seed: int | None = None
+    uri: str = ""
+    simulated: bool = False
+    time_scale: float = 1.0
+    min_battery_v: float | None = None
+    phases: list[str] = field(default_factory=list)
+    log_dir: str | None = None
+    interrupted: bool = False  # Ctrl+C ended the run (exit status 130 unless perched)
+
+    @property
+    def exit_status(self) -> int:
+        return EXIT_STATUS.get(self.outcome, EXIT_STATUS["error"])
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def write_json(self, path: Path) -> None:
+        path.write_text(json.dumps(self.as_dict(), indent=2) + "\n", encoding="utf-8")
