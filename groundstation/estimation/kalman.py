@@ -175,7 +175,8 @@ class MarkerTrack:
             return self.track_state(measurement)
 
         kf = self._kf
-        z = measurement.as_array()
+        # Measurement in state order (psi, x, y, z), not PoseError's (x, y, z, psi).
+        z = np.array([measurement.psi_deg, measurement.x_cm, measurement.y_cm, measurement.z_cm])
         # Wrap the heading innovation: express the measured heading next to the predicted one.
         z[0] = float(kf.x[0, 0]) + wrap_deg(float(z[0]) - float(kf.x[0, 0]))
         innovation = z - (MEASUREMENT_MATRIX @ kf.x).reshape(4)

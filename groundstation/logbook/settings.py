@@ -10,6 +10,31 @@ from groundstation.strict import StrictModel
 
 
 class LogbookSettings(StrictModel):
-    directory: Path = Field(Path("logs"), description="Relative to the working directory.")
-    enabled: bool = True
-    record_video: bool = Field(False, description="Also write the camera video with detections.")
+    directory: Path = Field(
+        Path("logs"),
+        description="Where run folders are written; relative to the working directory.",
+    )
+    enabled: bool = Field(True, description="Write a run folder for every flight and dry run.")
+    record_frames: bool = Field(
+        True,
+        description="Keep every camera frame losslessly (PNG) so `groundstation replay` "
+        "reproduces the estimates exactly.",
+    )
+    record_video: bool = Field(
+        False, description="Also write preview.mp4: the camera video with the detections drawn."
+    )
+    png_compression_level: int = Field(
+        1, ge=0, le=9, description="zlib level of recorded frames: 1 is fast, 9 is small."
+    )
+    frame_queue_max_frames: int = Field(
+        120,
+        ge=1,
+        description="Frames waiting for the encoder thread; beyond this a frame is dropped "
+        "from the log (counted), never from the flight.",
+    )
+    bus_queue_max_records: int = Field(
+        200_000,
+        ge=1,
+        description="Records the logger's bus subscription may hold before the oldest is "
+        "dropped (counted in summary.json).",
+    )

@@ -1,24 +1,239 @@
 """Profile section owned by the planner: every threshold, speed, timeout and attempt count.
 
-The defaults follow the paper's behaviour. The planner's owner extends this section.
+The defaults follow the paper's behaviour (seven phases, search by climbing, descend 10 cm and
+retry, land when the perch time runs out) with numbers sized for a Crazyflie 2.1 (42 g with
+camera and gear) under the default 150/25 mm nested target: the large marker is usable from
+beyond 1.5 m, the small one below ~30 cm, frames arrive at 30 fps. ``docs/planner.md`` explains
+where each value acts.
 """
 
 from __future__ import annotations
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from groundstation.strict import StrictModel
+
+THRUST_MAX = 65535
 
 
 class PlannerSettings(StrictModel):
     rate_hz: float = Field(50.0, gt=0, le=200, description="Planner and setpoint clock.")
-    approach_position_m: tuple[float, float, float] = Field(
-        (0.0, 0.0, 1.2), description="Where to hover and search (x, y, z in W)."
+
+    # ---- Phase 1: approach ----------------------------------------------------------------
+    approach_position_m: tuple[float, float, float] | None = Field(
+        (0.0, 0.0, 1.2),
+        description="Where to hover and search (x, y, z in W). None: hover where start() "
+        "found the drone (for flights that start in the air below the target).",
     )
-    search_time_s: float = Field(3.0, gt=0)
-    search_climb_step_m: float = Field(0.15, gt=0)
-    search_max_attempts: int = Field(3, ge=1)
-    min_ceiling_clearance_m: float = Field(0.25, gt=0)
+    approach_speed_mps: float = Field(
+        0.30, gt=0, le=2.0, description="Horizontal speed of the approach setpoint ramp."
+    )
+    approach_climb_speed_mps: float = Field(
+        0.25, gt=0, le=1.0, description="Vertical speed of the approach setpoint ramp (takeoff)."
+    )
+    approach_tolerance_m: float = Field(
+        0.10, gt=0, description="The drone counts as arrived within this distance of the goal."
+    )
+    approach_settle_s: float = Field(
+        0.5, ge=0, description="Time within the tolerance before searching starts (hover)."
+    )
+    approach_timeout_s: float = Field(
+        30.0, gt=0, description="Land when the perching area is not reached in this time."
+    )
+
+    # ---- Phase 2: search ------------------------------------------------------------------
+    ceiling_height_m: float = Field(
+        2.0, gt=0.3, description="Height of the perching surface in W (bounds the search climb)."
+    )
+    min_ceiling_clearance_m: float = Field(
+        0.25, gt=0, description="The search never climbs closer than this below the ceiling."
+    )
+    search_time_s: float = Field(3.0, gt=0, description="Look this long at each search height.")
+    search_climb_step_m: float = Field(
+        0.15, gt=0, description="Climb by this much after a search window without the target."
+    )
+    search_climb_speed_mps: float = Field(0.20, gt=0, le=1.0)
+    search_max_attempts: int = Field(
+        3, ge=1, description="Search windows (heights) tried before landing where it is."
+    )
+
+    # ---- Estimates (all phases) -----------------------------------------------------------
+    max_estimate_age_s: float = Field(
+        0.30, gt=0, description="Estimates whose frame is older than this are not acted on."
+    )
+    lost_target_hold_s: float = Field(
+        1.0, gt=0, description="Hold position this long without a usable estimate, then search."
+    )
+
+    # ---- Phase 3: pose estimation ---------------------------------------------------------
+    stable_estimate_count: int = Field(
+        5, ge=1, le=100, description="Consecutive measured frames needed for a stable estimate."
+    )
+    stable_spread_cm: float = Field(
+        2.0, gt=0, description="Max spread (max - min) of x, y and z over those frames."
+    )
+    stable_spread_deg: float = Field(3.0, gt=0, description="Max spread of psi over those frames.")
+    hover_tolerance_m: float = Field(
+        0.05, gt=0, description="Phase 3 waits until the drone is this close to its hover point."
+    )
+    reposition_speed_mps: float = Field(
+        0.20, gt=0, le=1.0, description="Ramp speed to a hover point (the 10 cm retry descent)."
+    )
+    pose_estimation_timeout_s: float = Field(
+        5.0, gt=0, description="Without a stable estimate in this time, search again."
+    )
+
+    # ---- Phase 4: alignment ---------------------------------------------------------------
+    align_gate_cm: float = Field(
+        2.0, gt=0, description="Horizontal error at which alignment is done."
+    )
+    align_gate_deg: float = Field(5.0, gt=0, description="Heading error at which alignment is done.")
+    align_hold_s: float = Field(
+        0.3, ge=0, description="Both errors must stay inside the gates this long."
+    )
+    align_speed_mps: float = Field(
+        0.15, gt=0, le=1.0, description="Speed limit of the horizontal setpoint (phases 4, 5)."
+    )
+    align_yaw_rate_dps: float = Field(
+        30.0, gt=0, le=360, description="Rate limit of the yaw setpoint (phases 4, 5)."
+    )
+
+    # ---- Phase 5: ascend ------------------------------------------------------------------
+    ascend_speed_mps: float = Field(0.15, gt=0, le=1.0, description="Climb rate toward the target.")
+    ascend_near_speed_mps: float = Field(
+        0.08, gt=0, le=1.0, description="Climb rate once closer than ascend_near_distance_cm."
+    )
+    ascend_near_distance_cm: float = Field(
+        25.0, gt=0, description="Below this gear-to-surface distance the near values apply."
+    )
+    ascend_gate_cm: float = Field(
+        4.0, gt=0, description="Horizontal error that stops the climb and re-aligns (far)."
+    )
+    ascend_gate_near_cm: float = Field(
+        2.5, gt=0, description="The same gate once closer than ascend_near_distance_cm."
+    )
+    ascend_gate_deg: float = Field(10.0, gt=0, description="Heading error that re-aligns.")
+    ascend_max_lead_m: float = Field(
+        0.10, gt=0, description="The climbing setpoint is never more than this above the drone."
+    )
+    ascend_setpoint_margin_cm: float = Field(
+        2.0, ge=0, description="Position control never aims the gear closer than this to the "
+        "surface; the push does the last centimetres.",
+    )
+
+    # ---- Phase 6: perch execution ---------------------------------------------------------
+    perch_start_distance_cm: float = Field(
+        5.0, gt=0, description="Gear-to-surface distance (e_z) at which the thrust push starts."
+    )
+    perch_gate_cm: float = Field(
+        1.5, gt=0, description="Horizontal error required to start the push."
+    )
+    perch_max_horizontal_speed_mps: float = Field(
+        0.05, gt=0, description="Horizontal speed required to start the push (it drifts on)."
+    )
+    perch_contact_distance_cm: float = Field(
+        1.0, ge=0, description="Closer than this the gear is touching: push whatever the "
+        "horizontal gates say (the attachment check decides).",
+    )
+    perch_thrust: int = Field(
+        54000, gt=0, le=THRUST_MAX, description="Thrust command (0..65535) of the level push."
+    )
+    perch_push_s: float = Field(0.4, gt=0, description="Duration of the push before completion.")
+
+    # ---- Phase 7: completion --------------------------------------------------------------
+    ramp_down_s: float = Field(
+        1.0, gt=0, description="Thrust is ramped from perch_thrust to ramp_down_end_thrust."
+    )
+    ramp_down_end_thrust: int = Field(0, ge=0, le=THRUST_MAX)
+    attach_confirm_s: float = Field(
+        0.3, ge=0, description="Extra time at the end thrust without a drop before motors stop."
+    )
+    drop_tolerance_m: float = Field(
+        0.03, gt=0, description="A fall of more than this below the highest z = not attached."
+    )
+    drop_speed_mps: float = Field(
+        0.25, gt=0, description="A downward speed above this = not attached."
+    )
+    completion_max_state_age_s: float = Field(
+        0.30, gt=0, description="The ramp pauses while the state estimate is older than this."
+    )
+    retry_descend_m: float = Field(
+        0.10, gt=0, description="After a failed attempt, descend this much and go to phase 3."
+    )
     max_perch_attempts: int = Field(3, ge=1)
-    perch_time_limit_s: float = Field(90.0, gt=0)
-    retry_descend_m: float = Field(0.10, gt=0)
+    perch_time_limit_s: float = Field(
+        90.0, gt=0, description="Counted from the first sighting of the target; then land."
+    )
+
+    # ---- Safety -----------------------------------------------------------------------------
+    low_battery_voltage_v: float = Field(
+        3.1, ge=0, description="Land when the battery stays below this (0 disables the check)."
+    )
+    low_battery_debounce_s: float = Field(
+        1.0, ge=0, description="Voltage must stay low this long (thrust sags the voltage)."
+    )
+    max_state_age_s: float = Field(
+        1.0, gt=0, description="A state estimate older than this in flight = land."
+    )
+    hold_timeout_s: float = Field(30.0, gt=0, description="An operator hold lands after this.")
+    defer_land_during_perch: bool = Field(
+        True,
+        description="A land/hold request during the push or ramp-down waits for its outcome "
+        "(at most perch_push_s + ramp_down_s + attach_confirm_s): attached = motors off.",
+    )
+
+    # ---- Landing ----------------------------------------------------------------------------
+    floor_height_m: float = Field(0.0, description="Floor height in W (the Land target).")
+    land_speed_mps: float = Field(0.3, gt=0, le=1.0, description="Sets the Land duration.")
+    land_min_duration_s: float = Field(1.5, gt=0)
+    landed_height_m: float = Field(
+        0.05, gt=0, description="Within this of the floor and still = landed."
+    )
+    landed_settle_s: float = Field(0.3, ge=0)
+    land_timeout_margin_s: float = Field(
+        3.0, ge=0, description="Motors stop this long after the Land duration regardless."
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "PlannerSettings":
+        problems = []
+        top_m = self.ceiling_height_m - self.min_ceiling_clearance_m
+        if self.approach_position_m is not None and self.approach_position_m[2] > top_m + 1e-9:
+            problems.append(
+                f"planner.approach_position_m z = {self.approach_position_m[2]} is above "
+                f"ceiling_height_m - min_ceiling_clearance_m = {top_m:.3f}"
+            )
+        if self.ascend_setpoint_margin_cm >= self.perch_start_distance_cm:
+            problems.append(
+                f"planner.ascend_setpoint_margin_cm = {self.ascend_setpoint_margin_cm} must be "
+                f"below perch_start_distance_cm = {self.perch_start_distance_cm}"
+            )
+        if self.perch_contact_distance_cm >= self.perch_start_distance_cm:
+            problems.append(
+                f"planner.perch_contact_distance_cm = {self.perch_contact_distance_cm} must be "
+                f"below perch_start_distance_cm = {self.perch_start_distance_cm}"
+            )
+        if not self.perch_gate_cm <= self.ascend_gate_near_cm <= self.ascend_gate_cm:
+            problems.append(
+                "planner gates must satisfy perch_gate_cm <= ascend_gate_near_cm <= "
+                f"ascend_gate_cm, got {self.perch_gate_cm}, {self.ascend_gate_near_cm}, "
+                f"{self.ascend_gate_cm}"
+            )
+        if self.align_gate_cm > self.ascend_gate_near_cm:
+            problems.append(
+                f"planner.align_gate_cm = {self.align_gate_cm} must not exceed "
+                f"ascend_gate_near_cm = {self.ascend_gate_near_cm} (it would re-align at once)"
+            )
+        if self.align_gate_deg > self.ascend_gate_deg:
+            problems.append(
+                f"planner.align_gate_deg = {self.align_gate_deg} must not exceed "
+                f"ascend_gate_deg = {self.ascend_gate_deg}"
+            )
+        if self.ramp_down_end_thrust >= self.perch_thrust:
+            problems.append(
+                f"planner.ramp_down_end_thrust = {self.ramp_down_end_thrust} must be below "
+                f"perch_thrust = {self.perch_thrust}"
+            )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self

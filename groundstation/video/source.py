@@ -32,6 +32,7 @@ class LatestFrameSlot:
         self.frames_put = 0
         self.frames_taken = 0
         self.closed = False
+        self._taken = threading.Condition()  # lets a lock-step replay wait for its consumer
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
         self._loop = loop
@@ -47,6 +48,20 @@ class LatestFrameSlot:
     def close(self) -> None:
         self.closed = True
         self._notify()
+        with self._taken:
+            self._taken.notify_all()
+
+    def wait_taken(self, count: int, timeout_s: float) -> bool:
+        """Block (capture thread) until ``count`` frames were taken or the slot closed."""
+        with self._taken:
+            return self._taken.wait_for(
+                lambda: self.frames_taken >= count or self.closed, timeout=timeout_s
+            )
+
+    def _count_taken(self) -> None:
+        with self._taken:
+            self.frames_taken += 1
+            self._taken.notify_all()
 
     def _notify(self) -> None:
         loop, event = self._loop, self._event
@@ -68,7 +83,7 @@ class LatestFrameSlot:
         while True:
             frame = self.latest()
             if frame is not None and frame.index > index:
-                self.frames_taken += 1
+                self._count_taken()
                 return frame
             if self.closed:
                 raise EOFError("frame source closed")

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from groundstation.strict import StrictModel
+
+if TYPE_CHECKING:
+    from groundstation.frames import CameraMount
 
 ARUCO_DICTIONARIES = (
     "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000",
@@ -17,6 +20,14 @@ ARUCO_DICTIONARIES = (
     "DICT_ARUCO_ORIGINAL", "DICT_ARUCO_MIP_36h12",
     "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10", "DICT_APRILTAG_36h11",
 )
+
+#: Number of markers in each dictionary (ids are 0 .. n-1); tests check it against OpenCV.
+ARUCO_DICTIONARY_SIZES = {
+    **{f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)},
+    "DICT_ARUCO_ORIGINAL": 1024, "DICT_ARUCO_MIP_36h12": 250,
+    "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35,
+    "DICT_APRILTAG_36h10": 2320, "DICT_APRILTAG_36h11": 587,
+}
 
 
 class MarkerSettings(StrictModel):
@@ -41,6 +52,15 @@ class MarkerSettings(StrictModel):
             raise ValueError(f"unknown ArUco dictionary {value!r}{hint}")
         return value
 
+    @model_validator(mode="after")
+    def _id_in_dictionary(self) -> "MarkerSettings":
+        size = ARUCO_DICTIONARY_SIZES[self.dictionary]
+        if self.id >= size:
+            raise ValueError(
+                f"marker {self.name!r}: id {self.id} is not in {self.dictionary} (ids 0..{size - 1})"
+            )
+        return self
+
 
 def _default_markers() -> list[MarkerSettings]:
     return [
@@ -53,6 +73,23 @@ class TargetSettings(StrictModel):
     """The perching target: the first marker is the large one (stage 1), the second the small."""
 
     markers: list[MarkerSettings] = Field(default_factory=_default_markers, min_length=1, max_length=2)
+    quiet_zone_m: float = Field(
+        0.025, ge=0, lt=1,
+        description="White margin around the large marker on the printed sheet (one large-marker "
+        "cell by default); the synthetic camera renders the paper this far out.",
+    )
+
+    @model_validator(mode="after")
+    def _distinct_markers(self) -> "TargetSettings":
+        names = [m.name for m in self.markers]
+        if len(set(names)) != len(names):
+            raise ValueError(f"marker names must differ, got {names}")
+        codes = [(m.dictionary, m.id) for m in self.markers]
+        for i, code in enumerate(codes):
+            if code in codes[:i]:
+                raise ValueError(f"markers {names[codes.index(code)]!r} and {names[i]!r} are both "
+                                 f"{code[0]} id {code[1]}: they must differ")
+        return self
 
 
 class MountSettings(StrictModel):
@@ -65,6 +102,12 @@ class MountSettings(StrictModel):
         (0.0, 0.0, 0.0), description="Extra rotation of the camera about body x, y, z."
     )
 
+    def camera_mount(self) -> "CameraMount":
+        """The mount as ``frames.CameraMount`` (R_BC and the lens position in B)."""
+        from groundstation.frames import CameraMount
+
+        return CameraMount.from_tilt(self.tilt_rpy_deg, self.position_m)
+
 
 class CameraSettings(StrictModel):
     source: str = Field(
@@ -74,12 +117,62 @@ class CameraSettings(StrictModel):
         Path("calibration/fpv_wide_640x480.yaml"),
         description="OpenCV FileStorage YAML; relative paths are relative to the profile file.",
     )
-    frame_rate_hz: float = Field(30.0, gt=0, le=240)
+    frame_rate_hz: float = Field(30.0, gt=0, le=240, description="Frames per second the camera delivers.")
     mount: MountSettings = Field(default_factory=MountSettings)
 
 
 class DetectionSettings(StrictModel):
-    max_reprojection_error_px: float = Field(2.0, gt=0)
-    track_roi: bool = Field(True, description="Detect in a window around the last detection.")
-    roi_margin: float = Field(0.6, ge=0, description="ROI grows by this fraction of the marker size.")
-    corner_refinement: Literal["subpix", "contour", "none"] = "subpix"
+    """Marker detection and the pose sanity gate (docs/perception.md explains each lever)."""
+
+    max_reprojection_error_px: float = Field(
+        2.0, gt=0, description="Reject a marker pose whose RMS corner reprojection error is larger."
+    )
+    track_roi: bool = Field(
+        True, description="Detect in a window around each marker's last (or predicted) position."
+    )
+    roi_margin: float = Field(
+        0.6, ge=0, le=5, description="The window grows on each side by this fraction of the marker size."
+    )
+    roi_marker_side_px: int = Field(
+        40, ge=16, le=400,
+        description="A tracked marker is downscaled (integer factor) to about this side before detection.",
+    )
+    corner_refinement: Literal["subpix", "contour", "none"] = Field(
+        "subpix",
+        description="'subpix': refine the four corners at full resolution (cornerSubPix); "
+        "'contour': OpenCV's edge-line fit (poor with strong distortion); 'none'.",
+    )
+    search_window_min_px: int = Field(
+        5, ge=3, description="Smallest adaptive-threshold window (odd) of the full-frame search."
+    )
+    search_window_max_px: int = Field(
+        25, ge=3, description="Largest adaptive-threshold window (odd) of the full-frame search."
+    )
+    search_window_step_px: int = Field(
+        10, ge=2, description="Step between the full-frame search's threshold windows (even)."
+    )
+    min_marker_side_px: float = Field(
+        8.0, ge=4, description="Smallest marker side the full-frame search looks for."
+    )
+    polygon_accuracy_rate: float = Field(
+        0.05, gt=0, le=0.2,
+        description="Quad-fit tolerance as a fraction of the perimeter; above OpenCV's 0.03 so that "
+        "edges bent by a wide lens near the image border still pass.",
+    )
+    max_tilt_from_up_deg: float = Field(
+        40.0, gt=0, le=90,
+        description="Reject a pose whose recovered target normal is further than this from the "
+        "attitude's up (the target hangs level on a ceiling).",
+    )
+
+    @model_validator(mode="after")
+    def _odd_windows(self) -> "DetectionSettings":
+        for key in ("search_window_min_px", "search_window_max_px"):
+            value = getattr(self, key)
+            if value % 2 == 0:
+                raise ValueError(f"{key} = {value}: threshold windows must be odd")
+        if self.search_window_step_px % 2:
+            raise ValueError(f"search_window_step_px = {self.search_window_step_px}: must be even")
+        if self.search_window_max_px < self.search_window_min_px:
+            raise ValueError("search_window_max_px must be >= search_window_min_px")
+        return self

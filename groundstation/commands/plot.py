@@ -1,0 +1,35 @@
+"""``groundstation plot RUN``: PNG figures of a run (raw vs filtered, stage, trajectory, phases)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from groundstation.commands.logs import add_logs_dir_argument, open_run_arg
+
+NAME = "plot"
+HELP = "Write PNG figures of a run: raw vs filtered errors, stage, trajectory, phase timeline."
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'.")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="Where to write the PNGs (default: RUN/plots/).")
+    add_logs_dir_argument(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from groundstation.logbook.plots import PlotError, plot_run
+    from groundstation.logbook.reader import RunNotFoundError
+
+    try:
+        log = open_run_arg(args)
+        out = args.out or (log.path / "plots")
+        written = plot_run(log, out)
+    except (RunNotFoundError, PlotError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    for path in written:
+        print(path)
+    return 0

@@ -1,0 +1,286 @@
+"""The operator's dashboard: a view of the pipeline's telemetry bus plus its operator commands.
+
+The app never awaits anything the control loop waits on. It drains its bus subscriptions on a
+timer (``dashboard.refresh_rate_hz``, 10 Hz by default) and paints the newest coalesced records,
+so the cost is per refresh, not per record, and a slow terminal only makes the picture older.
+Keys map one-to-one to :class:`~groundstation.pipeline.OperatorActions`; a key that makes no
+sense in the pipeline's current state is disabled (greyed in the footer, pressing it does
+nothing) through ``check_action``. The emergency stop and quit are never disabled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import Any, Protocol
+
+from textual.app import App, ComposeResult
+from textual.binding import Binding
+from textual.containers import Horizontal
+from textual.widgets import Footer, Header
+
+from groundstation.bus import Subscription, TelemetryBus
+from groundstation.dashboard.view import TelemetryView
+from groundstation.dashboard.widgets import EventLog, LinkHealthPanel, PhaseStrip, PoseErrorPanel
+from groundstation.records import (
+    BatteryState,
+    EstimateRecord,
+    Event,
+    FrameDetections,
+    LinkState,
+    PhaseChange,
+    PlannerTick,
+    SimTruth,
+    SupervisorState,
+)
+from groundstation.summary import RunSummary
+
+log = logging.getLogger(__name__)
+
+
+class PipelineLike(Protocol):
+    """What the dashboard needs from :class:`groundstation.pipeline.Pipeline`."""
+
+    bus: TelemetryBus
+    state: str
+    clock: Any
+    profile: Any
+
+    def available_actions(self) -> set[str]: ...
+
+    def request(self, action: str) -> bool: ...
+
+    async def run(self, *, autostart: bool = True) -> RunSummary: ...
+
+
+#: Textual action name -> pipeline operator action (OperatorActions values).
+OPERATOR_ACTIONS = {
+    "connect": "connect",
+    "arm": "arm",
+    "start": "start",
+    "hold": "hold",
+    "resume": "resume",
+    "land": "land",
+    "estop": "estop",
+    "quit": "quit",
+}
+#: Pipeline states in which the drone may be in the air (quit lands first).
+FLYING_STATES = frozenset({"perching"})
+#: The records the panels paint; high-rate ones arrive coalesced (newest only).
+VIEW_TYPES = (
+    PhaseChange,
+    PlannerTick,
+    EstimateRecord,
+    LinkState,
+    BatteryState,
+    SupervisorState,
+    SimTruth,
+    Event,
+)
+
+
+class DashboardApp(App[RunSummary | None]):
+    """Shows one pipeline run and drives it with single keys."""
+
+    TITLE = "perching ground station"
+    ENABLE_COMMAND_PALETTE = False
+    CSS = """
+    Screen { layout: vertical; }
+    #middle { height: auto; }
+    #middle PoseErrorPanel { width: 1fr; }
+    #middle LinkHealthPanel { width: 46; }
+    EventLog { min-height: 5; }
+    """
+    BINDINGS = [
+        Binding("c", "connect", "connect"),
+        Binding("a", "arm", "arm"),
+        Binding("s", "start", "start perch"),
+        Binding("h", "hold", "hold"),
+        Binding("r", "resume", "resume"),
+        Binding("l", "land", "land"),
+        Binding("e", "estop", "E-STOP", priority=True),
+        Binding("q", "quit", "quit"),
+        Binding("ctrl+c", "quit", "quit", show=False, priority=True),
+    ]
+
+    def __init__(self, pipeline: PipelineLike, *, autostart: bool = False):
+        super().__init__()
+        self.pipeline = pipeline
+        self.autostart = autostart
+        self.settings = pipeline.profile.dashboard
+        self.clock = pipeline.clock
+        self.view = TelemetryView(
+            self.settings,
+            planner_rate_hz=pipeline.profile.planner.rate_hz,
+            camera_rate_hz=pipeline.profile.camera.frame_rate_hz,
+            start_time_s=self.clock.now(),
+        )
+        self.summary: RunSummary | None = None
+        self.pipeline_error: BaseException | None = None
+        self.requests: list[tuple[str, bool]] = []  # every operator request and its answer
+        self.refreshes = 0
+        self._subs: list[Subscription] = []
+        self._task: asyncio.Task | None = None
+        self._quit_requested = False
+        self._shown_actions: frozenset[str] | None = None
+        self._shown_state: str | None = None
+
+    # ---- layout --------------------------------------------------------------------------
+
+    def compose(self) -> ComposeResult:
+        yield Header(show_clock=False, icon="◎")
+        yield PhaseStrip(id="phases")
+        with Horizontal(id="middle"):
+            yield PoseErrorPanel(id="pose")
+            yield LinkHealthPanel(id="link")
+        yield EventLog(max_lines=self.settings.event_log_lines, id="events")
+        yield Footer()
+
+    def on_mount(self) -> None:
+        bus = self.pipeline.bus
+        self._subs = [
+            bus.subscribe(*VIEW_TYPES),
+            # Rates need every processed frame: tiny records, drained each refresh.
+            bus.subscribe(FrameDetections, coalesce=False, max_events=512),
+        ]
+        self.sub_title = getattr(self.pipeline, "uri", "") or ""
+        self.set_interval(1.0 / self.settings.refresh_rate_hz, self.refresh_view)
+        self._task = asyncio.create_task(self._run_pipeline(), name="pipeline")
+        self.refresh_view()
+
+    async def _run_pipeline(self) -> None:
+        try:
+            self.summary = await self.pipeline.run(autostart=self.autostart)
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:  # shown to the operator, re-raised by run_dashboard
+            self.pipeline_error = exc
+            log.exception("pipeline failed", exc_info=exc)
+            self.view.note(self.clock.now(), "error", f"pipeline failed: {type(exc).__name__}: {exc}")
+        finally:
+            self.refresh_view()
+        if self.summary is not None:
+            s = self.summary
+            err = "--" if s.final_error_cm is None else f"{s.final_error_cm:.2f} cm"
+            self.view.note(
+                self.clock.now(),
+                "info" if s.outcome == "perched" else "warning",
+                f"RUN ENDED: {s.outcome} ({s.reason}) final error {err}, attempts {s.attempts}; press q to quit",
+            )
+            self.refresh_view()
+        if self._quit_requested:
+            self.exit(self.summary)
+
+    # ---- the refresh timer -------------------------------------------------------------------
+
+    def refresh_view(self) -> None:
+        """Drain the subscriptions, then paint every panel once from the newest records."""
+        view = self.view
+        for sub in self._subs:
+            while (rec := sub.get_nowait()) is not None:
+                view.ingest(rec)
+        now = self.clock.now()
+        view.sample(now)
+        self.refreshes += 1
+        if not self.is_mounted or not self.screen.is_attached:
+            return
+        with contextlib.suppress(Exception):  # during shutdown the widgets may be gone
+            self.query_one(PhaseStrip).refresh_from(view, now)
+            self.query_one(PoseErrorPanel).refresh_from(view, now)
+            self.query_one(LinkHealthPanel).refresh_from(view, now)
+        events = self.query(EventLog)
+        lines = view.drain_log()
+        if events:
+            for line in lines:
+                events.first().add(line, view.start_time_s)
+        state = self.pipeline.state
+        actions = frozenset(self.pipeline.available_actions())
+        if actions != self._shown_actions or state != self._shown_state:
+            self._shown_actions, self._shown_state = actions, state
+            self.sub_title = f"{getattr(self.pipeline, 'uri', '')}  state: {state}"
+            self.refresh_bindings()
+
+    # ---- operator keys -----------------------------------------------------------------------
+
+    def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
+        """Enabled (True), or shown greyed and inert (None) when the pipeline would refuse it."""
+        op = OPERATOR_ACTIONS.get(action)
+        if op is None or op in ("estop", "quit"):
+            return True
+        return True if op in self.pipeline.available_actions() else None
+
+    def _request(self, action: str) -> bool:
+        ok = bool(self.pipeline.request(action))
+        self.requests.append((action, ok))
+        if not ok:
+            self.view.note(self.clock.now(), "warning", f"{action}: not available while {self.pipeline.state}")
+        self.refresh_view()
+        return ok
+
+    def action_connect(self) -> None:
+        self._request("connect")
+
+    def action_arm(self) -> None:
+        self._request("arm")
+
+    def action_start(self) -> None:
+        self._request("start")
+
+    def action_hold(self) -> None:
+        self._request("hold")
+
+    def action_resume(self) -> None:
+        self._request("resume")
+
+    def action_land(self) -> None:
+        self._request("land")
+
+    def action_estop(self) -> None:
+        """Single key, no confirmation, every state: the pipeline stops the motors at once."""
+        ok = self._request("estop")
+        if not ok:
+            self.view.note(self.clock.now(), "error", f"E-STOP refused by the pipeline while {self.pipeline.state}")
+
+    async def action_quit(self) -> None:
+        """Quit; while flying, land first and leave when the run has ended."""
+        if self._task is None or self._task.done():
+            self.exit(self.summary)
+            return
+        state = self.pipeline.state
+        if self._quit_requested:
+            if state in FLYING_STATES:
+                self.view.note(self.clock.now(), "warning", "still landing before quit; E for emergency stop")
+                return
+            self._task.cancel()  # not flying and the run did not end: stop it (safe exit runs)
+            self.exit(self.summary)
+            return
+        self._quit_requested = True
+        if state in FLYING_STATES:
+            self.view.note(self.clock.now(), "warning", "quit: landing first, the dashboard closes when down")
+        if not self._request("quit") and state not in FLYING_STATES:
+            self._task.cancel()
+            self.exit(self.summary)
+
+    # ---- shutdown ------------------------------------------------------------------------------
+
+    async def finish_pipeline(self, timeout_s: float = 30.0) -> RunSummary | None:
+        """After the app closed: make sure the run has ended, landing it if it had not."""
+        task = self._task
+        try:
+            if task is not None and not task.done():
+                if self.pipeline.state in FLYING_STATES | {"connected", "armed", "disconnected"}:
+                    with contextlib.suppress(Exception):
+                        self.pipeline.request("quit")
+                try:
+                    async with asyncio.timeout(timeout_s):
+                        await asyncio.shield(task)
+                except TimeoutError:
+                    task.cancel()
+                    await asyncio.wait([task])  # its safe exit runs; no error raised here
+            elif task is not None:
+                await asyncio.wait([task])
+        finally:
+            for sub in self._subs:
+                sub.close()
+        return self.summary

@@ -1,0 +1,292 @@
+"""A run folder as one MCAP file that opens in Foxglove: JSON channels plus the camera.
+
+Every stream becomes JSON-encoded channels with a JSON Schema generated from the record's
+dataclass (one channel per record type, e.g. ``/telemetry/drone_state``); recorded frames
+become ``/camera/image`` as ``foxglove.CompressedImage`` (the PNG bytes as written, base64 in
+JSON) and the detections become ``/camera/annotations`` (``foxglove.ImageAnnotations``) with
+the same timestamps, so the Image panel draws the markers on the frames. Message log times are
+wall-clock nanoseconds: the run's start time plus the pipeline-clock offset. The profile and
+calibration are attached; meta.json and summary.json are MCAP metadata records.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import enum
+import functools
+import heapq
+import json
+import re
+import types
+import typing
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.logbook import layout
+from groundstation.logbook.codec import RECORD_TYPES, json_safe
+from groundstation.logbook.reader import RunLog
+
+__all__ = ["export_mcap", "json_schema_for", "topic_for", "IMAGE_TOPIC", "ANNOTATION_TOPIC"]
+
+IMAGE_TOPIC = "/camera/image"
+ANNOTATION_TOPIC = "/camera/annotations"
+_MARKER_RGBA = {"large": (0.1, 0.8, 0.1, 1.0), "small": (1.0, 0.55, 0.0, 1.0)}
+
+
+def _snake(name: str) -> str:
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
+
+
+def topic_for(stream: str, type_name: str) -> str:
+    """``/estimates``, ``/planner``, ... and one topic per type inside mixed streams."""
+    if stream in ("telemetry", layout.OTHER_STREAM):
+        short = _snake(type_name).removesuffix("_record")
+        return f"/{stream}/{short}"
+    return f"/{stream}"
+
+
+# ---- JSON Schema from the dataclasses -------------------------------------------------------
+
+
+@functools.cache
+def json_schema_for(cls: type) -> dict[str, Any]:
+    """A JSON Schema (draft 2020-12) describing ``codec.encode(record)`` of a dataclass."""
+    schema = _object_schema(cls, top=True)
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = f"groundstation.{cls.__name__}"
+    return schema
+
+
+def _object_schema(cls: type, top: bool = False) -> dict[str, Any]:
+    from groundstation.logbook.codec import _hints  # one type-hint cache for codec and schema
+
+    hints = _hints(cls)
+    props: dict[str, Any] = {}
+    if top:
+        props["type"] = {"const": cls.__name__}
+    for f in dataclasses.fields(cls):
+        props[f.name] = _type_schema(hints[f.name])
+    required = [f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    doc = (cls.__doc__ or "").strip().splitlines()
+    out: dict[str, Any] = {"type": "object", "properties": props, "required": required}
+    if doc:
+        out["description"] = doc[0]
+    return out
+
+
+def _type_schema(hint: Any) -> dict[str, Any]:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = [_type_schema(a) for a in typing.get_args(hint)]
+        return options[0] if len(options) == 1 else {"anyOf": options}
+    if hint is type(None):
+        return {"type": "null"}
+    if hint is float:
+        return {"type": "number"}
+    if hint is int:
+        return {"type": "integer"}
+    if hint is bool:
+        return {"type": "boolean"}
+    if hint is str:
+        return {"type": "string"}
+    if hint is np.ndarray:
+        return {"type": "array", "items": {}}
+    if origin in (tuple, list):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        return {"type": "array", "items": _type_schema(args[0]) if args else {}}
+    if origin is dict:
+        return {"type": "object", "additionalProperties": _type_schema(typing.get_args(hint)[1])}
+    if hint is dict:
+        return {"type": "object"}
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        return {"type": "string", "enum": [m.value for m in hint]}
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        schema = _object_schema(hint)
+        from groundstation.logbook.codec import _TAGGED
+
+        if hint in _TAGGED:
+            schema["properties"] = {"type": {"const": hint.__name__}, **schema["properties"]}
+        return schema
+    return {}
+
+
+_TIME_SCHEMA = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer", "minimum": 0},
+                   "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+}
+_COLOR_SCHEMA = {
+    "type": "object",
+    "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
+}
+_POINT2_SCHEMA = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}}}
+
+#: foxglove.CompressedImage, JSON encoding (bytes as base64).
+COMPRESSED_IMAGE_SCHEMA = {
+    "title": "foxglove.CompressedImage",
+    "type": "object",
+    "properties": {
+        "timestamp": _TIME_SCHEMA,
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
+
+#: foxglove.ImageAnnotations with the points and texts this export uses.
+IMAGE_ANNOTATIONS_SCHEMA = {
+    "title": "foxglove.ImageAnnotations",
+    "type": "object",
+    "properties": {
+        "circles": {"type": "array", "items": {"type": "object"}},
+        "points": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME_SCHEMA,
+                    "type": {"type": "integer"},
+                    "points": {"type": "array", "items": _POINT2_SCHEMA},
+                    "outline_color": _COLOR_SCHEMA,
+                    "outline_colors": {"type": "array", "items": _COLOR_SCHEMA},
+                    "fill_color": _COLOR_SCHEMA,
+                    "thickness": {"type": "number"},
+                },
+            },
+        },
+        "texts": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME_SCHEMA,
+                    "position": _POINT2_SCHEMA,
+                    "text": {"type": "string"},
+                    "font_size": {"type": "number"},
+                    "text_color": _COLOR_SCHEMA,
+                    "background_color": _COLOR_SCHEMA,
+                },
+            },
+        },
+    },
+}
+
+
+# ---- export ---------------------------------------------------------------------------------
+
+
+def _time_msg(ns: int) -> dict[str, int]:
+    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def _colour(name: str) -> dict[str, float]:
+    r, g, b, a = _MARKER_RGBA.get(name, (0.2, 0.6, 1.0, 1.0))
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def _annotations(data: dict[str, Any], stamp: dict[str, int]) -> dict[str, Any]:
+    points, texts = [], []
+    for m in data.get("measurements", []):
+        corners = m.get("corners_px") or []
+        pts = [{"x": float(c[0]), "y": float(c[1])} for c in corners]
+        if not pts:
+            continue
+        points.append({"timestamp": stamp, "type": 2, "points": pts, "outline_color": _colour(m["marker"]),
+                       "outline_colors": [], "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
+                       "thickness": 2.0})
+        e = m.get("error") or {}
+        label = m["marker"]
+        if e:
+            label += f" z={e.get('z_cm', float('nan')):.1f}cm"
+        texts.append({"timestamp": stamp, "position": pts[0], "text": label, "font_size": 12.0,
+                      "text_color": _colour(m["marker"]),
+                      "background_color": {"r": 0, "g": 0, "b": 0, "a": 0.5}})
+    return {"circles": [], "points": points, "texts": texts}
+
+
+def _timed_lines(run: RunLog, stream: str) -> Iterator[tuple[float, int, str, dict[str, Any]]]:
+    for n, data in enumerate(run.lines(stream)):
+        data.pop("_line", None)
+        t = data.get("capture_time_s", data.get("time_s"))
+        if isinstance(t, (int, float)):
+            yield float(t), n, stream, data
+
+
+def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str, int]:
+    """Write ``out_path``; returns messages per topic. Streams are merged in time order."""
+    from mcap.well_known import MessageEncoding, SchemaEncoding
+    from mcap.writer import Writer
+
+    start_unix_s = float(run.meta.get("start_time_unix_s", 0.0))
+    sources = [s for s in run.streams() if s != "frames"]
+    firsts = []
+    for s in sources + (["frames"] if run.has_frames else []):
+        first = next(_timed_lines(run, s), None)
+        if first is not None:
+            firsts.append(first[0])
+    t0 = float(run.meta.get("clock_start_s", min(firsts) if firsts else 0.0))
+
+    def log_ns(t: float) -> int:
+        return max(0, int(round((start_unix_s + (t - t0)) * 1e9)))
+
+    counts: Counter[str] = Counter()
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(out_path, "wb") as fh:
+        writer = Writer(fh)
+        writer.start(profile="", library="groundstation-logbook")
+        channels: dict[str, int] = {}
+
+        def channel(topic: str, schema_name: str, schema: dict[str, Any]) -> int:
+            if topic not in channels:
+                sid = writer.register_schema(schema_name, SchemaEncoding.JSONSchema,
+                                             json.dumps(schema).encode())
+                channels[topic] = writer.register_channel(topic, MessageEncoding.JSON, sid)
+            return channels[topic]
+
+        def emit(topic: str, schema_name: str, schema: dict[str, Any], t: float, msg: Any) -> None:
+            cid = channel(topic, schema_name, schema)
+            ns = log_ns(t)
+            payload = json.dumps(json_safe(msg), separators=(",", ":"), allow_nan=False).encode()
+            writer.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=counts[topic])
+            counts[topic] += 1
+
+        iterators = [_timed_lines(run, s) for s in sources]
+        if images and run.has_frames:
+            iterators.append(_timed_lines(run, "frames"))
+        for t, _, stream, data in heapq.merge(*iterators, key=lambda item: (item[0], item[2], item[1])):
+            type_name = str(data.get("type", stream))
+            if stream == "frames":
+                path = run.path / str(data["file"])
+                if path.suffix != ".png" or not path.is_file():
+                    continue
+                stamp = _time_msg(log_ns(t))
+                emit(IMAGE_TOPIC, "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA, t, {
+                    "timestamp": stamp, "frame_id": "camera",
+                    "data": base64.b64encode(path.read_bytes()).decode("ascii"), "format": "png",
+                })
+                continue
+            cls = RECORD_TYPES.get(type_name)
+            schema = json_schema_for(cls) if cls is not None else {"type": "object"}
+            emit(topic_for(stream, type_name), f"groundstation.{type_name}", schema, t, data)
+            if stream == "detections":
+                emit(ANNOTATION_TOPIC, "foxglove.ImageAnnotations", IMAGE_ANNOTATIONS_SCHEMA, t,
+                     _annotations(data, _time_msg(log_ns(t))))
+        writer.add_metadata("meta", {k: json.dumps(v) if not isinstance(v, str) else v
+                                     for k, v in run.meta.items()})
+        if run.summary is not None:
+            writer.add_metadata("summary", {k: json.dumps(v) if not isinstance(v, str) else v
+                                            for k, v in run.summary.items()})
+        now_ns = log_ns(t0)
+        for name, media in ((layout.PROFILE_FILE, "application/toml"),
+                            (run.meta.get("calibration_file"), "application/yaml")):
+            if name and (run.path / name).is_file():
+                writer.add_attachment(now_ns, now_ns, name, media, (run.path / name).read_bytes())
+        writer.finish()
+    return dict(counts)

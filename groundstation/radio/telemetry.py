@@ -1,0 +1,122 @@
+"""What the radio logs from the firmware and how a log block becomes a record.
+
+Two log blocks are enough for the ground station:
+
+- ``pose``: the state estimate (position as float, velocity and attitude fetched as FP16 so the
+  whole sample fits one 26-byte block and stays coherent: one firmware tick per record);
+- ``status``: battery voltage, power state and the supervisor bitfield, at a lower rate.
+
+The firmware logs ``stateEstimate.pitch`` with the legacy "nose up is positive" sign; the
+decoder flips it here, at the boundary, so everything above the radio is right-handed
+(docs/frames.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from groundstation.records import BatteryState, DroneState, SupervisorState
+
+
+@dataclass(frozen=True, slots=True)
+class LogVariable:
+    name: str
+    fetch_as: str  # cflib type name ("float", "FP16", "uint16_t", ...)
+
+
+POSE_VARIABLES: tuple[LogVariable, ...] = (
+    LogVariable("stateEstimate.x", "float"),
+    LogVariable("stateEstimate.y", "float"),
+    LogVariable("stateEstimate.z", "float"),
+    LogVariable("stateEstimate.vx", "FP16"),
+    LogVariable("stateEstimate.vy", "FP16"),
+    LogVariable("stateEstimate.vz", "FP16"),
+    LogVariable("stateEstimate.roll", "FP16"),
+    LogVariable("stateEstimate.pitch", "FP16"),
+    LogVariable("stateEstimate.yaw", "FP16"),
+)
+
+STATUS_VARIABLES: tuple[LogVariable, ...] = (
+    LogVariable("pm.vbat", "float"),
+    LogVariable("pm.state", "int8_t"),
+    LogVariable("supervisor.info", "uint16_t"),
+)
+
+# Firmware pm.state values (src/hal/interface/pm.h: PMStates).
+POWER_STATES: dict[int, str] = {
+    0: "battery",
+    1: "charging",
+    2: "charged",
+    3: "low_power",
+    4: "shutdown",
+}
+
+# supervisor.info bits (firmware supervisor.c; the same order as cflib's Supervisor.STATES).
+BIT_CAN_ARM = 0
+BIT_ARMED = 1
+BIT_AUTO_ARMED = 2
+BIT_CAN_FLY = 3
+BIT_FLYING = 4
+BIT_TUMBLED = 5
+BIT_LOCKED = 6
+BIT_CRASHED = 7
+
+
+def period_ms(rate_hz: float) -> int:
+    """A log period cflib accepts: a multiple of 10 ms in [10, 2540]."""
+    ms = int(round(1000.0 / rate_hz / 10.0)) * 10
+    return max(10, min(2540, ms))
+
+
+def decode_pose(data: Mapping[str, float], time_s: float) -> DroneState:
+    return DroneState(
+        time_s=time_s,
+        x_m=float(data["stateEstimate.x"]),
+        y_m=float(data["stateEstimate.y"]),
+        z_m=float(data["stateEstimate.z"]),
+        vx_mps=float(data["stateEstimate.vx"]),
+        vy_mps=float(data["stateEstimate.vy"]),
+        vz_mps=float(data["stateEstimate.vz"]),
+        roll_deg=float(data["stateEstimate.roll"]),
+        pitch_deg=-float(data["stateEstimate.pitch"]),  # legacy firmware sign -> right-handed
+        yaw_deg=float(data["stateEstimate.yaw"]),
+    )
+
+
+def decode_battery(data: Mapping[str, float], time_s: float, low_battery_v: float) -> BatteryState:
+    voltage_v = float(data["pm.vbat"])
+    code = int(data["pm.state"])
+    power_state = POWER_STATES.get(code, f"unknown({code})")
+    return BatteryState(
+        time_s=time_s,
+        voltage_v=voltage_v,
+        power_state=power_state,
+        low=power_state in ("low_power", "shutdown") or voltage_v < low_battery_v,
+    )
+
+
+def decode_supervisor(bits: int, time_s: float) -> SupervisorState:
+    def bit(n: int) -> bool:
+        return bool((bits >> n) & 1)
+
+    return SupervisorState(
+        time_s=time_s,
+        can_arm=bit(BIT_CAN_ARM),
+        armed=bit(BIT_ARMED),
+        auto_armed=bit(BIT_AUTO_ARMED),
+        can_fly=bit(BIT_CAN_FLY),
+        flying=bit(BIT_FLYING),
+        tumbled=bit(BIT_TUMBLED),
+        locked=bit(BIT_LOCKED),
+        crashed=bit(BIT_CRASHED),
+    )
+
+
+def decode_status(
+    data: Mapping[str, float], time_s: float, low_battery_v: float
+) -> tuple[BatteryState, SupervisorState]:
+    return (
+        decode_battery(data, time_s, low_battery_v),
+        decode_supervisor(int(data["supervisor.info"]), time_s),
+    )

@@ -1,0 +1,706 @@
+"""The simulated Crazyflie firmware: CRTP services, log/param TOCs, log blocks, the watchdog.
+
+``SimFirmware.handle`` receives every uplink packet (already delayed by the link) and answers
+exactly as the real firmware does, so cflib's connect sequence (link source, protocol version,
+log reset + TOC, memories, param TOC + extended types + values) and every later request work
+unchanged. ``SimFirmware.tick`` runs the parts of the stabilizer loop that decide what the
+motors do: high-level commander pushes, the supervisor (watchdog, level-out, locked, crashed),
+its setpoint override and the controller. Log blocks are sent from ``tick`` at their period.
+
+The TOCs use the real firmware's group and variable names and types, so code written against
+the simulator reads the same variables from a real Crazyflie.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import zlib
+from dataclasses import dataclass, field
+from typing import Callable
+
+from groundstation.frames import rpy_to_matrix
+from groundstation.sim import protocol as P
+from groundstation.sim.commander import (
+    PRIORITY_CRTP,
+    PRIORITY_LOWEST,
+    Commander,
+    HighLevelPlanner,
+    PlannerState,
+    hl_reply,
+)
+from groundstation.sim.drone import (
+    G_MPS2,
+    Battery,
+    ControlOutput,
+    ControlTarget,
+    Controller,
+    DroneModel,
+    Estimate,
+    Mode,
+    null_target,
+)
+from groundstation.sim.estimator import OnboardEstimator
+from groundstation.sim.settings import SimSettings
+from groundstation.sim.supervisor import State, Supervisor
+
+log = logging.getLogger(__name__)
+
+SendFn = Callable[[int, bytes], bool]
+SUPERVISOR_PERIOD_S = 0.01
+
+
+@dataclass(frozen=True, slots=True)
+class LogVar:
+    group: str
+    name: str
+    type_id: int
+    getter: Callable[[], float]
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.group}.{self.name}"
+
+
+@dataclass(slots=True)
+class ParamVar:
+    group: str
+    name: str
+    type_id: int
+    value: float
+    readonly: bool = False
+    persistent: bool = False
+    core: bool = True
+    on_set: Callable[[float], None] | None = None
+    default: float = field(init=False)
+    stored: float | None = None
+
+    def __post_init__(self) -> None:
+        self.default = self.value
+
+    @property
+    def full_name(self) -> str:
+        return f"{self.group}.{self.name}"
+
+    @property
+    def toc_type_byte(self) -> int:
+        b = self.type_id
+        if self.persistent:
+            b |= P.PARAM_FLAG_EXTENDED
+        if self.core:
+            b |= P.PARAM_FLAG_CORE
+        if self.readonly:
+            b |= P.PARAM_FLAG_RO
+        return b
+
+    def pack(self) -> bytes:
+        return struct.pack("<" + P.PARAM_TYPES[self.type_id], _coerce(self.type_id, self.value))
+
+
+def _coerce(type_id: int, value: float) -> float | int:
+    code = P.PARAM_TYPES.get(type_id) or P.LOG_TYPES[type_id][0]
+    if code in "efd":
+        return float(value)
+    info = struct.calcsize(code)
+    signed = code.islower()
+    lo, hi = (-(1 << (8 * info - 1)), (1 << (8 * info - 1)) - 1) if signed else (0, (1 << (8 * info)) - 1)
+    if isinstance(value, float) and not math.isfinite(value):
+        return 0
+    return int(min(max(int(value), lo), hi))
+
+
+@dataclass
+class LogBlock:
+    block_id: int
+    ops: list[tuple[int, int]]  # (toc index, fetch type id)
+    period_s: float = 0.1
+    started: bool = False
+    next_due_s: float = 0.0
+
+    def payload_size(self) -> int:
+        return sum(P.LOG_TYPES[t][1] for _, t in self.ops)
+
+
+class SimFirmware:
+    """One Crazyflie's firmware state. Not thread-safe: the world thread owns it."""
+
+    def __init__(
+        self,
+        settings: SimSettings,
+        drone: DroneModel,
+        estimator: OnboardEstimator,
+        battery: Battery,
+        send: SendFn,
+        boot_time_s: float,
+        rssi: Callable[[], float] = lambda: 45.0,
+        connected: Callable[[], bool] = lambda: True,
+    ):
+        self.s = settings
+        self.drone = drone
+        self.estimator = estimator
+        self.battery = battery
+        self._send = send
+        self._rssi = rssi
+        self._connected = connected
+        self.boot_time_s = boot_time_s
+        self.hl = HighLevelPlanner()
+        self.commander = Commander(self.hl)
+        self.commander.min_thrust = settings.thrust_min_rpyt
+        self.commander.max_thrust = settings.thrust_max
+        self.supervisor = Supervisor(auto_arm=True)
+        self.controller = Controller(settings)
+        self.target: ControlTarget = null_target()
+        self.output = ControlOutput(0.0, 0.0, 0.0, 0.0)
+        self.log_blocks: dict[int, LogBlock] = {}
+        self.packets_in = 0
+        self.bad_packets = 0
+        self.packets_by_port: dict[int, int] = {}
+        self._next_supervisor_s = boot_time_s
+        self.log_toc = self._build_log_toc()
+        self.param_toc = self._build_param_toc()
+        self._param_by_name = {p.full_name: i for i, p in enumerate(self.param_toc)}
+        self._dispatch = self._handlers()
+        self.log_crc = _toc_crc([(v.full_name, v.type_id) for v in self.log_toc])
+        self.param_crc = _toc_crc([(p.full_name, p.toc_type_byte) for p in self.param_toc])
+
+    # ---- helpers ---------------------------------------------------------------------------
+
+    @property
+    def est(self) -> Estimate:
+        return self.estimator.estimate
+
+    def now_ms(self, now_s: float) -> int:
+        return int(round((now_s - self.boot_time_s) * 1000.0))
+
+    def send(self, port: int, channel: int, data: bytes) -> bool:
+        return self._send(P.make_header(port, channel), bytes(data)[: P.MAX_DATA_SIZE])
+
+    def param(self, full_name: str) -> ParamVar:
+        try:
+            return self.param_toc[self._param_by_name[full_name]]
+        except KeyError:
+            raise KeyError(f"simulated firmware has no parameter {full_name!r}") from None
+
+    def boot_hovering(self, now_s: float) -> None:
+        """Start life as if the HL commander had taken off to the current pose."""
+        e = self.estimator.update(self.drone.body, 1e-3)
+        self.hl.hold(e.x, e.y, e.z, e.yaw_deg, now_s)
+        sup = self.supervisor
+        sup.state, sup.armed = State.FLYING, True
+        sup.update(now_s, 0.0, True, 1.0, 1.0)
+
+    # ---- TOC contents ------------------------------------------------------------------------
+
+    def _build_log_toc(self) -> list[LogVar]:
+        e = lambda: self.estimator.estimate  # noqa: E731
+        b = lambda: self.drone.body  # noqa: E731
+        t = lambda: self.target  # noqa: E731
+        F, U8, U16, U32, I8, I16 = P.LOG_FLOAT, P.LOG_UINT8, P.LOG_UINT16, P.LOG_UINT32, P.LOG_INT8, P.LOG_INT16
+        legacy = lambda deg: -deg  # noqa: E731  (firmware logs pitch with the legacy sign)
+
+        def quat(i: int) -> Callable[[], float]:
+            return lambda: _quaternion(e().roll_deg, e().pitch_deg, e().yaw_deg)[i]
+
+        def motor(i: int) -> Callable[[], float]:
+            return lambda: max(0.0, min(65535.0, self.drone.body.thrust_cmd))
+
+        sup_info = lambda: self.supervisor_info()  # noqa: E731
+        v: list[LogVar] = [
+            LogVar("stateEstimate", "x", F, lambda: e().x),
+            LogVar("stateEstimate", "y", F, lambda: e().y),
+            LogVar("stateEstimate", "z", F, lambda: e().z),
+            LogVar("stateEstimate", "vx", F, lambda: e().vx),
+            LogVar("stateEstimate", "vy", F, lambda: e().vy),
+            LogVar("stateEstimate", "vz", F, lambda: e().vz),
+            LogVar("stateEstimate", "ax", F, lambda: b().ax / G_MPS2),
+            LogVar("stateEstimate", "ay", F, lambda: b().ay / G_MPS2),
+            LogVar("stateEstimate", "az", F, lambda: b().az / G_MPS2),
+            LogVar("stateEstimate", "roll", F, lambda: e().roll_deg),
+            LogVar("stateEstimate", "pitch", F, lambda: legacy(e().pitch_deg)),
+            LogVar("stateEstimate", "yaw", F, lambda: e().yaw_deg),
+            LogVar("stateEstimate", "qx", F, quat(0)),
+            LogVar("stateEstimate", "qy", F, quat(1)),
+            LogVar("stateEstimate", "qz", F, quat(2)),
+            LogVar("stateEstimate", "qw", F, quat(3)),
+            LogVar("stateEstimateZ", "x", I16, lambda: e().x * 1000),
+            LogVar("stateEstimateZ", "y", I16, lambda: e().y * 1000),
+            LogVar("stateEstimateZ", "z", I16, lambda: e().z * 1000),
+            LogVar("stateEstimateZ", "vx", I16, lambda: e().vx * 1000),
+            LogVar("stateEstimateZ", "vy", I16, lambda: e().vy * 1000),
+            LogVar("stateEstimateZ", "vz", I16, lambda: e().vz * 1000),
+            LogVar("stabilizer", "roll", F, lambda: e().roll_deg),
+            LogVar("stabilizer", "pitch", F, lambda: legacy(e().pitch_deg)),
+            LogVar("stabilizer", "yaw", F, lambda: e().yaw_deg),
+            LogVar("stabilizer", "thrust", F, lambda: self.output.thrust),
+            LogVar("ctrltarget", "x", F, lambda: t().x),
+            LogVar("ctrltarget", "y", F, lambda: t().y),
+            LogVar("ctrltarget", "z", F, lambda: t().z),
+            LogVar("ctrltarget", "vx", F, lambda: t().vx),
+            LogVar("ctrltarget", "vy", F, lambda: t().vy),
+            LogVar("ctrltarget", "vz", F, lambda: t().vz),
+            LogVar("ctrltarget", "roll", F, lambda: self.output.roll_deg),
+            LogVar("ctrltarget", "pitch", F, lambda: legacy(self.output.pitch_deg)),
+            LogVar("ctrltarget", "yaw", F, lambda: t().yaw_deg),
+            LogVar("pm", "vbat", F, lambda: self.battery.voltage_v),
+            LogVar("pm", "vbatMV", U16, lambda: self.battery.voltage_v * 1000),
+            LogVar("pm", "state", I8, lambda: self.battery.state),
+            LogVar("pm", "batteryLevel", U8, lambda: self.battery.level_pct),
+            LogVar("supervisor", "info", U16, sup_info),
+            LogVar("sys", "canfly", U8, lambda: int(self.supervisor.motors_allowed)),
+            LogVar("sys", "isFlying", U8, lambda: int(self.supervisor.is_flying)),
+            LogVar("sys", "isTumbled", U8, lambda: int(self.supervisor.is_tumbled)),
+            LogVar("radio", "rssi", U8, lambda: self._rssi()),
+            LogVar("radio", "isConnected", U8, lambda: int(self._connected())),
+            LogVar("motor", "m1", U32, motor(0)),
+            LogVar("motor", "m2", U32, motor(1)),
+            LogVar("motor", "m3", U32, motor(2)),
+            LogVar("motor", "m4", U32, motor(3)),
+            LogVar("acc", "x", F, lambda: self._acc_body()[0]),
+            LogVar("acc", "y", F, lambda: self._acc_body()[1]),
+            LogVar("acc", "z", F, lambda: self._acc_body()[2]),
+            LogVar("gyro", "x", F, lambda: b().roll_rate_dps),
+            LogVar("gyro", "y", F, lambda: b().pitch_rate_dps),
+            LogVar("gyro", "z", F, lambda: b().yaw_rate_dps),
+            LogVar("range", "zrange", U16, lambda: max(0.0, b().z) * 1000),
+            LogVar("kalman", "varPX", F, lambda: self.estimator.position_noise_m**2),
+            LogVar("kalman", "varPY", F, lambda: self.estimator.position_noise_m**2),
+            LogVar("kalman", "varPZ", F, lambda: self.estimator.position_noise_m**2),
+        ]
+        return v
+
+    def _build_param_toc(self) -> list[ParamVar]:
+        s = self.s
+        U8, U16, U32, F = P.PARAM_UINT8, P.PARAM_UINT16, P.PARAM_UINT32, P.PARAM_FLOAT
+        sup, ctl, cmd, bat = self.supervisor, self.controller, self.commander, self.battery
+
+        def setter(fn: Callable[[float], None]) -> Callable[[float], None]:
+            return fn
+
+        def set_kp_xy(v: float) -> None:
+            if v > 0:
+                ctl.position_tau_xy_s = 1.0 / v
+
+        def set_kp_z(v: float) -> None:
+            if v > 0:
+                ctl.position_tau_z_s = 1.0 / v
+
+        def reset_estimation(v: float) -> None:
+            if v:
+                self.estimator.reset(self.drone.body)
+                self.param("kalman.resetEstimation").value = 0
+
+        return [
+            ParamVar("commander", "enHighLevel", U8, 0),
+            ParamVar("stabilizer", "estimator", U8, 2),
+            ParamVar("stabilizer", "controller", U8, 1),
+            ParamVar("stabilizer", "stop", U8, 0, on_set=setter(lambda v: setattr(sup, "param_emergency_stop", bool(v)))),
+            ParamVar("flightmode", "althold", U8, 0, core=False),
+            ParamVar("flightmode", "poshold", U8, 0, core=False),
+            ParamVar("flightmode", "posSet", U8, 0, core=False),
+            ParamVar("flightmode", "yawMode", U8, 2, core=False),
+            ParamVar("flightmode", "stabModeRoll", U8, 1, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "roll", int(v))),
+            ParamVar("flightmode", "stabModePitch", U8, 1, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "pitch", int(v))),
+            ParamVar("flightmode", "stabModeYaw", U8, 0, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "yaw", int(v))),
+            ParamVar("posCtlPid", "xKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
+            ParamVar("posCtlPid", "yKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
+            ParamVar("posCtlPid", "zKp", F, 1.0 / s.position_time_constant_z_s, on_set=set_kp_z),
+            ParamVar("posCtlPid", "vxKp", F, 25.0),
+            ParamVar("posCtlPid", "vyKp", F, 25.0),
+            ParamVar("posCtlPid", "vzKp", F, 25.0),
+            ParamVar("posCtlPid", "xyVelMax", F, s.velocity_max_xy_mps, on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v))),
+            ParamVar("posCtlPid", "zVelMax", F, s.velocity_max_z_mps, on_set=lambda v: setattr(ctl, "velocity_max_z_mps", max(0.01, v))),
+            ParamVar("posCtlPid", "thrustBase", U16, int(s.hover_thrust)),
+            ParamVar("posCtlPid", "thrustMin", U16, 20000),
+            ParamVar("pm", "lowVoltage", F, s.low_voltage_v, on_set=lambda v: setattr(bat, "low_voltage_v", v)),
+            ParamVar("pm", "criticalLowVoltage", F, s.critical_voltage_v, on_set=lambda v: setattr(bat, "critical_voltage_v", v)),
+            ParamVar("supervisor", "tmblChckEn", U8, 1, on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v))),
+            ParamVar("supervisor", "infdmp", U8, 0),
+            ParamVar("kalman", "resetEstimation", U8, 0, on_set=reset_estimation),
+            ParamVar("kalman", "initialX", F, 0.0),
+            ParamVar("kalman", "initialY", F, 0.0),
+            ParamVar("kalman", "initialZ", F, 0.0),
+            ParamVar("kalman", "initialYaw", F, 0.0),
+            ParamVar("hlCommander", "vtoff", F, 0.5, on_set=lambda v: setattr(self.hl, "takeoff_velocity_mps", v)),
+            ParamVar("hlCommander", "vland", F, 0.5, on_set=lambda v: setattr(self.hl, "landing_velocity_mps", v)),
+            ParamVar("deck", "bcFlow2", U8, 1 if s.estimator == "flow" else 0, readonly=True),
+            ParamVar("deck", "bcLighthouse4", U8, 0, readonly=True),
+            ParamVar("firmware", "revision0", U32, 0x51A0F1E0, readonly=True),
+            ParamVar("firmware", "revision1", U16, 0, readonly=True),
+            ParamVar("firmware", "modified", U8, 0, readonly=True),
+            ParamVar("cpu", "flash", U16, 1024, readonly=True),
+            ParamVar("ring", "effect", U8, 6, core=False, persistent=True),
+        ]
+
+    # ---- packet dispatch -----------------------------------------------------------------------
+
+    def handle(self, header: int, data: bytes, now_s: float) -> None:
+        port, channel = P.split_header(header)
+        self.packets_in += 1
+        self.packets_by_port[port] = self.packets_by_port.get(port, 0) + 1
+        try:
+            handler = self._dispatch.get(port)
+            if handler is not None:
+                handler(channel, bytes(data), now_s)
+        except (P.ProtocolError, struct.error, IndexError) as exc:
+            # The real firmware ignores malformed packets; count them so tests can see them.
+            self.bad_packets += 1
+            log.debug("sim firmware: dropped malformed packet on port %d ch %d: %s", port, channel, exc)
+
+    def _handlers(self) -> dict[int, Callable[[int, bytes, float], None]]:
+        return {
+            P.Port.LINKCTRL: self._on_linkctrl,
+            P.Port.PLATFORM: self._on_platform,
+            P.Port.LOGGING: self._on_logging,
+            P.Port.PARAM: self._on_param,
+            P.Port.MEM: self._on_mem,
+            P.Port.COMMANDER: self._on_rpyt,
+            P.Port.COMMANDER_GENERIC: self._on_generic,
+            P.Port.SETPOINT_HL: self._on_hl,
+            P.Port.SUPERVISOR: self._on_supervisor,
+            P.Port.LOCALIZATION: self._on_localization,
+        }
+
+    def _on_linkctrl(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch == P.LINK_ECHO:
+            self.send(P.Port.LINKCTRL, P.LINK_ECHO, data)
+        elif ch == P.LINK_SOURCE:
+            self.send(P.Port.LINKCTRL, P.LINK_SOURCE, P.LINK_SOURCE_MAGIC)
+
+    def _on_platform(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch == P.PLATFORM_VERSION and data:
+            cmd = data[0]
+            if cmd == P.VERSION_GET_PROTOCOL:
+                self.send(P.Port.PLATFORM, ch, bytes([cmd, P.PROTOCOL_VERSION]))
+            elif cmd == P.VERSION_GET_FIRMWARE:
+                self.send(P.Port.PLATFORM, ch, bytes([cmd]) + P.FIRMWARE_VERSION.encode())
+            elif cmd == P.VERSION_GET_DEVICE_TYPE:
+                self.send(P.Port.PLATFORM, ch, bytes([cmd]) + P.DEVICE_TYPE_NAME.encode())
+        elif ch == P.PLATFORM_COMMAND and data:
+            cmd = data[0]
+            if cmd == P.PLATFORM_REQUEST_ARMING and len(data) >= 2:
+                self.supervisor.request_arming(bool(data[1]))
+            elif cmd == P.PLATFORM_REQUEST_CRASH_RECOVERY:
+                self.supervisor.request_crash_recovery()
+
+    # -- TOC (shared by log and param) --
+
+    def _on_toc(self, port: int, data: bytes, items: list[tuple[int, str, str]], crc: int, extra: bytes) -> None:
+        cmd = data[0]
+        n = len(items)
+        if cmd == P.TOC_INFO_V2:
+            self.send(port, P.TOC_CHANNEL, struct.pack("<BHI", cmd, n, crc) + extra)
+        elif cmd == P.TOC_INFO_V1:
+            self.send(port, P.TOC_CHANNEL, struct.pack("<BBI", cmd, min(n, 255), crc) + extra)
+        elif cmd == P.TOC_ITEM_V2:
+            (index,) = P.unpack("<H", data[1:], "TOC item request")
+            if index < n:
+                type_byte, group, name = items[index]
+                self.send(port, P.TOC_CHANNEL, struct.pack("<BHB", cmd, index, type_byte) + P.pack_toc_name(group, name))
+        elif cmd == P.TOC_ELEMENT_V1:
+            index = data[1]
+            if index < n:
+                type_byte, group, name = items[index]
+                self.send(port, P.TOC_CHANNEL, struct.pack("<BBB", cmd, index, type_byte) + P.pack_toc_name(group, name))
+
+    # -- logging --
+
+    def _on_logging(self, ch: int, data: bytes, now_s: float) -> None:
+        if not data:
+            return
+        if ch == P.TOC_CHANNEL:
+            items = [(v.type_id, v.group, v.name) for v in self.log_toc]
+            extra = bytes([P.LOG_MAX_BLOCKS, P.LOG_MAX_OPS])
+            self._on_toc(P.Port.LOGGING, data, items, self.log_crc, extra)
+            return
+        if ch != P.LOG_CH_SETTINGS:
+            return
+        cmd = data[0]
+        reply = lambda block_id, err: self.send(P.Port.LOGGING, P.LOG_CH_SETTINGS, bytes([cmd, block_id, err]))  # noqa: E731
+        if cmd == P.LOG_RESET:
+            self.log_blocks.clear()
+            reply(0, 0)
+            return
+        block_id = data[1]
+        if cmd in (P.LOG_CREATE_BLOCK, P.LOG_CREATE_BLOCK_V2, P.LOG_APPEND_BLOCK, P.LOG_APPEND_BLOCK_V2):
+            v2 = cmd in (P.LOG_CREATE_BLOCK_V2, P.LOG_APPEND_BLOCK_V2)
+            create = cmd in (P.LOG_CREATE_BLOCK, P.LOG_CREATE_BLOCK_V2)
+            reply(block_id, self._create_or_append(block_id, data[2:], v2, create))
+        elif cmd == P.LOG_START:
+            block = self.log_blocks.get(block_id)
+            if block is None:
+                reply(block_id, P.ENOENT)
+                return
+            period_10ms = data[2] if len(data) > 2 else 10
+            block.period_s = max(1, period_10ms) * 0.01
+            block.started = True
+            block.next_due_s = now_s + block.period_s
+            reply(block_id, 0)
+        elif cmd == P.LOG_STOP:
+            block = self.log_blocks.get(block_id)
+            if block is None:
+                reply(block_id, P.ENOENT)
+                return
+            block.started = False
+            reply(block_id, 0)
+        elif cmd == P.LOG_DELETE_BLOCK:
+            err = 0 if self.log_blocks.pop(block_id, None) is not None else P.ENOENT
+            reply(block_id, err)
+        else:
+            reply(block_id, P.ENOEXEC)
+
+    def _create_or_append(self, block_id: int, body: bytes, v2: bool, create: bool) -> int:
+        if create:
+            if block_id in self.log_blocks:
+                return P.EEXIST
+            if len(self.log_blocks) >= P.LOG_MAX_BLOCKS:
+                return P.ENOMEM
+            block = LogBlock(block_id, [])
+        else:
+            block = self.log_blocks.get(block_id)
+            if block is None:
+                return P.ENOENT
+        step = 3 if v2 else 2
+        ops: list[tuple[int, int]] = []
+        for i in range(0, len(body) - step + 1, step):
+            type_byte = body[i]
+            index = body[i + 1] | (body[i + 2] << 8) if v2 else body[i + 1]
+            fetch = type_byte & 0x0F
+            if index >= len(self.log_toc) or fetch not in P.LOG_TYPES:
+                return P.ENOENT
+            ops.append((index, fetch))
+        total_ops = sum(len(b.ops) for b in self.log_blocks.values()) + len(ops)
+        if total_ops > P.LOG_MAX_OPS:
+            return P.ENOMEM
+        candidate = LogBlock(block_id, block.ops + ops)
+        if candidate.payload_size() > P.LOG_MAX_PAYLOAD:
+            return P.E2BIG
+        block.ops = candidate.ops
+        self.log_blocks[block_id] = block
+        return 0
+
+    def _emit_logs(self, now_s: float) -> None:
+        for block in self.log_blocks.values():
+            if not block.started or now_s < block.next_due_s:
+                continue
+            block.next_due_s += block.period_s
+            if block.next_due_s <= now_s:  # fell behind (lag skip): realign instead of bursting
+                block.next_due_s = now_s + block.period_s
+            ts = self.now_ms(now_s) & 0xFFFFFF
+            out = bytearray([block.block_id, ts & 0xFF, (ts >> 8) & 0xFF, (ts >> 16) & 0xFF])
+            for index, fetch in block.ops:
+                code = P.LOG_TYPES[fetch][0]
+                out += struct.pack("<" + code, _coerce(fetch, self.log_toc[index].getter()))
+            self.send(P.Port.LOGGING, P.LOG_CH_DATA, bytes(out))
+
+    # -- params --
+
+    def _on_param(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch == P.TOC_CHANNEL:
+            if data:
+                items = [(p.toc_type_byte, p.group, p.name) for p in self.param_toc]
+                self._on_toc(P.Port.PARAM, data, items, self.param_crc, b"")
+            return
+        if ch == P.PARAM_CH_READ:
+            (index,) = P.unpack("<H", data, "param read")
+            if index >= len(self.param_toc):
+                self.send(P.Port.PARAM, ch, struct.pack("<HB", index, P.ENOENT))
+                return
+            self.send(P.Port.PARAM, ch, struct.pack("<HB", index, 0) + self.param_toc[index].pack())
+        elif ch == P.PARAM_CH_WRITE:
+            (index,) = P.unpack("<H", data, "param write")
+            if index >= len(self.param_toc):
+                return
+            p = self.param_toc[index]
+            (value,) = P.unpack("<" + P.PARAM_TYPES[p.type_id], data[2:], f"param write {p.full_name}")
+            self._set_param(p, value)
+            self.send(P.Port.PARAM, ch, struct.pack("<H", index) + p.pack())
+        elif ch == P.PARAM_CH_MISC and data:
+            self._on_param_misc(data, now_s)
+
+    def _set_param(self, p: ParamVar, value: float) -> None:
+        if p.readonly:
+            return
+        p.value = _coerce(p.type_id, value)
+        if p.on_set is not None:
+            p.on_set(p.value)
+
+    def _on_param_misc(self, data: bytes, now_s: float) -> None:
+        cmd = data[0]
+        if cmd == P.MISC_SETBYNAME:
+            group, name = P.parse_toc_name(data[1:])
+            offset = 1 + len(group) + 1 + len(name) + 1
+            type_id = data[offset]
+            index = self._param_by_name.get(f"{group}.{name}")
+            err = P.ENOENT
+            if index is not None:
+                p = self.param_toc[index]
+                if p.readonly:
+                    err = P.EINVAL
+                elif type_id != p.type_id:
+                    err = P.EINVAL
+                else:
+                    (value,) = P.unpack("<" + P.PARAM_TYPES[type_id], data[offset + 1:], "param set by name")
+                    self._set_param(p, value)
+                    err = 0
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, bytes(data[:offset]) + bytes([err]))
+            return
+        (index,) = P.unpack("<H", data[1:], "param misc")
+        head = struct.pack("<BH", cmd, index)
+        if index >= len(self.param_toc):
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([P.ENOENT]))
+            return
+        p = self.param_toc[index]
+        if cmd in (P.MISC_GET_EXTENDED_TYPE_V2, P.MISC_GET_EXTENDED_TYPE):
+            ext = P.PARAM_EXTENDED_PERSISTENT if p.persistent else 0
+            body = bytes([0, ext]) if cmd == P.MISC_GET_EXTENDED_TYPE_V2 else bytes([ext])
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + body)
+        elif cmd in (P.MISC_GET_DEFAULT_VALUE_V2, P.MISC_GET_DEFAULT_VALUE):
+            value = struct.pack("<" + P.PARAM_TYPES[p.type_id], _coerce(p.type_id, p.default))
+            body = bytes([0]) + value if cmd == P.MISC_GET_DEFAULT_VALUE_V2 else value
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + body)
+        elif cmd == P.MISC_PERSISTENT_STORE:
+            ok = p.persistent
+            if ok:
+                p.stored = p.value
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([0 if ok else P.ENOENT]))
+        elif cmd == P.MISC_PERSISTENT_CLEAR:
+            ok = p.persistent
+            if ok:
+                p.stored = None
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([0 if ok else P.ENOENT]))
+        elif cmd == P.MISC_PERSISTENT_GET_STATE:
+            if not p.persistent:
+                self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([P.ENOENT]))
+                return
+            code = "<" + P.PARAM_TYPES[p.type_id]
+            body = bytes([1 if p.stored is not None else 0]) + struct.pack(code, _coerce(p.type_id, p.default))
+            if p.stored is not None:
+                body += struct.pack(code, _coerce(p.type_id, p.stored))
+            self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + body)
+
+    # -- memories --
+
+    def _on_mem(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch != P.MEM_CH_INFO or not data:
+            return
+        if data[0] == P.MEM_INFO_NBR:
+            self.send(P.Port.MEM, ch, bytes([P.MEM_INFO_NBR, 0]))  # no memories in the sim
+        elif data[0] == P.MEM_INFO_VER:
+            self.send(P.Port.MEM, ch, bytes([P.MEM_INFO_VER, 1]))
+
+    # -- commanders --
+
+    def _on_rpyt(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch == 0:
+            self.commander.set_setpoint(self.commander.decode_rpyt(data), PRIORITY_CRTP, now_s)
+
+    def _on_generic(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch == P.GENERIC_CH_SETPOINT:
+            self.commander.set_setpoint(self.commander.decode_generic(data), PRIORITY_CRTP, now_s)
+        elif ch == P.GENERIC_CH_META and data:
+            if data[0] == P.META_NOTIFY_SETPOINT_STOP:
+                (remain_ms,) = P.unpack("<I", data[1:], "notify setpoint stop")
+                self.commander.notify_setpoints_stop(remain_ms, now_s, self.est)
+
+    def _on_hl(self, ch: int, data: bytes, now_s: float) -> None:
+        result = self.hl.handle(data, now_s)
+        self.send(P.Port.SETPOINT_HL, ch, hl_reply(data, result))
+
+    def _on_supervisor(self, ch: int, data: bytes, now_s: float) -> None:
+        if not data:
+            return
+        cmd, sup = data[0], self.supervisor
+        if ch == P.SUPERVISOR_CH_INFO:
+            bits = self.supervisor_info()
+            if cmd == P.SUP_INFO_GET_BITFIELD:
+                self.send(P.Port.SUPERVISOR, ch, struct.pack("<BH", cmd | P.SUP_RESPONSE, bits))
+            elif 0x01 <= cmd <= 0x0B:
+                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, (bits >> (cmd - 1)) & 1]))
+        elif ch == P.SUPERVISOR_CH_COMMAND:
+            if cmd == P.SUP_CMD_ARM and len(data) >= 2:
+                ok = sup.request_arming(bool(data[1]))
+                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, int(ok), int(sup.armed)]))
+            elif cmd == P.SUP_CMD_RECOVER:
+                ok = sup.request_crash_recovery()
+                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, int(ok), int(not sup.is_crashed)]))
+            elif cmd == P.SUP_CMD_EMERGENCY_STOP:
+                sup.request_emergency_stop()
+            elif cmd == P.SUP_CMD_EMERGENCY_STOP_WATCHDOG:
+                sup.notify_emergency_stop_watchdog(now_s)
+
+    def _on_localization(self, ch: int, data: bytes, now_s: float) -> None:
+        if ch != P.LOC_CH_GENERIC or not data:
+            return
+        if data[0] == P.LOC_EMERGENCY_STOP:
+            self.supervisor.request_emergency_stop()
+        elif data[0] == P.LOC_EMERGENCY_STOP_WATCHDOG:
+            self.supervisor.notify_emergency_stop_watchdog(now_s)
+
+    def _acc_body(self) -> tuple[float, float, float]:
+        """Accelerometer reading (specific force in the body frame, g)."""
+        b = self.drone.body
+        rot = rpy_to_matrix(b.roll_deg, b.pitch_deg, b.yaw_deg)
+        f = rot.T @ [b.ax / G_MPS2, b.ay / G_MPS2, b.az / G_MPS2 + 1.0]
+        return float(f[0]), float(f[1]), float(f[2])
+
+    def supervisor_info(self) -> int:
+        hl = self.hl
+        return self.supervisor.info_bitfield(
+            hl_active=hl.state in (PlannerState.FLYING, PlannerState.LANDING),
+            hl_finished=hl.finished,
+            hl_disabled=hl.state == PlannerState.DISABLED,
+        )
+
+    # ---- the stabilizer loop ---------------------------------------------------------------------
+
+    def tick(self, now_s: float, dt: float) -> ControlOutput:
+        """One loop: HL push, supervisor, override, controller. Returns the motor demand."""
+        est = self.est
+        hl_setpoint = self.hl.get_setpoint(now_s, est)
+        if hl_setpoint is not None:
+            self.commander.set_setpoint(hl_setpoint, PRIORITY_LOWEST, now_s)
+        if now_s >= self._next_supervisor_s:
+            self._next_supervisor_s = now_s + SUPERVISOR_PERIOD_S
+            self.supervisor.update(
+                now_s,
+                self.commander.setpoint_age_s(now_s),
+                motors_running=self.drone.body.thrust_cmd > 0.0,
+                acc_z_g=self.drone.tilt_acc_z_g(),
+                specific_force_g=self.drone.specific_force_g(),
+            )
+            if self.battery.state == 4:  # a shut-down battery stops everything
+                self.supervisor.request_emergency_stop()
+        self.target = self._override(self.commander.setpoint)
+        self.output = self.controller.update(self.target, est, dt)
+        self._emit_logs(now_s)
+        return self.output
+
+    def _override(self, sp: ControlTarget) -> ControlTarget:
+        state = self.supervisor.state
+        if state in (State.READY_TO_FLY, State.LANDED, State.FLYING):
+            return sp
+        if state == State.WARNING_LEVEL_OUT:
+            t = sp.copy()
+            t.mode_x = t.mode_y = Mode.DISABLE
+            t.mode_roll = t.mode_pitch = Mode.ABS
+            t.mode_yaw = Mode.VELOCITY
+            t.roll_deg = t.pitch_deg = t.yaw_rate_dps = 0.0
+            t.source = "level-out"
+            return t
+        return null_target(sp.timestamp_s, source=f"supervisor-{state.name.lower()}")
+
+
+def _toc_crc(entries: list[tuple[str, int]]) -> int:
+    text = ";".join(f"{name}:{t}" for name, t in entries)
+    return zlib.crc32(text.encode("ascii")) & 0xFFFFFFFF
+
+
+def _quaternion(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+    r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    qw = cr * cp * cy + sr * sp * sy
+    qx = sr * cp * cy - cr * sp * sy
+    qy = cr * sp * cy + sr * cp * sy
+    qz = cr * cp * sy - sr * sp * cy
+    return qx, qy, qz, qw

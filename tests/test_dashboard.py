@@ -1,0 +1,260 @@
+"""Pilot-driven tests of the dashboard against a fake pipeline on a real TelemetryBus."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import sys
+
+import pytest
+from textual.widgets import Static
+from textual.widgets._footer import FooterKey
+
+from dashboard_fake import FakePipeline
+from groundstation.dashboard.app import DashboardApp
+from groundstation.dashboard.run import run_dashboard
+from groundstation.dashboard.widgets import EventLog, LinkHealthPanel
+from groundstation.dashboard.widgets.pose_error import TopDownPlot
+from groundstation.frames import PoseError
+from groundstation.records import TrackStatus
+
+SIZE = (130, 42)
+
+
+def text_of(app: DashboardApp, selector: str) -> str:
+    return str(app.query_one(selector, Static).content)
+
+
+def footer_key(app: DashboardApp, action: str) -> FooterKey:
+    keys = [k for k in app.query(FooterKey) if k.action == action]
+    assert keys, f"no footer key for {action}"
+    return keys[0]
+
+
+async def settle(pilot, app: DashboardApp) -> None:
+    app.refresh_view()
+    await pilot.pause()
+
+
+async def test_disabled_keys_do_nothing_and_are_shown_disabled():
+    fake = FakePipeline()
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(pilot, app)
+        for action in ("arm", "start", "hold", "land"):
+            assert footer_key(app, action).has_class("-disabled"), action
+        assert not footer_key(app, "connect").has_class("-disabled")
+        assert not footer_key(app, "estop").has_class("-disabled")
+        await pilot.press("a", "s", "h", "l")
+        await settle(pilot, app)
+        assert fake.requests == [] and fake.state == "disconnected"
+        await pilot.press("c")
+        await settle(pilot, app)
+        assert fake.requests == ["connect"] and fake.state == "connected"
+        # The footer follows the new state: connect is now the disabled one.
+        assert footer_key(app, "connect").has_class("-disabled")
+        assert not footer_key(app, "arm").has_class("-disabled")
+        await pilot.press("c", "s")
+        assert fake.requests == ["connect"]
+        await pilot.press("a", "s")
+        await settle(pilot, app)
+        assert fake.requests == ["connect", "arm", "start"] and fake.state == "perching"
+        await pilot.press("h")
+        await settle(pilot, app)
+        assert footer_key(app, "hold").has_class("-disabled")
+        assert not footer_key(app, "resume").has_class("-disabled")
+        texts = app.query_one(EventLog).texts
+        assert "operator: start" in texts and "operator: hold" in texts
+        fake.finish("landed", "test over")
+
+
+@pytest.mark.parametrize("state", ["disconnected", "connected", "armed", "perching", "hold"])
+async def test_emergency_stop_key_reaches_the_pipeline_from_every_state(state):
+    fake = FakePipeline()
+    if state == "hold":
+        fake.go_to("perching")
+        fake.set_phase("hold", "operator hold")
+    else:
+        fake.go_to(state)
+    fake.motors_on = state in ("perching", "hold")
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(pilot, app)
+        assert app.check_action("estop", ()) is True
+        assert not footer_key(app, "estop").has_class("-disabled")
+        await pilot.press("e")  # one key, no confirmation
+        await settle(pilot, app)
+        assert fake.requests == ["estop"]
+        if state == "disconnected":
+            # Nothing is powered; the pipeline refuses and the operator is told so.
+            assert fake.estops == 0
+            assert any("E-STOP refused" in t for t in app.query_one(EventLog).texts)
+            fake.finish("landed", "test over")
+        else:
+            assert fake.estops == 1 and not fake.motors_on
+            for _ in range(50):
+                if app.summary is not None:
+                    break
+                await pilot.pause(0.02)
+            assert app.summary is not None and app.summary.outcome == "aborted"
+
+
+async def test_link_fault_shows_a_warning_style():
+    fake = FakePipeline()
+    fake.go_to("perching")
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        fake.publish_link(connected=True, quality_pct=100.0)
+        fake.publish_power(voltage_v=3.9)
+        await settle(pilot, app)
+        link_w = app.query_one("#link-link", Static)
+        assert link_w.has_class("-ok") and not app.query_one(LinkHealthPanel).has_class("-alarm")
+        fake.publish_link(connected=True, quality_pct=40.0, latency_ms=200.0)
+        await settle(pilot, app)
+        assert link_w.has_class("-warn") and app.query_one("#link-latency", Static).has_class("-warn")
+        assert app.query_one(LinkHealthPanel).has_class("-alarm")
+        fake.publish_link(connected=False, quality_pct=0.0)
+        fake.publish_power(voltage_v=3.3, low=True, locked=True)
+        await settle(pilot, app)
+        assert link_w.has_class("-error") and "LOST" in text_of(app, "#link-link")
+        assert app.query_one("#link-battery", Static).has_class("-warn")
+        assert app.query_one("#link-supervisor", Static).has_class("-error")
+        # The warning style goes away when the link is healthy again.
+        fake.publish_link(connected=True, quality_pct=99.0)
+        await settle(pilot, app)
+        assert link_w.has_class("-ok") and not link_w.has_class("-error")
+        fake.finish("landed", "test over")
+
+
+async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
+    fake = FakePipeline()
+    fake.go_to("perching")
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        fake.set_phase("search", "reached the perching area", attempt=1)
+        fake.set_phase("pose_estimation", "target found", attempt=2)
+        err = PoseError(3.0, -1.5, 42.0, 7.5)
+        fake.publish_tick("pose_estimation", 1.25, err, attempt=2)
+        fake.publish_estimate(err, 2, {"large": TrackStatus.MEASURED, "small": TrackStatus.COASTING})
+        fake.clock.advance(0.04)
+        await settle(pilot, app)
+        current = [w.id for w in app.query(".phase.-current")]
+        assert current == ["phase-pose_estimation"]
+        done = {w.id for w in app.query(".phase.-done")}
+        assert done == {"phase-approach", "phase-search"}
+        info = text_of(app, "#phase-info")
+        assert "1.2 s in phase" in info and "attempt 2" in info and "target found" in info
+        assert text_of(app, "#err-x").strip() == "+3.0 cm"
+        assert text_of(app, "#err-y").strip() == "-1.5 cm"
+        assert text_of(app, "#err-z").strip() == "+42.0 cm"
+        assert text_of(app, "#err-psi").strip() == "+7.5 deg"
+        assert "2 (both merged)" in text_of(app, "#err-stage")
+        tracks = text_of(app, "#err-tracks")
+        assert "large:measured" in tracks and "small:coasting(2)" in tracks
+        assert text_of(app, "#err-age") == "estimate age 40 ms"
+        plot = app.query_one(TopDownPlot)
+        gear_r, gear_c = plot.gear_cell
+        centre_r, centre_c = plot.rows // 2, plot.rows - 1  # the plot is 2*(rows-1)+1 wide
+        assert gear_r > centre_r and gear_c < centre_c  # target ahead and to the right
+        # More estimates extend the sparkline history; a lost target blanks the figures.
+        for k in range(5):
+            fake.clock.advance(0.1)
+            fake.publish_estimate(PoseError(3.0 - k * 0.5, -1.5, 40.0 - k, 7.5), 2,
+                                  {"large": TrackStatus.MEASURED, "small": TrackStatus.MEASURED}, index=2 + k)
+            await settle(pilot, app)
+        assert len(app.query_one("#spark-x").data) == 6
+        fake.set_phase("hold", "target lost 1.2 s")
+        fake.publish_estimate(None, None, {"large": TrackStatus.LOST, "small": TrackStatus.LOST})
+        await settle(pilot, app)
+        assert text_of(app, "#err-x") == "--" and "no valid track" in text_of(app, "#err-stage")
+        assert text_of(app, "#phase-badge") == "HOLD"
+        assert "target lost 1.2 s" in text_of(app, "#phase-info")
+        # The strip keeps the phase the flight had reached highlighted as done.
+        assert "phase-pose_estimation" in {w.id for w in app.query(".phase.-done")}
+        fake.finish("perched", "attached")
+        await settle(pilot, app)
+        assert text_of(app, "#phase-badge") == "PERCHED"
+        assert any("RUN ENDED: perched" in t for t in app.query_one(EventLog).texts)
+
+
+async def test_the_timer_repaints_without_being_asked():
+    fake = FakePipeline()
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        fake.set_phase("approach", "operator start")
+        for _ in range(100):  # 10 Hz refresh; poll, do not assume a speed
+            if app.query(".phase.-current"):
+                break
+            await pilot.pause(0.05)
+        assert [w.id for w in app.query(".phase.-current")] == ["phase-approach"]
+        fake.finish("landed", "test over")
+
+
+async def test_high_rate_records_are_coalesced_between_refreshes():
+    fake = FakePipeline()
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(pilot, app)
+        ingested = []
+        original = app.view.ingest
+        app.view.ingest = lambda rec: (ingested.append(type(rec).__name__), original(rec))
+        for k in range(500):
+            fake.publish_tick("ascend", k * 0.02, PoseError(k, 0, 0, 0))
+        await settle(pilot, app)
+        assert ingested.count("PlannerTick") == 1
+        assert app.view.tick.error.x_cm == 499
+        app.view.ingest = original
+        fake.finish("landed", "test over")
+
+
+async def test_quit_while_flying_lands_first_then_closes():
+    fake = FakePipeline()
+    fake.go_to("perching")
+    fake.motors_on = True
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(pilot, app)
+        await pilot.press("q")
+        await settle(pilot, app)
+        assert fake.requests == ["quit"] and fake.phase in ("landing", "landed")
+        for _ in range(100):
+            if app.return_value is not None:
+                break
+            await pilot.pause(0.02)
+    assert app.return_value is not None and app.return_value.outcome == "landed"
+    assert not fake.motors_on
+
+
+async def test_run_dashboard_returns_the_pipeline_summary_and_keeps_logs_off_the_screen():
+    fake = FakePipeline()
+    console = logging.StreamHandler(sys.stderr)
+    root = logging.getLogger()
+    root.addHandler(console)
+    seen: dict[str, object] = {}
+
+    async def operator(pilot):
+        for key in ("c", "a", "s"):
+            await pilot.press(key)
+            await pilot.pause()
+        seen["console_attached"] = console in root.handlers
+        logging.getLogger("groundstation.radio.test").warning("radio hiccup %d", 7)
+        await pilot.pause(0.05)
+        pilot.app.refresh_view()
+        seen["texts"] = list(pilot.app.query_one(EventLog).texts)
+        fake.set_phase("completion", "gear seated")
+        fake.finish("perched", "attached")
+        await pilot.pause(0.05)
+        await pilot.press("q")
+
+    try:
+        summary = await asyncio.wait_for(
+            run_dashboard(fake, headless=True, size=SIZE, auto_pilot=operator), timeout=20
+        )
+    finally:
+        attached_after = console in root.handlers
+        root.removeHandler(console)
+    assert seen["console_attached"] is False and attached_after
+    assert "groundstation.radio.test: radio hiccup 7" in seen["texts"]
+    assert summary.outcome == "perched"
+    assert fake.run_calls == [False]  # operator-driven: the pipeline waits for the keys
+    assert fake.requests == ["connect", "arm", "start"]

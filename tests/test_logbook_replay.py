@@ -1,0 +1,123 @@
+"""Replay: a recorded-frames run, processed live the way the pipeline does, replays to the very
+same estimates with its own profile, and reports the differences with another profile."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+
+pytest.importorskip("groundstation.vision.perception")
+
+from groundstation.cli import main  # noqa: E402
+from groundstation.estimation.estimator import Estimator  # noqa: E402
+from groundstation.frames import CameraMount, Pose, ceiling_target_pose, true_error  # noqa: E402
+from groundstation.logbook.reader import open_run  # noqa: E402
+from groundstation.logbook.replay import replay_run  # noqa: E402
+from groundstation.logbook.writer import RunWriter  # noqa: E402
+from groundstation.profile import load_profile  # noqa: E402
+from groundstation.records import Frame  # noqa: E402
+from groundstation.vision.calibration import load_calibration  # noqa: E402
+from groundstation.vision.perception import Perception  # noqa: E402
+from groundstation.vision.render import SyntheticCamera  # noqa: E402
+from groundstation.vision.target import NestedTarget  # noqa: E402
+
+N_FRAMES = 48
+SKIPPED_LIVE = {5, 12, 19}  # frames the live pipeline had no time for
+NOT_RECORDED = 30  # a processed frame the logger dropped
+
+
+def _frames(profile):
+    """An ascent from 0.75 m to 0.25 m below the target, drifting, with a view lost mid-way."""
+    cal = load_calibration(profile.calibration_path)
+    mount = CameraMount.from_tilt(profile.camera.mount.tilt_rpy_deg, profile.camera.mount.position_m)
+    camera = SyntheticCamera(cal, NestedTarget.from_settings(profile.target), mount, seed=4)
+    target = ceiling_target_pose(0.0, 0.0, 2.0, 10.0)
+    gear = np.asarray(profile.gear.position_m)
+    rng = np.random.default_rng(11)
+    out = []
+    for i in range(1, N_FRAMES + 1):
+        k = (i - 1) / (N_FRAMES - 1)
+        roll, pitch = float(rng.normal(0, 3)), float(rng.normal(0, 3))
+        off_m = 0.9 if 22 <= i <= 25 else 0.0  # target out of view: tracks coast
+        drone = Pose.from_xyz_rpy(0.08 * (1 - k) + off_m, -0.05 * (1 - k), 1.25 + 0.5 * k,
+                                  roll, pitch, 30.0 * (1 - k))
+        image = camera.render(drone, target, rng=rng)
+        t = 100.0 + i / 30.0
+        out.append((Frame(image=image, capture_time_s=t, index=i, source="test",
+                          truth=true_error(drone, target, gear)), roll, pitch))
+    return out
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    """A run written exactly as the pipeline writes one (detections carry the attitude)."""
+    profile = load_profile()
+    profile.logbook.frame_queue_max_frames = 10_000
+    names = tuple(m.name for m in profile.target.markers)
+    perception, estimator = Perception(profile), Estimator(profile.estimation, marker_names=names)
+    writer = RunWriter(tmp_path_factory.mktemp("logs"), profile, meta={"simulated": True},
+                       record_frames=True, run_name="dry")
+    writer.open()
+    for frame, roll, pitch in _frames(profile):
+        if frame.index != NOT_RECORDED:
+            writer.write(frame)
+        if frame.index in SKIPPED_LIVE:
+            continue
+        detections = perception.process(frame, roll, pitch)
+        if detections.roll_deg is None:  # the pipeline stamps the attitude it used
+            detections = replace(detections, roll_deg=roll, pitch_deg=pitch)
+        writer.write(detections)
+        writer.write(estimator.update(detections))
+    writer.close({"outcome": "perched"})
+    return writer.path
+
+
+def test_the_recorded_run_exercises_every_stage_and_coasting(recorded):
+    est = list(open_run(recorded).records("estimates"))
+    assert len(est) == N_FRAMES - len(SKIPPED_LIVE)
+    assert {1, 2} <= {e.stage for e in est}
+    assert any(t.status.value == "coasting" for e in est for t in e.tracks.values())
+
+
+def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
+    run = open_run(recorded)
+    _, estimates, report = replay_run(run)
+    assert report.identical, report.format()
+    assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
+    assert report.frames_stood_in == 1
+    assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+    assert dict(report.attitude) == {"recorded": report.frames_replayed}
+    recorded_est = list(run.records("estimates"))
+    assert [e.frame_index for e in estimates] == [e.frame_index for e in recorded_est]
+    assert [e.merged for e in estimates] == [e.merged for e in recorded_est]
+
+
+def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path, capsys):
+    data = tomllib.loads((recorded / "profile.toml").read_text())
+    data["camera"]["calibration"] = str((recorded / "calibration.yaml").resolve())
+    data["estimation"]["k1"] = data["estimation"]["k1"] * 20  # trust measurements much less
+    other = tmp_path / "other.toml"
+    other.write_text(tomli_w.dumps(data))
+
+    _, _, report = replay_run(open_run(recorded), load_profile(other))
+    assert not report.identical
+    # Same images, same vision settings: the raw measurements agree exactly ...
+    for name, kinds in report.markers.items():
+        assert all(s.max_abs == 0.0 for s in kinds["raw"].values()), name
+    # ... the filtered and merged errors move.
+    assert max(s.rms for s in report.merged.values()) > 0.0
+    assert all(math.isfinite(s.max_abs) for s in report.merged.values())
+
+    assert main(["replay", str(recorded), "--check"]) == 0
+    assert "IDENTICAL" in capsys.readouterr().out
+    assert main(["replay", str(recorded), "--profile", str(other), "--check",
+                 "--out", str(tmp_path / "replayed.jsonl")]) == 1
+    out = capsys.readouterr().out
+    assert "estimates differ" in out and "merged (n=" in out
+    assert len((tmp_path / "replayed.jsonl").read_text().splitlines()) == N_FRAMES - len(SKIPPED_LIVE)
