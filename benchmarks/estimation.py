@@ -33,7 +33,7 @@ from groundstation.estimation.estimator import Estimator
 from groundstation.estimation.fit import PairedSamples, fit_weights
 from groundstation.estimation.merge import merge_pair
 from groundstation.estimation.settings import EstimationSettings, MergeWeights
-from groundstation.frames import Pose, PoseError, ceiling_target_pose, true_error, wrap_deg, wrap_deg_array
+from groundstation.frames import Pose, PoseError, ceiling_target_pose, true_error, wrap_deg
 from groundstation.profile import Profile, load_profile
 from groundstation.records import TrackStatus
 
@@ -169,25 +169,49 @@ def build_sequence(profile: Profile, source: str, seed: int = 7) -> Sequence:
 
 
 def rendered_detections(profile, poses, target, times, truth, dropped, seed):
-    """Render every frame that is not dropped and run the real perception on it."""
+    """Render every frame that is not dropped and run the real perception on it.
+
+    Sensor noise, a little blur and slow exposure changes come from the synthetic camera; motion
+    blur follows the drone's image-plane speed. Returns the detections and the median
+    perception time per frame (ms).
+    """
+    from groundstation.vision.calibration import load_calibration
     from groundstation.vision.perception import Perception
     from groundstation.vision.render import SyntheticCamera
+    from groundstation.vision.target import NestedTarget
 
-    camera = SyntheticCamera.from_profile(profile, seed=seed)
-    perception = Perception.from_profile(profile)
+    calibration = load_calibration(profile.calibration_path)
+    camera = SyntheticCamera(
+        calibration, NestedTarget.from_settings(profile.target),
+        profile.camera.mount.camera_mount(), seed=seed, noise_seed=seed,
+    )
+    perception = Perception.from_profile(profile) if hasattr(Perception, "from_profile") else Perception(profile)
+    rng = np.random.default_rng(seed + 1)
     out = []
     spent = []
     for k, (pose, t, e) in enumerate(zip(poses, times, truth)):
         if dropped[k]:
             out.append(records.FrameDetections(k, float(t), (), truth=e))
             continue
-        frame = camera.frame(pose, target, capture_time_s=float(t), index=k, truth=e)
+        gain = 1.0 + 0.15 * math.sin(0.3 * float(t))
+        image = camera.render(pose, target, rng=rng, noise_sigma=2.5, blur_sigma_px=0.3,
+                              exposure_gain=gain)
+        frame = records.Frame(image=image, capture_time_s=float(t), index=k, source="sim", truth=e)
         roll, pitch = _roll_pitch(pose)
         t0 = time.perf_counter()
-        det = perception.process(frame, roll_deg=roll, pitch_deg=pitch)
+        det = _perceive(perception, frame, roll, pitch)
         spent.append(time.perf_counter() - t0)
         out.append(det)
     return out, 1000.0 * float(np.median(spent)) if spent else None
+
+
+def _perceive(perception, frame, roll_deg: float, pitch_deg: float) -> records.FrameDetections:
+    det = perception.process(frame, roll_deg=roll_deg, pitch_deg=pitch_deg)
+    if det.truth is None:  # make sure truth rides along for the figures
+        from dataclasses import replace
+
+        det = replace(det, truth=frame.truth)
+    return det
 
 
 def _roll_pitch(pose: Pose) -> tuple[float, float]:
@@ -302,21 +326,21 @@ def score(result: dict) -> float:
 
 
 def sweep(seq: Sequence, base: EstimationSettings, quick: bool) -> list[dict]:
-    k1s = (0.01, 0.05, 0.2, 1.0) if not quick else (0.05, 0.2)
-    k2s = (0.001, 0.01, 0.1, 1.0) if not quick else (0.01, 0.1)
+    """The same measurements through every (model, k1, k2 or acceleration) on a grid."""
+    k1s = (0.001, 0.01, 0.05, 0.2, 1.0) if not quick else (0.01, 0.05)
+    k2s = (0.01, 0.1, 1.0, 10.0) if not quick else (0.01, 1.0)
+    accels = (50.0, 100.0, 200.0, 400.0, 800.0) if not quick else (200.0,)
     rows = []
     for k1 in k1s:
         for k2 in k2s:
             s = base.model_copy(update={"k1": k1, "k2": k2, "process_noise": "paper"})
-            r = run_estimator(seq, s)
-            rows.append(_sweep_row(s, r))
-    for accel in ((50.0, 100.0, 200.0, 400.0) if not quick else (100.0, 200.0)):
-        for k1 in (0.05, 0.2, 1.0) if not quick else (0.2,):
+            rows.append(_sweep_row(s, run_estimator(seq, s)))
+    for k1 in k1s:
+        for accel in accels:
             s = base.model_copy(update={
                 "k1": k1, "process_noise": "white_acceleration",
                 "accel_std_cm_s2": accel, "yaw_accel_std_deg_s2": accel})
-            r = run_estimator(seq, s)
-            rows.append(_sweep_row(s, r))
+            rows.append(_sweep_row(s, run_estimator(seq, s)))
     return rows
 
 
@@ -336,8 +360,8 @@ def _sweep_row(s: EstimationSettings, r: dict) -> dict:
 # ---- weights ----------------------------------------------------------------------------------
 
 
-def weight_fit(seq_fit: Sequence, seq_eval: Sequence, paper: MergeWeights) -> dict:
-    """LMS weights from one set of stage-2 frames, residuals on it and on held-out frames."""
+def weight_fit(seq_fit: Sequence, seq_eval: Sequence, seq_flight: Sequence, paper: MergeWeights) -> dict:
+    """LMS weights from static stage-2 frames; residuals on held-out poses and on the flight."""
     def paired(seq: Sequence) -> PairedSamples:
         rows = []
         for det, truth in zip(seq.detections, seq.truth):
@@ -348,20 +372,21 @@ def weight_fit(seq_fit: Sequence, seq_eval: Sequence, paper: MergeWeights) -> di
         a = np.array(rows).reshape(-1, 12)
         return PairedSamples(a[:, :4], a[:, 4:8], a[:, 8:])
 
-    train, test = paired(seq_fit), paired(seq_eval)
-    fit = fit_weights(train, paper=paper)
     from groundstation.estimation.fit import residual_rms
 
-    held = {
-        "lms": residual_rms(test, fit.lms).tolist(),
-        "least_squares": residual_rms(test, fit.least_squares).tolist(),
-        "paper": residual_rms(test, fit.paper).tolist(),
-        "large_only": residual_rms(test, np.ones(4)).tolist(),
-        "small_only": residual_rms(test, np.zeros(4)).tolist(),
-    }
+    train = paired(seq_fit)
+    fit = fit_weights(train, paper=paper)
     out = fit.as_dict()
-    out["held_out_samples"] = len(test)
-    out["held_out_residual_rms"] = {k: dict(zip(("x", "y", "z", "psi"), v)) for k, v in held.items()}
+    for key, seq in (("held_out", seq_eval), ("flight", seq_flight)):
+        test = paired(seq)
+        res = {
+            "lms": residual_rms(test, fit.lms), "least_squares": residual_rms(test, fit.least_squares),
+            "paper": residual_rms(test, fit.paper), "large_only": residual_rms(test, np.ones(4)),
+            "small_only": residual_rms(test, np.zeros(4)),
+        }
+        out[f"{key}_samples"] = len(test)
+        out[f"{key}_residual_rms"] = {k: dict(zip(("x", "y", "z", "psi"), map(float, v)))
+                                      for k, v in res.items()}
     return out
 
 
@@ -394,6 +419,21 @@ def static_poses_sequence(profile: Profile, source: str, seed: int, poses_n: int
                 for k, (tt, e) in enumerate(zip(times_a, truth))]
         ms = None
     return Sequence(times_a, truth, dets, dropped, [], source, ms)
+
+
+def write_fit_csv(path: Path, seq: Sequence) -> None:
+    """Paired raw errors and simulator truth in the CSV format ``fit-weights`` reads."""
+    cols = ["t_s"] + [f"{p}_{a}" for p in ("large", "small", "truth") for a in AXES]
+    lines = ["# simulator truth; empty cells: marker not detected in that frame", ",".join(cols)]
+    for det, truth in zip(seq.detections, seq.truth):
+        f = det.by_marker()
+        cells = [f"{det.capture_time_s:.4f}"]
+        for name in ("large", "small"):
+            e = f[name].error.as_array() if name in f else None
+            cells += [f"{v:.5f}" for v in e] if e is not None else [""] * 4
+        cells += [f"{v:.5f}" for v in truth.as_array()]
+        lines.append(",".join(cells))
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
 # ---- report -------------------------------------------------------------------------------------
@@ -437,17 +477,25 @@ def print_report(res: dict) -> None:
         print(f"{row['process_noise']:20s}{row['k1']:7.3f}{q:10.3f}{row['merged_pos_rms_cm']:9.3f}"
               f"{row['merged_psi_rms_deg']:9.3f}{row['gap_pos_rms_cm']:9.3f}{row['rejected']:10d}")
     w = res["weights"]
-    print(f"\nmerge weights fitted on {w['samples']} stage-2 frames (10 static poses x 100), "
-          f"residual on {w['held_out_samples']} held-out frames:")
-    print(f"{'':22s}{'x':>8s}{'y':>8s}{'z':>8s}{'psi':>8s}   held-out residual RMS x,y,z cm / psi deg")
-    for key, label in (("lms", "LMS (fitted)"), ("least_squares", "least squares"), ("paper", "paper")):
-        ww = w["weights"][key]
-        rr = w["held_out_residual_rms"][key]
-        print(f"{label:22s}" + "".join(f"{ww[a]:8.3f}" for a in ("x", "y", "z", "psi")) + "   "
-              + "".join(f"{rr[a]:7.3f}" for a in ("x", "y", "z", "psi")))
-    for key, label in (("large_only", "large marker only"), ("small_only", "small marker only")):
-        rr = w["held_out_residual_rms"][key]
-        print(f"{label:22s}{'':32s}   " + "".join(f"{rr[a]:7.3f}" for a in ("x", "y", "z", "psi")))
+    print(f"\nmerge weights fitted (LMS) on {w['samples']} stage-2 frames of 10 static poses x 100 frames;")
+    print(f"residual RMS of the merged raw error vs truth on {w['held_out_samples']} frames of 10 other "
+          f"poses and on the {w['flight_samples']} stage-2 frames of the flight above")
+    print(f"{'':20s}{'w_x':>7s}{'w_y':>7s}{'w_z':>7s}{'w_psi':>7s}   held-out x,y,z cm / psi deg"
+          f"       flight x,y,z cm / psi deg")
+    rows = (("lms", "LMS (fitted)"), ("least_squares", "least squares"), ("paper", "paper"),
+            ("large_only", "large marker only"), ("small_only", "small marker only"))
+    for key, label in rows:
+        ww = w["weights"].get(key)
+        wcells = "".join(f"{ww[a]:7.3f}" for a in ("x", "y", "z", "psi")) if ww else " " * 28
+        h = w["held_out_residual_rms"][key]
+        f = w["flight_residual_rms"][key]
+        print(f"{label:20s}{wcells}   " + "".join(f"{h[a]:7.4f}" for a in ("x", "y", "z", "psi"))
+              + "   " + "".join(f"{f[a]:7.4f}" for a in ("x", "y", "z", "psi")))
+    if res.get("perception_median_ms") is not None:
+        print(f"\nperception median {res['perception_median_ms']:.2f} ms/frame; "
+              f"Estimator.update median {res['update_median_us']:.0f} us/frame")
+    else:
+        print(f"\nEstimator.update median {res['update_median_us']:.0f} us/frame")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -456,7 +504,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", type=Path, default=None)
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--quick", action="store_true", help="Smaller sweep.")
+    parser.add_argument("--csv", type=Path, metavar="FILE",
+                        help="Write the static-pose frames as a fit-weights CSV (docs/estimation.md).")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--process-noise", choices=("paper", "white_acceleration"),
+                        help="Override the profile's model for the main table.")
+    parser.add_argument("--k1", type=float, help="Override the profile's k1 for the main table.")
+    parser.add_argument("--k2", type=float, help="Override the profile's k2 for the main table.")
+    parser.add_argument("--accel", type=float,
+                        help="Override accel_std_cm_s2 and yaw_accel_std_deg_s2 for the main table.")
     args = parser.parse_args(argv)
     profile = load_profile(args.profile)
     source = args.source
@@ -474,13 +530,25 @@ def main(argv: list[str] | None = None) -> int:
     target = ceiling_target_pose(*profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg)
     gear = np.asarray(profile.gear.position_m)
     seq.truth_at = lambda t: true_error(drone_pose(t, ceiling), target, gear)
-    settings = profile.estimation
+    overrides = {k: v for k, v in (("process_noise", args.process_noise), ("k1", args.k1),
+                                    ("k2", args.k2), ("accel_std_cm_s2", args.accel),
+                                    ("yaw_accel_std_deg_s2", args.accel)) if v is not None}
+    settings = profile.estimation.model_copy(update=overrides)
     main_result = run_estimator(seq, settings)
     sweep_rows = sweep(seq, settings, args.quick)
     fit_seq = static_poses_sequence(profile, source, seed=args.seed + 100)
     eval_seq = static_poses_sequence(profile, source, seed=args.seed + 200)
-    weights = weight_fit(fit_seq, eval_seq, settings.weights)
+    weights = weight_fit(fit_seq, eval_seq, seq, settings.weights)
+    if args.csv:
+        write_fit_csv(args.csv, fit_seq)
+    est = Estimator(settings)
+    spent = []
+    for det in seq.detections:
+        t0 = time.perf_counter()
+        est.update(det)
+        spent.append(time.perf_counter() - t0)
     res = {
+        "update_median_us": 1e6 * float(np.median(spent)),
         "source": source,
         "settings": settings.model_dump(),
         "burst_lengths": [n for _, n in seq.bursts],
@@ -493,6 +561,10 @@ def main(argv: list[str] | None = None) -> int:
     print_report(res)
     if args.json:
         args.json.write_text(json.dumps(res, indent=2, default=float) + "\n", encoding="utf-8")
+    short_gap_misses = main_result["missing_output_in_gaps_up_to_n_max"]
+    if short_gap_misses:
+        print(f"\nFAIL: the output was missing on {short_gap_misses} frames of gaps up to n_max")
+        return 1
     return 0
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import bisect
 import contextlib
+import dataclasses
 import logging
 import math
 from collections import deque
@@ -387,7 +388,10 @@ class Pipeline:
             self.stats.frames_seen += frame.index - last_index
             last_index = frame.index
             roll, pitch = self.attitude.at(frame.capture_time_s)
+            self.bus.publish(frame)  # the logbook records it (replay needs the very frames)
             detections = await asyncio.to_thread(self.perception.process, frame, roll, pitch)
+            if detections.roll_deg is None:  # logged so that replay levels with the same attitude
+                detections = dataclasses.replace(detections, roll_deg=roll, pitch_deg=pitch)
             self.stats.frames_processed += 1
             self.bus.publish(detections)
             self.latest_estimate = self.estimator.update(detections)
@@ -439,15 +443,16 @@ class Pipeline:
             "simulated": self.simulate,
             "seed": self.seed,
             "time_scale": self.clock.scale,
+            "clock_start_s": self.clock.now(),
         }
         self.writer = RunWriter(
             self.profile.logbook.directory,
             self.profile,
             meta=meta,
-            record_frames=self.profile.logbook.record_video,
+            record_frames=self.profile.logbook.record_frames,
         )
         self.writer.open()
-        self._log_sub = self.bus.subscribe(coalesce=False)
+        self._log_sub = self.writer.subscribe(self.bus)  # every record, bounded by the profile
 
     # ---- the way out -------------------------------------------------------------------
 

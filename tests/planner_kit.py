@@ -19,7 +19,7 @@ import numpy as np
 
 from groundstation import records
 from groundstation.frames import Pose, PoseError, ceiling_target_pose, true_error, wrap_deg
-from groundstation.planner import Planner, PlannerInputs, PlannerSettings
+from groundstation.planner import Planner, PlannerInputs
 
 GRAVITY_MPS2 = 9.81
 GEAR_B_M = np.array([0.0, 0.0, 0.035])
@@ -254,12 +254,14 @@ class DelayedNoisyWorld(World):
         noise_deg: float,
         drop_rate: float,
         gust_mps: float = 0.0,
+        wind_drift_mps: tuple[float, float] = (0.0, 0.0),
         **kw,
     ):
         super().__init__(**kw)
         self.rng = np.random.default_rng(seed)
         self.noise_cm, self.noise_deg, self.drop_rate = noise_cm, noise_deg, drop_rate
         self.gust_mps = gust_mps
+        self.wind_drift_mps = np.array(wind_drift_mps, dtype=float)
         self._gust = np.zeros(2)
         self.history: deque[tuple[float, PoseError]] = deque(maxlen=200)
         self._frame: tuple[int, float, int, PoseError] | None = None
@@ -267,13 +269,15 @@ class DelayedNoisyWorld(World):
         self._next_frame_s = 0.0
 
     def apply(self, command, dt_s: float) -> None:
-        """As World.apply, plus a horizontal gust (Ornstein-Uhlenbeck, ~1 s correlation)."""
+        """As World.apply, plus a steady drift and a horizontal gust (Ornstein-Uhlenbeck with a
+        1 s correlation time and ``gust_mps`` standard deviation)."""
         super().apply(command, dt_s)
-        if self.gust_mps > 0 and not self.attached and not self.frozen and self.pos_m[2] > 0:
-            self._gust += -self._gust * dt_s + self.gust_mps * np.sqrt(2 * dt_s) * (
-                self.rng.normal(size=2)
-            )
-            self.pos_m[:2] += self._gust * dt_s
+        if not self.attached and not self.frozen and self.pos_m[2] > 0:
+            if self.gust_mps > 0:
+                self._gust += -self._gust * dt_s + self.gust_mps * np.sqrt(2 * dt_s) * (
+                    self.rng.normal(size=2)
+                )
+            self.pos_m[:2] += (self._gust + self.wind_drift_mps) * dt_s
 
     def inputs(self) -> PlannerInputs:
         self.history.append((self.now_s, self.truth()))

@@ -277,3 +277,16 @@ def test_bad_values_and_unreadable_files(tmp_path):
         load_calibration(_broken(tmp_path, "camera_matrix: [1, 2\n"))
     with pytest.raises(CalibrationError, match="fold back"):
         CameraCalibration(K, np.array([-500.0, 0, 0, 0, 0]), 640, 480)
+
+
+def test_fisheye_wider_than_180_degrees():
+    cal = CameraCalibration(np.array([[150.0, 0, 319.5], [0, 150.0, 239.5], [0, 0, 1]]), np.zeros(4), 640, 480, "fisheye")
+    # Equidistant: the angle off axis is the distorted radius over f.
+    assert cal.horizontal_fov_deg == pytest.approx(np.degrees(2 * 320.0 / 150.0), abs=1e-6)
+    behind = np.array([[1.0, 0.0, -0.2]])  # 101 deg off axis: imaged by this lens
+    px = cal.project_points(behind)
+    assert np.isfinite(px).all()
+    np.testing.assert_allclose(cal.pixel_rays(px)[0], behind[0] / np.linalg.norm(behind[0]), atol=1e-9)
+    assert np.isnan(cal.undistort_points(px)).all()  # but it has no normalised coordinates
+    _, valid = cal.pixel_grid_normalized()
+    assert 0.3 < valid.mean() < 0.9 and valid[240, 320] and not valid[0, 0]

@@ -13,7 +13,9 @@ from textual.widgets._footer import FooterKey
 from dashboard_fake import FakePipeline
 from groundstation.dashboard.app import DashboardApp
 from groundstation.dashboard.run import run_dashboard
-from groundstation.dashboard.widgets import EventLog, LinkHealthPanel
+from groundstation.dashboard.view import Level
+from groundstation.dashboard.widgets import EventLog, LinkHealthPanel, PhaseStrip
+from groundstation.dashboard.widgets._util import LEVEL_STYLES
 from groundstation.dashboard.widgets.pose_error import TopDownPlot
 from groundstation.frames import PoseError
 from groundstation.records import TrackStatus
@@ -22,7 +24,23 @@ SIZE = (130, 42)
 
 
 def text_of(app: DashboardApp, selector: str) -> str:
-    return str(app.query_one(selector, Static).content)
+    content = app.query_one(selector, Static).content
+    return getattr(content, "plain", str(content))
+
+
+def rendered(app: DashboardApp, widget) -> str:
+    """What the widget shows on screen right now (its rendered lines, as plain text)."""
+    lines = widget.render_lines(widget.content_region.reset_offset)
+    return "\n".join("".join(seg.text for seg in line) for line in lines)
+
+
+def painted_style(widget: Static, needle: str) -> str:
+    """The style of the span painting ``needle`` in a Static holding Rich text."""
+    text = widget.content
+    start = text.plain.index(needle)
+    styles = [str(sp.style) for sp in text.spans if sp.start <= start < sp.end]
+    assert styles, f"{needle!r} is not styled"
+    return styles[-1]
 
 
 def footer_key(app: DashboardApp, action: str) -> FooterKey:
@@ -107,22 +125,27 @@ async def test_link_fault_shows_a_warning_style():
         fake.publish_link(connected=True, quality_pct=100.0)
         fake.publish_power(voltage_v=3.9)
         await settle(pilot, app)
-        link_w = app.query_one("#link-link", Static)
-        assert link_w.has_class("-ok") and not app.query_one(LinkHealthPanel).has_class("-alarm")
+        panel = app.query_one(LinkHealthPanel)
+        assert panel.level("link") is Level.OK and not panel.has_class("-alarm")
+        assert painted_style(panel, "100%") == LEVEL_STYLES[Level.OK]
         fake.publish_link(connected=True, quality_pct=40.0, latency_ms=200.0)
         await settle(pilot, app)
-        assert link_w.has_class("-warn") and app.query_one("#link-latency", Static).has_class("-warn")
-        assert app.query_one(LinkHealthPanel).has_class("-alarm")
+        assert panel.level("link") is Level.WARN and panel.level("latency") is Level.WARN
+        assert painted_style(panel, "40%") == LEVEL_STYLES[Level.WARN]
+        assert painted_style(panel, "200 ms") == LEVEL_STYLES[Level.WARN]
+        assert panel.has_class("-alarm")
         fake.publish_link(connected=False, quality_pct=0.0)
         fake.publish_power(voltage_v=3.3, low=True, locked=True)
         await settle(pilot, app)
-        assert link_w.has_class("-error") and "LOST" in text_of(app, "#link-link")
-        assert app.query_one("#link-battery", Static).has_class("-warn")
-        assert app.query_one("#link-supervisor", Static).has_class("-error")
+        assert panel.level("link") is Level.ERROR
+        assert painted_style(panel, "LOST (0%)") == LEVEL_STYLES[Level.ERROR]
+        assert panel.level("battery") is Level.WARN and panel.level("supervisor") is Level.ERROR
+        assert painted_style(panel, "LOCKED") == LEVEL_STYLES[Level.ERROR]
         # The warning style goes away when the link is healthy again.
         fake.publish_link(connected=True, quality_pct=99.0)
         await settle(pilot, app)
-        assert link_w.has_class("-ok") and not link_w.has_class("-error")
+        assert panel.level("link") is Level.OK
+        assert painted_style(panel, "99%") == LEVEL_STYLES[Level.OK]
         fake.finish("landed", "test over")
 
 
@@ -138,20 +161,17 @@ async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
         fake.publish_estimate(err, 2, {"large": TrackStatus.MEASURED, "small": TrackStatus.COASTING})
         fake.clock.advance(0.04)
         await settle(pilot, app)
-        current = [w.id for w in app.query(".phase.-current")]
-        assert current == ["phase-pose_estimation"]
-        done = {w.id for w in app.query(".phase.-done")}
-        assert done == {"phase-approach", "phase-search"}
-        info = text_of(app, "#phase-info")
-        assert "1.2 s in phase" in info and "attempt 2" in info and "target found" in info
-        assert text_of(app, "#err-x").strip() == "+3.0 cm"
-        assert text_of(app, "#err-y").strip() == "-1.5 cm"
-        assert text_of(app, "#err-z").strip() == "+42.0 cm"
-        assert text_of(app, "#err-psi").strip() == "+7.5 deg"
-        assert "2 (both merged)" in text_of(app, "#err-stage")
-        tracks = text_of(app, "#err-tracks")
-        assert "large:measured" in tracks and "small:coasting(2)" in tracks
-        assert text_of(app, "#err-age") == "estimate age 40 ms"
+        strip = app.query_one(PhaseStrip)
+        assert strip.current == "pose_estimation"
+        assert strip.done == {"approach", "search"}
+        assert "1.2 s in phase" in strip.info and "attempt 2" in strip.info and "target found" in strip.info
+        assert "3 pose est." in rendered(app, strip)  # the strip is on screen
+        figures = text_of(app, "#err-figures")
+        assert "e_x       +3.0 cm" in figures and "e_y       -1.5 cm" in figures
+        assert "e_z      +42.0 cm" in figures and "e_psi     +7.5 deg" in figures
+        assert "2 (both merged)" in figures
+        assert "large:measured" in figures and "small:coasting(2)" in figures
+        assert "40 ms" in figures
         plot = app.query_one(TopDownPlot)
         gear_r, gear_c = plot.gear_cell
         centre_r, centre_c = plot.rows // 2, plot.rows - 1  # the plot is 2*(rows-1)+1 wide
@@ -162,18 +182,21 @@ async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
             fake.publish_estimate(PoseError(3.0 - k * 0.5, -1.5, 40.0 - k, 7.5), 2,
                                   {"large": TrackStatus.MEASURED, "small": TrackStatus.MEASURED}, index=2 + k)
             await settle(pilot, app)
-        assert len(app.query_one("#spark-x").data) == 6
+        assert len(app.view.history_series()["x_cm"]) == 6
+        spark = text_of(app, "#err-figures").splitlines()[0].split("cm", 1)[1].strip()
+        assert len(spark) == 6 and spark[0] == "█" and spark[-1] != "█"  # |e_x| came down
         fake.set_phase("hold", "target lost 1.2 s")
         fake.publish_estimate(None, None, {"large": TrackStatus.LOST, "small": TrackStatus.LOST})
         await settle(pilot, app)
-        assert text_of(app, "#err-x") == "--" and "no valid track" in text_of(app, "#err-stage")
-        assert text_of(app, "#phase-badge") == "HOLD"
-        assert "target lost 1.2 s" in text_of(app, "#phase-info")
+        figures = text_of(app, "#err-figures")
+        assert figures.splitlines()[0].split()[:2] == ["e_x", "--"] and "no valid track" in figures
+        assert strip.badge == "HOLD" and "HOLD" in rendered(app, strip)
+        assert "target lost 1.2 s" in strip.info
         # The strip keeps the phase the flight had reached highlighted as done.
-        assert "phase-pose_estimation" in {w.id for w in app.query(".phase.-done")}
+        assert "pose_estimation" in strip.done
         fake.finish("perched", "attached")
         await settle(pilot, app)
-        assert text_of(app, "#phase-badge") == "PERCHED"
+        assert strip.badge == "PERCHED" and "PERCHED" in rendered(app, strip)
         assert any("RUN ENDED: perched" in t for t in app.query_one(EventLog).texts)
 
 
@@ -182,11 +205,12 @@ async def test_the_timer_repaints_without_being_asked():
     app = DashboardApp(fake)
     async with app.run_test(size=SIZE) as pilot:
         fake.set_phase("approach", "operator start")
+        strip = app.query_one(PhaseStrip)
         for _ in range(100):  # 10 Hz refresh; poll, do not assume a speed
-            if app.query(".phase.-current"):
+            if strip.current:
                 break
             await pilot.pause(0.05)
-        assert [w.id for w in app.query(".phase.-current")] == ["phase-approach"]
+        assert strip.current == "approach"
         fake.finish("landed", "test over")
 
 

@@ -141,3 +141,24 @@ def test_topdown_plot_clamps_a_far_gear_to_the_edge_and_picks_a_span():
     assert plot_span_cm(None, spans) == 5.0
     assert plot_span_cm(PoseError(3.0, 4.0, 0, 0), spans) == 10.0
     assert plot_span_cm(PoseError(300.0, 0, 0, 0), spans) == 50.0
+
+
+def test_a_closed_camera_is_not_a_fault():
+    view = make_view()
+    view.ingest(PhaseChange(0.0, "ascend", "alignment", "", 1))
+    view.ingest(FrameDetections(1, 0.0, ()))
+    view.ingest(FrameDetections(2, 0.1, ()))
+    assert levels(view, 5.0)["frame_age"] is Level.WARN
+    view.camera_expected = False  # run over, or not connected yet
+    lv = levels(view, 5.0)
+    assert lv["frame_age"] is Level.IDLE and lv["detection_rate"] is Level.IDLE
+
+
+def test_sparkline_scales_buckets_and_right_aligns():
+    from groundstation.dashboard.view import sparkline
+
+    assert sparkline([], 5) == ""
+    assert sparkline([0.0, 4.0, 8.0], 5) == "  ▁▅█"
+    # 8 values into 4 columns: each column keeps its bucket's peak.
+    assert sparkline([0, 8, 0, 0, 0, 0, 4, 0], 4) == "█▁▁▅"
+    assert sparkline([0.0, 0.0], 2) == "▁▁"

@@ -190,9 +190,11 @@ def test_cli_prints_without_writing_and_writes_when_asked(tmp_path, capsys):
     loaded = load_profile(profile)
     w = loaded.estimation.weights
     assert [w.x, w.y, w.z, w.psi] == pytest.approx(KNOWN_W, abs=0.04)
-    # Everything else in the profile survived the round trip.
+    # Everything else in the profile survived the round trip, comments included.
     original = tomllib.loads(before)
     now = tomllib.loads(profile.read_text())
+    comments = [ln for ln in before.splitlines() if ln.lstrip().startswith("#")]
+    assert comments and all(c in profile.read_text().splitlines() for c in comments)
     assert now["target"] == original["target"]
     assert now["camera"] == original["camera"]
     assert now["estimation"]["n_max"] == original["estimation"]["n_max"]
@@ -250,3 +252,31 @@ def test_fit_from_a_run_written_by_the_logbook(tmp_path):
     assert len(samples) == 400
     assert np.allclose(samples.large, s.large)
     assert least_squares_weights(samples) == pytest.approx(KNOWN_W, abs=0.06)
+
+
+def test_write_appends_a_weights_table_and_falls_back_on_inline_tables(tmp_path):
+    from groundstation.commands.fit_weights import write_weights
+
+    p = tmp_path / "p.toml"
+    p.write_text('# mine\nname = "p"\n\n[estimation]\nn_max = 5\n')
+    write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+    assert p.read_text().startswith("# mine\n")
+    loaded = load_profile(p)
+    assert loaded.estimation.n_max == 5 and loaded.estimation.weights.psi == 0.4
+    p.write_text('name = "p"\nestimation = { n_max = 6, weights = { x = 0.9 } }\n')
+    write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+    loaded = load_profile(p)
+    assert loaded.estimation.n_max == 6 and loaded.estimation.weights.x == 0.1
+
+
+def test_an_unusable_result_leaves_the_file_alone(tmp_path):
+    from groundstation.commands.fit_weights import write_weights
+    from groundstation.profile import ProfileError
+
+    p = tmp_path / "p.toml"
+    original = 'name = "p"\n[estimation]\nbogus_key = 1\n'
+    p.write_text(original)
+    with pytest.raises(ProfileError, match="bogus_key"):
+        write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+    assert p.read_text() == original
+    assert [f.name for f in tmp_path.iterdir()] == ["p.toml"]

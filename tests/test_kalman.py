@@ -42,15 +42,29 @@ def test_matrices_follow_the_paper():
     for i in (0, 2, 4, 6):
         assert f[i, i + 1] == pytest.approx(0.04)
     assert np.count_nonzero(f) == 12
-    s = EstimationSettings(k2=0.3)
+    s = EstimationSettings(process_noise="paper", k2=0.3)
     assert np.allclose(process_noise(s, 0.04), 0.3 * np.eye(8))
     wna = process_noise(EstimationSettings(process_noise="white_acceleration", accel_std_cm_s2=10.0), 0.1)
     assert wna[3, 3] == pytest.approx(100.0 * 0.01)  # sigma^2 dt^2 on x_dot
     assert np.allclose(wna, wna.T) and np.all(np.linalg.eigvalsh(wna) > -1e-12)
 
 
-def test_constant_velocity_is_recovered():
+def test_constant_velocity_is_recovered_exactly_without_noise():
     track = MarkerTrack("large", EstimationSettings())
+    times = np.arange(60) * DT_S
+    state = run_track(track, times)
+    assert track.velocity == pytest.approx([20.0, -6.0, -10.0, 30.0], abs=0.05)
+    truth = constant_velocity(times[-1])
+    assert state.filtered.x_cm == pytest.approx(truth.x_cm, abs=0.01)
+
+
+@pytest.mark.parametrize("settings", [
+    EstimationSettings(process_noise="paper", k1=0.05, k2=0.01),
+    EstimationSettings(process_noise="white_acceleration", k1=0.05, accel_std_cm_s2=20.0,
+                       yaw_accel_std_deg_s2=20.0),
+], ids=["paper", "white_acceleration"])
+def test_constant_velocity_is_recovered_through_noise(settings):
+    track = MarkerTrack("large", settings)
     rng = np.random.default_rng(1)
     times = np.arange(90) * DT_S
     state = run_track(track, times, rng=rng)
@@ -218,3 +232,17 @@ def test_both_process_noise_models_track(mode):
     state = run_track(track, times, rng=rng)
     truth = constant_velocity(times[-1])
     assert math.hypot(state.filtered.x_cm - truth.x_cm, state.filtered.y_cm - truth.y_cm) < 0.5
+
+
+def test_a_new_track_is_not_gated_until_it_has_a_velocity():
+    s = EstimationSettings(gate_after_updates=3)
+    track = MarkerTrack("small", s)
+    track.step(PoseError(0.0, 0.0, 20.0, 0.0), 0.0)
+    # The second point implies 150 cm/s; a gate on a one-point track would reject it.
+    state = track.step(PoseError(5.0, 0.0, 20.0, 0.0), DT_S)
+    assert state.status is TrackStatus.MEASURED and track.rejected == 0
+    for k in range(2, 6):
+        track.step(PoseError(5.0, 0.0, 20.0, 0.0), k * DT_S)
+    # Now it is gated: a 30 cm jump is rejected.
+    state = track.step(PoseError(35.0, 0.0, 20.0, 0.0), 6 * DT_S)
+    assert state.status is TrackStatus.COASTING and track.rejected == 1

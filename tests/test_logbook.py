@@ -397,3 +397,25 @@ def test_resolve_run_by_path_name_prefix_and_latest(tmp_path, profile):
         resolve_run("2026-01-02", tmp_path)
     with pytest.raises(RunNotFoundError, match="latest: 2026-01-02_010000_c"):
         resolve_run("nope", tmp_path)
+
+
+def test_preview_video_draws_each_processed_frame(tmp_path, profile):
+    import cv2
+
+    records = synthetic_run(duration_s=1.0, with_frames=True, image_shape=(120, 160, 3))
+    writer = RunWriter(tmp_path, profile, meta={}, record_frames=False, record_video=True)
+    writer.open()
+    for r in records:
+        writer.write(r)
+    writer.close({})
+    cap = cv2.VideoCapture(str(writer.path / "preview.mp4"))
+    n = 0
+    while True:
+        ok, image = cap.read()
+        if not ok:
+            break
+        n += 1
+        assert image.shape == (120, 160, 3)
+    cap.release()
+    assert n == sum(type(r) is FrameDetections for r in records) == 30
+    assert not (writer.path / "frames").exists()

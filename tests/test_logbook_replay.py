@@ -54,18 +54,17 @@ def _frames(profile):
     return out
 
 
-@pytest.fixture(scope="module")
-def recorded(tmp_path_factory) -> Path:
+def _record(directory: Path, not_recorded: int | None) -> Path:
     """A run written exactly as the pipeline writes one (detections carry the attitude)."""
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 10_000
     names = tuple(m.name for m in profile.target.markers)
     perception, estimator = Perception(profile), Estimator(profile.estimation, marker_names=names)
-    writer = RunWriter(tmp_path_factory.mktemp("logs"), profile, meta={"simulated": True},
-                       record_frames=True, run_name="dry")
+    writer = RunWriter(directory, profile, meta={"simulated": True}, record_frames=True,
+                       run_name="dry")
     writer.open()
     for frame, roll, pitch in _frames(profile):
-        if frame.index != NOT_RECORDED:
+        if frame.index != not_recorded:
             writer.write(frame)
         if frame.index in SKIPPED_LIVE:
             continue
@@ -76,6 +75,11 @@ def recorded(tmp_path_factory) -> Path:
         writer.write(estimator.update(detections))
     writer.close({"outcome": "perched"})
     return writer.path
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory) -> Path:
+    return _record(tmp_path_factory.mktemp("logs"), None)
 
 
 def test_the_recorded_run_exercises_every_stage_and_coasting(recorded):
@@ -89,13 +93,28 @@ def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
     run = open_run(recorded)
     _, estimates, report = replay_run(run)
     assert report.identical, report.format()
-    assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
-    assert report.frames_stood_in == 1
-    assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+    assert report.frames_replayed == report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+    assert report.frames_stood_in == 0 and report.frames_not_in_log == 0
     assert dict(report.attitude) == {"recorded": report.frames_replayed}
     recorded_est = list(run.records("estimates"))
     assert [e.frame_index for e in estimates] == [e.frame_index for e in recorded_est]
     assert [e.merged for e in estimates] == [e.merged for e in recorded_est]
+    assert [e.stage for e in estimates] == [e.stage for e in recorded_est]
+
+
+def test_a_frame_the_logger_dropped_is_stood_in_and_the_rest_stays_close(tmp_path):
+    """Vision tracks corners from frame to frame, so after a frame missing from the log the
+    replay is no longer bit-exact; the filters stay in step and the report says so."""
+    run = open_run(_record(tmp_path, NOT_RECORDED))
+    _, estimates, report = replay_run(run)
+    assert report.frames_stood_in == 1
+    assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
+    assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+    recorded_est = list(run.records("estimates"))
+    before = [i for i, e in enumerate(recorded_est) if e.frame_index <= NOT_RECORDED]
+    assert all(estimates[i].merged == recorded_est[i].merged for i in before)
+    assert report.stage_agreement == 1.0 and report.validity_mismatches == 0
+    assert max(s.max_abs for s in report.merged.values()) < 0.05  # cm / deg
 
 
 def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path, capsys):

@@ -7,7 +7,6 @@ link and supervisor flags and check the phase, the reason and the command of eac
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
@@ -704,3 +703,21 @@ def test_touching_the_surface_pushes_even_outside_the_gates():
     step(world, planner)
     assert planner.phase is Phase.PERCH_EXECUTION
     assert planner.reason.startswith("gear touching (0.5 cm), 3.0 cm off")
+
+
+def test_realigning_stops_a_lagging_climb_near_where_it_is():
+    """The climbing setpoint leads a lagging drone; re-aligning must not let it run on up."""
+    world, planner = drive_to(Phase.ASCEND, World(tau_s=0.3))
+    step(world, planner, 60)
+    sp = [c for c in world.commands if isinstance(c, records.PositionSetpoint)][-1]
+    lead_m = sp.z_m - world.pos_m[2]
+    assert lead_m > 0.03
+    world.pos_m[0] += 0.05
+    z0 = world.pos_m[2]
+    step(world, planner)
+    assert planner.phase is Phase.ALIGNMENT
+    rise = []
+    while planner.phase is Phase.ALIGNMENT:
+        step(world, planner)
+        rise.append(world.pos_m[2] - z0)
+    assert max(rise) < lead_m / 2

@@ -93,3 +93,17 @@ def test_whole_perch_on_a_delayed_noisy_estimate(seed):
     assert planner.outcome == "perched", planner.reason
     assert world.horizontal_miss_m() <= 0.02
     assert planner.phase is Phase.PERCHED
+
+
+@pytest.mark.parametrize("gain, max_miss_cm, min_miss_cm", [(0.3, 0.7, 0.0), (0.0, 2.0, 1.0)])
+def test_integral_action_removes_the_steady_wind_offset(gain, max_miss_cm, min_miss_cm):
+    """A steady 5 cm/s drift against a lagging position loop leaves the drone ~1.5 cm short of
+    its setpoint; the planner's integral on the visual error removes it."""
+    world = DelayedNoisyWorld(
+        seed=3, noise_cm=0.2, noise_deg=0.3, drop_rate=0.0, estimate_age_s=0.05, tau_s=0.3,
+        wind_drift_mps=(0.05, 0.0), pos_m=np.array([0.2, 0.1, 0.0]),
+    )
+    planner = Planner(PlannerSettings(align_integral_gain_per_s=gain))
+    fly(world, planner, 120.0)
+    assert planner.outcome == "perched"
+    assert min_miss_cm <= world.horizontal_miss_m() * 100 <= max_miss_cm

@@ -2,39 +2,35 @@
 
 from __future__ import annotations
 
-import struct
-
 import pytest
 
 from groundstation.radio import telemetry
 
 
 def _pose(**over):
-    data = {v.name: 0.0 for v in telemetry.POSE_VARIABLES}
+    data = {v.name: 0.0 for v in telemetry.POSE_VARIABLES + telemetry.VELOCITY_VARIABLES}
     data.update({f"stateEstimate.{k}": v for k, v in over.items()})
     return data
 
 
 def test_pose_pitch_sign_is_flipped_to_right_handed():
     # The firmware logs nose-up as positive pitch; in W/B (docs/frames.md) nose-down is positive.
-    s = telemetry.decode_pose(_pose(x=1.0, y=-2.0, z=0.5, pitch=5.0, roll=3.0, yaw=90.0), 7.0)
+    data = _pose(x=1.0, y=-2.0, z=0.5, pitch=5.0, roll=3.0, yaw=90.0, vx=0.3, vy=-0.1, vz=0.2)
+    s = telemetry.decode_pose(data, 7.0, telemetry.decode_velocity(data))
     assert (s.x_m, s.y_m, s.z_m) == (1.0, -2.0, 0.5)
+    assert (s.vx_mps, s.vy_mps, s.vz_mps) == (0.3, -0.1, 0.2)
     assert s.pitch_deg == -5.0
     assert (s.roll_deg, s.yaw_deg, s.time_s) == (3.0, 90.0, 7.0)
 
 
 def test_pose_block_fits_one_log_packet():
     sizes = {"float": 4, "FP16": 2, "uint16_t": 2, "int8_t": 1}
-    for block in (telemetry.POSE_VARIABLES, telemetry.STATUS_VARIABLES):
+    blocks = (telemetry.POSE_VARIABLES, telemetry.VELOCITY_VARIABLES, telemetry.STATUS_VARIABLES)
+    for block in blocks:
         assert sum(sizes[v.fetch_as] for v in block) <= 26
-
-
-def test_fp16_attitude_resolution_is_fine_enough():
-    # FP16 keeps yaw near +-180 deg within 0.1 deg and velocity within 1 mm/s at 1 m/s.
-    yaw = struct.unpack("<e", struct.pack("<e", 179.93))[0]
-    assert abs(yaw - 179.93) < 0.1
-    v = struct.unpack("<e", struct.pack("<e", 1.0004))[0]
-    assert abs(v - 1.0004) < 1e-3
+    # Attitude travels with position in one sample (the camera geometry needs both at once).
+    pose_names = {v.name for v in telemetry.POSE_VARIABLES}
+    assert {"stateEstimate.z", "stateEstimate.roll", "stateEstimate.pitch"} <= pose_names
 
 
 @pytest.mark.parametrize(

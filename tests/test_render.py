@@ -80,18 +80,21 @@ def test_rendered_marker_corners_are_where_the_lens_model_projects_them(camera, 
 
 
 def test_edges_are_unbiased_against_the_lens_model(camera):
-    errors = []
+    edge_means, points = [], []
     for pose in POSES:
-        drone = Pose.from_xyz_rpy(*pose)
-        r, t = camera.target_in_camera(drone, CEILING)
-        img = camera.render_ideal(r, t)
-        pts = camera.target.large.object_points_m
-        for i in range(4):
-            errors.append(_edge_positions_px(camera, img, r, t, pts[i], pts[(i + 1) % 4], np.linspace(0.15, 0.85, 12)))
-    e = np.concatenate(errors)
-    assert abs(e.mean()) < 0.03
-    assert np.sqrt(np.mean(e**2)) < 0.12
-    assert np.abs(e).max() < 0.35
+        for target in (CEILING, ALIGNED):  # oblique and pixel-aligned edges
+            drone = Pose.from_xyz_rpy(*pose)
+            r, t = camera.target_in_camera(drone, target)
+            img = camera.render_ideal(r, t)
+            pts = camera.target.large.object_points_m
+            for i in range(4):
+                e = _edge_positions_px(camera, img, r, t, pts[i], pts[(i + 1) % 4], np.linspace(0.15, 0.85, 12))
+                edge_means.append(e.mean())
+                points.append(e)
+    points = np.concatenate(points)
+    assert np.abs(edge_means).max() < 0.05  # no edge is shifted: corners are unbiased
+    assert np.sqrt(np.mean(points**2)) < 0.05
+    assert np.abs(points).max() < 0.15
 
 
 def test_distortion_bends_a_straight_edge_near_the_border(camera):
@@ -115,7 +118,7 @@ def test_distortion_bends_a_straight_edge_near_the_border(camera):
     assert sagitta > 5.0  # the lens bends this straight edge by several pixels
     img = camera.render_ideal(r, t)
     offsets = _edge_positions_px(camera, img, r, t, pts[a], pts[b], np.linspace(0.1, 0.9, 9))
-    assert np.abs(offsets).max() < 0.35  # and the rendered edge follows the bent curve
+    assert np.abs(offsets).max() < 0.15  # and the rendered edge follows the bent curve
 
 
 def test_frames_are_deterministic_for_a_seeded_generator(camera):

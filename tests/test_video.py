@@ -3,7 +3,6 @@ lock-step replay, and errors that name the device or file."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 from pathlib import Path
 

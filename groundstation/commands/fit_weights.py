@@ -33,6 +33,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="Also write the figures as JSON.")
 
 
+def _edited_text(text: str, weights: dict[str, float]) -> str:
+    """The TOML text with its ``[estimation.weights]`` table replaced (or appended).
+
+    Editing the text keeps the file's comments and layout, which a parse-and-dump would lose;
+    the caller checks that the edit parses to exactly the intended data.
+    """
+    import re
+
+    body = "".join(f"{k} = {float(v)!r}\n" for k, v in weights.items())
+    lines = text.splitlines(keepends=True)
+    header = re.compile(r"^\s*\[\s*estimation\s*\.\s*weights\s*\]\s*(#.*)?$")
+    start = next((i for i, ln in enumerate(lines) if header.match(ln.rstrip("\r\n"))), None)
+    if start is None:
+        sep = "" if not text or text.endswith("\n") else "\n"
+        return f"{text}{sep}\n[estimation.weights]\n{body}"
+    end = start + 1
+    while end < len(lines) and not lines[end].lstrip().startswith("["):
+        end += 1
+    # Keep trailing blank/comment lines that belong before the next table.
+    keep_from = end
+    while keep_from > start + 1 and (not lines[keep_from - 1].strip()
+                                     or lines[keep_from - 1].lstrip().startswith("#")):
+        keep_from -= 1
+    return "".join(lines[: start + 1]) + body + "".join(lines[keep_from:])
+
+
 def write_weights(path: Path, weights: dict[str, float]) -> None:
     """Set ``[estimation.weights]`` in the TOML at ``path``, keep everything else, validate.
 
@@ -47,20 +73,24 @@ def write_weights(path: Path, weights: dict[str, float]) -> None:
 
     from groundstation.profile import load_profile
 
-    if path.exists():
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    else:
-        data = {"name": path.stem}
+    text = path.read_text(encoding="utf-8") if path.exists() else ""
+    data = tomllib.loads(text) if text else {"name": path.stem}
     estimation = data.setdefault("estimation", {})
     if not isinstance(estimation, dict):
         raise ValueError(f"{path}: 'estimation' is not a table")
     estimation["weights"] = {k: float(v) for k, v in weights.items()}
-    text = tomli_w.dumps(data)
+    new_text = _edited_text(text, weights) if text else tomli_w.dumps(data)
+    try:
+        same = tomllib.loads(new_text) == data
+    except tomllib.TOMLDecodeError:
+        same = False
+    if not same:  # an unusual layout (e.g. inline tables): fall back to a clean dump
+        new_text = tomli_w.dumps(data)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".toml", dir=path.parent)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
+            handle.write(new_text)
         load_profile(tmp)  # raises ProfileError naming the key if the result is unusable
         os.replace(tmp, path)
     finally:

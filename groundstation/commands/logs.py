@@ -106,7 +106,9 @@ def _show(args: argparse.Namespace) -> int:
               f"({cut.size_bytes} bytes skipped)")
     phases = list(run.records("phases"))
     estimates = estimate_series(run.records("estimates"))
-    t0 = min([p.time_s for p in phases[:1]] + list(estimates.time_s[:1]) or [0.0])
+    t0 = meta.get("clock_start_s")
+    if not isinstance(t0, (int, float)):  # older logs: the first record is time zero
+        t0 = min([p.time_s for p in phases[:1]] + list(estimates.time_s[:1]) or [0.0])
     if phases:
         print("phases")
         for p in phases:

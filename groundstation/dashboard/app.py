@@ -67,6 +67,8 @@ OPERATOR_ACTIONS = {
 }
 #: Pipeline states in which the drone may be in the air (quit lands first).
 FLYING_STATES = frozenset({"perching"})
+#: Pipeline states with the camera open (a stale frame is a fault only then).
+CAMERA_STATES = frozenset({"connected", "armed", "perching"})
 #: The records the panels paint; high-rate ones arrive coalesced (newest only).
 VIEW_TYPES = (
     PhaseChange,
@@ -87,7 +89,7 @@ class DashboardApp(App[RunSummary | None]):
     ENABLE_COMMAND_PALETTE = False
     CSS = """
     Screen { layout: vertical; }
-    #middle { height: auto; }
+    #middle { height: 12; }
     #middle PoseErrorPanel { width: 1fr; }
     #middle LinkHealthPanel { width: 46; }
     EventLog { min-height: 5; }
@@ -125,6 +127,7 @@ class DashboardApp(App[RunSummary | None]):
         self._quit_requested = False
         self._shown_actions: frozenset[str] | None = None
         self._shown_state: str | None = None
+        self._panels: tuple[PhaseStrip, PoseErrorPanel, LinkHealthPanel, EventLog] | None = None
 
     # ---- layout --------------------------------------------------------------------------
 
@@ -145,6 +148,12 @@ class DashboardApp(App[RunSummary | None]):
             bus.subscribe(FrameDetections, coalesce=False, max_events=512),
         ]
         self.sub_title = getattr(self.pipeline, "uri", "") or ""
+        self._panels = (
+            self.query_one(PhaseStrip),
+            self.query_one(PoseErrorPanel),
+            self.query_one(LinkHealthPanel),
+            self.query_one(EventLog),
+        )
         self.set_interval(1.0 / self.settings.refresh_rate_hz, self.refresh_view)
         self._task = asyncio.create_task(self._run_pipeline(), name="pipeline")
         self.refresh_view()
@@ -177,23 +186,21 @@ class DashboardApp(App[RunSummary | None]):
     def refresh_view(self) -> None:
         """Drain the subscriptions, then paint every panel once from the newest records."""
         view = self.view
+        view.camera_expected = self.pipeline.state in CAMERA_STATES
         for sub in self._subs:
             while (rec := sub.get_nowait()) is not None:
                 view.ingest(rec)
         now = self.clock.now()
         view.sample(now)
         self.refreshes += 1
-        if not self.is_mounted or not self.screen.is_attached:
-            return
-        with contextlib.suppress(Exception):  # during shutdown the widgets may be gone
-            self.query_one(PhaseStrip).refresh_from(view, now)
-            self.query_one(PoseErrorPanel).refresh_from(view, now)
-            self.query_one(LinkHealthPanel).refresh_from(view, now)
-        events = self.query(EventLog)
-        lines = view.drain_log()
-        if events:
-            for line in lines:
-                events.first().add(line, view.start_time_s)
+        if not self._panels:
+            return  # not composed yet, or shutting down
+        phases, pose, link, events = self._panels
+        phases.refresh_from(view, now)
+        pose.refresh_from(view, now)
+        link.refresh_from(view, now)
+        for line in view.drain_log():
+            events.add(line, view.start_time_s)
         state = self.pipeline.state
         actions = frozenset(self.pipeline.available_actions())
         if actions != self._shown_actions or state != self._shown_state:
@@ -263,6 +270,9 @@ class DashboardApp(App[RunSummary | None]):
             self.exit(self.summary)
 
     # ---- shutdown ------------------------------------------------------------------------------
+
+    def on_unmount(self) -> None:
+        self._panels = None
 
     async def finish_pipeline(self, timeout_s: float = 30.0) -> RunSummary | None:
         """After the app closed: make sure the run has ended, landing it if it had not."""

@@ -156,6 +156,8 @@ class TelemetryView:
         self.history: deque[tuple[float, PoseError]] = deque()
         self._last_sampled_capture_s: float | None = None
         self.pending_log: list[LogLine] = []
+        #: Set by the app: the camera is open and frames are due (stale frames only warn then).
+        self.camera_expected = True
 
     # ---- input ---------------------------------------------------------------------------
 
@@ -342,7 +344,7 @@ class TelemetryView:
                 "camera",
                 "--" if cam is None else f"{cam:.1f}/{self.camera_rate_hz:.0f} fps",
                 Level.IDLE
-                if cam is None
+                if cam is None or not self.camera_expected
                 else Level.WARN
                 if cam < s.warn_camera_rate_fraction * self.camera_rate_hz
                 else Level.OK,
@@ -357,7 +359,7 @@ class TelemetryView:
                 "detections",
                 "--" if pct is None else f"{pct:.0f}% of {proc or 0:.0f} fps",
                 Level.IDLE
-                if pct is None
+                if pct is None or not self.camera_expected
                 else Level.WARN
                 if expecting and pct < s.warn_detection_rate_pct
                 else Level.OK,
@@ -367,9 +369,8 @@ class TelemetryView:
             out.append(Reading("frame_age", "frame age", "--", Level.IDLE))
         else:
             fa = max(0.0, now_s - self.last_frame_time_s)
-            out.append(
-                Reading("frame_age", "frame age", f"{fa * 1000:.0f} ms", Level.WARN if fa > s.warn_frame_age_s else Level.OK)
-            )
+            level = Level.IDLE if not self.camera_expected else Level.WARN if fa > s.warn_frame_age_s else Level.OK
+            out.append(Reading("frame_age", "frame age", f"{fa * 1000:.0f} ms", level))
         return out
 
 
@@ -430,3 +431,29 @@ def topdown_grid(
         c = min(cols - 1, max(0, c))
         grid[r][c] = ("●", "gear") if inside else ("◆", "edge")
     return grid
+
+
+# ---- sparklines -------------------------------------------------------------------------------
+
+SPARK_BARS = "▁▂▃▄▅▆▇█"
+
+
+def sparkline(values: list[float], width: int) -> str:
+    """The last values as block characters, newest at the right, scaled 0..max.
+
+    More values than columns are bucketed (each column shows its bucket's largest value, so a
+    spike is never averaged away); fewer leave the left empty.
+    """
+    if width <= 0 or not values:
+        return ""
+    if len(values) > width:
+        n = len(values)
+        buckets = [values[i * n // width : (i + 1) * n // width] for i in range(width)]
+        values = [max(b) for b in buckets if b]
+    top = max(values)
+    if top <= 0:
+        bars = SPARK_BARS[0] * len(values)
+    else:
+        last = len(SPARK_BARS) - 1
+        bars = "".join(SPARK_BARS[min(last, int(round(v / top * last)))] for v in values)
+    return bars.rjust(width)

@@ -81,6 +81,7 @@ class MarkerTrack:
         self.rejected = 0  # measurements rejected by the gate, over the track's life
         self.consecutive_rejections = 0
         self.reinitialisations = 0
+        self.updates = 0
         #: Squared Mahalanobis distance of the last innovation (None before any).
         self.last_nis: float | None = None
 
@@ -128,6 +129,7 @@ class MarkerTrack:
         self.measured_time_s = t_s
         self.missed_frames = 0
         self.consecutive_rejections = 0
+        self.updates = 1  # measurements taken since the track (re)started
 
     def _predict(self, dt_s: float) -> None:
         if dt_s > 0.0:
@@ -183,7 +185,8 @@ class MarkerTrack:
         s_mat = MEASUREMENT_MATRIX @ kf.P @ MEASUREMENT_MATRIX.T + kf.R
         nis = float(innovation @ np.linalg.solve(s_mat, innovation))
         self.last_nis = nis
-        if not math.isfinite(nis) or nis > self.settings.gate_chi2:
+        gated = self.updates >= self.settings.gate_after_updates
+        if not math.isfinite(nis) or (gated and nis > self.settings.gate_chi2):
             self.rejected += 1
             self.consecutive_rejections += 1
             if self.consecutive_rejections >= self.settings.reinit_after_rejections:
@@ -196,6 +199,7 @@ class MarkerTrack:
 
         kf.update(z.reshape(4, 1))
         kf.x[0, 0] = wrap_deg(float(kf.x[0, 0]))
+        self.updates += 1
         self.status = TrackStatus.MEASURED
         self.measured_time_s = t_s
         self.missed_frames = 0

@@ -24,12 +24,12 @@ class MergeWeights(StrictModel):
 
 
 class EstimationSettings(StrictModel):
-    k1: float = Field(0.05, gt=0, description="Measurement noise R = k1 * I4 (cm^2 and deg^2).")
+    k1: float = Field(0.2, gt=0, description="Measurement noise R = k1 * I4 (cm^2 and deg^2).")
     k2: float = Field(
-        0.01, gt=0, description="Process noise Q = k2 * I8 per frame (paper form, process_noise='paper')."
+        1.0, gt=0, description="Process noise Q = k2 * I8 per frame (paper form, process_noise='paper')."
     )
     process_noise: Literal["paper", "white_acceleration"] = Field(
-        "paper",
+        "white_acceleration",
         description="'paper': Q = k2 * I8 whatever dt; 'white_acceleration': Q from a random "
         "acceleration of accel_std_cm_s2 (yaw_accel_std_deg_s2 for heading) over the real dt.",
     )
@@ -51,6 +51,10 @@ class EstimationSettings(StrictModel):
         0.3, gt=0, description="predict(now) refuses to extrapolate further than this past the last frame."
     )
     gate_chi2: float = Field(18.47, gt=0, description="Innovation gate (chi-square, 4 dof).")
+    gate_after_updates: int = Field(
+        3, ge=0, description="A new track accepts this many measurements before the gate applies "
+        "(its velocity, from two noisy points, is not yet worth defending).",
+    )
     reinit_after_rejections: int = Field(
         3, ge=1, description="Consecutive gate rejections that re-initialise the track on the next one."
     )

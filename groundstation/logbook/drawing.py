@@ -31,11 +31,19 @@ def draw_detections(image: np.ndarray, detections: FrameDetections | None) -> np
         cv2.polylines(canvas, [pts], True, colour, 2, cv2.LINE_AA)
         cv2.circle(canvas, tuple(int(v) for v in pts[0, 0]), 4, colour, -1, cv2.LINE_AA)
         e = m.error
-        label = f"{m.marker} x{e.x_cm:+.1f} y{e.y_cm:+.1f} z{e.z_cm:+.1f}cm psi{e.psi_deg:+.0f}"
-        org = (int(corners[:, 0].min()), max(12, int(corners[:, 1].min()) - 6))
-        cv2.putText(canvas, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(canvas, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
-    header = f"frame {detections.frame_index}  t={detections.capture_time_s:.3f}s"
-    cv2.putText(canvas, header, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(canvas, header, (8, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        label = f"{m.marker}: x {e.x_cm:+.1f} y {e.y_cm:+.1f} z {e.z_cm:+.1f} cm  psi {e.psi_deg:+.1f}"
+        _label(canvas, label, (8, 42 + 22 * n), colour)
+    _label(canvas, f"frame {detections.frame_index}  t {detections.capture_time_s:.3f} s",
+           (8, 20), (255, 255, 255))
     return canvas
+
+
+def _label(canvas: np.ndarray, text: str, origin: tuple[int, int], colour: tuple[int, int, int]) -> None:
+    """Text on a dark box at a fixed place: readable on any background, after video coding."""
+    import cv2
+
+    font, scale, thickness = cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1
+    (w, h), base = cv2.getTextSize(text, font, scale, thickness)
+    x, y = origin
+    cv2.rectangle(canvas, (x - 4, y - h - 5), (x + w + 4, y + base + 3), (0, 0, 0), -1)
+    cv2.putText(canvas, text, (x, y), font, scale, colour, thickness, cv2.LINE_AA)

@@ -187,9 +187,12 @@ def _stage_figure(data: _RunData, out: Path) -> Path:
             for a, b in _spans(mask, t):
                 ax_markers.barh(row, b - a, left=a, height=0.7, color=status_colours[code],
                                 label=label)
+    from matplotlib.patches import Patch
+
     handles, labels = ax_markers.get_legend_handles_labels()
     unique = dict(zip(labels, handles))
-    ax_markers.legend(unique.values(), unique.keys(), loc="upper left", ncol=3, fontsize=8)
+    unique["no frame processed"] = Patch(facecolor="white", edgecolor="0.5")
+    ax_markers.legend(unique.values(), unique.keys(), loc="upper left", ncol=4, fontsize=8)
     ax_markers.set_yticks(range(len(names)), names)
     ax_markers.set_ylim(-0.6, len(names) - 0.4 + 0.8)
     ax_markers.set_ylabel("track")

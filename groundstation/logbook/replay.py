@@ -7,7 +7,8 @@ estimates exactly (the report says ``identical``). With another profile the repo
 much the merged and per-marker errors move (RMS and max per axis) and how often the stage
 agrees. Frames the live pipeline skipped (it drops stale frames) are skipped here too, unless
 ``all_frames``; a processed frame missing from the recording (the logger dropped it) is
-stood in for by its recorded detections so that the filters stay in step, and counted.
+stood in for by its recorded detections so that the filters stay in step, and counted (vision
+tracks corners frame to frame, so from there on the replay is close, not bit-exact).
 """
 
 from __future__ import annotations

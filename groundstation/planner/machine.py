@@ -83,6 +83,8 @@ class Planner:
         self._speed_z_mps = s.reposition_speed_mps
         self._yaw_rate_dps = s.align_yaw_rate_dps
         self._last_drone: records.DroneState | None = None
+        self._bias_m = np.zeros(2)  # integral correction of the horizontal goal (W)
+        self._hold_frozen = False  # goal already frozen for a target loss
         # Estimate bookkeeping.
         self._frame_key: tuple[int, float] | None = None
         self._last_usable_s: float | None = None
@@ -228,6 +230,7 @@ class Planner:
             self._arrived_since_s = None
         elif phase is Phase.SEARCH:
             self._freeze_goal()
+            self._bias_m[:] = 0.0  # a new sighting starts without an old correction
             self._speed_xy_mps = self._speed_z_mps = s.search_climb_speed_mps
             self.search_attempt = 1
             self._search_window_s = self._now_s
@@ -243,7 +246,7 @@ class Planner:
             if self._perch_clock_s is None:
                 self._perch_clock_s = self._now_s
         elif phase is Phase.ALIGNMENT:
-            self._freeze_goal()
+            self._stop_here()
             self._speed_xy_mps, self._speed_z_mps = s.align_speed_mps, s.ascend_speed_mps
             self._yaw_rate_dps = s.align_yaw_rate_dps
             self._in_gate_since_s = None
@@ -295,6 +298,14 @@ class Planner:
         if self._sp is not None:
             self._goal = self._sp.copy()
             self._goal_yaw = self._sp_yaw
+
+    def _stop_here(self) -> None:
+        """Stop climbing at the drone's height (a climbing setpoint leads the drone upward)."""
+        self._freeze_goal()
+        d = self._last_drone
+        if d is not None and self._sp is not None:
+            self._goal[2] = min(self._sp[2], d.z_m)
+        self._hold_frozen = True
 
     def _emit_position(self, dt_s: float) -> None:
         if self._command is not None or self.phase not in POSITION_PHASES or self._sp is None:
@@ -524,7 +535,8 @@ class Planner:
 
     def _lost(self, where: str) -> bool:
         """No usable estimate: hold position; after lost_target_hold_s search again."""
-        self._freeze_goal()
+        if not self._hold_frozen:
+            self._stop_here()  # once, when the loss begins
         lost_s = self._lost_for_s()
         if lost_s >= self.settings.lost_target_hold_s:
             self._enter(Phase.SEARCH, f"target lost {lost_s:.1f} s{where}: search")
@@ -563,11 +575,23 @@ class Planner:
                 f"{spread_deg:.1f} deg",
             )
 
-    def _track_target(self, d: records.DroneState, e: PoseError) -> None:
-        """Goal = the target seen in W: drone position + R_WL e (horizontal), yaw + e_psi."""
+    def _track_target(self, d: records.DroneState, e: PoseError, dt_s: float) -> None:
+        """Goal = the target seen in W: drone position + R_WL e (horizontal), yaw + e_psi.
+
+        Plus a slow integral of the remaining horizontal error: the firmware's position loop
+        settles off its setpoint in a steady wind, and without it the gear would stop short.
+        """
+        s = self.settings
+        self._hold_frozen = False
         offset_m = error_to_world_offset_m(e, d.yaw_deg)
-        self._goal[0] = d.x_m + offset_m[0]
-        self._goal[1] = d.y_m + offset_m[1]
+        if s.align_integral_gain_per_s > 0 and e.horizontal_cm <= s.align_integral_zone_cm:
+            self._bias_m += s.align_integral_gain_per_s * offset_m[:2] * dt_s
+            norm_m = float(np.hypot(*self._bias_m))
+            limit_m = s.align_integral_limit_cm / 100.0
+            if norm_m > limit_m:
+                self._bias_m *= limit_m / norm_m
+        self._goal[0] = d.x_m + offset_m[0] + self._bias_m[0]
+        self._goal[1] = d.y_m + offset_m[1] + self._bias_m[1]
         self._goal_yaw = wrap_deg(d.yaw_deg + e.psi_deg)
 
     def _alignment(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
@@ -579,7 +603,7 @@ class Planner:
         if d is None:
             return
         e = view.error
-        self._track_target(d, e)
+        self._track_target(d, e, dt_s)
         if e.horizontal_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg:
             if self._in_gate_since_s is None:
                 self._in_gate_since_s = self._now_s
@@ -621,7 +645,7 @@ class Planner:
                 f"{s.ascend_gate_deg} deg: re-align",
             )
             return
-        self._track_target(d, e)
+        self._track_target(d, e, dt_s)
         if e.z_cm <= s.perch_start_distance_cm:
             speed_mps = math.hypot(d.vx_mps, d.vy_mps)
             if e.horizontal_cm <= s.perch_gate_cm and speed_mps <= s.perch_max_horizontal_speed_mps:
@@ -692,9 +716,10 @@ class Planner:
             self._enter(Phase.LANDING, f"{what}: attempt {n} failed; {self._deferred_land}: land")
         else:
             d = self._last_drone
-            base = d if d is not None else None
-            z_m = (self._z_ref_m if math.isfinite(self._z_ref_m) else base.z_m) - s.retry_descend_m
-            goal = np.array([base.x_m, base.y_m, z_m]) if base is not None else None
+            goal = None
+            if d is not None:
+                top_m = self._z_ref_m if math.isfinite(self._z_ref_m) else d.z_m
+                goal = np.array([d.x_m, d.y_m, top_m - s.retry_descend_m])
             self.attempt += 1
             text = (
                 f"{what}: attempt {n}/{limit} failed, descend {s.retry_descend_m * 100:.0f} cm "

@@ -98,6 +98,18 @@ class PlannerSettings(StrictModel):
         30.0, gt=0, le=360, description="Rate limit of the yaw setpoint (phases 4, 5)."
     )
 
+    align_integral_gain_per_s: float = Field(
+        0.3, ge=0, le=2.0, description="Integral action on the horizontal error (phases 4, 5): "
+        "removes the steady offset of the position controller in wind. Keep below "
+        "1 / (4 * position time constant) to stay overdamped; 0 disables it.",
+    )
+    align_integral_zone_cm: float = Field(
+        3.0, gt=0, description="The integral only accumulates within this horizontal error."
+    )
+    align_integral_limit_cm: float = Field(
+        5.0, ge=0, description="Largest correction the integral may add to the goal."
+    )
+
     # ---- Phase 5: ascend ------------------------------------------------------------------
     ascend_speed_mps: float = Field(0.15, gt=0, le=1.0, description="Climb rate toward the target.")
     ascend_near_speed_mps: float = Field(
@@ -126,7 +138,7 @@ class PlannerSettings(StrictModel):
         5.0, gt=0, description="Gear-to-surface distance (e_z) at which the thrust push starts."
     )
     perch_gate_cm: float = Field(
-        1.5, gt=0, description="Horizontal error required to start the push."
+        1.0, gt=0, description="Horizontal error required to start the push."
     )
     perch_max_horizontal_speed_mps: float = Field(
         0.05, gt=0, description="Horizontal speed required to start the push (it drifts on)."

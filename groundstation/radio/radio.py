@@ -119,6 +119,8 @@ class _Latest(Generic[T]):
 
     async def next(self, seen_version: int) -> tuple[T, int] | None:
         """The newest value after ``seen_version``; None once closed."""
+        if self.closed:
+            return None
         while self.version <= seen_version or self.value is None:
             if self.closed:
                 return None
@@ -180,6 +182,8 @@ class Radio:
         self._last_rx_s: float | None = None
         self._streamed = False  # low-level setpoints were streamed since the last notify-stop
         self._airborne = False  # we commanded a flight and have not landed/stopped since
+        self._rpyt_unlock_pending = False  # next attitude setpoint goes after a zero-thrust one
+        self._high_level_checked = False  # commander.enHighLevel checked on this connection
         self._fully_connected: asyncio.Future[None] | None = None
 
         self._state = _Latest[DroneState]()
@@ -194,6 +198,7 @@ class Radio:
         self._uplink_rssi_dbm: float | None = None
         self._latency_ms: float | None = None
         self._pose_times_s: deque[float] = deque(maxlen=256)
+        self._velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)  # cflib thread writes
 
     # ---- discovery ----------------------------------------------------------------------
 
@@ -294,6 +299,7 @@ class Radio:
 
         self._lost = False
         self._cflib_lost = False
+        self._high_level_checked = False
         self._lost_reason = ""
         self._last_rx_s = None
         self.link_lost.clear()
@@ -329,6 +335,9 @@ class Radio:
         )
         self._sender.start()
         self._connected = True
+        self.link_lost.clear()
+        self.link_restored.set()
+        self._link.put(self._make_link_state())
         self._monitor = asyncio.create_task(self._monitor_link(), name=f"radio-link {self.uri}")
         self._event("info", f"connected to {self.uri}")
 
@@ -338,6 +347,8 @@ class Radio:
         cf = self._cf
         blocks = (
             ("pose", telemetry.POSE_VARIABLES, self.settings.telemetry_rate_hz, self._on_pose_log),
+            ("velocity", telemetry.VELOCITY_VARIABLES, self.settings.telemetry_rate_hz,
+             self._on_velocity_log),
             ("status", telemetry.STATUS_VARIABLES, self.settings.status_rate_hz,
              self._on_status_log),
         )
@@ -387,6 +398,7 @@ class Radio:
     async def close(self, perched: bool | None = None) -> None:
         """Safe close: land (or stop motors if ``perched``) when flying, then close the link."""
         if not self._connected:
+            self._close_streams()  # e.g. after a failed reconnect: readers must not hang
             return
         action: ExitAction = self.on_exit if perched is None else (
             "stop_motors" if perched else "land"
@@ -398,10 +410,9 @@ class Radio:
                     if action == "stop_motors":
                         await self.stop_motors()
                     else:
-                        try:
-                            await self.land()
-                        finally:
-                            await self.stop_motors()
+                        # If landing fails (timeout) the high-level land goes on on board
+                        # without the link; cutting the motors here could drop the drone.
+                        await self.land()
                 elif self._streamed:
                     await self.notify_setpoint_stop()
             elif self.is_flying():
@@ -417,34 +428,77 @@ class Radio:
         if error is not None:
             raise error
 
-    async def reconnect(self) -> None:
-        """Drop the current link (without landing: use after a loss) and connect again."""
+    async def reconnect(self, timeout_s: float | None = None, retry_every_s: float = 0.25) -> None:
+        """Drop the current link (without landing: this is for after a loss) and connect again.
+
+        With ``timeout_s`` (clock seconds) failed attempts are retried until it runs out. The
+        setpoint that was being streamed is streamed again at once, so a drone that rode out the
+        outage on the firmware's level-out does not reach the 2 s motor cut-off.
+        """
+        resume = self._sender.setpoint if self._sender is not None else None
         if self._connected:
             await self._teardown(close_streams=False)
-        await self.connect()
+        deadline_s = None if timeout_s is None else self.clock.now() + timeout_s
+        while True:
+            try:
+                await self.connect()
+                break
+            except ConnectionFailed:
+                if deadline_s is None or self.clock.now() + retry_every_s > deadline_s:
+                    raise
+                await self.clock.sleep(retry_every_s)
+        if resume is not None:
+            self.set_setpoint(resume)
 
     async def _teardown(self, close_streams: bool = True) -> None:
         self._connected = False
-        if self._monitor is not None:
-            self._monitor.cancel()
-            await asyncio.wait([self._monitor])  # never re-raises the monitor's cancellation
-            self._monitor = None
-        if self._sender is not None:
-            await asyncio.to_thread(self._sender.stop)
-        await self._close_link_quietly()
-        if close_streams:
-            for slot in (self._state, self._battery, self._supervisor, self._link):
-                slot.close()
-        self._event("info", f"disconnected from {self.uri}")
+        try:
+            if self._monitor is not None:
+                self._monitor.cancel()
+                await asyncio.wait([self._monitor])  # never re-raises the monitor's cancellation
+                self._monitor = None
+            if self._sender is not None:
+                await asyncio.to_thread(self._sender.stop)
+        finally:
+            await self._close_link_quietly()
+            if close_streams:
+                self._close_streams()
+            self._event("info", f"disconnected from {self.uri}")
+
+    def _close_streams(self) -> None:
+        for slot in (self._state, self._battery, self._supervisor, self._link):
+            slot.close()
 
     async def _close_link_quietly(self) -> None:
+        """Close without cflib's parting zero-thrust setpoint.
+
+        ``Crazyflie.close_link`` sends ``send_setpoint(0, 0, 0, 0)`` while its link is set. The
+        safe close has already landed or stopped the drone; on a reconnect after a silent spell
+        the link may have come back while the drone still flies, and that packet would cut its
+        motors. So the driver is detached (under cflib's send lock, so no send races it) and
+        closed first; ``close_link`` then only tears down cflib's threads and state.
+        """
         cf = self._cf
         if cf is None:
             return
         for config in self._log_configs:
             config.data_received_cb.callbacks.clear()
+
+        def close() -> None:
+            lock = getattr(cf, "_send_lock", None)
+            if lock is not None:
+                with lock:
+                    link, cf.link = cf.link, None
+            else:
+                link, cf.link = cf.link, None
+            try:
+                if link is not None:
+                    link.close()
+            finally:
+                cf.close_link()
+
         try:
-            await asyncio.to_thread(cf.close_link)
+            await asyncio.to_thread(close)
         except Exception as exc:  # the link may already be gone; nothing more to do
             logger.debug("%s: close_link: %s", self.uri, exc)
 
@@ -464,7 +518,8 @@ class Radio:
 
     @property
     def link_state(self) -> LinkState:
-        return self._link.value or self._make_link_state()
+        """The link as of now (computed on access; the stream publishes it about 10 Hz)."""
+        return self._make_link_state()
 
     async def _stream(self, slot: _Latest[T]) -> AsyncIterator[T]:
         seen = 0
@@ -490,12 +545,17 @@ class Radio:
         return self._stream(self._link)
 
     def is_flying(self) -> bool:
-        """The supervisor's flying bit, or our own record of a commanded flight."""
+        """In the air, or perched: motors commanded, or the supervisor says so above the floor.
+
+        The supervisor's flying bit lingers for 2 s after the motors stop, so right after a
+        completed landing (or a stop on the floor) it alone does not count.
+        """
         sup = self._supervisor.value
-        if sup is not None and sup.flying:
-            return True
         state = self._state.value
-        return self._airborne and state is not None and state.z_m > self.settings.landed_height_m
+        above_floor = state is None or state.z_m > self.settings.landed_height_m
+        if sup is not None and sup.flying and (self._airborne or above_floor):
+            return True
+        return self._airborne and state is not None and above_floor
 
     @property
     def setpoint_intervals_s(self) -> Any:
@@ -521,13 +581,16 @@ class Radio:
         if cmd is not None and not isinstance(cmd, (PositionSetpoint, AttitudeSetpoint)):
             raise TypeError(f"set_setpoint takes a PositionSetpoint, AttitudeSetpoint or None, "
                             f"not {type(cmd).__name__}")
+        assert self._sender is not None
         if cmd is not None:
             self._streamed = True
             if isinstance(cmd, PositionSetpoint):
                 self._airborne = self._airborne or cmd.z_m > self.settings.landed_height_m
-            elif cmd.thrust > 0:
-                self._airborne = True
-        assert self._sender is not None
+            else:
+                if cmd.thrust > 0:
+                    self._airborne = True
+                if not isinstance(self._sender.setpoint, AttitudeSetpoint):
+                    self._rpyt_unlock_pending = True
         self._sender.set(cmd)
 
     async def arm(self) -> None:
@@ -559,7 +622,7 @@ class Radio:
             # notify-stop right after so the zero setpoint does not hold priority.
             def unlock(cf: Any) -> None:
                 cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
-                cf.commander.send_notify_setpoint_stop()
+                cf.commander.send_notify_setpoint_stop(self.settings.notify_remain_valid_ms)
 
             await self._run_job("unlock thrust", unlock)
 
@@ -569,15 +632,22 @@ class Radio:
 
         def stop(cf: Any) -> None:
             cf.commander.send_stop_setpoint()
-            cf.commander.send_notify_setpoint_stop()
+            cf.commander.send_notify_setpoint_stop(self.settings.notify_remain_valid_ms)
 
         await self._run_job("stop motors", stop, clear_setpoint=True)
         self._streamed = False
         self._airborne = False
 
-    async def notify_setpoint_stop(self, remain_valid_ms: int = 0) -> None:
-        """Stop streaming and hand priority back (to the high-level commander)."""
+    async def notify_setpoint_stop(self, remain_valid_ms: int | None = None) -> None:
+        """Stop streaming and hand priority back (to the high-level commander).
+
+        The last streamed setpoint stays valid ``remain_valid_ms`` (default
+        ``notify_remain_valid_ms``) so the high-level commander has time to take over before
+        the firmware's watchdog counts the silence.
+        """
         self._require_connected("notify setpoint stop")
+        if remain_valid_ms is None:
+            remain_valid_ms = self.settings.notify_remain_valid_ms
         await self._run_job(
             "notify setpoint stop",
             lambda cf: cf.commander.send_notify_setpoint_stop(remain_valid_ms),
@@ -589,11 +659,12 @@ class Radio:
         """High-level takeoff to ``height_m`` (absolute) in ``duration_s``; waits until there."""
         self._require_link("take off")
         self._check_not_locked("take off")
+        await self._ensure_high_level()
         notify = self._streamed
 
         def takeoff(cf: Any) -> None:
             if notify:
-                cf.commander.send_notify_setpoint_stop()
+                cf.commander.send_notify_setpoint_stop(self.settings.notify_remain_valid_ms)
             cf.high_level_commander.takeoff(height_m, duration_s)
 
         await self._run_job("takeoff", takeoff, clear_setpoint=True)
@@ -614,11 +685,12 @@ class Radio:
     ) -> None:
         """High-level land to ``height_m`` in ``duration_s``; waits until landed, then idles it."""
         self._require_link("land")
+        await self._ensure_high_level()
         notify = self._streamed
 
         def land(cf: Any) -> None:
             if notify:
-                cf.commander.send_notify_setpoint_stop()
+                cf.commander.send_notify_setpoint_stop(self.settings.notify_remain_valid_ms)
             cf.high_level_commander.land(height_m, duration_s)
 
         await self._run_job("land", land, clear_setpoint=True)
@@ -682,6 +754,28 @@ class Radio:
                                  f"{self.settings.command_timeout_s:.1f} s") from None
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
+
+    async def _ensure_high_level(self) -> None:
+        """Firmware older than 2023 ships the high-level commander off (commander.enHighLevel).
+
+        Checked once per connection, before the first high-level command; newer firmware has no
+        such parameter and nothing is sent.
+        """
+        if self._high_level_checked:
+            return
+        self._high_level_checked = True
+        name = "commander.enHighLevel"
+        if self._cf.param.toc.get_element_by_complete_name(name) is None:
+            return
+        try:
+            async with asyncio.timeout(self._wall(self.settings.command_timeout_s)):
+                await asyncio.shield(self._fully_connected)
+            current = self._cf.param.values.get("commander", {}).get("enHighLevel")
+            if current is not None and int(float(current)) == 1:
+                return
+            await self.set_param(name, 1)
+        except (TimeoutError, ParamError) as exc:
+            self._event("warning", f"could not enable the high-level commander: {exc}")
 
     # ---- command plumbing -----------------------------------------------------------------
 
@@ -762,6 +856,13 @@ class Radio:
                 setpoint.x_m, setpoint.y_m, setpoint.z_m, setpoint.yaw_deg
             )
         else:
+            if self._rpyt_unlock_pending:
+                # The legacy RPYT commander ignores thrust until it has seen a zero-thrust packet
+                # (and re-locks whenever the commander was idle), so every switch into attitude
+                # streaming starts with one, back to back with the real setpoint: the firmware
+                # holds the zero for at most a stabilizer tick, far below the motors' lag.
+                self._rpyt_unlock_pending = False
+                commander.send_setpoint(0.0, 0.0, 0.0, 0)
             # cflib's send_setpoint takes the right-handed pitch and negates it on the wire
             # for the firmware's legacy stabilizer; records.AttitudeSetpoint is right-handed.
             commander.send_setpoint(
@@ -796,10 +897,16 @@ class Radio:
             elif cmd in _TOC_INFO_COMMANDS:
                 self.stats.toc_info_requests += 1
 
+    def _on_velocity_log(self, timestamp: int, data: dict[str, float], config: Any) -> None:
+        try:
+            self._velocity_mps = telemetry.decode_velocity(data)
+        except (KeyError, TypeError, ValueError) as exc:
+            logger.warning("%s: bad velocity log data %r: %s", self.uri, data, exc)
+
     def _on_pose_log(self, timestamp: int, data: dict[str, float], config: Any) -> None:
         now_s = self.clock.now()
         try:
-            state = telemetry.decode_pose(data, now_s)
+            state = telemetry.decode_pose(data, now_s, self._velocity_mps)
         except (KeyError, TypeError, ValueError) as exc:
             logger.warning("%s: bad pose log data %r: %s", self.uri, data, exc)
             return

@@ -42,6 +42,13 @@ class RadioSettings(StrictModel):
         description="Wall seconds allowed for link set-up and TOC download (cflib's timers are "
         "wall-clock).",
     )
+    notify_remain_valid_ms: int = Field(
+        100, ge=0, le=1500,
+        description="How long the last streamed setpoint stays valid after notify-setpoint-stop "
+        "(firmware: the watchdog is set back by 2000 ms minus this), so the high-level commander "
+        "takes over before the 2 s cut-off can trigger; 0 (cflib's default) makes the old "
+        "setpoint look 2 s old at once.",
+    )
     low_battery_v: float = Field(
         3.3, gt=2.5, lt=4.3,
         description="Battery voltage below which BatteryState.low is set (the firmware's "

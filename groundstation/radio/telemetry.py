@@ -1,10 +1,15 @@
 """What the radio logs from the firmware and how a log block becomes a record.
 
-Two log blocks are enough for the ground station:
+Three log blocks:
 
-- ``pose``: the state estimate (position as float, velocity and attitude fetched as FP16 so the
-  whole sample fits one 26-byte block and stays coherent: one firmware tick per record);
+- ``pose``: position and attitude of the state estimate (six floats, 24 of the 26 bytes a log
+  packet carries), so the attitude a frame is corrected with is the one of that same position
+  sample;
+- ``velocity``: the estimate's velocity at the same rate (one DroneState per pose sample, with
+  the newest velocity: it only feeds prediction, where one period of staleness does not matter);
 - ``status``: battery voltage, power state and the supervisor bitfield, at a lower rate.
+
+Everything is fetched as stored (float), which every firmware and the simulator serve alike.
 
 The firmware logs ``stateEstimate.pitch`` with the legacy "nose up is positive" sign; the
 decoder flips it here, at the boundary, so everything above the radio is right-handed
@@ -29,12 +34,15 @@ POSE_VARIABLES: tuple[LogVariable, ...] = (
     LogVariable("stateEstimate.x", "float"),
     LogVariable("stateEstimate.y", "float"),
     LogVariable("stateEstimate.z", "float"),
-    LogVariable("stateEstimate.vx", "FP16"),
-    LogVariable("stateEstimate.vy", "FP16"),
-    LogVariable("stateEstimate.vz", "FP16"),
-    LogVariable("stateEstimate.roll", "FP16"),
-    LogVariable("stateEstimate.pitch", "FP16"),
-    LogVariable("stateEstimate.yaw", "FP16"),
+    LogVariable("stateEstimate.roll", "float"),
+    LogVariable("stateEstimate.pitch", "float"),
+    LogVariable("stateEstimate.yaw", "float"),
+)
+
+VELOCITY_VARIABLES: tuple[LogVariable, ...] = (
+    LogVariable("stateEstimate.vx", "float"),
+    LogVariable("stateEstimate.vy", "float"),
+    LogVariable("stateEstimate.vz", "float"),
 )
 
 STATUS_VARIABLES: tuple[LogVariable, ...] = (
@@ -69,15 +77,29 @@ def period_ms(rate_hz: float) -> int:
     return max(10, min(2540, ms))
 
 
-def decode_pose(data: Mapping[str, float], time_s: float) -> DroneState:
+def decode_velocity(data: Mapping[str, float]) -> tuple[float, float, float]:
+    return (
+        float(data["stateEstimate.vx"]),
+        float(data["stateEstimate.vy"]),
+        float(data["stateEstimate.vz"]),
+    )
+
+
+def decode_pose(
+    data: Mapping[str, float],
+    time_s: float,
+    velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> DroneState:
+    """A DroneState from a pose sample and the newest velocity sample."""
+    vx, vy, vz = velocity_mps
     return DroneState(
         time_s=time_s,
         x_m=float(data["stateEstimate.x"]),
         y_m=float(data["stateEstimate.y"]),
         z_m=float(data["stateEstimate.z"]),
-        vx_mps=float(data["stateEstimate.vx"]),
-        vy_mps=float(data["stateEstimate.vy"]),
-        vz_mps=float(data["stateEstimate.vz"]),
+        vx_mps=vx,
+        vy_mps=vy,
+        vz_mps=vz,
         roll_deg=float(data["stateEstimate.roll"]),
         pitch_deg=-float(data["stateEstimate.pitch"]),  # legacy firmware sign -> right-handed
         yaw_deg=float(data["stateEstimate.yaw"]),

@@ -207,8 +207,9 @@ class SimLink:
         self.attached = True
 
     def detach(self) -> None:
+        """The driver closed. Packets already on the air still arrive (cflib's parting
+        zero-thrust setpoint among them); nobody listens to the downlink any more."""
         self.attached = False
-        self.uplink.clear()
         self.downlink.clear()
 
     def _decide(self, now: float) -> float | None:

@@ -156,6 +156,7 @@ class SimFirmware:
         self.packets_in = 0
         self.bad_packets = 0
         self.packets_by_port: dict[int, int] = {}
+        self.toc_requests: dict[tuple[int, int], int] = {}  # (port, TOC command) -> count
         self._next_supervisor_s = boot_time_s
         self.log_toc = self._build_log_toc()
         self.param_toc = self._build_param_toc()
@@ -388,6 +389,7 @@ class SimFirmware:
     def _on_toc(self, port: int, data: bytes, items: list[tuple[int, str, str]], crc: int, extra: bytes) -> None:
         cmd = data[0]
         n = len(items)
+        self.toc_requests[(int(port), cmd)] = self.toc_requests.get((int(port), cmd), 0) + 1
         if cmd == P.TOC_INFO_V2:
             self.send(port, P.TOC_CHANNEL, struct.pack("<BHI", cmd, n, crc) + extra)
         elif cmd == P.TOC_INFO_V1:

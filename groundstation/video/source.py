@@ -35,6 +35,10 @@ class LatestFrameSlot:
         self._taken = threading.Condition()  # lets a lock-step replay wait for its consumer
 
     def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        # A consumer may already wait on the event (the pipeline's vision task starts before the
+        # operator connects): re-binding to the same loop must keep that event, or it never wakes.
+        if self._loop is loop and self._event is not None:
+            return
         self._loop = loop
         self._event = asyncio.Event()
 

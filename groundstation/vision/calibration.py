@@ -222,7 +222,7 @@ class CameraCalibration:
             return float(r[-1])
         return float(r[int(np.argmax(bad))])
 
-    def _distort_normalized(self, xy: np.ndarray, z_sign: np.ndarray | None = None) -> np.ndarray:
+    def _distort_normalized(self, xy: np.ndarray) -> np.ndarray:
         """Pinhole only: undistorted normalised (N,2) -> distorted normalised (N,2)."""
         d = np.zeros(12)
         d[: self.dist_coeffs.size] = self.dist_coeffs
@@ -388,10 +388,16 @@ class CameraCalibration:
 
     # ----------------------------------------------------------------------------- field of view
     def _fov_between_deg(self, a_px: tuple[float, float], b_px: tuple[float, float]) -> float:
+        """Angle from ray a to the optical axis plus from the axis to ray b.
+
+        Summing the off-axis angles (the principal point lies between a and b) stays right for
+        lenses wider than 180 deg, where the angle between the two rays would wrap.
+        """
         rays = self.pixel_rays(np.array([a_px, b_px], dtype=float))
         if not np.all(np.isfinite(rays)):
             return float("nan")
-        return math.degrees(math.acos(max(-1.0, min(1.0, float(rays[0] @ rays[1])))))
+        off_axis = np.arccos(np.clip(rays[:, 2], -1.0, 1.0))
+        return math.degrees(float(off_axis.sum()))
 
     @property
     def horizontal_fov_deg(self) -> float:

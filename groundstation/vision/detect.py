@@ -1,24 +1,25 @@
 """Finding the nested target's markers in a frame, fast enough to leave the core to the rest.
 
-Two paths, both returning full-resolution sub-pixel corners in OpenCV's corner order:
+Three ways to find a marker, cheapest first; every one ends with full-resolution sub-pixel
+corners in OpenCV's corner order (top-left, top-right, bottom-right, bottom-left as printed):
 
-* **search** (nothing tracked): one ``detectMarkersMultiDict`` pass over the whole frame with
-  both dictionaries.
-* **window** (a marker's position is known from the last frame or predicted from the other
-  marker's pose): detect that marker alone in a small crop around it, downscaled by an integer
-  factor so the marker is about ``roi_marker_side_px`` across, with a single adaptive-threshold
-  window sized to the marker's cells.
-
-Either way the corners are then refined once at full resolution, and only those four corners.
+* **track**: the marker was found in the last frame. Its edges are refined directly from the
+  predicted corners (``vision.edges``) and its code cells are read there; no detector runs.
+* **window**: the marker's position is known roughly (the last frame, or projected from the
+  other marker's pose). ArUco runs on a crop around it, downscaled by an integer factor so
+  the marker is about ``roi_marker_side_px`` across, with one adaptive-threshold window
+  sized to its cells and only this marker's code.
+* **search**: nothing is known. One ``detectMarkersMultiDict`` pass over the whole frame
+  with both markers' codes.
 
 WHY a one-code dictionary per marker: OpenCV identifies every candidate quad by comparing its
 bits with every code of the dictionary in all four rotations, which for DICT_4X4_1000 costs
 ~150 us per candidate on one core and dominates a whole-frame detection. A dictionary that
-holds only the configured code makes "only configured ids accepted" the detector's own rule
-and removes that cost. Both OpenCV dictionaries used by the target correct no bit errors at
-the default ``errorCorrectionRate`` (0 resp. 1 x 0.6 bits), so a code is accepted only when
-it is bit-exact: a look-alike (another id, another dictionary, one flipped bit) never becomes
-our marker, exactly as with the full dictionary.
+holds only the configured code makes "only configured ids accepted" the detector's own rule.
+Both dictionaries the target uses correct no bit errors at the default
+``errorCorrectionRate`` (0, resp. 1 x 0.6 bits), so a code is accepted only when bit-exact:
+a look-alike (another id, another dictionary, a flipped bit) never becomes our marker,
+exactly as with the full dictionary. Two copies of one marker are both rejected.
 """
 
 from __future__ import annotations
@@ -31,27 +32,51 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from groundstation.vision.edges import EdgeFit, EdgeRefiner, quad_side_px
+from groundstation.vision.lens import Lens
 from groundstation.vision.settings import DetectionSettings
 
-#: Corners are refined until they move less than this (px) or after this many iterations.
+__all__ = [
+    "Detection", "DetectResult", "Hint", "MarkerDetector", "MarkerSpec",
+    "predefined_dictionary", "quad_side_px", "single_code_dictionary",
+]
+
+#: Smallest predicted side, in pixels per cell, worth tracking (below it nothing reads).
+_MIN_PX_PER_CELL = 1.6
+#: Margin (px) a predicted marker must keep from the image border to be worth tracking.
+_BORDER_PX = 2.0
+
+#: cornerSubPix criteria for the "subpix" refinement (and the fallback of "edges").
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.005)
 
 
 class MarkerSpec(Protocol):
-    """What the detector needs to know about a marker (``vision.target.TargetMarker`` fits)."""
+    """What the detector needs to know of a marker (``vision.target.TargetMarker`` fits)."""
 
     name: str
     dictionary: str
     id: int
+    cells_white: np.ndarray  # (n, n) bool incl. the black border, row 0 at the top
+    object_points_m: np.ndarray  # (4, 3) corners in the target frame T, OpenCV order
 
 
 @dataclass(frozen=True, slots=True)
 class Detection:
-    """One accepted marker: full-resolution corners (4, 2) in OpenCV order, and how found."""
+    """One accepted marker with full-resolution corners (4, 2) in OpenCV order."""
 
     marker: str
     corners_px: np.ndarray
-    via: str  # "search" (whole frame) or "window" (tracked / predicted crop)
+    via: str  # "track", "nested" (predicted by the other marker), "window" or "search"
+    corners_n: np.ndarray | None = None  # ideal normalised corners when the edge fit made them
+    refined: str = "none"  # "edges", "subpix", "contour" or "none"
+
+
+@dataclass(frozen=True, slots=True)
+class Hint:
+    """Where a marker is expected: corners (4, 2) px and whether it was seen last frame."""
+
+    corners_px: np.ndarray
+    tracked: bool
 
 
 @dataclass(slots=True)
@@ -63,14 +88,14 @@ class DetectResult:
 
 def predefined_dictionary(name: str) -> cv2.aruco.Dictionary:
     """OpenCV's predefined dictionary by its profile name (e.g. ``DICT_4X4_1000``)."""
-    try:
-        return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-    except AttributeError:
-        raise ValueError(f"unknown ArUco dictionary {name!r}") from None
+    const = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
+    if not isinstance(const, int):
+        raise ValueError(f"unknown ArUco dictionary {name!r}")
+    return cv2.aruco.getPredefinedDictionary(const)
 
 
 def single_code_dictionary(name: str, marker_id: int) -> cv2.aruco.Dictionary:
-    """A dictionary holding only ``marker_id`` of ``name`` with the same bit-error tolerance."""
+    """A dictionary holding only ``marker_id`` of ``name``, with the same bit-error tolerance."""
     full = predefined_dictionary(name)
     count = full.bytesList.shape[0]
     if not 0 <= marker_id < count:
@@ -85,16 +110,19 @@ def _odd(value: float, lo: int = 3) -> int:
     return v if v % 2 else v + 1
 
 
-def quad_side_px(corners_px: np.ndarray) -> float:
-    """Mean side length of a quad (px)."""
-    c = np.asarray(corners_px, float).reshape(4, 2)
-    return float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
-
-
 class MarkerDetector:
-    """Search and window detection of a fixed set of markers (not thread-safe: one per caller)."""
+    """Track / window / search detection of a fixed set of markers (one per caller thread).
 
-    def __init__(self, markers: Sequence[MarkerSpec], settings: DetectionSettings) -> None:
+    ``lens`` (``vision.lens.Lens``) is needed for the "edges" refinement and for tracking;
+    without it corners are refined with cornerSubPix.
+    """
+
+    def __init__(
+        self,
+        markers: Sequence[MarkerSpec],
+        settings: DetectionSettings,
+        lens: Lens | None = None,
+    ) -> None:
         if not markers:
             raise ValueError("no markers configured")
         names = [m.name for m in markers]
@@ -102,12 +130,17 @@ class MarkerDetector:
             raise ValueError(f"marker names must be unique, got {names}")
         self.settings = settings
         self.markers = list(markers)
+        self._index_of = {m.name: i for i, m in enumerate(self.markers)}
         self._dicts = [single_code_dictionary(m.dictionary, m.id) for m in markers]
-        self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. black border
-        refine = {
-            "contour": cv2.aruco.CORNER_REFINE_CONTOUR,
-        }.get(settings.corner_refinement, cv2.aruco.CORNER_REFINE_NONE)
-        self._refine_method = refine
+        self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
+        self._edges = EdgeRefiner(lens) if lens is not None else None
+        self._refinement = settings.corner_refinement
+        if self._refinement == "edges" and self._edges is None:
+            self._refinement = "subpix"
+        self._aruco_refine = (
+            cv2.aruco.CORNER_REFINE_CONTOUR if self._refinement == "contour"
+            else cv2.aruco.CORNER_REFINE_NONE
+        )
 
         search = self._base_parameters()
         search.adaptiveThreshWinSizeMin = settings.search_window_min_px
@@ -118,7 +151,7 @@ class MarkerDetector:
         self._search.setDictionaries(self._dicts)
         self._search_size: tuple[int, int] | None = None
 
-        # One detector per marker for windows; its parameters are updated per window.
+        # One detector per marker for windows; its parameters follow the window's scale.
         self._window_params = [self._base_parameters() for _ in markers]
         self._window = [
             cv2.aruco.ArucoDetector(d, p) for d, p in zip(self._dicts, self._window_params)
@@ -127,10 +160,15 @@ class MarkerDetector:
 
     def _base_parameters(self) -> cv2.aruco.DetectorParameters:
         p = cv2.aruco.DetectorParameters()
-        p.cornerRefinementMethod = self._refine_method
+        p.cornerRefinementMethod = self._aruco_refine
         p.polygonalApproxAccuracyRate = self.settings.polygon_accuracy_rate
+        p.minMarkerDistanceRate = self.settings.min_marker_distance_rate
         p.detectInvertedMarker = False
         return p
+
+    @property
+    def can_track(self) -> bool:
+        return self._refinement == "edges" and self.settings.track_roi
 
     # ---- whole frame -------------------------------------------------------------------
 
@@ -165,7 +203,7 @@ class MarkerDetector:
         self, gray: np.ndarray, name: str, quad_px: np.ndarray
     ) -> tuple[np.ndarray | None, str | None]:
         """Look for marker ``name`` near ``quad_px`` (full-res corners): ``(corners, problem)``."""
-        i = self._index(name)
+        i = self._index_of[name]
         h, w = gray.shape[:2]
         quad = np.asarray(quad_px, float).reshape(4, 2)
         side = quad_side_px(quad)
@@ -192,7 +230,7 @@ class MarkerDetector:
             p = self._window_params[i]
             p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = key[0]
             p.adaptiveThreshWinSizeStep = 2
-            # Accept the marker from half to twice its predicted size, nothing else.
+            # Accept the marker from half to twice its expected size, nothing else.
             p.minMarkerPerimeterRate = 0.5 * 4.0 * scaled_side / key[2]
             p.maxMarkerPerimeterRate = 2.0 * 4.0 * scaled_side / key[2]
             self._window[i].setDetectorParameters(p)
@@ -201,197 +239,137 @@ class MarkerDetector:
         if ids is None or len(ids) == 0:
             return None, None
         if len(ids) > 1:
-            return None, f"{name}: {len(ids)} copies near the tracked position, rejected"
+            return None, f"{name}: {len(ids)} copies near the expected position, rejected"
         c = np.asarray(corners[0], np.float64).reshape(4, 2)
-        # Centre of a downscaled pixel i covers full pixels i*f .. i*f+f-1.
+        # The centre of downscaled pixel i is the centre of full pixels i*f .. i*f+f-1.
         c = c * factor + (factor - 1) / 2.0 + np.array([x0, y0], float)
         return c, None
 
+    # ---- tracking from the last frame --------------------------------------------------
+
+    def track(self, gray: np.ndarray, name: str, quad_px: np.ndarray) -> EdgeFit | None:
+        """Refine a marker's edges from its predicted corners and check its code cells."""
+        if self._edges is None:
+            return None
+        i = self._index_of[name]
+        fit = self._edges.refine(gray, quad_px, self._cells[i])
+        if fit is None or not self._edges.code_matches(gray, fit, self.markers[i].cells_white):
+            return None
+        return fit
+
     # ---- full-resolution corner refinement ---------------------------------------------
 
-    def refine(self, gray: np.ndarray, name: str, corners_px: np.ndarray) -> np.ndarray:
-        """Sub-pixel corners at full resolution with a window inside the marker's border cell.
+    def finish(self, gray: np.ndarray, name: str, corners_px: np.ndarray, via: str) -> Detection:
+        """Refine detector corners at full resolution (edges, else cornerSubPix)."""
+        if self._refinement == "edges":
+            assert self._edges is not None
+            fit = self._edges.refine(gray, corners_px, self._cells[self._index_of[name]])
+            if fit is not None:
+                return Detection(name, fit.corners_px, via, fit.corners_n, "edges")
+            return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
+        if self._refinement == "subpix":
+            return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
+        return Detection(name, corners_px, via, None, self._refinement)
 
-        The window stays within about one cell of the corner so that only the two border
-        edges meeting there are in it (the code bits begin one cell in). A corner that wanders
-        further than the window is left where detection put it.
-        """
-        if self.settings.corner_refinement != "subpix":
-            return corners_px
-        i = self._index(name)
-        cell = quad_side_px(corners_px) / self._cells[i]
+    def _subpix(self, gray: np.ndarray, name: str, corners_px: np.ndarray) -> np.ndarray:
+        """cornerSubPix with a window inside the marker's border cell (see docs/perception.md)."""
+        cell = quad_side_px(corners_px) / self._cells[self._index_of[name]]
         half = int(min(8, max(2, round(0.6 * cell))))
-        pts = np.asarray(corners_px, np.float32).reshape(4, 1, 2).copy()
         h, w = gray.shape[:2]
-        inside = (
-            (pts[:, 0, 0] > half + 1)
-            & (pts[:, 0, 0] < w - half - 2)
-            & (pts[:, 0, 1] > half + 1)
-            & (pts[:, 0, 1] < h - half - 2)
-        )
-        if not inside.all():
-            return corners_px
+        c = np.asarray(corners_px, np.float64)
+        if (c[:, 0].min() <= half + 1 or c[:, 1].min() <= half + 1
+                or c[:, 0].max() >= w - half - 2 or c[:, 1].max() >= h - half - 2):
+            return c
+        pts = c.astype(np.float32).reshape(4, 1, 2)
         refined = cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), _SUBPIX_CRITERIA)
         refined = refined.reshape(4, 2).astype(np.float64)
-        moved = np.linalg.norm(refined - corners_px, axis=1)
-        return np.where((moved <= half)[:, None], refined, corners_px)
+        moved = np.sqrt(((refined - c) ** 2).sum(axis=1))
+        return np.where((moved <= half)[:, None], refined, c)
 
     # ---- one frame ---------------------------------------------------------------------
 
-    def detect(
-        self, gray: np.ndarray, hints: Mapping[str, np.ndarray] | None = None
-    ) -> DetectResult:
-        """Detect the configured markers; ``hints`` are expected full-res quads per marker.
+    # ---- one marker predicts another ---------------------------------------------------
 
-        Markers with a hint are looked for in their window; if none of them is found there
-        (or there are no hints, or ``track_roi`` is off) the whole frame is searched once.
+    def predict_from(self, seen: Detection, name: str, image_size: tuple[int, int]) -> np.ndarray | None:
+        """Where marker ``name`` is in this frame, from marker ``seen``'s edge-fitted corners.
+
+        The target is planar, so the homography from the seen marker's printed corners (in T)
+        to its ideal normalised image corners maps every point of the target, in particular
+        the other marker's corners; the lens then gives pixels. None if ``seen`` has no
+        normalised corners, or the prediction is off the image or too small to read.
+        """
+        if seen.corners_n is None or self._edges is None:
+            return None
+        src = self.markers[self._index_of[seen.marker]].object_points_m[:, :2]
+        hom = cv2.getPerspectiveTransform(src.astype(np.float32), seen.corners_n.astype(np.float32))
+        other = self.markers[self._index_of[name]].object_points_m[:, :2].reshape(-1, 1, 2)
+        quad_n = cv2.perspectiveTransform(other.astype(np.float64), hom.astype(np.float64))
+        quad = self._edges.lens.project(quad_n.reshape(4, 2))
+        return quad if self.usable_quad(name, quad, image_size) else None
+
+    def usable_quad(self, name: str, quad_px: np.ndarray, image_size: tuple[int, int]) -> bool:
+        """A predicted quad lies inside the image and is big enough to read."""
+        w, h = image_size
+        if not np.isfinite(quad_px).all():
+            return False
+        if (quad_px[:, 0].min() < _BORDER_PX or quad_px[:, 1].min() < _BORDER_PX
+                or quad_px[:, 0].max() > w - 1 - _BORDER_PX or quad_px[:, 1].max() > h - 1 - _BORDER_PX):
+            return False
+        return quad_side_px(quad_px) >= _MIN_PX_PER_CELL * self._cells[self._index_of[name]]
+
+    # ---- one frame ---------------------------------------------------------------------
+
+    def detect(self, gray: np.ndarray, hints: Mapping[str, Hint] | None = None) -> DetectResult:
+        """Detect the configured markers in one grey frame.
+
+        In order of cost: markers seen last frame are tracked; a marker not tracked but
+        predicted by another marker found in this frame is tracked from that prediction;
+        remaining hinted markers are looked for in their window. Only if nothing was found
+        so (or there are no hints, or ``track_roi`` is off) is the whole frame searched,
+        once, for every marker; markers the search missed are then still tried at the
+        position the found ones predict.
         """
         result = DetectResult()
-        if self.settings.track_roi and hints:
-            for name, quad in hints.items():
-                corners, problem = self.detect_in_window(gray, name, quad)
-                if problem:
-                    result.rejected.append(problem)
-                if corners is not None:
-                    result.detections[name] = Detection(name, corners, "window")
-        if not result.detections:
-            found, problems = self.search(gray)
+        found = result.detections
+        size = (gray.shape[1], gray.shape[0])
+        hints = dict(hints or {}) if self.settings.track_roi else {}
+        if self.can_track:
+            for name, hint in hints.items():
+                if hint.tracked and name in self._index_of:
+                    fit = self.track(gray, name, hint.corners_px)
+                    if fit is not None:
+                        found[name] = Detection(name, fit.corners_px, "track", fit.corners_n, "edges")
+            self._track_predicted(gray, found, size)
+        for name, hint in hints.items():
+            if name in found or name not in self._index_of:
+                continue
+            corners, problem = self.detect_in_window(gray, name, hint.corners_px)
+            if problem:
+                result.rejected.append(problem)
+            if corners is not None:
+                found[name] = self.finish(gray, name, corners, "window")
+        if not found:
+            corners_by_name, problems = self.search(gray)
             result.searched = True
             result.rejected.extend(problems)
-            for name, corners in found.items():
-                result.detections[name] = Detection(name, corners, "search")
-        for name, det in list(result.detections.items()):
-            result.detections[name] = Detection(
-                name, self.refine(gray, name, det.corners_px), det.via
-            )
+            for name, corners in corners_by_name.items():
+                found[name] = self.finish(gray, name, corners, "search")
+        if self.can_track or self._refinement == "edges":
+            self._track_predicted(gray, found, size)
         return result
 
-    def _index(self, name: str) -> int:
-        for i, m in enumerate(self.markers):
-            if m.name == name:
-                return i
-        raise KeyError(f"unknown marker {name!r}; configured: {[m.name for m in self.markers]}")
-
-
-class PointMapper(Protocol):
-    """Lens point mappings (``vision.pose.Lens``): pixels <-> ideal normalised coordinates."""
-
-    def undistort(self, px: np.ndarray) -> np.ndarray: ...
-
-    def project(self, xy: np.ndarray) -> np.ndarray: ...
-
-
-def refine_corners_by_edges(
-    gray: np.ndarray, corners_px: np.ndarray, cells: int, lens: PointMapper
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Corners from straight-line fits to the four border edges in undistorted space.
-
-    WHY: a corner detector on the blurred L-shaped outer corner of a marker is pulled inward
-    (measured 0.1-0.4 px on rendered frames), which at 30 px per marker is a 1-3 % range
-    error, centimetres at a metre. Edges are unbiased under a symmetric blur, and a marker
-    edge is a straight line in ideal normalised coordinates whatever the lens does to it in
-    the picture. So: sample intensity profiles across each side, locate the edge in each by
-    area (the normalised profile between the dark and light plateaus integrates to the
-    distance from the edge to the profile's end, for any symmetric blur and with no
-    pixel-phase bias), undistort those points, fit one line per side, intersect. Dozens of
-    points per side also average the noise down.
-
-    Returns ``(corners_px, corners_normalized)``, or None when the edges are not clean
-    enough (the caller then keeps the corner-detector result).
-    """
-    c_px = np.asarray(corners_px, np.float64).reshape(4, 2)
-    h, w = gray.shape[:2]
-    side = quad_side_px(c_px)
-    cell = side / cells
-    # From the middle of the black border cell (further in, code bits may be white) to half
-    # a cell outside (the quiet zone may be just one cell), but at least the blur's reach.
-    reach_in = min(4.0, max(1.5, 0.5 * cell))
-    reach_out = min(4.0, max(2.0, 0.5 * cell))
-    cn = lens.undistort(c_px)
-    if not np.all(np.isfinite(cn)):
-        return None
-    n = int(min(24, max(6, side // 2)))
-    t0 = min(0.3, (max(reach_in, reach_out) + 2.0) / max(side, 1.0))
-    t = np.linspace(t0, 1.0 - t0, n)
-    d = np.roll(cn, -1, axis=0) - cn  # edge k runs from corner k to corner k+1
-    base = lens.project((cn[:, None, :] + t[None, :, None] * d[:, None, :]).reshape(-1, 2))
-    base3 = base.reshape(4, n, 2)
-    tangent = np.gradient(base3, axis=1).reshape(-1, 2)
-    tangent /= np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-12)[:, None]
-    # Detected corners run clockwise on screen, so (t_y, -t_x) points out of the marker;
-    # the shoelace sign covers a mirrored quad.
-    x, y = c_px[:, 0], c_px[:, 1]
-    orient = 1.0 if float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) > 0 else -1.0
-    normal = orient * np.column_stack([tangent[:, 1], -tangent[:, 0]])
-    offsets = np.arange(-reach_in, reach_out + 1e-9, 0.5)
-    sample = base[:, None, :] + offsets[None, :, None] * normal[:, None, :]
-    if not np.all(np.isfinite(sample)):
-        return None
-    sx, sy = sample[..., 0], sample[..., 1]
-    inside = (sx.min(axis=1) >= 0) & (sx.max(axis=1) <= w - 1) & (sy.min(axis=1) >= 0) & (
-        sy.max(axis=1) <= h - 1
-    )
-    profile = cv2.remap(gray, sx.astype(np.float32), sy.astype(np.float32), cv2.INTER_LINEAR)
-    profile = profile.astype(np.float64).reshape(4, n, -1)
-    # Plateau levels per side: medians, robust to the few profiles that a white code cell or
-    # the ceiling leaks into; those profiles are then dropped as not clean.
-    dark = np.median(profile[:, :, 0], axis=1)[:, None, None]
-    light = np.median(profile[:, :, -1], axis=1)[:, None, None]
-    contrast = light - dark
-    if np.any(contrast < 8.0):
-        return None
-    frac = (profile - dark) / contrast
-    area = (frac.sum(axis=2) - 0.5 * (frac[:, :, 0] + frac[:, :, -1])) * (offsets[1] - offsets[0])
-    s_edge = (offsets[-1] - area).reshape(-1)
-    clean = (np.abs(frac[:, :, 0]) < 0.12) & (np.abs(frac[:, :, -1] - 1.0) < 0.12)
-    good = (
-        inside.reshape(4, n) & clean
-        & (s_edge.reshape(4, n) > 0.5 - reach_in) & (s_edge.reshape(4, n) < reach_out - 0.5)
-    )
-    edge_n = lens.undistort(base + s_edge[:, None] * normal).reshape(4, n, 2)
-    good &= np.isfinite(edge_n).all(axis=2)
-    lines = _fit_lines(edge_n, good.astype(np.float64))
-    if lines is None:
-        return None
-    normals, offs = lines  # n_k . x = c_k
-    n1, c1 = np.roll(normals, 1, axis=0), np.roll(offs, 1)  # corner i joins edges i-1 and i
-    det = n1[:, 0] * normals[:, 1] - n1[:, 1] * normals[:, 0]
-    if np.any(np.abs(det) < 1e-6):
-        return None
-    corners_n = np.column_stack([
-        (c1 * normals[:, 1] - offs * n1[:, 1]) / det,
-        (n1[:, 0] * offs - normals[:, 0] * c1) / det,
-    ])
-    refined_px = lens.project(corners_n)
-    if not np.all(np.isfinite(refined_px)):
-        return None
-    if np.max(np.hypot(*(refined_px - c_px).T)) > max(2.0, 0.5 * cell):
-        return None
-    return refined_px, corners_n
-
-
-def _fit_lines(points: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Total-least-squares lines for (4, n, 2) points with 0/1 weights, one outlier pass.
-
-    Returns unit normals (4, 2) and offsets (4,) with ``normal . x = offset`` on the line.
-    """
-    pts = np.where(weight[..., None] > 0, points, 0.0)
-    for _ in range(2):
-        count = weight.sum(axis=1)
-        if np.any(count < 3):
-            return None
-        mean = (pts * weight[..., None]).sum(axis=1) / count[:, None]
-        q = (pts - mean[:, None, :]) * np.sqrt(weight)[..., None]
-        sxx = (q[..., 0] ** 2).sum(axis=1)
-        syy = (q[..., 1] ** 2).sum(axis=1)
-        sxy = (q[..., 0] * q[..., 1]).sum(axis=1)
-        # Direction of largest spread; the normal is perpendicular to it.
-        theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-        normal = np.column_stack([-np.sin(theta), np.cos(theta)])
-        resid = ((pts - mean[:, None, :]) * normal[:, None, :]).sum(axis=2)
-        rms = np.sqrt((resid**2 * weight).sum(axis=1) / count)
-        keep = (np.abs(resid) <= 3.0 * rms[:, None] + 1e-12) & (weight > 0)
-        if np.array_equal(keep, weight > 0):
-            break
-        weight = keep.astype(np.float64)
-    return normal, (normal * mean).sum(axis=1)
+    def _track_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
+        """Track every missing marker from the position a found marker predicts for it."""
+        for marker in self.markers:
+            if marker.name in found:
+                continue
+            for seen in list(found.values()):
+                quad = self.predict_from(seen, marker.name, size)
+                if quad is None:
+                    continue
+                fit = self.track(gray, marker.name, quad)
+                if fit is not None:
+                    found[marker.name] = Detection(
+                        marker.name, fit.corners_px, "nested", fit.corners_n, "edges"
+                    )
+                    break

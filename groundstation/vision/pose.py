@@ -1,10 +1,10 @@
 """A square marker's pose from its four corners, and the gate that decides whether to trust it.
 
-The corners are undistorted to ideal normalised coordinates first (for both lens models) and
-``SOLVEPNP_IPPE_SQUARE`` runs with an identity camera matrix and no distortion. WHY not pass
-the distortion to solvePnP: OpenCV then undistorts with a fixed five iterations, which leaves
-a visible error toward the border of a wide lens (see cv2.undistortPoints' note), and fisheye
-coefficients cannot be passed at all.
+The corners are undistorted to ideal normalised coordinates first (``vision.lens``, exact for
+both lens models) and ``SOLVEPNP_IPPE_SQUARE`` runs with an identity camera matrix and no
+distortion. WHY not pass the distortion to solvePnP: OpenCV then undistorts with a fixed five
+iterations, which leaves a visible error toward the border of a wide lens (see
+cv2.undistortPoints' note), and fisheye coefficients cannot be passed at all.
 
 IPPE returns the two poses a planar square allows (the second is the first mirrored about the
 line of sight). Under weak perspective (a small or distant marker) both fit the corners about
@@ -20,58 +20,14 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from groundstation.frames import CameraMount, level_from_body
-from groundstation.vision.calibration import CameraCalibration
-
-#: Tight criteria for cv2.undistortPoints (its default is a fixed 5 iterations).
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+from groundstation.vision.lens import Lens, _project
 
 #: The other IPPE solution wins only if it fits this many times better and by this much (px).
 _AMBIGUITY_RATIO = 4.0
 _AMBIGUITY_MIN_GAIN_PX = 0.3
-
-
-class Lens:
-    """Fast point mappings of a calibration for the per-frame path.
-
-    OpenCV's C++ point functions cost a few microseconds where the calibration's numpy model
-    costs ~150 us per call; the numpy model stays the reference and is used wherever
-    OpenCV's iterative standard-model undistortion does not converge.
-    """
-
-    def __init__(self, calibration: CameraCalibration) -> None:
-        self.calibration = calibration
-        self.k = np.asarray(calibration.camera_matrix, np.float64)
-        self.d = np.asarray(calibration.dist_coeffs, np.float64).reshape(-1)
-        self.fisheye = calibration.is_fisheye
-
-    def undistort(self, px: np.ndarray) -> np.ndarray:
-        """Distorted pixels (N,2) -> ideal normalised coordinates (N,2)."""
-        pts = np.asarray(px, np.float64).reshape(-1, 1, 2)
-        if self.fisheye:
-            return cv2.fisheye.undistortPoints(pts, self.k, self.d).reshape(-1, 2)
-        xy = cv2.undistortPoints(pts, self.k, self.d, criteria=_UNDISTORT_CRITERIA).reshape(-1, 2)
-        back = self.project(xy)
-        if not np.all(np.abs(back - pts.reshape(-1, 2)) < 1e-4):
-            xy = self.calibration.undistort_points(pts.reshape(-1, 2))
-        return xy
-
-    def project(self, xy: np.ndarray) -> np.ndarray:
-        """Ideal normalised coordinates (N,2) -> distorted pixels (N,2)."""
-        xy = np.asarray(xy, np.float64).reshape(-1, 2)
-        pts = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).reshape(-1, 1, 3)
-        zero = np.zeros(3)
-        if self.fisheye:
-            out, _ = cv2.fisheye.projectPoints(pts, zero, zero, self.k, self.d)
-        else:
-            out, _ = cv2.projectPoints(pts, zero, zero, self.k, self.d)
-        return out.reshape(-1, 2)
-
-    def project_points(self, points_c_m: np.ndarray) -> np.ndarray:
-        """Camera-frame points (N,3) -> distorted pixels (N,2)."""
-        p = np.asarray(points_c_m, np.float64).reshape(-1, 3)
-        return self.project(p[:, :2] / p[:, 2:3])
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,18 +54,27 @@ def expected_target_normal_c(
     return mount.rotation_bc.T @ down_b
 
 
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    c = float(a @ b) / (float(np.linalg.norm(a)) * float(np.linalg.norm(b)))
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+@njit(cache=True, nogil=True)
+def _rms_px(obj, rot, tvec, corners, k, d, r_max, fisheye):  # pragma: no cover - compiled
+    """RMS distance (px) between the corners and the marker projected at (rot, tvec)."""
+    xy = np.empty((4, 2))
+    for i in range(4):
+        x = rot[0, 0] * obj[i, 0] + rot[0, 1] * obj[i, 1] + rot[0, 2] * obj[i, 2] + tvec[0]
+        y = rot[1, 0] * obj[i, 0] + rot[1, 1] * obj[i, 1] + rot[1, 2] * obj[i, 2] + tvec[1]
+        z = rot[2, 0] * obj[i, 0] + rot[2, 1] * obj[i, 1] + rot[2, 2] * obj[i, 2] + tvec[2]
+        if not z > 0.0:
+            return math.inf
+        xy[i, 0] = x / z
+        xy[i, 1] = y / z
+    px = _project(xy, k, d, r_max, fisheye)
+    acc = 0.0
+    for i in range(4):
+        acc += (px[i, 0] - corners[i, 0]) ** 2 + (px[i, 1] - corners[i, 1]) ** 2
+    rms = math.sqrt(acc / 4.0)
+    return rms if math.isfinite(rms) else math.inf
 
 
-def _rms_px(lens: Lens, object_points_m: np.ndarray, rotation: np.ndarray, tvec: np.ndarray,
-            corners_px: np.ndarray) -> float:
-    p_c = object_points_m @ rotation.T + tvec
-    if np.any(p_c[:, 2] <= 0):
-        return math.inf
-    d = lens.project_points(p_c) - corners_px
-    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+_IDENTITY = np.eye(3)
 
 
 def solve_marker_pose(
@@ -128,23 +93,26 @@ def solve_marker_pose(
     OpenCV's detected-corner order. ``normalized_corners`` may pass corners already
     undistorted (e.g. by an edge fit done in undistorted space).
     """
-    corners = np.asarray(corners_px, np.float64).reshape(4, 2)
-    obj = np.asarray(object_points_m, np.float64).reshape(4, 3)
+    corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
+    obj = np.ascontiguousarray(object_points_m, np.float64).reshape(4, 3)
     xy = lens.undistort(corners) if normalized_corners is None else normalized_corners
-    xy = np.asarray(xy, np.float64).reshape(4, 2)
-    if not np.all(np.isfinite(xy)):
+    xy = np.asarray(xy, np.float64).reshape(4, 1, 2)
+    if not np.isfinite(xy).all():
         raise PoseRejected("corner outside the lens model's valid field")
     n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-        obj, xy.reshape(4, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
     )
     candidates = []
     for rv, tv in zip(rvecs[:n_sol], tvecs[:n_sol]):
-        rv = np.asarray(rv, np.float64).reshape(3)
-        tv = np.asarray(tv, np.float64).reshape(3)
         rot, _ = cv2.Rodrigues(rv)
-        err = _rms_px(lens, obj, rot, tv, corners)
-        tilt = _angle_deg(rot[:, 2], expected_normal_c) if expected_normal_c is not None else math.nan
-        candidates.append((rv, tv, rot, err, tilt))
+        tv = tv.reshape(3)
+        err = _rms_px(obj, rot, tv, corners, lens.k, lens.d, lens.r_max, lens.fisheye)
+        if expected_normal_c is not None:
+            c = float(rot[:, 2] @ expected_normal_c)
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+        else:
+            tilt = math.nan
+        candidates.append((rv.reshape(3), tv, rot, err, tilt))
     if not candidates:
         raise PoseRejected("IPPE found no pose")
     candidates.sort(key=lambda c: c[3])  # best fit first
@@ -152,13 +120,11 @@ def solve_marker_pose(
     other_err = candidates[1][3] if len(candidates) > 1 else math.inf
     if expected_normal_c is not None and len(candidates) > 1:
         a, b = candidates[0], candidates[1]
-        prior = min((a, b), key=lambda c: c[4])
-        alt = b if prior is a else a
+        prior, alt = (a, b) if a[4] <= b[4] else (b, a)
         clearly_better = (
             alt[3] * _AMBIGUITY_RATIO < prior[3] and prior[3] - alt[3] > _AMBIGUITY_MIN_GAIN_PX
         )
-        best = alt if clearly_better else prior
-        other_err = prior[3] if clearly_better else alt[3]
+        best, other_err = (alt, prior[3]) if clearly_better else (prior, alt[3])
     rv, tv, rot, err, tilt = best
     if tv[2] <= 0 or not math.isfinite(err):
         raise PoseRejected(f"marker behind the camera (z = {tv[2]:.3f} m)")

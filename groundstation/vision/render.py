@@ -25,10 +25,45 @@ from groundstation.frames import CameraMount, Pose, target_in_camera
 from groundstation.vision.calibration import CameraCalibration
 from groundstation.vision.target import NestedTarget
 
-#: Mip levels are 2**k texels per metre for k in this range (32 px/m .. 65536 px/m).
-MIN_LEVEL, MAX_LEVEL = 5, 16
+#: Texture levels are 2**(k/2) texels per metre (half-octave steps), k in this range
+#: (32 .. 16384 px/m). Closer than ~2 cm the finest level is magnified (and blurred) a little.
+MIN_LEVEL, MAX_LEVEL = 10, 28
 #: Largest texture a level may have (texels); deeper zoom reuses the finest level allowed.
-MAX_TEXELS = 48_000_000
+MAX_TEXELS = 16_000_000
+#: Gaussian pre-blur of every level, in texels. With half-octave levels a texel is 0.71 to 1
+#: pixel, so the image's blur is 0.55 to 0.8 px: enough that sampling at pixel spacing does not
+#: alias (an edge's position does not depend on its phase against the pixel grid), about the
+#: softness of pixel integration plus a small FPV lens.
+LEVEL_BLUR_TEXELS = 0.78
+
+#: Texels the shared level cache may hold (float32, so 4 bytes each) before dropping the oldest.
+CACHE_TEXELS = 40_000_000
+#: Levels shared by every camera rendering the same target: {(id(target), k): texture}.
+_LEVEL_CACHE: dict[tuple[int, int, float], tuple["NestedTarget", np.ndarray]] = {}
+
+
+def level_texture(target: NestedTarget, k: int, blur_texels: float = LEVEL_BLUR_TEXELS) -> np.ndarray:
+    """Paper fraction of ``target`` at 2**(k/2) px/m, pre-blurred (cached per target)."""
+    import cv2
+
+    key = (id(target), k, blur_texels)
+    hit = _LEVEL_CACHE.pop(key, None)
+    if hit is not None and hit[0] is target:
+        _LEVEL_CACHE[key] = hit  # most recently used last
+        return hit[1]
+    tex = target.paper_fraction(level_ppm(k))
+    if blur_texels > 0:
+        tex = cv2.GaussianBlur(tex, (0, 0), blur_texels, borderType=cv2.BORDER_REPLICATE)
+    tex = np.ascontiguousarray(tex)
+    tex.setflags(write=False)
+    _LEVEL_CACHE[key] = (target, tex)
+    while sum(t.size for _, t in _LEVEL_CACHE.values()) > CACHE_TEXELS and len(_LEVEL_CACHE) > 1:
+        del _LEVEL_CACHE[next(iter(_LEVEL_CACHE))]  # oldest first
+    return tex
+
+
+def level_ppm(k: int) -> float:
+    return float(2.0 ** (k / 2.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,13 +76,6 @@ class MarkerView:
     facing: bool  # the camera is on the printed side of the target
     fully_inside: bool  # facing, and all four (curved) edges lie inside the image margin
     side_px: float  # mean side length in the image (NaN if not imageable)
-
-
-class _Level:
-    __slots__ = ("ppm", "texture", "x0_m", "y1_m")
-
-    def __init__(self, ppm: float, texture: np.ndarray, x0_m: float, y1_m: float):
-        self.ppm, self.texture, self.x0_m, self.y1_m = ppm, texture, x0_m, y1_m
 
 
 class SyntheticCamera:
@@ -97,7 +125,7 @@ class SyntheticCamera:
         h, w = calibration.height_px, calibration.width_px
         bank_rng = np.random.default_rng(noise_seed)
         self._noise_bank = bank_rng.standard_normal((2 * h, 2 * w), dtype=np.float32)
-        self._levels: dict[int, _Level] = {}
+        self.level_blur_texels = LEVEL_BLUR_TEXELS
         self._x0, self._x1, self._y0, self._y1 = target.extent_m()
 
     # --------------------------------------------------------------------------- geometry
@@ -165,20 +193,12 @@ class SyntheticCamera:
             best = max(best, float(np.linalg.svd(np.column_stack([a, b]), compute_uv=False)[0]))
         return best * self.supersample
 
-    def _level(self, k: int) -> _Level:
-        lvl = self._levels.get(k)
-        if lvl is None:
-            ppm = float(2**k)
-            tex = self.target.paper_fraction(ppm)
-            lvl = _Level(ppm, np.ascontiguousarray(tex), self._x0, self._y1)
-            self._levels[k] = lvl
-        return lvl
-
     def _choose_level(self, px_per_m: float) -> int:
-        k = int(math.ceil(math.log2(max(px_per_m, 1.0))))
+        """Coarsest half-octave level whose texels are at most one pixel."""
+        k = int(math.ceil(2.0 * math.log2(max(px_per_m, 1.0)) - 1e-9))
         k = min(max(k, MIN_LEVEL), MAX_LEVEL)
-        width_m, height_m = self._x1 - self._x0, self._y1 - self._y0
-        while k > MIN_LEVEL and (width_m * height_m * 4.0**k) > MAX_TEXELS:
+        area_m2 = (self._x1 - self._x0) * (self._y1 - self._y0)
+        while k > MIN_LEVEL and area_m2 * level_ppm(k) ** 2 > MAX_TEXELS:
             k -= 1
         return k
 
@@ -233,10 +253,12 @@ class SyntheticCamera:
         if not facing or abs(np.linalg.det(homography)) < 1e-12:
             frac = self._fill(bg_frac, h, w)
         else:
-            lvl = self._level(self._choose_level(self._texels_per_px_needed(r_ct, t_ct)))
+            k = self._choose_level(self._texels_per_px_needed(r_ct, t_ct))
+            texture = level_texture(self.target, k, self.level_blur_texels)
+            ppm = level_ppm(k)
             to_texel = np.array(
-                [[lvl.ppm, 0.0, -lvl.x0_m * lvl.ppm - 0.5],
-                 [0.0, -lvl.ppm, lvl.y1_m * lvl.ppm - 0.5],
+                [[ppm, 0.0, -self._x0 * ppm - 0.5],
+                 [0.0, -ppm, self._y1 * ppm - 0.5],
                  [0.0, 0.0, 1.0]]
             )
             hinv = np.linalg.inv(homography)
@@ -252,12 +274,12 @@ class SyntheticCamera:
                 maps.reshape(-1, 2)[self._invalid] = -10.0
             if np.ndim(bg_frac) == 0:
                 frac = cv2.remap(
-                    lvl.texture, maps, None, cv2.INTER_LINEAR,
+                    texture, maps, None, cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_CONSTANT, borderValue=float(bg_frac),
                 )
             else:
                 frac = np.array(bg_frac, dtype=np.float32, copy=True)
-                cv2.remap(lvl.texture, maps, None, cv2.INTER_LINEAR, dst=frac,
+                cv2.remap(texture, maps, None, cv2.INTER_LINEAR, dst=frac,
                           borderMode=cv2.BORDER_TRANSPARENT)
         if self.supersample > 1:
             frac = cv2.resize(

@@ -137,10 +137,12 @@ class DetectionSettings(StrictModel):
         40, ge=16, le=400,
         description="A tracked marker is downscaled (integer factor) to about this side before detection.",
     )
-    corner_refinement: Literal["subpix", "contour", "none"] = Field(
-        "subpix",
-        description="'subpix': refine the four corners at full resolution (cornerSubPix); "
-        "'contour': OpenCV's edge-line fit (poor with strong distortion); 'none'.",
+    corner_refinement: Literal["edges", "subpix", "contour", "none"] = Field(
+        "edges",
+        description="'edges': straight-line fits to the border edges in undistorted space "
+        "(unbiased; also lets a marker be tracked without re-detecting it); 'subpix': "
+        "cornerSubPix at full resolution (pulled ~0.1-0.4 px inward by blur); 'contour': "
+        "OpenCV's contour line fit; 'none'.",
     )
     search_window_min_px: int = Field(
         5, ge=3, description="Smallest adaptive-threshold window (odd) of the full-frame search."
@@ -154,10 +156,22 @@ class DetectionSettings(StrictModel):
     min_marker_side_px: float = Field(
         8.0, ge=4, description="Smallest marker side the full-frame search looks for."
     )
+    min_marker_distance_rate: float = Field(
+        0.05, ge=0, le=0.5,
+        description="Quads whose corners are closer than this fraction of the perimeter count as "
+        "one candidate. OpenCV's 0.125 merges a marker with the outline of a one-cell quiet zone "
+        "on a darker ceiling and then often keeps the wrong one.",
+    )
     polygon_accuracy_rate: float = Field(
         0.05, gt=0, le=0.2,
         description="Quad-fit tolerance as a fraction of the perimeter; above OpenCV's 0.03 so that "
         "edges bent by a wide lens near the image border still pass.",
+    )
+    min_pose_cell_px: float = Field(
+        3.5, ge=0, le=50,
+        description="Ignore a marker whose code cells are smaller than this in the image (px): "
+        "its edges then blur into the code and its range is off by up to ~2 %. 3.5 px keeps "
+        "the small 25 mm marker to ~34 cm and the large 150 mm one to ~2.4 m on the default lens.",
     )
     max_tilt_from_up_deg: float = Field(
         40.0, gt=0, le=90,

@@ -1,27 +1,35 @@
-"""Small helpers shared by the panels."""
+"""Small helpers shared by the panels.
+
+Each panel is ONE Static painted with a Rich renderable rather than a tree of small widgets:
+Textual's cost per refresh grows with the number of widgets it has to re-render and
+composite, and this app repaints ten times a second in the control loop's event loop.
+"""
 
 from __future__ import annotations
 
-from textual.widget import Widget
 from textual.widgets import Static
 
 from groundstation.dashboard.view import Level
 
-LEVEL_CLASSES = {level: f"-{level.value}" for level in Level}
+#: How a figure is painted at each level (Rich styles, so one Static can hold many figures).
+LEVEL_STYLES = {
+    Level.IDLE: "grey50",
+    Level.OK: "green3",
+    Level.WARN: "bold black on dark_orange",
+    Level.ERROR: "bold white on red3",
+}
 
 
-def set_level(widget: Widget, level: Level) -> None:
-    """Exactly one of -idle/-ok/-warn/-error on the widget (the CSS paints them)."""
-    for lv, cls in LEVEL_CLASSES.items():
-        widget.set_class(lv is level, cls)
-
-
-def set_text(widget: Static, text: object) -> None:
+def set_text(widget: Static, content: object, key: object | None = None) -> bool:
     """Update only when the content changed: no repaint for an unchanged figure.
 
-    Every panel's cells have a fixed size, so a new text never needs a new layout (the costly
-    part of a Textual update); only the widget itself is repainted.
+    ``key`` is what is compared (defaults to the content). Every panel has a fixed size, so a
+    new text never needs a new layout (the costly part of a Textual update); only the widget
+    itself is repainted. Returns True when it repainted.
     """
-    if getattr(widget, "_last_text", None) != text:
-        widget._last_text = text  # type: ignore[attr-defined]
-        widget.update(text, layout=False)
+    key = content if key is None else key
+    if getattr(widget, "_last_key", None) == key:
+        return False
+    widget._last_key = key  # type: ignore[attr-defined]
+    widget.update(content, layout=False)
+    return True

@@ -30,6 +30,6 @@ class EventLog(RichLog):
     def add(self, line: LogLine, t0_s: float) -> None:
         text = Text(f"{line.time_s - t0_s:7.2f}  ", style="dim")
         text.append(line.text, style=STYLES.get(line.level, ""))
-        self.write(text)
+        self.write(text, expand=True)
         self.texts.append(line.text)
         del self.texts[: -self._max]

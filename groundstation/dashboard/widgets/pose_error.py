@@ -4,36 +4,36 @@ from __future__ import annotations
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.containers import Horizontal, Vertical
-from textual.widgets import Sparkline, Static
+from textual.containers import Horizontal
+from textual.widgets import Static
 
-from groundstation.dashboard.view import TelemetryView, plot_span_cm, topdown_grid
-from groundstation.dashboard.widgets._util import set_level, set_text
-from groundstation.dashboard.view import Level
+from groundstation.dashboard.view import Level, TelemetryView, plot_span_cm, sparkline, topdown_grid
+from groundstation.dashboard.widgets._util import LEVEL_STYLES, set_text
 from groundstation.records import TrackStatus
 
-AXES = (("x", "e_x", "cm"), ("y", "e_y", "cm"), ("z", "e_z", "cm"), ("psi", "e_psi", "deg"))
+AXES = (("x_cm", "e_x", "cm"), ("y_cm", "e_y", "cm"), ("z_cm", "e_z", "cm"), ("psi_deg", "e_psi", "deg"))
 ROLE_STYLES = {
     "axis": "grey37",
-    "ring": "green",
+    "ring": "green3",
     "target": "bold bright_white",
-    "gear": "bold yellow",
-    "edge": "bold red",
+    "gear": "bold yellow1",
+    "edge": "bold red1",
 }
 TRACK_STYLES = {
-    TrackStatus.MEASURED: "bold green",
-    TrackStatus.COASTING: "bold yellow",
-    TrackStatus.LOST: "bold red",
+    TrackStatus.MEASURED: "bold green3",
+    TrackStatus.COASTING: "bold dark_orange",
+    TrackStatus.LOST: "bold red1",
 }
 STAGE_TEXT = {1: "1 (large only)", 2: "2 (both merged)", 3: "3 (small only)"}
+FIGURE_WIDTH = 22  # "e_psi    +12.3 deg  " before the sparkline
 
 
 class TopDownPlot(Static):
     """The gear (●) against the target (+) seen from above; drone forward is up."""
 
-    DEFAULT_CSS = "TopDownPlot { width: auto; height: auto; }"
+    DEFAULT_CSS = "TopDownPlot { width: auto; height: auto; margin-left: 1; }"
 
-    def __init__(self, rows: int = 11, **kwargs) -> None:
+    def __init__(self, rows: int = 9, **kwargs) -> None:
         super().__init__("", **kwargs)
         self.rows = rows
         self.gear_cell: tuple[int, int] | None = None  # (row, col) of the gear, for tests
@@ -43,7 +43,7 @@ class TopDownPlot(Static):
         err = view.error()
         span = plot_span_cm(err, s.plot_span_cm)
         grid = topdown_grid(err, rows=self.rows, span_cm=span, ring_cm=s.plot_ring_cm)
-        text = Text()
+        text = Text(no_wrap=True)
         self.gear_cell = None
         for r, row in enumerate(grid):
             for c, (ch, role) in enumerate(row):
@@ -51,24 +51,14 @@ class TopDownPlot(Static):
                     self.gear_cell = (r, c)
                 text.append(ch, style=ROLE_STYLES.get(role, ""))
             text.append("\n")
-        text.append(f"±{span:g} cm  ↑fwd  ∘ {s.plot_ring_cm:g} cm", style="dim")
-        set_text(self, text)
+        text.append(f"±{span:g} cm ↑fwd ∘{s.plot_ring_cm:g} cm", style="grey50")
+        set_text(self, text, (self.gear_cell, span))
 
 
-class PoseErrorPanel(Vertical):
+class PoseErrorPanel(Horizontal):
     DEFAULT_CSS = """
-    PoseErrorPanel { height: auto; border: round $primary 50%; }
-    PoseErrorPanel > Horizontal { height: auto; }
-    PoseErrorPanel #err-figures { width: 1fr; height: auto; }
-    PoseErrorPanel .err-row { height: 1; }
-    PoseErrorPanel .err-label { width: 8; color: $text-muted; }
-    PoseErrorPanel .err-value { width: 12; text-style: bold; }
-    PoseErrorPanel .err-value.-idle { color: $text-disabled; text-style: none; }
-    PoseErrorPanel .err-value.-warn { color: $warning; }
-    PoseErrorPanel Sparkline { width: 1fr; height: 1; margin-left: 1; }
-    PoseErrorPanel #err-stage, PoseErrorPanel #err-tracks, PoseErrorPanel #err-age { height: 1; }
-    PoseErrorPanel #err-age.-warn { color: $warning; text-style: bold; }
-    PoseErrorPanel TopDownPlot { margin-left: 2; }
+    PoseErrorPanel { height: 12; border: round $primary 50%; }
+    PoseErrorPanel #err-figures { width: 1fr; height: 10; }
     """
 
     def __init__(self, **kwargs) -> None:
@@ -76,50 +66,44 @@ class PoseErrorPanel(Vertical):
         self.border_title = "pose error (merged estimate)"
 
     def compose(self) -> ComposeResult:
-        with Horizontal():
-            with Vertical(id="err-figures"):
-                for key, label, _unit in AXES:
-                    with Horizontal(classes="err-row"):
-                        yield Static(label, classes="err-label")
-                        yield Static("--", id=f"err-{key}", classes="err-value -idle")
-                        yield Sparkline([], id=f"spark-{key}")
-                yield Static("stage --", id="err-stage")
-                yield Static("tracks --", id="err-tracks")
-                yield Static("age --", id="err-age")
-            yield TopDownPlot(id="topdown")
+        yield Static("", id="err-figures")
+        yield TopDownPlot(id="topdown")
 
     def refresh_from(self, view: TelemetryView, now_s: float) -> None:
+        figures = self.query_one("#err-figures", Static)
+        width = figures.size.width or 60
+        spark_w = max(0, width - FIGURE_WIDTH)
         err = view.error()
-        values = None if err is None else {"x": err.x_cm, "y": err.y_cm, "z": err.z_cm, "psi": err.psi_deg}
         series = view.history_series()
-        for key, _label, unit in AXES:
-            w = self.query_one(f"#err-{key}", Static)
-            if values is None:
-                set_text(w, "--")
-                set_level(w, Level.IDLE)
+        text = Text(no_wrap=True, overflow="crop")
+        for key, label, unit in AXES:
+            value = None if err is None else getattr(err, key)
+            text.append(f"{label:<7}", style="grey62")
+            if value is None:
+                text.append(f"{'--':>9} {unit:<4}", style=LEVEL_STYLES[Level.IDLE])
             else:
-                set_text(w, f"{values[key]:+7.1f} {unit}")
-                set_level(w, Level.OK)
-            data = [abs(v) for v in series["psi_deg" if key == "psi" else f"{key}_cm"]]
-            spark = self.query_one(f"#spark-{key}", Sparkline)
-            if list(spark.data or []) != data:
-                spark.data = data
+                text.append(f"{value:+9.1f} {unit:<4}", style="bold")
+            text.append(" ")
+            text.append(sparkline([abs(v) for v in series[key]], spark_w), style="dodger_blue1")
+            text.append("\n")
         est = view.estimate
         stage = est.stage if est is not None else None
-        set_text(self.query_one("#err-stage", Static), f"stage {STAGE_TEXT.get(stage, '-- (no valid track)')}")
-        tracks = Text("tracks ")
-        for name, status, missed in view.tracks():
-            tracks.append(f"{name}:", style="")
+        text.append("stage  ", style="grey62")
+        text.append(STAGE_TEXT.get(stage, "-- (no valid track)") + "\n", style="bold" if stage else "grey50")
+        text.append("tracks ", style="grey62")
+        tracks = view.tracks()
+        for name, status, missed in tracks:
             extra = f"({missed})" if status is TrackStatus.COASTING and missed else ""
-            tracks.append(f"{status.value}{extra} ", style=TRACK_STYLES.get(status, ""))
-        if not view.tracks():
-            tracks.append("--", style="dim")
-        set_text(self.query_one("#err-tracks", Static), tracks)
+            text.append(f"{name}:")
+            text.append(f"{status.value}{extra} ", style=TRACK_STYLES.get(status, ""))
+        if not tracks:
+            text.append("--", style="grey50")
+        text.append("\nage    ", style="grey62")
         age = view.estimate_age_s(now_s)
-        age_w = self.query_one("#err-age", Static)
-        set_text(age_w, "estimate age --" if age is None else f"estimate age {age * 1000:.0f} ms")
-        set_level(
-            age_w,
-            Level.IDLE if age is None else Level.WARN if age > view.settings.warn_frame_age_s else Level.OK,
-        )
+        if age is None:
+            text.append("--", style=LEVEL_STYLES[Level.IDLE])
+        else:
+            stale = view.camera_expected and age > view.settings.warn_frame_age_s
+            text.append(f" {age * 1000:.0f} ms ", style=LEVEL_STYLES[Level.WARN if stale else Level.OK])
         self.query_one(TopDownPlot).paint(view)
+        set_text(figures, text)

@@ -1,0 +1,176 @@
+"""A cflib CRTP link driver for ``sim://`` URIs: the simulated Crazyflie below cflib.
+
+``install_sim_driver()`` puts :class:`SimDriver` first in ``cflib.crtp.CLASSES`` so that
+``cflib.crtp.get_link_driver`` (and therefore ``Crazyflie.open_link`` and ``SyncCrazyflie``) reach
+the simulator for ``sim://<name>`` and the real drivers for everything else. From cflib's side
+it behaves like the Crazyradio driver: packets may be lost (so ``needs_resending`` is True and
+cflib re-sends requests it got no answer to), link statistics are reported through the
+``radio_link_statistics_callback`` (link quality, uplink RSSI, rates), and a silent link ends in
+``link_error_callback('Too many packets lost')`` after ``radio_link_error_after_s``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from cflib.crtp.crtpdriver import CRTPDriver
+from cflib.crtp.crtpstack import CRTPPacket
+from cflib.crtp.exceptions import WrongUriType
+
+from groundstation.sim.registry import SCHEME, get_world, registered_uris
+
+log = logging.getLogger(__name__)
+
+STATS_PERIOD_CLOCK_S = 0.05
+_active_lock = threading.Lock()
+_active: dict[int, "SimDriver"] = {}  # id(world) -> the driver currently attached
+
+
+class SimDriver(CRTPDriver):
+    """One connection to one SimWorld (cflib instantiates a driver per ``open_link``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.needs_resending = True
+        self.uri = ""
+        self.world = None
+        self.link = None
+        self._stats_cb = None
+        self._error_cb = None
+        self._closed = threading.Event()
+        self._monitor: threading.Thread | None = None
+        self.link_error: str | None = None
+
+    # ---- CRTPDriver API -------------------------------------------------------------------
+
+    def connect(self, uri, radio_link_statistics_callback, link_error_callback):
+        if not isinstance(uri, str) or not uri.startswith(SCHEME):
+            raise WrongUriType("Not a simulator URI")
+        world = get_world(uri)  # UnknownWorldError names the URI and the registered worlds
+        world.start()
+        self.uri, self.world, self.link = uri, world, world.link
+        self._stats_cb, self._error_cb = radio_link_statistics_callback, link_error_callback
+        with _active_lock:
+            previous = _active.get(id(world))
+            _active[id(world)] = self
+        if previous is not None and previous is not self:
+            previous._closed.set()  # a newer connection to the same drone wins the radio
+        self.link.attach()
+        self._closed.clear()
+        self._monitor = threading.Thread(target=self._monitor_loop, name="sim-radio", daemon=True)
+        self._monitor.start()
+
+    def send_packet(self, pk) -> bool:
+        if self._closed.is_set() or self.link is None:
+            return False
+        self.link.send_up(pk.header, bytes(pk.data))
+        return True
+
+    def receive_packet(self, wait=0):
+        if self.link is None:
+            return None
+        if self._closed.is_set():
+            if wait and wait > 0:
+                time.sleep(min(wait, 0.05))
+            return None
+        if wait == 0:
+            timeout = 0.0
+        elif wait is None or wait < 0:
+            timeout = 0.5  # "forever" in slices, so close() is noticed
+        else:
+            timeout = float(wait)
+        deadline = time.monotonic() + timeout
+        while True:
+            raw = self.link.recv_down(min(timeout, 0.25))
+            if raw is not None:
+                if self._closed.is_set():
+                    return None
+                header, data = raw
+                return CRTPPacket(header, data)
+            if self._closed.is_set():
+                return None
+            if wait is not None and wait >= 0 and time.monotonic() >= deadline:
+                return None
+
+    def close(self):
+        self._closed.set()
+        with _active_lock:
+            mine = self.world is not None and _active.get(id(self.world)) is self
+            if mine:
+                del _active[id(self.world)]
+        if mine and self.link is not None:
+            self.link.detach()
+        monitor, self._monitor = self._monitor, None
+        if monitor is not None and monitor is not threading.current_thread():
+            monitor.join(timeout=1.0)
+
+    def get_status(self):
+        return "Simulated Crazyflie (groundstation.sim)"
+
+    def get_name(self):
+        return "sim"
+
+    def scan_interface(self, address=None):
+        return [[uri, "simulated Crazyflie"] for uri in registered_uris()]
+
+    def enum(self):
+        return self.scan_interface()
+
+    def get_help(self):
+        return "sim://<name>: a SimWorld registered with groundstation.sim.registry.register_world"
+
+    # ---- the radio's own bookkeeping ---------------------------------------------------------
+
+    def _monitor_loop(self) -> None:
+        world, link = self.world, self.link
+        clock = world.clock
+        scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
+        period_wall = min(max(STATS_PERIOD_CLOCK_S / scale, 0.002), 0.05)
+        last = link.stats()
+        last_wall = time.monotonic()
+        while not self._closed.wait(period_wall):
+            now = clock.now()
+            down_since = link.down_since(now)
+            if down_since is not None and now - down_since >= world.settings.radio_link_error_after_s:
+                self.link_error = "Too many packets lost"
+                callback = self._error_cb
+                self._closed.set()
+                if callback is not None:
+                    try:
+                        callback(self.link_error)
+                    except Exception:  # cflib's handler must not kill the radio thread silently
+                        log.exception("link error callback failed")
+                return
+            stats = link.stats()
+            wall = time.monotonic()
+            span = max(wall - last_wall, 1e-6)
+            report = {"link_quality": stats.quality_pct}
+            if stats.up:
+                report["uplink_rssi"] = abs(link.rssi_dbm)
+            up = stats.up_sent - last.up_sent
+            down = stats.down_sent - last.down_sent - (stats.down_lost - last.down_lost)
+            report["uplink_rate"] = up / span
+            report["downlink_rate"] = down / span
+            report["uplink_congestion"] = 0.0
+            report["downlink_congestion"] = 0.0
+            last, last_wall = stats, wall
+            if self._stats_cb is not None:
+                try:
+                    self._stats_cb(report)
+                except Exception:
+                    log.exception("link statistics callback failed")
+
+
+_install_lock = threading.Lock()
+
+
+def install_sim_driver() -> None:
+    """Make cflib reach the simulator for ``sim://`` URIs (idempotent, first in the list)."""
+    import cflib.crtp
+
+    with _install_lock:
+        if any(cls is SimDriver for cls in cflib.crtp.CLASSES):
+            return
+        cflib.crtp.CLASSES.insert(0, SimDriver)

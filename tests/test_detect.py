@@ -1,0 +1,179 @@
+"""Marker detection: only our markers, sub-pixel corners, curved border edges, tracking."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from perception_kit import camera, drone_at, frame, profile, target_pose
+from groundstation import records
+from groundstation.vision.calibration import load_calibration
+from groundstation.vision.detect import MarkerDetector
+from groundstation.vision.lens import Lens
+from groundstation.vision.perception import Perception
+from groundstation.vision.settings import DetectionSettings
+from groundstation.vision.target import NestedTarget, aruco_dictionary
+
+
+@pytest.fixture(scope="module")
+def target():
+    return NestedTarget.from_settings(profile().target)
+
+
+@pytest.fixture(scope="module")
+def detector(target):
+    return MarkerDetector(target.markers, DetectionSettings(), Lens(load_calibration(profile().calibration_path)))
+
+
+def _sheet(markers: list[tuple[str, int, int, tuple[int, int]]], size=(480, 640), bits=None) -> np.ndarray:
+    """A grey frame with white-margined markers (dictionary, id, side px, top-left) pasted in."""
+    img = np.full(size, 150, np.uint8)
+    for dictionary, marker_id, side, (x, y) in markers:
+        m = cv2.aruco.generateImageMarker(aruco_dictionary(dictionary), marker_id, side)
+        if bits is not None:
+            m = bits(m)
+        pad = side // 5
+        img[y - pad : y + side + pad, x - pad : x + side + pad] = 235
+        img[y : y + side, x : x + side] = np.where(m > 127, 235, 25)
+    return cv2.GaussianBlur(img, (0, 0), 0.7)
+
+
+def test_search_finds_both_markers_with_subpixel_corners(detector, target):
+    drone = drone_at(2.0, -1.0, 25.0, 40.0)
+    f = frame(drone, supersample=2)
+    truth = camera(supersample=2).marker_corners_px(drone, target_pose())
+    result = detector.detect(f.image)
+    assert result.searched
+    assert set(result.detections) == {"large", "small"}
+    for name, det in result.detections.items():
+        assert det.refined == "edges"
+        err = np.abs(det.corners_px - truth[name]).max()
+        assert err < 0.15, (name, err)
+
+
+def test_only_configured_codes_are_accepted(detector):
+    """Other ids, the right id in the wrong dictionary, and a look-alike dictionary are ignored."""
+    img = _sheet([
+        ("DICT_4X4_1000", 996, 90, (40, 40)),        # neighbour id of the large marker
+        ("DICT_ARUCO_ORIGINAL", 997, 90, (250, 40)),  # large's id, small's dictionary
+        ("DICT_4X4_1000", 5, 90, (460, 40)),         # small's id, large's dictionary
+        ("DICT_4X4_50", 5, 90, (40, 250)),           # a look-alike 4x4 dictionary
+        ("DICT_ARUCO_ORIGINAL", 6, 90, (250, 250)),  # neighbour id of the small marker
+    ])
+    # Each of them is a perfectly readable marker to the full dictionaries.
+    for name in ("DICT_4X4_1000", "DICT_ARUCO_ORIGINAL"):
+        _, ids, _ = cv2.aruco.ArucoDetector(aruco_dictionary(name)).detectMarkers(img)
+        assert ids is not None and len(ids) >= 2
+    assert detector.detect(img).detections == {}
+
+
+def test_one_flipped_bit_is_not_our_marker(detector):
+    def flip(m: np.ndarray) -> np.ndarray:
+        cell = m.shape[0] // 6
+        out = m.copy()
+        r, c = 2 * cell + cell // 2, 4 * cell + cell // 2  # an inner code cell
+        out[2 * cell : 3 * cell, 4 * cell : 5 * cell] = 255 - m[r, c]
+        return out
+
+    good = _sheet([("DICT_4X4_1000", 997, 120, (200, 150))])
+    assert set(detector.detect(good).detections) == {"large"}
+    bad = _sheet([("DICT_4X4_1000", 997, 120, (200, 150))], bits=flip)
+    assert detector.detect(bad).detections == {}
+
+
+def test_two_copies_of_a_marker_are_both_rejected(detector):
+    img = _sheet([("DICT_4X4_1000", 997, 100, (60, 100)), ("DICT_4X4_1000", 997, 100, (400, 200))])
+    result = detector.detect(img)
+    assert "large" not in result.detections
+    assert any("copies" in p for p in result.rejected)
+
+
+def test_stray_small_marker_outside_the_target_is_rejected():
+    """The large marker alone is readable (90 cm); a loose copy of the small one is in view."""
+    perception = Perception(profile())
+    f = frame(drone_at(0.0, 0.0, 90.0, 10.0))
+    img = f.image.copy()
+    m = cv2.aruco.generateImageMarker(aruco_dictionary("DICT_ARUCO_ORIGINAL"), 5, 56)
+    img[108:188, 408:488] = 230  # ~27 deg off axis: facing about down, so only nesting rejects it
+    img[120:176, 420:476] = np.where(m > 127, 230, 20)
+    out = perception.process(records.Frame(img, 0.0, 0))
+    assert set(out.by_marker()) == {"large"}
+    assert any("not part of this target" in p for p in perception.last_problems)
+
+
+@pytest.mark.parametrize("lens", ["fpv_wide_640x480.yaml", "fpv_wide_640x480_rational.yaml"])
+def test_strongly_curved_marker_near_the_border_is_detected(lens):
+    """The large marker close to the image edge, where the lens bends its sides by pixels."""
+    from perception_kit import CAL_DIR
+
+    path = CAL_DIR / lens
+    cam = camera(path, 2)
+    perception = Perception(profile(), calibration=load_calibration(path))
+    drone = drone_at(-16.0, 20.0, 25.0, 0.0)  # target far to the side of the up-looking camera
+    views = cam.marker_views(drone, target_pose(), margin_px=3.0)
+    large = views["large"]
+    assert large.fully_inside
+    corners = large.corners_px
+    assert corners[:, 0].max() > 620 or corners[:, 0].min() < 20 or corners[:, 1].min() < 20 \
+        or corners[:, 1].max() > 460, corners
+    # The true side between two corners bows away from the straight chord by pixels.
+    r_ct, t_ct = cam.target_in_camera(drone, target_pose())
+    m = cam.target.large
+    mids = (m.object_points_m + np.roll(m.object_points_m, -1, axis=0)) / 2
+    mid_px = cam.calibration.project_points(mids @ r_ct.T + t_ct)
+    chord = (corners + np.roll(corners, -1, axis=0)) / 2
+    assert np.linalg.norm(mid_px - chord, axis=1).max() > 2.0
+    out = perception.process(frame(drone, calibration_path=path, supersample=2))
+    det = out.by_marker()
+    assert "large" in det, perception.last_problems
+    assert np.abs(det["large"].corners_px - corners).max() < 0.3
+
+
+def test_tracking_keeps_up_with_a_moving_drone_without_searching():
+    perception = Perception(profile())
+    frames = [frame(drone_at(0.4 * k, -0.3 * k, 45.0 - 0.5 * k, 10.0 + 2.0 * k), index=k, seed=k)
+              for k in range(12)]
+    for f in frames:
+        out = perception.process(f)
+        assert abs(out.by_marker()["large"].error.x_cm - f.truth.x_cm) < 0.3
+    assert perception.stats.searches == 1
+    assert perception.stats.via.get("track", 0) >= 10
+
+
+def test_target_is_found_again_after_it_was_lost():
+    perception = Perception(profile())
+    f = frame(drone_at(0.0, 0.0, 50.0, 0.0))
+    assert perception.process(f).measurements
+    blank = records.Frame(np.full_like(f.image, 170), 0.1, 1)
+    assert perception.process(blank).measurements == ()
+    assert perception.process(f).measurements
+
+
+def test_nested_marker_is_tracked_from_the_large_one():
+    """Once the large marker is found, the small one is read where the large one puts it."""
+    perception = Perception(profile())
+    for k in range(4):
+        out = perception.process(frame(drone_at(1.0, 1.0, 22.0 + 0.5 * k, 5.0 * k), index=k, seed=k))
+        assert set(out.by_marker()) == {"large", "small"}
+    assert perception.stats.via.get("window", 0) == 0
+    assert perception.stats.via.get("nested", 0) + perception.stats.via.get("track", 0) >= 6
+
+
+def test_edges_are_unbiased_where_corner_refinement_is_pulled_inward(target):
+    """At 1.2 m the corner detector's blur bias is a range error; the edge fit has none."""
+    drone = drone_at(0.0, 0.0, 120.0, 30.0)
+    truth = camera(supersample=2).marker_corners_px(drone, target_pose())["large"]
+    centre = truth.mean(axis=0)
+    inward = (centre - truth) / np.linalg.norm(centre - truth, axis=1, keepdims=True)
+    lens = Lens(load_calibration(profile().calibration_path))
+    biases = {}
+    for method in ("edges", "subpix"):
+        det = MarkerDetector(target.markers, DetectionSettings(corner_refinement=method), lens)
+        shifts = []
+        for seed in range(4):
+            found = det.detect(frame(drone, supersample=2, seed=seed, blur_sigma_px=0.8).image)
+            shifts.append(np.sum((found.detections["large"].corners_px - truth) * inward, axis=1))
+        biases[method] = float(np.mean(shifts))
+    assert abs(biases["edges"]) < 0.05
+    assert biases["subpix"] > 0.1

@@ -1,0 +1,183 @@
+"""Marker pose and the drone-to-target error: known rendered poses in, known errors out."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from perception_kit import FISHEYE, STANDARD, drone_at, frame, heading_diff_deg, profile, truth
+from groundstation import records
+from groundstation.frames import CameraMount, rot_x
+from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
+from groundstation.vision.lens import Lens
+from groundstation.vision.perception import Perception
+from groundstation.vision.pose import PoseRejected, expected_target_normal_c, solve_marker_pose
+from groundstation.vision.target import make_marker
+
+# (e_x, e_y, e_z, e_psi, roll, pitch): Table I positions, headings across +-180, tilted drones.
+POSES = [
+    (0.0, 0.0, 24.0, 0.0, 0.0, 0.0),
+    (4.0, 6.0, 16.0, 30.0, 0.0, 0.0),
+    (5.0, -7.0, 11.0, -15.0, 0.0, 0.0),
+    (-6.0, -3.0, 18.0, 125.0, 0.0, 0.0),
+    (0.0, 0.0, 30.0, 179.5, 0.0, 0.0),
+    (0.0, 0.0, 30.0, -179.5, 0.0, 0.0),
+    (2.0, -3.0, 24.0, -165.0, 6.0, -4.0),
+    (10.0, -5.0, 60.0, -90.0, -5.0, 7.0),
+    (-15.0, 20.0, 100.0, 175.0, 4.0, 3.0),
+]
+
+
+def _tolerance_cm(e) -> float:
+    return max(0.3, 0.005 * math.sqrt(e.x_cm**2 + e.y_cm**2 + e.z_cm**2))
+
+
+@pytest.fixture(scope="module", params=[FISHEYE, STANDARD], ids=["fisheye", "standard"])
+def lens_path(request):
+    return request.param
+
+
+@pytest.mark.parametrize("pose", POSES, ids=lambda p: f"{p[:4]}-att{p[4:]}")
+def test_rendered_pose_gives_true_error(pose, lens_path):
+    perception = Perception(profile(), calibration=load_calibration(lens_path))
+    drone = drone_at(*pose)
+    expected = truth(drone)
+    detections = perception.process(frame(drone, calibration_path=lens_path), pose[4], pose[5])
+    assert detections.measurements, f"nothing detected at {pose}: {perception.last_problems}"
+    assert detections.truth == expected
+    for m in detections.measurements:
+        e = m.error
+        tol = _tolerance_cm(expected)
+        assert abs(e.x_cm - expected.x_cm) <= tol, (m.marker, e, expected)
+        assert abs(e.y_cm - expected.y_cm) <= tol, (m.marker, e, expected)
+        assert abs(e.z_cm - expected.z_cm) <= tol, (m.marker, e, expected)
+        assert abs(heading_diff_deg(e.psi_deg, expected.psi_deg)) <= 1.5, (m.marker, e, expected)
+        assert -180.0 < e.psi_deg <= 180.0
+        assert m.reprojection_error_px < 0.5
+        assert m.vision_tilt_deg < 5.0
+        assert m.capture_time_s == detections.capture_time_s
+        assert m.corners_px.shape == (4, 2) and m.rvec.shape == (3,) and m.tvec_m.shape == (3,)
+
+
+def test_up_comes_from_the_attitude_not_from_the_marker_tilt():
+    """A rolled drone: with its attitude the error is right; assumed level it is off by ~z*tan(roll)."""
+    perception = Perception(profile())
+    drone = drone_at(3.0, -2.0, 40.0, 50.0, roll_deg=10.0)
+    expected = truth(drone)
+    f = frame(drone)
+    right = perception.process(f, 10.0, 0.0).by_marker()["large"].error
+    perception.reset()
+    wrong = perception.process(f, 0.0, 0.0).by_marker()["large"].error
+    assert abs(right.y_cm - expected.y_cm) < 0.3
+    # Positive roll lowers the right side: assumed level, the target seems ~z tan(10 deg) to the side.
+    assert abs(wrong.y_cm - expected.y_cm) > 0.8 * 40.0 * math.tan(math.radians(10.0))
+
+
+def test_frame_size_mismatch_is_an_error_naming_both_sizes():
+    perception = Perception(profile())
+    small = records.Frame(np.zeros((240, 320), np.uint8), 0.0, 0)
+    with pytest.raises(CalibrationError, match=r"320x240.*640x480"):
+        perception.process(small)
+
+
+def test_colour_frames_are_accepted():
+    perception = Perception(profile())
+    f = frame(drone_at(0.0, 0.0, 40.0, 10.0))
+    colour = records.Frame(cv2.cvtColor(f.image, cv2.COLOR_GRAY2BGR), f.capture_time_s, f.index)
+    assert perception.process(colour).by_marker()["large"]
+
+
+async def test_process_is_safe_from_worker_threads():
+    perception = Perception(profile())
+    frames = [frame(drone_at(1.0 * k, 0.0, 50.0, 5.0 * k), index=k) for k in range(6)]
+    results = await asyncio.gather(*(asyncio.to_thread(perception.process, f) for f in frames))
+    for f, r in zip(frames, results):
+        assert r.frame_index == f.index
+        large = r.by_marker()["large"]
+        assert abs(large.error.x_cm - f.truth.x_cm) < 0.3
+
+
+# ---- the IPPE ambiguity and the gate -----------------------------------------------------
+
+
+def _square_corners(lens: Lens, marker, r_cm: np.ndarray, t_cm: np.ndarray) -> np.ndarray:
+    return lens.project_points(marker.local_object_points_m() @ r_cm.T + t_cm)
+
+
+def test_ambiguity_is_resolved_by_the_expected_facing():
+    """A small marker off-axis: reprojection alone often picks the mirrored IPPE pose."""
+    lens = Lens(load_calibration(FISHEYE))
+    marker = make_marker("small", "DICT_ARUCO_ORIGINAL", 5, 0.025)
+    down = expected_target_normal_c(CameraMount.default())
+    r_true = np.diag([1.0, -1.0, -1.0]) @ rot_x(math.radians(4.0))  # facing the camera, 4 deg off
+    t_true = np.array([0.2, 0.1, 0.45])
+    n_true = r_true[:, 2]
+    ray = t_true / np.linalg.norm(t_true)
+    n_mirror = 2.0 * (n_true @ ray) * ray - n_true  # the other pose: normal mirrored about the ray
+    clean = _square_corners(lens, marker, r_true, t_true)
+    rng = np.random.default_rng(3)
+
+    def mirrored(pose) -> bool:
+        n = pose.rotation[:, 2]
+        return float(n @ n_mirror) > float(n @ n_true)
+
+    wrong_without = wrong_with = 0
+    for _ in range(60):
+        corners = clean + rng.normal(0.0, 0.15, clean.shape)
+        wrong_without += mirrored(solve_marker_pose(corners, marker.local_object_points_m(), lens, None, 5.0))
+        wrong_with += mirrored(solve_marker_pose(corners, marker.local_object_points_m(), lens, down, 5.0))
+    assert wrong_without > 5
+    assert wrong_with == 0
+
+
+def test_gate_rejects_inconsistent_corners_and_markers_facing_away():
+    lens = Lens(load_calibration(FISHEYE))
+    marker = make_marker("large", "DICT_4X4_1000", 997, 0.15)
+    down = expected_target_normal_c(CameraMount.default())
+    r = np.diag([1.0, -1.0, -1.0])
+    corners = _square_corners(lens, marker, r, np.array([0.0, 0.0, 0.8]))
+    ok = solve_marker_pose(corners, marker.local_object_points_m(), lens, down, 2.0, 40.0)
+    assert ok.reprojection_error_px < 0.01 and ok.tvec_m[2] > 0
+    skewed = corners.copy()
+    skewed[2] += (15.0, 15.0)  # no square projects to this quad (best fit ~6 px RMS)
+    with pytest.raises(PoseRejected, match="reprojection error"):
+        solve_marker_pose(skewed, marker.local_object_points_m(), lens, down, 2.0, 40.0)
+    tilted = r @ rot_x(math.radians(60.0))  # a marker seen at 60 deg from the expected facing
+    corners = _square_corners(lens, marker, tilted, np.array([0.0, 0.0, 0.8]))
+    with pytest.raises(PoseRejected, match="max_tilt_from_up_deg"):
+        solve_marker_pose(corners, marker.local_object_points_m(), lens, down, 2.0, 40.0)
+
+
+# ---- the fast lens mappings agree with the calibration's reference model -----------------
+
+
+@pytest.mark.parametrize("coeffs", [
+    None,
+    [-0.3, 0.1, 0.001, -0.002, -0.02],
+    [0.2, 0.05, 0.001, -0.002, 0.01, 0.3, 0.05, 0.001, 0.001, -0.0005, 0.0008, 0.0002],
+], ids=["files", "plumb_bob_tangential", "thin_prism"])
+def test_lens_matches_calibration_and_opencv(coeffs):
+    if coeffs is None:
+        cals = [load_calibration(FISHEYE), load_calibration(STANDARD)]
+    else:
+        k = load_calibration(STANDARD).camera_matrix
+        cals = [CameraCalibration(k, coeffs, 640, 480, "pinhole")]
+    px = np.random.default_rng(0).uniform([-0.5, -0.5], [639.5, 479.5], (2000, 2))
+    for cal in cals:
+        lens = Lens(cal)
+        ref = cal.undistort_points(px)
+        got = lens.undistort(px)
+        ok = np.isfinite(ref).all(axis=1)
+        assert np.array_equal(np.isfinite(got).all(axis=1), ok)
+        assert np.abs(got[ok] - ref[ok]).max() < 1e-9
+        back = lens.project(got[ok])
+        assert np.abs(back - px[ok]).max() < 1e-6
+        pts = np.column_stack([got[ok], np.ones(ok.sum())]).reshape(-1, 1, 3)
+        zero = np.zeros(3)
+        project = cv2.fisheye.projectPoints if cal.is_fisheye else cv2.projectPoints
+        cv_px, _ = project(pts, zero, zero, cal.camera_matrix, cal.dist_coeffs)
+        assert np.abs(cv_px.reshape(-1, 2) - back).max() < 1e-6

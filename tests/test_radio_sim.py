@@ -1,0 +1,447 @@
+"""The radio against the simulated Crazyflie, through the real cflib ``Crazyflie`` object.
+
+Each test builds a SimWorld on a ScaledClock (4 simulated seconds per wall second), registers it
+as ``sim://<test>`` and drives it only through ``Radio``: connect and TOC cache, telemetry,
+streaming setpoints, the firmware watchdog, stop/notify, the high-level commander, link faults
+and every typed error. Durations and limits are clock seconds; nothing asserts wall speed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import struct
+
+import numpy as np
+import pytest
+
+from groundstation.clock import ScaledClock
+from groundstation.radio import (
+    ArmRejected,
+    CommandTimeout,
+    ConnectionFailed,
+    FirmwareLocked,
+    LinkLost,
+    NotConnected,
+    Radio,
+    RadioSettings,
+)
+from groundstation.records import AttitudeSetpoint, PositionSetpoint
+from groundstation.sim.registry import register_world
+from groundstation.sim.settings import SimSettings
+from groundstation.sim.world import SimWorld
+
+SCALE = 4.0
+
+
+class Rig:
+    def __init__(self, name: str, tmp_path, **sim):
+        self.clock = ScaledClock(SCALE)
+        self.world = SimWorld(SimSettings(seed=3, **sim), clock=self.clock)
+        self.uri = register_world(self.world, name)
+        self.settings = RadioSettings(toc_cache_dir=tmp_path / "toc", connect_timeout_s=10.0)
+
+    def radio(self, **settings) -> Radio:
+        s = self.settings.model_copy(update=settings) if settings else self.settings
+        return Radio(self.uri, s, self.clock)
+
+    def truth(self):
+        return self.world.truth()
+
+    async def until(self, predicate, timeout_s: float, what: str) -> float:
+        """Wait (clock seconds) for ``predicate``; returns the clock time it became true."""
+        deadline = self.clock.now() + timeout_s
+        while not predicate():
+            if self.clock.now() > deadline:
+                raise AssertionError(f"not within {timeout_s} s: {what}")
+            await self.clock.sleep(0.02)
+        return self.clock.now()
+
+
+@pytest.fixture
+def rig_factory(tmp_path, request):
+    rigs: list[Rig] = []
+    base = re.sub(r"[^A-Za-z0-9_-]", "-", request.node.name)
+
+    def make(**sim) -> Rig:
+        rig = Rig(f"{base}-{len(rigs)}", tmp_path, **sim)
+        rigs.append(rig)
+        return rig
+
+    yield make
+    for rig in rigs:
+        rig.world.close()
+
+
+@pytest.fixture
+def rig(rig_factory):
+    return rig_factory()
+
+
+@pytest.fixture
+def hovering(rig_factory):
+    """A drone that boots hovering at 0.6 m (as if the HL commander had taken off)."""
+    return rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 0.6))
+
+
+def near(state, x, y, z, tol_m):
+    return state is not None and np.hypot(np.hypot(state.x_m - x, state.y_m - y), state.z_m - z) < tol_m
+
+
+# ---- connect, telemetry, TOC cache ---------------------------------------------------------
+
+
+async def test_connect_through_cflib_and_stream_telemetry(rig):
+    async with rig.radio() as radio:
+        assert radio.connected
+        assert radio.state is not None and radio.battery_state is not None
+        sup = radio.supervisor_state
+        assert sup.armed and sup.can_fly and not sup.flying and not sup.locked
+        assert 3.0 < radio.battery_state.voltage_v < 4.3
+        assert radio.battery_state.power_state == "battery"
+        t0 = rig.clock.now()
+        n = 0
+        async for state in radio.state_estimates():
+            n += 1
+            if state.time_s - t0 >= 2.0:
+                break
+        # 50 Hz pose block: about 100 records in 2 clock seconds.
+        assert 80 <= n <= 110
+        await rig.until(lambda: radio.link_state.latency_ms is not None, 2.0, "latency")
+        link = radio.link_state
+        assert link.connected and link.last_packet_age_s < 0.1
+        assert link.uplink_rssi_dbm == pytest.approx(-45.0, abs=4.0)
+        assert link.link_quality_pct > 95.0
+        assert link.latency_ms > 0.0
+    assert not radio.connected
+
+
+async def test_toc_cache_makes_the_second_connect_download_nothing(rig):
+    async with rig.radio() as first:
+        pass
+    async with rig.radio() as second:
+        pass
+    downloaded = first.stats.toc_item_requests_per_connect[0]
+    assert downloaded > 50  # every log and param TOC item, one request each
+    assert second.stats.toc_item_requests_per_connect == [0]
+    assert second.stats.toc_info_requests == 2  # only the CRCs (log, param) were asked
+    assert any((rig.settings.toc_cache_dir).glob("*.json"))
+
+
+async def test_scan_lists_registered_worlds(rig):
+    assert rig.uri in await Radio.scan()
+
+
+# ---- setpoints and the simulated drone following them --------------------------------------
+
+
+async def test_takeoff_stream_position_setpoints_and_land(rig):
+    async with rig.radio() as radio:
+        await radio.arm()
+        await radio.takeoff(0.5, 1.0)
+        assert radio.state.z_m > 0.4
+        assert radio.supervisor_state.flying or radio.is_flying()
+        radio.set_setpoint(PositionSetpoint(0.4, -0.3, 0.7, 30.0))
+        await rig.until(
+            lambda: near(radio.state, 0.4, -0.3, 0.7, 0.03) and abs(radio.state.yaw_deg - 30) < 3,
+            8.0, "reach the setpoint",
+        )
+        truth = rig.truth()
+        assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.05
+        link = radio.link_state
+        assert 45.0 <= link.setpoint_rate_hz <= 52.0
+        intervals = radio.setpoint_intervals_s
+        assert intervals.max() < 0.5  # always inside the firmware's level-out watchdog
+        assert np.mean(intervals) == pytest.approx(0.02, rel=0.1)
+        await radio.land(0.0, 1.5)
+        assert radio.state.z_m < 0.06
+    truth = rig.truth()
+    assert truth.z_m < 0.06 and not truth.crashed
+    assert not radio.supervisor_state.locked
+
+
+async def test_attitude_setpoint_pitch_is_right_handed_end_to_end(hovering):
+    rig = hovering
+    async with rig.radio() as radio:
+        await rig.until(lambda: radio.supervisor_state.flying, 2.0, "flying")
+        x0 = radio.state.x_m
+        # Positive pitch lowers the nose (docs/frames.md): the drone accelerates forward (+x).
+        radio.set_setpoint(AttitudeSetpoint(0.0, 6.0, 0.0, int(rig.world.settings.hover_thrust)))
+        await rig.clock.sleep(0.6)
+        state, truth = radio.state, rig.truth()
+        assert truth.pitch_deg > 3.0 and state.pitch_deg > 3.0
+        assert state.vx_mps > 0.1 and state.x_m > x0 + 0.02
+        radio.set_setpoint(PositionSetpoint(state.x_m, 0.0, 0.6, 0.0))
+        await rig.until(lambda: abs(radio.state.vx_mps) < 0.05, 4.0, "hold again")
+
+
+# ---- firmware watchdog, stop/notify, locked state ------------------------------------------
+
+
+async def test_watchdog_levels_out_then_cuts_motors_and_locks_when_setpoints_stop(hovering):
+    rig = hovering
+    async with rig.radio() as radio:
+        radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
+        await rig.clock.sleep(1.0)
+        radio.set_setpoint(None)  # stop streaming WITHOUT notify-setpoint-stop
+        t_stop = rig.clock.now()
+        await rig.clock.sleep(1.0)
+        # Level-out: still in the air a second later (motors running, attitude levelled).
+        assert rig.truth().z_m > 0.3
+        assert not radio.supervisor_state.locked
+        t_locked = await rig.until(lambda: radio.supervisor_state.locked, 3.0, "locked")
+        assert 1.9 <= t_locked - t_stop <= 2.6  # the 2 s cut-off (+ status log period)
+        await rig.until(lambda: rig.truth().z_m < 0.05, 2.0, "motors cut: falls")
+        with pytest.raises(FirmwareLocked, match="restart"):
+            await radio.takeoff(0.5, 1.0)
+        with pytest.raises(FirmwareLocked):
+            await radio.arm()
+
+
+async def test_stop_motors_on_the_perch_keeps_the_firmware_unlocked(rig_factory):
+    rig = rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 1.6))
+    ceiling_m = rig.world.settings.ceiling_height_m
+    async with rig.radio(command_timeout_s=2.0) as radio:
+        radio.on_exit = "stop_motors"  # perched: leaving must not "land" it off the ceiling
+        radio.set_setpoint(PositionSetpoint(0.0, 0.0, ceiling_m + 0.1, 0.0))
+        await rig.until(lambda: rig.world.attached, 6.0, "magnet capture")
+        await radio.stop_motors()  # stop setpoint, then notify-setpoint-stop
+        await rig.clock.sleep(3.0)  # far beyond the 2 s watchdog
+        sup = radio.supervisor_state
+        assert not sup.locked and not sup.flying
+        assert rig.world.attached and not rig.truth().crashed
+    assert rig.world.attached
+    assert not radio.supervisor_state.locked
+
+
+async def test_leaving_the_block_while_flying_lands_before_closing(hovering):
+    rig = hovering
+    sent: list[tuple[int, bytes, float]] = []
+    async with rig.radio() as radio:
+        radio.crazyflie.packet_sent.add_callback(
+            lambda pk: sent.append((pk.port, bytes(pk.data), rig.truth().z_m))
+        )
+        radio.set_setpoint(PositionSetpoint(0.2, 0.0, 0.6, 0.0))
+        await rig.clock.sleep(1.0)
+    truth = rig.truth()
+    assert truth.z_m < 0.06 and not truth.crashed
+    assert not radio.supervisor_state.locked
+    hl_land = [s for s in sent if s[0] == 8 and s[1][0] in (2, 8, 10)]
+    assert hl_land, "no high-level land was sent"
+    zero_thrust = [s for s in sent if s[0] == 3 and struct.unpack("<fffH", s[1])[3] == 0]
+    assert all(z < 0.06 for _, _, z in zero_thrust), "zero thrust sent while airborne"
+
+
+async def test_cancelled_flight_still_lands(hovering):
+    rig = hovering
+    radio = rig.radio()
+    flying = asyncio.Event()
+
+    async def flight():
+        async with radio:
+            radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
+            flying.set()
+            await asyncio.Event().wait()  # until cancelled
+
+    task = asyncio.create_task(flight())
+    await flying.wait()
+    await rig.clock.sleep(0.5)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert rig.truth().z_m < 0.06 and not rig.truth().crashed
+    assert not radio.connected
+
+
+async def test_emergency_stop_cuts_the_motors_and_locks(hovering):
+    rig = hovering
+    async with rig.radio() as radio:
+        radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
+        await rig.clock.sleep(0.5)
+        await radio.emergency_stop()
+        assert radio.sender.setpoint is None
+        await rig.until(lambda: radio.supervisor_state.locked, 1.0, "locked")
+        await rig.until(lambda: rig.truth().z_m < 0.05, 2.0, "falls")
+        with pytest.raises(FirmwareLocked):
+            await radio.takeoff(0.5, 1.0)
+
+
+# ---- link faults ---------------------------------------------------------------------------
+
+
+async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(hovering):
+    rig = hovering
+    async with rig.radio() as radio:
+        hold = PositionSetpoint(0.0, 0.0, 0.6, 0.0)
+        radio.set_setpoint(hold)
+        await rig.clock.sleep(0.5)
+        t_out = rig.clock.now()
+        rig.world.link.start_outage(0.6)
+        await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
+        assert rig.clock.now() - t_out < 1.0
+        assert not radio.link_state.connected
+        with pytest.raises(LinkLost):
+            await radio.land()
+        await rig.clock.sleep(0.7)  # the outage is over
+        await radio.reconnect(timeout_s=3.0)
+        assert radio.link_state.connected and not radio.link_lost.is_set()
+        assert radio.sender.setpoint == hold  # streaming resumed at once
+        await rig.clock.sleep(0.5)
+        # The drone rode out the outage on the level-out and never reached the 2 s cut-off.
+        assert not radio.supervisor_state.locked
+        assert near(radio.state, 0.0, 0.0, 0.6, 0.1)
+        assert radio.stats.link_losses == 1 and radio.stats.connects == 2
+
+
+async def test_permanent_loss_raises_link_lost_and_reconnect_fails_typed(hovering):
+    rig = hovering
+    radio = rig.radio(connect_timeout_s=1.0)
+    async with radio:
+        radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
+        await rig.clock.sleep(0.3)
+        t_loss = rig.clock.now()
+        rig.world.link.lose_permanently()
+        await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
+        assert rig.clock.now() - t_loss < 1.0
+        with pytest.raises(LinkLost):
+            await radio.takeoff(0.5, 1.0)
+        states = radio.state_estimates()
+    # Closing a lost link does not hang and says why nothing was landed.
+    assert any("lost link while flying" in e.text for e in radio.events)
+    with pytest.raises(ConnectionFailed, match=rig.uri):
+        await radio.reconnect(timeout_s=1.0)
+    await radio.close()
+    with pytest.raises(StopAsyncIteration):
+        await anext(states)
+
+
+async def test_packet_loss_lowers_link_quality_but_the_drone_still_follows(hovering):
+    rig = hovering
+    async with rig.radio() as radio:
+        rig.world.link.set_loss_rate(0.25)
+        radio.set_setpoint(PositionSetpoint(0.3, 0.0, 0.6, 0.0))
+        await rig.until(lambda: near(radio.state, 0.3, 0.0, 0.6, 0.05), 6.0, "follow under loss")
+        await rig.clock.sleep(1.0)
+        link = radio.link_state
+        assert link.connected
+        assert link.link_quality_pct < 90.0
+        rig.world.link.set_loss_rate(0.0)
+
+
+async def test_added_latency_shows_in_the_link_state(rig):
+    async with rig.radio() as radio:
+        rig.world.link.set_latency(40.0, 0.0)  # one way, clock milliseconds
+        await rig.until(
+            lambda: (radio.link_state.latency_ms or 0) > 70.0, 4.0, "latency reflects 2 x 40 ms"
+        )
+        assert radio.link_state.latency_ms < 200.0
+
+
+# ---- typed errors --------------------------------------------------------------------------
+
+
+async def test_connection_failures_are_typed_and_name_the_uri(rig):
+    with pytest.raises(ConnectionFailed, match="sim://no-such-world"):
+        async with Radio("sim://no-such-world", rig.settings, rig.clock):
+            pass
+    with pytest.raises(ConnectionFailed, match="nosuch://x"):
+        async with Radio("nosuch://x", rig.settings, rig.clock):
+            pass
+    rig.world.link.lose_permanently()
+    with pytest.raises(ConnectionFailed, match=rig.uri):
+        async with rig.radio(connect_timeout_s=1.0):
+            pass
+
+
+async def test_commands_need_a_connection(rig):
+    radio = rig.radio()
+    with pytest.raises(NotConnected):
+        radio.set_setpoint(PositionSetpoint(0, 0, 0.5, 0))
+    with pytest.raises(NotConnected):
+        await radio.arm()
+    async with radio:
+        states = radio.state_estimates()
+        assert (await anext(states)) is not None
+    with pytest.raises(NotConnected):
+        await radio.stop_motors()
+    with pytest.raises(StopAsyncIteration):
+        await anext(states)  # streams end when the radio closes
+
+
+async def test_explicit_arming_and_arm_rejected_after_a_crash(rig_factory):
+    rig = rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 1.2))
+    async with rig.radio() as radio:
+        await radio.stop_motors()  # from 1.2 m: hits the floor at ~4.8 m/s
+        await rig.until(lambda: rig.truth().crashed, 3.0, "crash")
+        await rig.until(lambda: radio.supervisor_state.crashed, 1.0, "reported crashed")
+        with pytest.raises(ArmRejected, match="crash"):
+            await radio.arm()
+
+    rig2 = rig_factory()
+    sup = rig2.world.firmware.supervisor
+    sup.auto_arm = False
+    sup.armed = False
+    async with rig2.radio() as radio:
+        await rig2.until(lambda: radio.supervisor_state.can_arm, 2.0, "can arm")
+        assert not radio.supervisor_state.armed
+        await radio.arm()
+        assert radio.supervisor_state.armed
+
+
+async def test_command_timeout_when_the_effect_is_not_seen(rig):
+    async with rig.radio(command_timeout_s=0.3) as radio:
+        await radio.arm()
+        with pytest.raises(CommandTimeout, match=r"takeoff to 1\.50 m.*z="):
+            await radio.takeoff(1.5, 0.2)  # 1.5 m in 0.5 s: beyond the 1 m/s climb limit
+        await radio.land(0.0, 2.0, wait=False)
+        await rig.until(lambda: radio.state.z_m < 0.06, 8.0, "landed")
+
+
+# ---- the example -----------------------------------------------------------------------------
+
+
+def test_fly_square_example_flies_and_exits_zero(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "examples" / "fly_square.py"
+    spec = importlib.util.spec_from_file_location("fly_square", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    status = module.main(["--uri", "sim://fly-square-test", "--time-scale", str(SCALE),
+                          "--side-m", "0.4"])
+    out = capsys.readouterr().out
+    assert status == 0
+    assert "telemetry read back" in out
+    errors_cm = [float(line.split()[-1]) for line in out.splitlines()
+                 if re.match(r"^\s+[1-4]\s", line)]
+    assert len(errors_cm) == 4 and max(errors_cm) < 5.0
+    assert "locked=False crashed=False" in out
+
+
+async def test_parameters_are_written_and_confirmed_or_refused_typed(rig):
+    from groundstation.radio import ParamError
+
+    async with rig.radio() as radio:
+        await radio.set_param("posCtlPid.xyVelMax", 0.5)
+        assert rig.world.firmware.controller.velocity_max_xy_mps == pytest.approx(0.5)
+        with pytest.raises(ParamError, match="nosuch.param.*not in the parameter TOC"):
+            await radio.set_param("nosuch.param", 1)
+        with pytest.raises(ParamError, match="deck.bcFlow2"):
+            await radio.set_param("deck.bcFlow2", 1)  # read-only
+        await radio.arm()
+        await radio.takeoff(0.3, 1.0)  # enables commander.enHighLevel on old firmware first
+        assert rig.world.firmware.param("commander.enHighLevel").value == 1
+        await radio.land(0.0, 1.0)
+
+
+async def test_missing_log_variable_fails_the_connect_typed(rig, monkeypatch):
+    from groundstation.radio import LogConfigError, telemetry
+
+    patched = telemetry.POSE_VARIABLES + (telemetry.LogVariable("stateEstimate.nosuch", "float"),)
+    monkeypatch.setattr(telemetry, "POSE_VARIABLES", patched)
+    radio = rig.radio()
+    with pytest.raises(LogConfigError, match="stateEstimate.nosuch"):
+        await radio.connect()
+    assert not radio.connected
+    assert not rig.world.link.attached  # the half-open link was closed again
