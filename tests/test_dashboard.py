@@ -167,8 +167,8 @@ async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
         assert "1.2 s in phase" in strip.info and "attempt 2" in strip.info and "target found" in strip.info
         assert "3 pose est." in rendered(app, strip)  # the strip is on screen
         figures = text_of(app, "#err-figures")
-        assert "e_x       +3.0 cm" in figures and "e_y       -1.5 cm" in figures
-        assert "e_z      +42.0 cm" in figures and "e_psi     +7.5 deg" in figures
+        rows = {line.split()[0]: line.split()[1:3] for line in figures.splitlines()[:4]}
+        assert rows == {"e_x": ["+3.0", "cm"], "e_y": ["-1.5", "cm"], "e_z": ["+42.0", "cm"], "e_psi": ["+7.5", "deg"]}
         assert "2 (both merged)" in figures
         assert "large:measured" in figures and "small:coasting(2)" in figures
         assert "40 ms" in figures

@@ -198,20 +198,40 @@ async def test_watchdog_levels_out_then_cuts_motors_and_locks_when_setpoints_sto
             await radio.arm()
 
 
+async def _perch(rig, radio):
+    ceiling_m = rig.world.settings.ceiling_height_m
+    radio.set_setpoint(PositionSetpoint(0.0, 0.0, ceiling_m + 0.1, 0.0))
+    await rig.until(lambda: rig.world.attached, 6.0, "magnet capture")
+
+
 async def test_stop_motors_on_the_perch_keeps_the_firmware_unlocked(rig_factory):
     rig = rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 1.6))
-    ceiling_m = rig.world.settings.ceiling_height_m
-    async with rig.radio(command_timeout_s=2.0) as radio:
-        radio.on_exit = "stop_motors"  # perched: leaving must not "land" it off the ceiling
-        radio.set_setpoint(PositionSetpoint(0.0, 0.0, ceiling_m + 0.1, 0.0))
-        await rig.until(lambda: rig.world.attached, 6.0, "magnet capture")
+    sent: list[tuple[int, bytes]] = []
+    async with rig.radio() as radio:  # default on_exit="land"
+        await _perch(rig, radio)
         await radio.stop_motors()  # stop setpoint, then notify-setpoint-stop
+        radio.crazyflie.packet_sent.add_callback(lambda pk: sent.append((pk.port, bytes(pk.data))))
         await rig.clock.sleep(3.0)  # far beyond the 2 s watchdog
         sup = radio.supervisor_state
         assert not sup.locked and not sup.flying
         assert rig.world.attached and not rig.truth().crashed
+        assert not radio.is_flying()
+    # Motors were stopped on purpose: leaving the block must not "land" it off the ceiling.
+    assert not any(port == 8 for port, _ in sent), "a high-level command was sent while perched"
     assert rig.world.attached
     assert not radio.supervisor_state.locked
+
+
+async def test_perched_exit_stops_the_motors_instead_of_landing(rig_factory):
+    rig = rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 1.6))
+    async with rig.radio(command_timeout_s=2.0) as radio:
+        radio.on_exit = "stop_motors"  # the caller knows it is perched
+        await _perch(rig, radio)
+        assert radio.is_flying()  # still pushing up into the magnet
+    assert rig.world.attached and not rig.truth().crashed
+    await rig.clock.sleep(2.5)
+    assert rig.world.attached
+    assert not rig.world.firmware.supervisor.locked
 
 
 async def test_leaving_the_block_while_flying_lands_before_closing(hovering):

@@ -13,13 +13,13 @@ HELP = "Fly a whole perch: --sim for a dry run on the built-in simulator, --uri 
 SIM_FLAGS = {
     "start": ("sim.start_position_m", "X,Y,Z", "start position of the drone in W (m)"),
     "start_yaw_deg": ("sim.start_yaw_deg", "DEG", "start heading (deg)"),
-    "wind_mps": ("sim.wind_mean_mps", "M/S", "mean wind speed"),
-    "gust_mps": ("sim.wind_gust_mps", "M/S", "gust amplitude"),
+    "wind_mps": ("sim.wind_mean_mps", "VX,VY,VZ", "steady wind in W (m/s)"),
+    "gust_mps": ("sim.wind_gust_std_mps", "M/S", "gust strength (std)"),
     "camera_noise": ("sim.camera_noise_sigma", "SIGMA", "sensor noise (grey levels)"),
-    "frame_drop_rate": ("sim.frame_drop_rate", "P", "fraction of frames dropped"),
+    "frame_drop_rate": ("sim.camera_drop_rate", "P", "fraction of frames dropped"),
     "radio_loss": ("sim.radio_loss_rate", "P", "fraction of radio packets lost"),
     "radio_latency_ms": ("sim.radio_latency_ms", "MS", "added radio latency"),
-    "estimate_noise_m": ("sim.estimate_noise_m", "M", "state-estimate position noise"),
+    "estimate_noise_m": ("sim.estimate_position_noise_m", "M", "state-estimate position noise"),
 }
 
 

@@ -184,6 +184,7 @@ class Radio:
         self._airborne = False  # we commanded a flight and have not landed/stopped since
         self._rpyt_unlock_pending = False  # next attitude setpoint goes after a zero-thrust one
         self._high_level_checked = False  # commander.enHighLevel checked on this connection
+        self._motors_stopped = False  # stop_motors/emergency_stop since the last flight command
         self._fully_connected: asyncio.Future[None] | None = None
 
         self._state = _Latest[DroneState]()
@@ -548,8 +549,12 @@ class Radio:
         """In the air, or perched: motors commanded, or the supervisor says so above the floor.
 
         The supervisor's flying bit lingers for 2 s after the motors stop, so right after a
-        completed landing (or a stop on the floor) it alone does not count.
+        completed landing (or a stop on the floor) it alone does not count; after
+        :meth:`stop_motors` or :meth:`emergency_stop` (until the next setpoint or takeoff) the
+        drone is not flying, so a safe close never "lands" a perched drone off the ceiling.
         """
+        if self._motors_stopped:
+            return False  # stopped on purpose (perched, or down): nothing to land
         sup = self._supervisor.value
         state = self._state.value
         above_floor = state is None or state.z_m > self.settings.landed_height_m
@@ -584,6 +589,7 @@ class Radio:
         assert self._sender is not None
         if cmd is not None:
             self._streamed = True
+            self._motors_stopped = False
             if isinstance(cmd, PositionSetpoint):
                 self._airborne = self._airborne or cmd.z_m > self.settings.landed_height_m
             else:
@@ -637,6 +643,7 @@ class Radio:
         await self._run_job("stop motors", stop, clear_setpoint=True)
         self._streamed = False
         self._airborne = False
+        self._motors_stopped = True
 
     async def notify_setpoint_stop(self, remain_valid_ms: int | None = None) -> None:
         """Stop streaming and hand priority back (to the high-level commander).
@@ -670,6 +677,7 @@ class Radio:
         await self._run_job("takeoff", takeoff, clear_setpoint=True)
         self._streamed = False
         self._airborne = True
+        self._motors_stopped = False
         if wait:
             tol = self.settings.takeoff_tolerance_m
             await self._wait_for(
@@ -695,6 +703,7 @@ class Radio:
 
         await self._run_job("land", land, clear_setpoint=True)
         self._streamed = False
+        self._motors_stopped = False
         if not wait:
             return
         limit_m = height_m + self.settings.landed_height_m
@@ -719,6 +728,7 @@ class Radio:
         )
         self._streamed = False
         self._airborne = False
+        self._motors_stopped = True
         self._event("warning", "emergency stop sent")
 
     async def set_param(self, name: str, value: float | int) -> None:

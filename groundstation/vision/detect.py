@@ -134,6 +134,8 @@ class MarkerDetector:
         self._dicts = [single_code_dictionary(m.dictionary, m.id) for m in markers]
         self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
         self._edges = EdgeRefiner(lens) if lens is not None else None
+        # A predicted marker smaller than the pose gate accepts is not worth looking for.
+        self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
         self._refinement = settings.corner_refinement
         if self._refinement == "edges" and self._edges is None:
             self._refinement = "subpix"
@@ -315,7 +317,7 @@ class MarkerDetector:
         if (quad_px[:, 0].min() < _BORDER_PX or quad_px[:, 1].min() < _BORDER_PX
                 or quad_px[:, 0].max() > w - 1 - _BORDER_PX or quad_px[:, 1].max() > h - 1 - _BORDER_PX):
             return False
-        return quad_side_px(quad_px) >= _MIN_PX_PER_CELL * self._cells[self._index_of[name]]
+        return quad_side_px(quad_px) >= self._min_cell_px * self._cells[self._index_of[name]]
 
     # ---- one frame ---------------------------------------------------------------------
 

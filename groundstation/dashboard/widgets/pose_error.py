@@ -64,13 +64,16 @@ class PoseErrorPanel(Horizontal):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.border_title = "pose error (merged estimate)"
+        # Held, not queried: the app may paint before this panel's children are mounted.
+        self.figures = Static("", id="err-figures")
+        self.plot = TopDownPlot(id="topdown")
 
     def compose(self) -> ComposeResult:
-        yield Static("", id="err-figures")
-        yield TopDownPlot(id="topdown")
+        yield self.figures
+        yield self.plot
 
     def refresh_from(self, view: TelemetryView, now_s: float) -> None:
-        figures = self.query_one("#err-figures", Static)
+        figures = self.figures
         width = figures.size.width or 60
         spark_w = max(0, width - FIGURE_WIDTH)
         err = view.error()
@@ -105,5 +108,5 @@ class PoseErrorPanel(Horizontal):
         else:
             stale = view.camera_expected and age > view.settings.warn_frame_age_s
             text.append(f" {age * 1000:.0f} ms ", style=LEVEL_STYLES[Level.WARN if stale else Level.OK])
-        self.query_one(TopDownPlot).paint(view)
+        self.plot.paint(view)
         set_text(figures, text)
