@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from planner_kit import DelayedNoisyWorld, fly  # noqa: E402
 
+from groundstation import records  # noqa: E402
 from groundstation.planner import Planner, PlannerSettings  # noqa: E402
 
 CONDITIONS = {
@@ -60,13 +61,18 @@ def one_run(seed: int, cond: dict) -> dict:
     )
     planner = Planner(PlannerSettings())
     fly(world, planner, 200.0)
+    decisive = [
+        e.reason
+        for e in planner.drain_events()
+        if isinstance(e, records.PhaseChange) and e.phase in ("landing", "aborted", "crashed")
+    ]
     return {
         "seed": seed,
         "outcome": planner.outcome,
         "miss_cm": world.horizontal_miss_m() * 100 if world.attached else None,
         "time_s": world.now_s,
         "attempts": planner.attempt,
-        "reason": planner.reason,
+        "reason": decisive[0] if decisive else planner.reason,
     }
 
 

@@ -50,7 +50,7 @@ def footer_key(app: DashboardApp, action: str) -> FooterKey:
 
 
 async def settle(pilot, app: DashboardApp) -> None:
-    app.refresh_view()
+    app.refresh_view(all_figures=True)
     await pilot.pause()
 
 
@@ -282,3 +282,39 @@ async def test_run_dashboard_returns_the_pipeline_summary_and_keeps_logs_off_the
     assert summary.outcome == "perched"
     assert fake.run_calls == [False]  # operator-driven: the pipeline waits for the keys
     assert fake.requests == ["connect", "arm", "start"]
+
+
+async def test_read_only_figures_repaint_slowly_but_a_threshold_crossing_at_once():
+    from groundstation.commands.fly import apply_overrides
+    from groundstation.profile import load_profile
+
+    profile = apply_overrides(load_profile(None), {"dashboard.slow_refresh_hz": 0.01})  # every 100 s
+    fake = FakePipeline(profile)
+    fake.go_to("perching")
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        fake.publish_link(latency_ms=30.0)
+        await settle(pilot, app)
+        panel = app.query_one(LinkHealthPanel)
+        assert "30 ms" in text_of(app, "#link")
+        fake.publish_link(latency_ms=31.0)
+        app.refresh_view()
+        assert "31 ms" not in text_of(app, "#link")  # not due yet: the old figure stays
+        fake.publish_link(latency_ms=300.0)
+        app.refresh_view()
+        assert "300 ms" in text_of(app, "#link") and panel.level("latency") is Level.WARN
+        fake.finish("landed", "test over")
+
+
+async def test_quit_before_flight_closes_at_once():
+    fake = FakePipeline()
+    app = DashboardApp(fake)
+    async with app.run_test(size=SIZE) as pilot:
+        await settle(pilot, app)
+        await pilot.press("q")
+        for _ in range(100):
+            if app.return_value is not None:
+                break
+            await pilot.pause(0.02)
+    assert fake.requests == ["quit"]
+    assert app.return_value is not None and app.return_value.reason == "quit before flight"

@@ -1,6 +1,6 @@
 """Pilot-driven tests of the dashboard flying the real pipeline on the simulator.
 
-The simulated clock runs at x3 (the simulator, cflib and the pipeline all read it), so a whole
+The simulated clock runs at x2 (the simulator, cflib and the pipeline all read it), so a whole
 perch takes a few wall seconds; the dashboard's own refresh timer stays on the wall clock.
 """
 
@@ -13,8 +13,8 @@ from textual.widgets import Static
 
 from groundstation.commands.fly import apply_overrides
 from groundstation.dashboard.app import DashboardApp
-from groundstation.dashboard.view import SEVEN_PHASES
-from groundstation.dashboard.widgets import EventLog
+from groundstation.dashboard.view import SEVEN_PHASES, Level
+from groundstation.dashboard.widgets import EventLog, LinkHealthPanel, PhaseStrip
 from groundstation.pipeline import Pipeline
 from groundstation.profile import load_profile
 
@@ -25,13 +25,14 @@ WALL_TIMEOUT_S = 120.0
 
 def sim_pipeline(seed: int = 0, **overrides) -> Pipeline:
     profile = apply_overrides(
-        load_profile(None), {"sim.time_scale": 3.0, "logbook.enabled": False, "sim.seed": seed, **overrides}
+        load_profile(None), {"sim.time_scale": 2.0, "logbook.enabled": False, "sim.seed": seed, **overrides}
     )
     return Pipeline(profile, simulate=True, seed=seed)
 
 
 def text_of(app: DashboardApp, selector: str) -> str:
-    return str(app.query_one(selector, Static).content)
+    content = app.query_one(selector, Static).content
+    return getattr(content, "plain", str(content))
 
 
 async def wait_for(pilot, condition, what: str, timeout_s: float = WALL_TIMEOUT_S) -> None:
@@ -60,13 +61,15 @@ async def test_a_whole_perch_from_the_keys_reaches_perched_on_the_widgets():
         await take_off(pilot, app, pipeline)
 
         def watch() -> bool:
-            if text_of(app, "#err-x") != "--":
+            figures = text_of(app, "#err-figures").splitlines()
+            if figures and figures[0].split()[1] != "--":
                 seen["error_shown"] = True
-            if "stage 1" in text_of(app, "#err-stage") or "stage 2" in text_of(app, "#err-stage"):
+            if any(line.startswith("stage  1") or line.startswith("stage  2") for line in figures):
                 seen["stage_shown"] = True
             tip = app.view.time_in_phase_s(pipeline.clock.now())
             seen["time_in_phase"] = max(seen["time_in_phase"], tip or 0.0)
-            if app.query_one("#link-link", Static).has_class("-ok"):
+            link = app.query_one(LinkHealthPanel)
+            if link.readings and link.level("link") is Level.OK:
                 seen["link_ok"] = True
             return app.summary is not None
 
@@ -75,10 +78,9 @@ async def test_a_whole_perch_from_the_keys_reaches_perched_on_the_widgets():
         await pilot.pause()
         summary = app.summary
         assert summary.outcome == "perched", summary
-        assert text_of(app, "#phase-badge") == "PERCHED"
-        assert app.query_one("#phase-badge").has_class("-good")
-        done = {w.id for w in app.query(".phase.-done")}
-        assert done == {f"phase-{p}" for p in SEVEN_PHASES}
+        strip = app.query_one(PhaseStrip)
+        assert strip.badge == "PERCHED" and strip.current == "perched"
+        assert strip.done == set(SEVEN_PHASES)
         texts = app.query_one(EventLog).texts
         for phase in (*SEVEN_PHASES[1:], "perched"):
             assert any(f"-> {phase}" in t for t in texts), phase

@@ -705,19 +705,33 @@ def test_touching_the_surface_pushes_even_outside_the_gates():
     assert planner.reason.startswith("gear touching (0.5 cm), 3.0 cm off")
 
 
-def test_realigning_stops_a_lagging_climb_near_where_it_is():
-    """The climbing setpoint leads a lagging drone; re-aligning must not let it run on up."""
+def test_realigning_freezes_the_setpoint_of_a_lagging_climb():
+    """The climbing setpoint leads a lagging drone by < ascend_max_lead_m; re-aligning stops
+    the setpoint, so the drone rises at most that lead, never toward the surface margin."""
+    s = PlannerSettings()
     world, planner = drive_to(Phase.ASCEND, World(tau_s=0.3))
     step(world, planner, 60)
-    sp = [c for c in world.commands if isinstance(c, records.PositionSetpoint)][-1]
-    lead_m = sp.z_m - world.pos_m[2]
-    assert lead_m > 0.03
     world.pos_m[0] += 0.05
     z0 = world.pos_m[2]
-    step(world, planner)
+    tick = step(world, planner)
     assert planner.phase is Phase.ALIGNMENT
-    rise = []
+    z_sp = tick.command.z_m
+    assert 0.02 < z_sp - z0 <= s.ascend_max_lead_m
+    ticks = []
     while planner.phase is Phase.ALIGNMENT:
-        step(world, planner)
-        rise.append(world.pos_m[2] - z0)
-    assert max(rise) < lead_m / 2
+        ticks.append(step(world, planner))
+        assert world.pos_m[2] <= z_sp + 1e-9
+    assert {t.command.z_m for t in ticks[:-1]} == {z_sp}
+
+
+def test_a_search_that_starts_above_the_clearance_bound_moves_down_to_it():
+    """Lost just under the ceiling (after a failed attempt): the search looks from the bound."""
+    world, planner = drive_to(Phase.ASCEND, search_time_s=1.0)
+    run_until(world, planner, lambda p, w: w.pos_m[2] > 1.8)
+    world.visible = False
+    run_until(world, planner, lambda p, w: p.search_attempt == 2, max_s=5.0)
+    texts = [e.text for e in planner.drain_events() if isinstance(e, records.Event)]
+    assert "down to the ceiling clearance bound 1.75 m" in texts[-1]
+    run_until(world, planner, in_phase(Phase.LANDING), max_s=10.0)
+    last_sp = [c for c in world.commands if isinstance(c, records.PositionSetpoint)][-1]
+    assert last_sp.z_m == pytest.approx(1.75)

@@ -11,8 +11,9 @@ nothing) through ``check_action``. The emergency stop and quit are never disable
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import gc
 import logging
+import time
 from typing import Any, Protocol
 
 from textual.app import App, ComposeResult
@@ -125,8 +126,12 @@ class DashboardApp(App[RunSummary | None]):
         self._subs: list[Subscription] = []
         self._task: asyncio.Task | None = None
         self._quit_requested = False
+        self._froze_gc = False
         self._shown_actions: frozenset[str] | None = None
         self._shown_state: str | None = None
+        # Wall time at which the figures that are only read repaint next.
+        self._slow_period_s = 1.0 / self.settings.slow_refresh_hz
+        self._figures_due_s = float("-inf")
         self._panels: tuple[PhaseStrip, PoseErrorPanel, LinkHealthPanel, EventLog] | None = None
 
     # ---- layout --------------------------------------------------------------------------
@@ -155,8 +160,17 @@ class DashboardApp(App[RunSummary | None]):
             self.query_one(EventLog),
         )
         self.set_interval(1.0 / self.settings.refresh_rate_hz, self.refresh_view)
-        self._task = asyncio.create_task(self._run_pipeline(), name="pipeline")
         self.refresh_view()
+        self._start_pipeline()
+
+    def _start_pipeline(self) -> None:
+        if self._task is not None or self._quit_requested:
+            return
+        if self.settings.freeze_gc and not self._froze_gc:
+            gc.collect()  # before the run starts: this pause costs nothing yet
+            gc.freeze()
+            self._froze_gc = True
+        self._task = asyncio.create_task(self._run_pipeline(), name="pipeline")
 
     async def _run_pipeline(self) -> None:
         try:
@@ -183,8 +197,13 @@ class DashboardApp(App[RunSummary | None]):
 
     # ---- the refresh timer -------------------------------------------------------------------
 
-    def refresh_view(self) -> None:
-        """Drain the subscriptions, then paint every panel once from the newest records."""
+    def refresh_view(self, all_figures: bool = False) -> None:
+        """Drain the subscriptions, then paint every panel once from the newest records.
+
+        The pose error repaints every time; link figures and the time in phase at
+        ``slow_refresh_hz`` (or at once when a level or the phase changes); ``all_figures``
+        repaints everything now.
+        """
         view = self.view
         view.camera_expected = self.pipeline.state in CAMERA_STATES
         for sub in self._subs:
@@ -196,11 +215,16 @@ class DashboardApp(App[RunSummary | None]):
         if not self._panels:
             return  # not composed yet, or shutting down
         phases, pose, link, events = self._panels
-        phases.refresh_from(view, now)
+        wall_s = time.monotonic()  # a repaint cadence for eyes: wall time, whatever the clock
+        due = all_figures or wall_s >= self._figures_due_s
+        if due:
+            self._figures_due_s = wall_s + self._slow_period_s
+        phases.refresh_from(view, now, figures_due=due)
         pose.refresh_from(view, now)
-        link.refresh_from(view, now)
+        link.refresh_from(view, now, figures_due=due)
         for line in view.drain_log():
             events.add(line, view.start_time_s)
+        events.paint()
         state = self.pipeline.state
         actions = frozenset(self.pipeline.available_actions())
         if actions != self._shown_actions or state != self._shown_state:
@@ -252,6 +276,7 @@ class DashboardApp(App[RunSummary | None]):
     async def action_quit(self) -> None:
         """Quit; while flying, land first and leave when the run has ended."""
         if self._task is None or self._task.done():
+            self._quit_requested = True  # (a run not started yet never starts)
             self.exit(self.summary)
             return
         state = self.pipeline.state
@@ -273,15 +298,17 @@ class DashboardApp(App[RunSummary | None]):
 
     def on_unmount(self) -> None:
         self._panels = None
+        if self._froze_gc:
+            gc.unfreeze()
+            self._froze_gc = False
 
     async def finish_pipeline(self, timeout_s: float = 30.0) -> RunSummary | None:
         """After the app closed: make sure the run has ended, landing it if it had not."""
         task = self._task
         try:
             if task is not None and not task.done():
-                if self.pipeline.state in FLYING_STATES | {"connected", "armed", "disconnected"}:
-                    with contextlib.suppress(Exception):
-                        self.pipeline.request("quit")
+                if self.pipeline.state != "finished":
+                    self.pipeline.request("quit")  # lands first when flying
                 try:
                     async with asyncio.timeout(timeout_s):
                         await asyncio.shield(task)

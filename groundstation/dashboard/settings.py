@@ -49,6 +49,13 @@ class DashboardSettings(StrictModel):
     refresh_rate_hz: float = Field(
         10.0, gt=0, le=60, description="How often the widgets redraw from the newest records."
     )
+    slow_refresh_hz: float = Field(
+        2.0,
+        gt=0,
+        le=60,
+        description="Figures that are only read (link values, time in phase) repaint at this rate; "
+        "a new phase or a figure crossing a threshold repaints at once.",
+    )
     rate_window_s: float = Field(
         2.0, gt=0, description="Window over which camera and detection rates are measured (s)."
     )
@@ -60,5 +67,11 @@ class DashboardSettings(StrictModel):
     )
     plot_ring_cm: float = Field(
         2.0, gt=0, description="Radius of the ring drawn around the target on the plot (cm)."
+    )
+    freeze_gc: bool = Field(
+        True,
+        description="At start-up, move every object alive (modules, Textual's widgets and styles) "
+        "out of the garbage collector's reach (gc.freeze): a full collection otherwise walks them "
+        "all and stalls the shared event loop for ~100 ms, planner ticks included.",
     )
     event_log_lines: int = Field(500, ge=10, description="Lines the event log keeps.")

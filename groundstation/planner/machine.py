@@ -300,11 +300,12 @@ class Planner:
             self._goal_yaw = self._sp_yaw
 
     def _stop_here(self) -> None:
-        """Stop climbing at the drone's height (a climbing setpoint leads the drone upward)."""
+        """Stop moving the setpoint (the climb stops; a lagging drone still closes the at most
+        ``ascend_max_lead_m`` to it, which never aims the gear closer to the surface than
+        ``ascend_setpoint_margin_cm``). Freezing at the drone's height instead was tried: in
+        gusts that throw the error in and out of the gate, it undid every climb and the perch
+        time ran out (6/20 perched against 20/20 in benchmarks/planner_kinematic.py "hard")."""
         self._freeze_goal()
-        d = self._last_drone
-        if d is not None and self._sp is not None:
-            self._goal[2] = min(self._sp[2], d.z_m)
         self._hold_frozen = True
 
     def _emit_position(self, dt_s: float) -> None:
@@ -516,7 +517,12 @@ class Planner:
             return
         top_m = s.ceiling_height_m - s.min_ceiling_clearance_m
         new_z_m = min(self._goal[2] + s.search_climb_step_m, top_m)
-        if new_z_m > self._goal[2] + 1e-9:
+        if new_z_m < self._goal[2] - 1e-9:  # searching from above the bound (after a loss)
+            text = (
+                f"search {self.search_attempt}/{s.search_max_attempts}: nothing in "
+                f"{s.search_time_s:.1f} s, down to the ceiling clearance bound {top_m:.2f} m"
+            )
+        elif new_z_m > self._goal[2] + 1e-9:
             text = (
                 f"search {self.search_attempt}/{s.search_max_attempts}: nothing in "
                 f"{s.search_time_s:.1f} s, climbing to {new_z_m:.2f} m"

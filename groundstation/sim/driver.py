@@ -41,6 +41,7 @@ class SimDriver(CRTPDriver):
         self._error_cb = None
         self._closed = threading.Event()
         self._monitor: threading.Thread | None = None
+        self._held_send_lock = None
         self.link_error: str | None = None
 
     # ---- CRTPDriver API -------------------------------------------------------------------
@@ -51,6 +52,9 @@ class SimDriver(CRTPDriver):
         world = get_world(uri)  # UnknownWorldError names the URI and the registered worlds
         world.start()
         self.uri, self.world, self.link = uri, world, world.link
+        # With safelink-like retries nothing is lost, so cflib need not re-send (as with a
+        # Crazyradio PA); with dropping loss it must.
+        self.needs_resending = world.settings.radio_loss_mode != "retry"
         self._stats_cb, self._error_cb = radio_link_statistics_callback, link_error_callback
         with _active_lock:
             previous = _active.get(id(world))
@@ -96,6 +100,9 @@ class SimDriver(CRTPDriver):
 
     def close(self):
         self._closed.set()
+        held, self._held_send_lock = self._held_send_lock, None
+        if held is not None:
+            held.release()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
             if mine:
@@ -135,13 +142,8 @@ class SimDriver(CRTPDriver):
             down_since = link.down_since(now)
             if down_since is not None and now - down_since >= world.settings.radio_link_error_after_s:
                 self.link_error = "Too many packets lost"
-                callback = self._error_cb
                 self._closed.set()
-                if callback is not None:
-                    try:
-                        callback(self.link_error)
-                    except Exception:  # cflib's handler must not kill the radio thread silently
-                        log.exception("link error callback failed")
+                self._report_link_error(self.link_error)
                 return
             stats = link.stats()
             wall = time.monotonic()
@@ -161,6 +163,33 @@ class SimDriver(CRTPDriver):
                     self._stats_cb(report)
                 except Exception:
                     log.exception("link statistics callback failed")
+
+
+    def _report_link_error(self, message: str) -> None:
+        """Tell cflib the link is gone, without tripping cflib's send-lock race.
+
+        ``Crazyflie._link_error_cb`` closes the driver and sets ``cf.link = None`` while other
+        threads may be inside ``Crazyflie.send_packet`` between its ``link is not None`` check
+        and ``link.send_packet`` (a resend Timer starting there even yields the GIL); such a
+        sender raises and leaves ``_send_lock`` held forever, freezing every later send. The
+        real radio driver has the same race. Holding that lock from here until cflib calls our
+        ``close()`` (its first action) keeps every sender out of the window.
+        """
+        callback = self._error_cb
+        if callback is None:
+            return
+        owner = getattr(callback, "__self__", None)
+        lock = getattr(owner, "_send_lock", None)
+        if lock is not None and hasattr(lock, "acquire") and lock.acquire(timeout=1.0):
+            self._held_send_lock = lock
+        try:
+            callback(message)
+        except Exception:  # cflib's handler must not kill the radio thread silently
+            log.exception("link error callback failed")
+        finally:
+            held, self._held_send_lock = self._held_send_lock, None
+            if held is not None:  # cflib did not close us: give the lock back anyway
+                held.release()
 
 
 _install_lock = threading.Lock()

@@ -215,15 +215,33 @@ class SimLink:
     def _decide(self, now: float) -> float | None:
         """Due time for a packet sent now, or None if it is lost."""
         with self._lock:
-            if any(s <= now < e for s, e in self._outages):
+            base = now + self.latency_ms / 1000.0
+            if self.jitter_ms > 0:
+                base += self._rng.random() * self.jitter_ms / 1000.0
+            active = [e for s, e in self._outages if s <= now < e]
+            if self.settings.radio_loss_mode == "retry":
+                return self._retry(now, base, max(active) if active else None)
+            if active or (self.loss_rate > 0.0 and self._rng.random() < self.loss_rate):
                 self._window.append(False)
                 return None
-            if self.loss_rate > 0.0 and self._rng.random() < self.loss_rate:
-                self._window.append(False)
-                return None
-            jitter = self._rng.random() * self.jitter_ms if self.jitter_ms > 0 else 0.0
             self._window.append(True)
-            return now + (self.latency_ms + jitter) / 1000.0
+            return base
+
+    def _retry(self, now: float, base: float, outage_end: float | None) -> float | None:
+        """Safelink: the radio re-sends until acked; the packet only dies with the link."""
+        give_up = self.settings.radio_link_error_after_s
+        if outage_end is not None:
+            if outage_end - now >= give_up:
+                self._window.append(False)
+                return None
+            self._window.append(False)
+            base += outage_end - now
+        attempts = 0
+        while self.loss_rate > 0.0 and self._rng.random() < self.loss_rate and attempts < 100:
+            attempts += 1
+            self._window.append(False)
+        self._window.append(True)
+        return base + attempts * self.settings.radio_retry_interval_ms / 1000.0
 
     def send_up(self, header: int, data: bytes) -> bool:
         """cflib -> firmware. Returns False when the packet was lost."""

@@ -140,6 +140,15 @@ class SimSettings(StrictModel):
 
     # ---- radio link -----------------------------------------------------------------------
     radio_loss_rate: float = Field(0.0, ge=0, le=1, description="Probability a packet is lost, each way.")
+    radio_loss_mode: Literal["drop", "retry"] = Field(
+        "drop",
+        description="'drop': a lost packet is gone (cflib re-sends requests it expects answers "
+        "to); 'retry': the radio re-sends until acked like a Crazyradio with safelink, so loss "
+        "shows as delay and lower link quality, never as a missing packet.",
+    )
+    radio_retry_interval_ms: float = Field(
+        1.0, ge=0, description="Delay one failed attempt costs in 'retry' mode."
+    )
     radio_latency_ms: float = Field(2.0, ge=0, description="Added one-way latency, each way.")
     radio_latency_jitter_ms: float = Field(0.5, ge=0, description="Uniform extra one-way delay.")
     radio_outages_s: list[tuple[float, float]] = Field(

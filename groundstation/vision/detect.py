@@ -133,6 +133,7 @@ class MarkerDetector:
         self._index_of = {m.name: i for i, m in enumerate(self.markers)}
         self._dicts = [single_code_dictionary(m.dictionary, m.id) for m in markers]
         self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
+        self._sides_m = [float(np.ptp(np.asarray(m.object_points_m)[:, 0])) for m in markers]
         self._edges = EdgeRefiner(lens) if lens is not None else None
         # A predicted marker smaller than the pose gate accepts is not worth looking for.
         self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
@@ -158,7 +159,7 @@ class MarkerDetector:
         self._window = [
             cv2.aruco.ArucoDetector(d, p) for d, p in zip(self._dicts, self._window_params)
         ]
-        self._window_key: list[tuple[int, int, int] | None] = [None] * len(markers)
+        self._window_key: list[tuple | None] = [None] * len(markers)
 
     def _base_parameters(self) -> cv2.aruco.DetectorParameters:
         p = cv2.aruco.DetectorParameters()
@@ -227,11 +228,15 @@ class MarkerDetector:
             crop = np.ascontiguousarray(crop)
         scaled_side = side / factor
         cell = scaled_side / self._cells[i]
-        key = (_odd(1.5 * cell), int(scaled_side), max(cw, ch))
+        # One threshold window sized to the cells; a second, wider one for a marker of only
+        # a few pixels per cell, whose thin border a window that small barely separates.
+        small_cells = cell < 4.0
+        key = (_odd(1.5 * cell), int(scaled_side), max(cw, ch), small_cells)
         if self._window_key[i] != key:
             p = self._window_params[i]
-            p.adaptiveThreshWinSizeMin = p.adaptiveThreshWinSizeMax = key[0]
-            p.adaptiveThreshWinSizeStep = 2
+            p.adaptiveThreshWinSizeMin = key[0]
+            p.adaptiveThreshWinSizeMax = key[0] + (10 if small_cells else 0)
+            p.adaptiveThreshWinSizeStep = 10
             # Accept the marker from half to twice its expected size, nothing else.
             p.minMarkerPerimeterRate = 0.5 * 4.0 * scaled_side / key[2]
             p.maxMarkerPerimeterRate = 2.0 * 4.0 * scaled_side / key[2]
@@ -302,12 +307,21 @@ class MarkerDetector:
         """
         if seen.corners_n is None or self._edges is None:
             return None
+        if not self.could_read(name, seen):
+            return None
         src = self.markers[self._index_of[seen.marker]].object_points_m[:, :2]
         hom = cv2.getPerspectiveTransform(src.astype(np.float32), seen.corners_n.astype(np.float32))
         other = self.markers[self._index_of[name]].object_points_m[:, :2].reshape(-1, 1, 2)
         quad_n = cv2.perspectiveTransform(other.astype(np.float64), hom.astype(np.float64))
         quad = self._edges.lens.project(quad_n.reshape(4, 2))
         return quad if self.usable_quad(name, quad, image_size) else None
+
+    def could_read(self, name: str, seen: Detection) -> bool:
+        """Cheap first check: marker ``name`` would be big enough, judging by ``seen``'s size."""
+        i, j = self._index_of[seen.marker], self._index_of[name]
+        ratio = self._sides_m[j] / self._sides_m[i]
+        # 0.7: perspective may make one marker look relatively larger than the other.
+        return quad_side_px(seen.corners_px) * ratio >= 0.7 * self._min_cell_px * self._cells[j]
 
     def usable_quad(self, name: str, quad_px: np.ndarray, image_size: tuple[int, int]) -> bool:
         """A predicted quad lies inside the image and is big enough to read."""

@@ -54,9 +54,9 @@ class EdgeFit(NamedTuple):
 
 def quad_side_px(corners_px: np.ndarray) -> float:
     """Mean side length of a quad (px)."""
-    c = np.asarray(corners_px, float).reshape(4, 2)
-    d = c[[1, 2, 3, 0]] - c
-    return float(np.sqrt((d * d).sum(axis=1)).mean())
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(corners_px, float).reshape(4, 2).tolist()
+    return 0.25 * (math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x1, y2 - y1)
+                   + math.hypot(x3 - x2, y3 - y2) + math.hypot(x0 - x3, y0 - y3))
 
 
 # ---- compiled kernels ------------------------------------------------------------------
@@ -243,7 +243,7 @@ def _one_pass(gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
     side /= 4.0
     cell = side / cells
     reach = round(2.0 * min(max_reach, max(1.5, 0.5 * cell))) / 2.0
-    n = int(min(24.0, max(6.0, side // 2)))
+    n = int(min(16.0, max(6.0, side // 2)))
     t0 = min(0.3, (reach + 2.0) / max(side, 1.0))
     pts = np.empty((8 * n, 2))
     for e in range(4):
@@ -285,25 +285,44 @@ def _one_pass(gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
 
 
 @njit(cache=True, nogil=True)
+def cells_px(c_px, cells):  # pragma: no cover - compiled
+    """Cell size (px) of a quad with ``cells`` cells per side."""
+    side = 0.0
+    for i in range(4):
+        j = (i + 1) % 4
+        side += math.sqrt((c_px[j, 0] - c_px[i, 0]) ** 2 + (c_px[j, 1] - c_px[i, 1]) ** 2)
+    return side / (4.0 * cells)
+
+
+@njit(cache=True, nogil=True)
 def _refine(gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_passes):  # pragma: no cover
     """Up to ``max_passes`` passes, re-centred while the corners still move."""
     dark = light = math.nan
+    widened = False
     passes = 0
-    for passes in range(1, max_passes + 1):
-        # The first pass may reach further (up to half a cell) to catch a marker that moved
-        # a few pixels since the corners were predicted; later passes are centred already.
-        max_reach = _FIRST_REACH_PX if passes == 1 else _REACH_PX
+    while passes < max_passes:
+        passes += 1
+        max_reach = _FIRST_REACH_PX if widened else _REACH_PX
         new_px, new_n, dark, light, ok = _one_pass(
             gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
         )
         if not ok:
+            # The marker may have moved further than a short profile reaches: one wider try
+            # (up to half a cell), then give up.
+            if passes == 1 and cells_px(c_px, cells) > 2.0 * _REACH_PX:
+                widened = True
+                continue
             return c_px, cn, dark, light, passes, False
+        widened = False
         moved = 0.0
         for i in range(4):
             for c in range(2):
                 moved = max(moved, abs(new_px[i, c] - c_px[i, c]))
         c_px, cn = new_px, new_n
-        if moved < _RECENTRE_PX:
+        # Re-centre only where it matters: an off-centre window biases the area estimate
+        # through the blur tail it cuts off, which is negligible for long profiles.
+        reach = min(max_reach, max(1.5, 0.5 * cells_px(c_px, cells)))
+        if moved < max(_RECENTRE_PX, 0.15 * reach):
             break
     return c_px, cn, dark, light, passes, True
 

@@ -65,9 +65,10 @@ def _invert_radial(target, r_max, d, fisheye):  # pragma: no cover - compiled
             hi = r
         else:
             lo = r
-        h = 1e-7 * max(r, 1e-3)
-        fp = (_fisheye_radial(r + h, d) if fisheye else _pinhole_radial(r + h, d)) - target
-        df = (fp - f) / h
+        h = 1e-7 * max(r, 1e-3)  # central difference: accurate to ~h^2, fine for Newton
+        fp = _fisheye_radial(r + h, d) if fisheye else _pinhole_radial(r + h, d)
+        fm = _fisheye_radial(r - h, d) if fisheye else _pinhole_radial(r - h, d)
+        df = (fp - fm) / (2.0 * h)
         step_ok = df > 0.0
         nxt = r - f / df if step_ok else 0.5 * (lo + hi)
         if not (lo < nxt < hi):

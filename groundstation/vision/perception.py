@@ -248,8 +248,9 @@ class Perception:
         ref = self._markers[ref_name]
         _, ref_pose = poses[ref_name]
         size = (self.calibration.width_px, self.calibration.height_px)
+        ref_det, _ = poses[ref_name]
         for marker in self.target.markers:
-            if marker.name in poses:
+            if marker.name in poses or not self.detector.could_read(marker.name, ref_det):
                 continue
             local = marker.object_points_m - ref.offset_m
             quad = self.lens.project_points(local @ ref_pose.rotation.T + ref_pose.tvec_m)

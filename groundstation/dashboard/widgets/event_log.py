@@ -1,9 +1,17 @@
-"""Phase changes, warnings and operator actions, newest at the bottom."""
+"""Phase changes, warnings and operator actions, newest at the bottom.
+
+A fixed-size tail of the log rather than a scrolling log widget: appending to a scrolling
+widget changes its virtual size, which makes Textual lay out and repaint the whole screen,
+and that happened exactly at phase changes, the moments the control loop matters most. The
+whole log is in the flight log (logbook) anyway.
+"""
 
 from __future__ import annotations
 
+from collections import deque
+
 from rich.text import Text
-from textual.widgets import RichLog
+from textual.widgets import Static
 
 from groundstation.dashboard.view import LogLine
 
@@ -11,25 +19,43 @@ STYLES = {
     "phase": "bold cyan",
     "operator": "bold magenta",
     "info": "",
-    "warning": "bold yellow",
-    "error": "bold white on red",
+    "warning": "bold dark_orange",
+    "error": "bold white on red3",
 }
 
 
-class EventLog(RichLog):
+class EventLog(Static):
     DEFAULT_CSS = """
-    EventLog { border: round $primary 50%; height: 1fr; scrollbar-size-vertical: 1; }
+    EventLog { border: round $primary 50%; height: 1fr; }
     """
 
     def __init__(self, max_lines: int = 500, **kwargs) -> None:
-        super().__init__(max_lines=max_lines, wrap=True, markup=False, highlight=False, **kwargs)
+        super().__init__("", **kwargs)
         self.border_title = "events"
-        self.texts: list[str] = []  # plain text of what was written (tests, screenshots)
-        self._max = max_lines
+        self.lines: deque[tuple[str, str, str]] = deque(maxlen=max_lines)  # (time, level, text)
+        self._dirty = False
+        self._shown_height = 0
+
+    @property
+    def texts(self) -> list[str]:
+        """The plain text of every line kept, oldest first (tests, screenshots)."""
+        return [text for _, _, text in self.lines]
 
     def add(self, line: LogLine, t0_s: float) -> None:
-        text = Text(f"{line.time_s - t0_s:7.2f}  ", style="dim")
-        text.append(line.text, style=STYLES.get(line.level, ""))
-        self.write(text, expand=True)
-        self.texts.append(line.text)
-        del self.texts[: -self._max]
+        self.lines.append((f"{line.time_s - t0_s:7.2f}", line.level, line.text))
+        self._dirty = True
+
+    def paint(self) -> None:
+        """Show the newest lines that fit; called once per refresh, cheap when nothing changed."""
+        height = self.content_region.height or 10
+        if not self._dirty and height == self._shown_height:
+            return
+        self._dirty, self._shown_height = False, height
+        text = Text(no_wrap=True, overflow="ellipsis")
+        tail = list(self.lines)[-height:]
+        for i, (stamp, level, line) in enumerate(tail):
+            if i:
+                text.append("\n")
+            text.append(stamp + "  ", style="grey50")
+            text.append(line, style=STYLES.get(level, ""))
+        self.update(text, layout=False)

@@ -29,8 +29,12 @@ class LinkHealthPanel(Static):
         """The style the figure is painted with (tests check what the operator sees)."""
         return LEVEL_STYLES[self.level(key)]
 
-    def refresh_from(self, view: TelemetryView, now_s: float) -> None:
+    def refresh_from(self, view: TelemetryView, now_s: float, *, figures_due: bool = True) -> None:
+        """Repaint when a level changed, else only when the figures are due (slow rate)."""
         readings = view.link_health(now_s)
+        levels_changed = any(self.readings.get(r.key, r).level is not r.level for r in readings) or not self.readings
+        if not (figures_due or levels_changed):
+            return
         self.readings = {r.key: r for r in readings}
         text = Text(no_wrap=True, overflow="ellipsis")
         for i, r in enumerate(readings):

@@ -39,7 +39,12 @@ class PhaseStrip(Static):
         self.badge = ""
         self.info = "waiting for the planner"
 
-    def refresh_from(self, view: TelemetryView, now_s: float) -> None:
+    def refresh_from(self, view: TelemetryView, now_s: float, *, figures_due: bool = True) -> None:
+        """Repaint on a new phase, reason or attempt; the running time only when due."""
+        changed = (view.phase, view.previous_phase, view.reason, view.attempt) != getattr(self, "_last_phase", None)
+        if not (figures_due or changed):
+            return
+        self._last_phase = (view.phase, view.previous_phase, view.reason, view.attempt)
         current = view.phase
         # In a safety/terminal phase the strip keeps showing where the flight had got to.
         anchor = current if current in self.strip else view.previous_phase
