@@ -2,9 +2,9 @@
 
 Two ways, both at real time (clock x1, the way an operator watches a dry run):
 
-* ``inproc``: the pipeline alone vs the pipeline under ``DashboardApp`` (Textual headless
-  driver: every widget is laid out and composited at the refresh rate, only the final write
-  of escape codes to a terminal is skipped). Every PlannerTick is collected from the bus
+* ``inproc``: the pipeline alone (autostart) vs the pipeline under ``DashboardApp`` driven by
+  its keys c, a, s (Textual headless driver: every widget is laid out and composited at the
+  refresh rate, only the final write of escape codes to a terminal is skipped). Every PlannerTick is collected from the bus
   (``coalesce=False``), giving the planner rate and its tick-interval jitter, plus the event
   loop's lag measured by a 5 ms probe.
 * ``pty``: the real command, ``groundstation fly --sim`` in a pseudo-terminal (dashboard fully
@@ -37,7 +37,9 @@ def _pct(values: list[float], q: float) -> float:
 
 
 async def _lag_probe(samples: list[float], period_s: float = 0.005) -> None:
-    """How late the loop wakes a task: what a blocking UI callback would cost the planner."""
+    """How late the loop wakes a task: what a blocking UI callback would cost the planner.
+
+    Cancel it when the run has ended (app shutdown is not flight time)."""
     loop = asyncio.get_running_loop()
     while True:
         t0 = loop.time()
@@ -63,16 +65,23 @@ async def _one_inproc(seed: int, with_dashboard: bool, timeout_s: float) -> dict
             if with_dashboard:
                 from groundstation.dashboard.app import DashboardApp
 
-                app = DashboardApp(pipeline, autostart=True)
+                app = DashboardApp(pipeline)
                 async with app.run_test(size=(130, 42)) as pilot:
+                    # Like an operator: each key once the state allows it.
+                    for key, state in (("c", "connected"), ("a", "armed"), ("s", "perching")):
+                        await pilot.press(key)
+                        while pipeline.state != state and app.pipeline_error is None:
+                            await pilot.pause(0.02)
                     while app.summary is None and app.pipeline_error is None:
                         await pilot.pause(0.1)
+                    probe.cancel()
                     refreshes = app.refreshes
                 if app.pipeline_error is not None:
                     raise app.pipeline_error
                 summary = app.summary
             else:
                 summary = await pipeline.run(autostart=True)
+                probe.cancel()
     finally:
         probe.cancel()
         await asyncio.wait([probe])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import math
 import statistics
 import sys
@@ -139,6 +140,8 @@ def report(states, corners, link, landed, battery_start, battery_end, supervisor
 
 
 def main(argv: list[str] | None = None) -> int:
+    # cflib logs its own tracebacks for failures the radio re-raises as typed, one-line errors.
+    logging.getLogger("cflib").setLevel(logging.CRITICAL)
     return asyncio.run(fly(parse_args(argv)))
 
 

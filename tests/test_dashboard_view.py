@@ -162,3 +162,10 @@ def test_sparkline_scales_buckets_and_right_aligns():
     # 8 values into 4 columns: each column keeps its bucket's peak.
     assert sparkline([0, 8, 0, 0, 0, 0, 4, 0], 4) == "█▁▁▅"
     assert sparkline([0.0, 0.0], 2) == "▁▁"
+
+
+def test_sparkline_full_scale_floor_keeps_noise_flat():
+    from groundstation.dashboard.view import sparkline
+
+    assert sparkline([0.02, 0.05, 0.01], 3, full_scale_min=1.0) == "▁▁▁"
+    assert sparkline([0.5, 2.0], 2, full_scale_min=1.0) == "▃█"

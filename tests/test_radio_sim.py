@@ -371,6 +371,10 @@ async def test_connection_failures_are_typed_and_name_the_uri(rig):
     with pytest.raises(ConnectionFailed, match=rig.uri):
         async with rig.radio(connect_timeout_s=1.0):
             pass
+    # No Crazyradio on a CI machine: the real driver's failure arrives typed, naming the URI.
+    with pytest.raises(ConnectionFailed, match="radio://0/80/2M/E7E7E7E7E7"):
+        async with Radio("radio://0/80/2M/E7E7E7E7E7", rig.settings, rig.clock):
+            pass
 
 
 async def test_commands_need_a_connection(rig):

@@ -33,6 +33,12 @@ def _driver():
     install_sim_driver()
 
 
+@pytest.fixture(scope="module")
+def toc_cache(tmp_path_factory):
+    """One TOC cache for the module: every default world has the same TOC CRCs."""
+    return tmp_path_factory.mktemp("toc-cache")
+
+
 @pytest.fixture
 def make_world():
     worlds: list[SimWorld] = []
@@ -72,9 +78,9 @@ def start_log(cf: Crazyflie, names: list[str], period_ms: int = 10) -> list[tupl
     return samples
 
 
-def test_connect_downloads_tocs_and_streams_the_state_estimate(make_world, tmp_path):
+def test_connect_downloads_tocs_and_streams_the_state_estimate(make_world, toc_cache):
     world, uri = make_world(start_position_m=(0.1, -0.2, 0.8), start_yaw_deg=25.0, start_flying=True)
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         cf = scf.cf
         assert cf.platform.get_protocol_version() == P.PROTOCOL_VERSION
         x = cf.log.toc.get_element_by_complete_name("stateEstimate.x")
@@ -112,9 +118,9 @@ def test_second_connect_reads_the_tocs_from_the_cache(make_world, tmp_path):
     assert second[(P.Port.LOGGING, P.TOC_INFO_V2)] >= 1  # it still checks the CRC
 
 
-def test_position_setpoints_through_cflib_move_the_drone(make_world, tmp_path):
+def test_position_setpoints_through_cflib_move_the_drone(make_world, toc_cache):
     world, uri = make_world(clock=ScaledClock(2.0))
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         cf = scf.cf
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline:
@@ -131,40 +137,39 @@ def test_position_setpoints_through_cflib_move_the_drone(make_world, tmp_path):
         cf.commander.send_notify_setpoint_stop()
 
 
-def test_watchdog_cuts_motors_two_seconds_after_setpoints_stop(make_world, tmp_path):
+def test_watchdog_cuts_motors_two_seconds_after_setpoints_stop(make_world, toc_cache):
     clock = ScaledClock(4.0)
     world, uri = make_world(clock=clock)
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         cf = scf.cf
         t_end = clock.now() + 2.5
         while clock.now() < t_end:
             cf.commander.send_position_setpoint(0.0, 0.0, 1.0, 0.0)
             time.sleep(0.005)
-        last_setpoint_s = clock.now()
         assert world.drone.body.thrust_cmd > 0
-        assert wait_until(lambda: world.firmware.supervisor.state == State.WARNING_LEVEL_OUT, 2.0)
-        level_out_at = clock.now()
-        assert wait_until(lambda: world.firmware.supervisor.state == State.LOCKED, 2.0)
-        locked_at = clock.now()
+        assert wait_until(lambda: world.firmware.supervisor.state == State.LOCKED, 4.0)
         assert world.drone.body.thrust_cmd == 0
-        assert 0.5 <= level_out_at - last_setpoint_s < 1.0
-        assert 2.0 <= locked_at - last_setpoint_s < 2.4
+        # When (in simulated time) the firmware reacted, counted from the last setpoint it got.
+        last_setpoint_s = world.firmware.commander.setpoint.timestamp_s
+        when = {new: t for t, _, new in world.firmware.supervisor.transitions}
+        assert when[State.WARNING_LEVEL_OUT] - last_setpoint_s == pytest.approx(0.5, abs=0.02)
+        assert when[State.EXCEPT_FREE_FALL] - last_setpoint_s == pytest.approx(2.0, abs=0.02)
         assert cf.supervisor.is_locked  # cflib reads it from the supervisor port
         assert wait_until(lambda: world.crashed, 3.0)
 
 
-def test_emergency_stop_through_cflib_locks(make_world, tmp_path):
+def test_emergency_stop_through_cflib_locks(make_world, toc_cache):
     world, uri = make_world(start_position_m=(0.0, 0.0, 0.5), start_flying=True)
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         scf.cf.supervisor.send_emergency_stop()
         assert wait_until(lambda: scf.cf.supervisor.is_locked, 2.0)
         assert world.drone.body.thrust_cmd == 0
 
 
-def test_arming_request_is_answered(make_world, tmp_path):
+def test_arming_request_is_answered(make_world, toc_cache):
     world, uri = make_world()
     replies: list[bytes] = []
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         scf.cf.add_port_callback(P.Port.SUPERVISOR, lambda pk: replies.append(bytes(pk.data)))
         scf.cf.supervisor.send_arming_request(True)
         assert wait_until(lambda: any(r[0] == P.SUP_CMD_ARM | P.SUP_RESPONSE for r in replies), 2.0)
@@ -172,11 +177,11 @@ def test_arming_request_is_answered(make_world, tmp_path):
         assert reply[1:3] == bytes([1, 1])  # success, armed
 
 
-def test_link_statistics_are_reported(make_world, tmp_path):
+def test_link_statistics_are_reported(make_world, toc_cache):
     world, uri = make_world(radio_rssi_dbm=-48.0)
     quality: list[float] = []
     rssi: list[float] = []
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         stats = scf.cf.link_statistics
         stats.link_quality_updated.add_callback(quality.append)
         stats.uplink_rssi_updated.add_callback(rssi.append)
@@ -185,62 +190,82 @@ def test_link_statistics_are_reported(make_world, tmp_path):
     assert rssi[-1] == pytest.approx(48.0, abs=0.5)
 
 
-def test_added_latency_shows_in_cflib_ping(make_world, tmp_path):
-    world, uri = make_world(radio_latency_ms=50.0)
-    with connect(uri, tmp_path) as scf:
+def test_added_latency_shows_in_cflib_ping(make_world, toc_cache):
+    world, uri = make_world()
+    with connect(uri, toc_cache) as scf:
         latency = scf.cf.link_statistics.latency
         assert wait_until(lambda: latency.latency > 0, 3.0)
-        assert latency.latency >= 100.0  # round trip: 50 ms each way at least
+        assert latency.latency < 100.0
+        world.link.set_latency(50.0)
+        # cflib reports the 95th percentile of its pings: a round trip is >= 2 x 50 ms now.
+        assert wait_until(lambda: latency.latency >= 100.0, 5.0)
 
 
-def test_packet_loss_still_connects_and_loses_log_packets(make_world, tmp_path):
-    world, uri = make_world(radio_loss_rate=0.2)
-    with connect(uri, tmp_path) as scf:
+def test_air_loss_with_retries_costs_link_quality_not_packets(make_world, toc_cache):
+    world, uri = make_world(radio_loss_rate=0.2, radio_loss_mode="retry")
+    quality: list[float] = []
+    with connect(uri, toc_cache) as scf:
+        scf.cf.link_statistics.link_quality_updated.add_callback(quality.append)
         samples = start_log(scf.cf, ["stateEstimate.z"])
-        assert wait_until(lambda: len(samples) >= 100, 5.0)
+        assert wait_until(lambda: len(samples) >= 50 and len(quality) >= 5, 5.0)
+        stamps = [t for t, _ in samples]
+    assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))  # every log packet arrived
+    assert 60.0 < quality[-1] < 95.0
+
+
+def test_dropping_loss_after_connect_loses_log_packets(make_world, toc_cache):
+    world, uri = make_world(radio_loss_mode="drop")
+    with connect(uri, toc_cache) as scf:
+        world.link.set_loss_rate(0.2)
+        samples = start_log(scf.cf, ["stateEstimate.z"])
+        assert wait_until(lambda: len(samples) >= 60, 5.0)
+        world.link.set_loss_rate(0.0)
         stamps = [t for t, _ in samples]
     expected = (stamps[-1] - stamps[0]) // 10 + 1
-    received_fraction = len(stamps) / expected
-    assert 0.65 < received_fraction < 0.92  # ~80 % of log packets arrive
+    assert 0.65 < len(stamps) / expected < 0.92  # ~80 % of log packets arrive
 
 
-def test_outage_is_reported_as_connection_lost_and_reconnect_works(make_world, tmp_path):
+def test_outage_is_reported_as_connection_lost_and_reconnect_works(make_world, toc_cache):
     world, uri = make_world()
     lost = threading.Event()
     messages: list[str] = []
-    cf = Crazyflie(rw_cache=str(tmp_path))
+    cf = Crazyflie(rw_cache=str(toc_cache))
     cf.connection_lost.add_callback(lambda uri, msg: (messages.append(msg), lost.set()))
     with SyncCrazyflie(uri, cf=cf):
-        world.link.start_outage(1.5)
+        world.link.start_outage(0.6)
         t0 = world.clock.now()
         assert lost.wait(3.0)
         assert world.clock.now() - t0 < 1.0  # surfaced well within a second
         assert "Too many packets lost" in messages[0]
     assert wait_until(lambda: world.link.is_up(), 3.0)
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         assert scf.cf.param.get_value("stabilizer.estimator") == "2"
 
 
-def test_short_outage_is_silence_without_an_error(make_world, tmp_path):
+def test_short_outage_is_silence_without_an_error(make_world, toc_cache):
     world, uri = make_world()
     lost = threading.Event()
-    cf = Crazyflie(rw_cache=str(tmp_path))
+    cf = Crazyflie(rw_cache=str(toc_cache))
     cf.connection_lost.add_callback(lambda *_: lost.set())
     with SyncCrazyflie(uri, cf=cf):
+        arrivals: list[float] = []
         samples = start_log(cf, ["stateEstimate.z"])
-        assert wait_until(lambda: len(samples) >= 10, 3.0)
+        cf.log.log_blocks[-1].data_received_cb.add_callback(lambda *_: arrivals.append(time.monotonic()))
+        assert wait_until(lambda: len(arrivals) >= 10, 3.0)
         world.link.start_outage(0.12)
-        n = len(samples)
-        assert wait_until(lambda: len(samples) >= n + 30, 3.0)
-        stamps = [t for t, _ in samples]
-        assert max(b - a for a, b in zip(stamps, stamps[1:])) >= 100  # a gap of >= 100 ms
+        n = len(arrivals)
+        assert wait_until(lambda: len(arrivals) >= n + 30, 3.0)
+        assert max(b - a for a, b in zip(arrivals, arrivals[1:])) >= 0.1  # nothing came through
         assert not lost.is_set()
+        # Safelink retries hold packets through the outage instead of losing them.
+        stamps = [t for t, _ in samples]
+        assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))
 
 
-def test_permanent_loss_then_restore(make_world, tmp_path):
+def test_permanent_loss_then_restore(make_world, toc_cache):
     world, uri = make_world()
     lost, failed = threading.Event(), threading.Event()
-    cf = Crazyflie(rw_cache=str(tmp_path))
+    cf = Crazyflie(rw_cache=str(toc_cache))
     cf.connection_lost.add_callback(lambda *_: lost.set())
     cf.connection_failed.add_callback(lambda *_: failed.set())
     with SyncCrazyflie(uri, cf=cf):
@@ -249,23 +274,23 @@ def test_permanent_loss_then_restore(make_world, tmp_path):
     cf.open_link(uri)
     assert failed.wait(5.0)  # nothing answers while the link is gone
     world.link.restore()
-    with connect(uri, tmp_path) as scf:
+    with connect(uri, toc_cache) as scf:
         assert scf.cf.platform.get_protocol_version() == P.PROTOCOL_VERSION
 
 
-def test_unknown_world_fails_with_a_clear_message(tmp_path):
+def test_unknown_world_fails_with_a_clear_message(toc_cache):
     failed: list[str] = []
     done = threading.Event()
-    cf = Crazyflie(rw_cache=str(tmp_path))
+    cf = Crazyflie(rw_cache=str(toc_cache))
     cf.connection_failed.add_callback(lambda uri, msg: (failed.append(msg), done.set()))
     cf.open_link("sim://no-such-world")
     assert done.wait(3.0)
     assert "no simulated world is registered as 'sim://no-such-world'" in failed[0]
 
 
-def test_close_link_while_flying_drops_the_drone(make_world, tmp_path):
+def test_close_link_while_flying_drops_the_drone(make_world, toc_cache):
     """cflib's close_link sends a zero-thrust RPYT setpoint: a flying drone stops and falls."""
     world, uri = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True)
-    with connect(uri, tmp_path):
+    with connect(uri, toc_cache):
         pass
     assert wait_until(lambda: world.drone.body.z < 0.5, 3.0)

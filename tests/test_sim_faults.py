@@ -13,6 +13,7 @@ from groundstation.sim.settings import SimSettings
 
 def make_link(**settings) -> tuple[SimLink, ManualClock]:
     clock = ManualClock(100.0)
+    settings.setdefault("radio_loss_mode", "drop")
     s = SimSettings(radio_latency_jitter_ms=0.0, radio_null_packet_hz=0.0, **settings)
     link = SimLink(clock, s, np.random.default_rng(7))
     link.attach()
@@ -40,7 +41,8 @@ def test_runtime_latency_change_applies_to_new_packets():
 
 def test_jitter_never_reorders():
     clock = ManualClock(0.0)
-    link = SimLink(clock, SimSettings(radio_latency_ms=5, radio_latency_jitter_ms=20), np.random.default_rng(1))
+    link = SimLink(clock, SimSettings(radio_latency_ms=5, radio_latency_jitter_ms=20, radio_loss_rate=0.3),
+                   np.random.default_rng(1))
     link.attach()
     for i in range(200):
         link.send_up(0x3C, bytes([i]))
@@ -52,12 +54,12 @@ def test_jitter_never_reorders():
 
 def test_loss_rate_is_close_to_the_setting_and_seeded():
     link, clock = make_link(radio_loss_rate=0.2)
-    delivered = sum(link.send_up(0x3C, b"\x00") for _ in range(5000))
+    delivered = sum(link.send_up(0x3C, b"\x00")[0] for _ in range(5000))
     assert delivered / 5000 == pytest.approx(0.8, abs=0.03)
     assert link.stats().quality_pct == pytest.approx(80.0, abs=12.0)
     a, _ = make_link(radio_loss_rate=0.5)
     b, _ = make_link(radio_loss_rate=0.5)
-    assert [a.send_up(0x3C, b"") for _ in range(100)] == [b.send_up(0x3C, b"") for _ in range(100)]
+    assert [a.send_up(0x3C, b"")[0] for _ in range(100)] == [b.send_up(0x3C, b"")[0] for _ in range(100)]
 
 
 def test_outage_silences_both_ways_for_its_length():
@@ -67,10 +69,10 @@ def test_outage_silences_both_ways_for_its_length():
     clock.advance(0.2)
     assert not link.is_up()
     assert link.down_since() == pytest.approx(100.1)
-    assert not link.send_up(0x3C, b"a") and not link.send_down(0x5E, b"b")
+    assert not link.send_up(0x3C, b"a")[0] and not link.send_down(0x5E, b"b")
     clock.advance(0.45)
     assert link.is_up() and link.down_since() is None
-    assert link.send_up(0x3C, b"c")
+    assert link.send_up(0x3C, b"c")[0]
 
 
 def test_permanent_loss_until_restore():
@@ -112,7 +114,7 @@ def test_null_packets_carry_rssi_when_idle():
 def test_nothing_flows_while_detached():
     link, clock = make_link()
     link.detach()
-    assert not link.send_up(0x3C, b"a")
+    assert not link.send_up(0x3C, b"a")[0]
     assert not link.send_down(0x5E, b"b")
 
 
@@ -124,3 +126,28 @@ def test_bad_fault_values_are_rejected():
         link.set_latency(-1.0)
     with pytest.raises(ValueError, match="duration"):
         link.start_outage(0.0)
+
+
+def test_retry_mode_turns_loss_into_delay_and_busy_radio():
+    link, clock = make_link(radio_loss_mode="retry", radio_loss_rate=0.5, radio_latency_ms=0.0,
+                            radio_retry_interval_ms=1.0)
+    results = [link.send_up(0x3C, i.to_bytes(2, "little")) for i in range(400)]
+    assert all(ok for ok, _ in results)  # nothing is ever lost
+    busy = [done - clock.now() for _, done in results]
+    assert max(busy) >= 0.002 and np.mean(busy) == pytest.approx(0.001, abs=0.0004)  # p/(1-p) retries
+    assert link.stats().quality_pct < 70.0
+    clock.advance(1.0)
+    assert [int.from_bytes(d, "little") for _, d in link.pop_up(clock.now())] == list(range(400))
+
+
+def test_retry_mode_waits_out_a_short_outage_and_gives_up_on_a_long_one():
+    link, clock = make_link(radio_loss_mode="retry", radio_latency_ms=0.0, radio_link_error_after_s=0.2)
+    link.start_outage(0.1)
+    ok, done = link.send_up(0x3C, b"a")
+    assert ok and done == pytest.approx(100.1)
+    assert link.pop_up(clock.now() + 0.09) == []
+    assert link.pop_up(clock.now() + 0.1) == [(0x3C, b"a")]
+    clock.advance(0.2)
+    link.start_outage(5.0)
+    ok, done = link.send_up(0x3C, b"b")
+    assert not ok and done == pytest.approx(clock.now() + 0.2)

@@ -70,6 +70,8 @@ OPERATOR_ACTIONS = {
 FLYING_STATES = frozenset({"perching"})
 #: Pipeline states with the camera open (a stale frame is a fault only then).
 CAMERA_STATES = frozenset({"connected", "armed", "perching"})
+#: Pipeline states before take-off, when a short pause costs nothing.
+PREFLIGHT_STATES = frozenset({"disconnected", "connected", "armed"})
 #: The records the panels paint; high-rate ones arrive coalesced (newest only).
 VIEW_TYPES = (
     PhaseChange,
@@ -124,7 +126,7 @@ class DashboardApp(App[RunSummary | None]):
         self.requests: list[tuple[str, bool]] = []  # every operator request and its answer
         self.refreshes = 0
         self._subs: list[Subscription] = []
-        self._task: asyncio.Task | None = None
+        self._pipeline_task: asyncio.Task | None = None
         self._quit_requested = False
         self._froze_gc = False
         self._shown_actions: frozenset[str] | None = None
@@ -164,13 +166,24 @@ class DashboardApp(App[RunSummary | None]):
         self._start_pipeline()
 
     def _start_pipeline(self) -> None:
-        if self._task is not None or self._quit_requested:
+        if self._pipeline_task is not None or self._quit_requested:
             return
-        if self.settings.freeze_gc and not self._froze_gc:
-            gc.collect()  # before the run starts: this pause costs nothing yet
-            gc.freeze()
-            self._froze_gc = True
-        self._task = asyncio.create_task(self._run_pipeline(), name="pipeline")
+        self._freeze_gc(collect=True)  # before the run starts: this pause costs nothing yet
+        self._pipeline_task = asyncio.create_task(self._run_pipeline(), name="pipeline")
+
+    def _freeze_gc(self, *, collect: bool) -> None:
+        """Take what is alive now out of the collector's reach (see ``dashboard.freeze_gc``).
+
+        Called at start-up and on reaching each pre-flight state (the pipeline builds its
+        vision, simulator and radio on the way), never in flight: ``collect`` (a full pass
+        first, ~50-100 ms) only at start-up.
+        """
+        if not self.settings.freeze_gc:
+            return
+        if collect:
+            gc.collect()
+        gc.freeze()
+        self._froze_gc = True
 
     async def _run_pipeline(self) -> None:
         try:
@@ -228,6 +241,8 @@ class DashboardApp(App[RunSummary | None]):
         state = self.pipeline.state
         actions = frozenset(self.pipeline.available_actions())
         if actions != self._shown_actions or state != self._shown_state:
+            if state != self._shown_state and state in PREFLIGHT_STATES:
+                self._freeze_gc(collect=False)  # the pipeline built its parts: freeze those too
             self._shown_actions, self._shown_state = actions, state
             self.sub_title = f"{getattr(self.pipeline, 'uri', '')}  state: {state}"
             self.refresh_bindings()
@@ -243,9 +258,7 @@ class DashboardApp(App[RunSummary | None]):
 
     def _request(self, action: str) -> bool:
         ok = bool(self.pipeline.request(action))
-        self.requests.append((action, ok))
-        if not ok:
-            self.view.note(self.clock.now(), "warning", f"{action}: not available while {self.pipeline.state}")
+        self.requests.append((action, ok))  # a refusal is logged by the pipeline as an Event
         self.refresh_view()
         return ok
 
@@ -275,7 +288,7 @@ class DashboardApp(App[RunSummary | None]):
 
     async def action_quit(self) -> None:
         """Quit; while flying, land first and leave when the run has ended."""
-        if self._task is None or self._task.done():
+        if self._pipeline_task is None or self._pipeline_task.done():
             self._quit_requested = True  # (a run not started yet never starts)
             self.exit(self.summary)
             return
@@ -284,14 +297,14 @@ class DashboardApp(App[RunSummary | None]):
             if state in FLYING_STATES:
                 self.view.note(self.clock.now(), "warning", "still landing before quit; E for emergency stop")
                 return
-            self._task.cancel()  # not flying and the run did not end: stop it (safe exit runs)
+            self._pipeline_task.cancel()  # not flying and the run did not end: stop it (safe exit runs)
             self.exit(self.summary)
             return
         self._quit_requested = True
         if state in FLYING_STATES:
             self.view.note(self.clock.now(), "warning", "quit: landing first, the dashboard closes when down")
         if not self._request("quit") and state not in FLYING_STATES:
-            self._task.cancel()
+            self._pipeline_task.cancel()
             self.exit(self.summary)
 
     # ---- shutdown ------------------------------------------------------------------------------
@@ -304,7 +317,7 @@ class DashboardApp(App[RunSummary | None]):
 
     async def finish_pipeline(self, timeout_s: float = 30.0) -> RunSummary | None:
         """After the app closed: make sure the run has ended, landing it if it had not."""
-        task = self._task
+        task = self._pipeline_task
         try:
             if task is not None and not task.done():
                 if self.pipeline.state != "finished":

@@ -438,11 +438,12 @@ def topdown_grid(
 SPARK_BARS = "▁▂▃▄▅▆▇█"
 
 
-def sparkline(values: list[float], width: int) -> str:
+def sparkline(values: list[float], width: int, full_scale_min: float = 0.0) -> str:
     """The last values as block characters, newest at the right, scaled 0..max.
 
     More values than columns are bucketed (each column shows its bucket's largest value, so a
-    spike is never averaged away); fewer leave the left empty.
+    spike is never averaged away); fewer leave the left empty. The full scale is at least
+    ``full_scale_min``, so sub-millimetre noise around a converged error stays flat.
     """
     if width <= 0 or not values:
         return ""
@@ -450,7 +451,7 @@ def sparkline(values: list[float], width: int) -> str:
         n = len(values)
         buckets = [values[i * n // width : (i + 1) * n // width] for i in range(width)]
         values = [max(b) for b in buckets if b]
-    top = max(values)
+    top = max(max(values), full_scale_min)
     if top <= 0:
         bars = SPARK_BARS[0] * len(values)
     else:

@@ -354,6 +354,7 @@ class Radio:
              self._on_status_log),
         )
         loop = asyncio.get_running_loop()
+        state_version, supervisor_version = self._state.version, self._supervisor.version
         started: list[asyncio.Future[None]] = []
         self._log_configs = []
         for name, variables, rate_hz, callback in blocks:
@@ -385,9 +386,10 @@ class Radio:
             async with asyncio.timeout(self._wall(self.settings.command_timeout_s) + 1.0):
                 for fut in started:
                     await fut
-                # The first samples, so radio.state/battery_state exist once connected.
-                await self._state.next(0)
-                await self._supervisor.next(0)
+                # Fresh samples (not a previous connection's), so radio.state/battery_state
+                # describe this link once connected.
+                await self._state.next(state_version)
+                await self._supervisor.next(supervisor_version)
         except TimeoutError:
             raise LogConfigError(
                 self.uri, "log blocks did not start or send data within "

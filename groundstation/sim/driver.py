@@ -24,6 +24,7 @@ from groundstation.sim.registry import SCHEME, get_world, registered_uris
 log = logging.getLogger(__name__)
 
 STATS_PERIOD_CLOCK_S = 0.05
+SEND_TIMEOUT_WALL_S = 2.0  # the Crazyradio driver's out-queue put timeout
 _active_lock = threading.Lock()
 _active: dict[int, "SimDriver"] = {}  # id(world) -> the driver currently attached
 
@@ -42,6 +43,8 @@ class SimDriver(CRTPDriver):
         self._closed = threading.Event()
         self._monitor: threading.Thread | None = None
         self._held_send_lock = None
+        self._cf_send_lock = None
+        self._radio_free_at = -float("inf")
         self.link_error: str | None = None
 
     # ---- CRTPDriver API -------------------------------------------------------------------
@@ -56,6 +59,8 @@ class SimDriver(CRTPDriver):
         # Crazyradio PA); with dropping loss it must.
         self.needs_resending = world.settings.radio_loss_mode != "retry"
         self._stats_cb, self._error_cb = radio_link_statistics_callback, link_error_callback
+        owner = getattr(link_error_callback, "__self__", None)  # the cflib Crazyflie
+        self._cf_send_lock = getattr(owner, "_send_lock", None)
         with _active_lock:
             previous = _active.get(id(world))
             _active[id(world)] = self
@@ -67,9 +72,19 @@ class SimDriver(CRTPDriver):
         self._monitor.start()
 
     def send_packet(self, pk) -> bool:
+        """Hand a packet to the radio; blocks while the radio is still retrying the previous
+        one (the Crazyradio driver's out-queue holds one packet), as cflib's send does."""
         if self._closed.is_set() or self.link is None:
             return False
-        self.link.send_up(pk.header, bytes(pk.data))
+        clock = self.world.clock
+        scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
+        deadline = time.monotonic() + SEND_TIMEOUT_WALL_S
+        while (busy := self._radio_free_at - clock.now()) > 0:
+            if self._closed.wait(min(busy / scale, 0.05)):
+                return False
+            if time.monotonic() > deadline:
+                return False
+        _, self._radio_free_at = self.link.send_up(pk.header, bytes(pk.data))
         return True
 
     def receive_packet(self, wait=0):
@@ -100,9 +115,7 @@ class SimDriver(CRTPDriver):
 
     def close(self):
         self._closed.set()
-        held, self._held_send_lock = self._held_send_lock, None
-        if held is not None:
-            held.release()
+        self._guard_cflib_link_reset()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
             if mine:
@@ -166,21 +179,12 @@ class SimDriver(CRTPDriver):
 
 
     def _report_link_error(self, message: str) -> None:
-        """Tell cflib the link is gone, without tripping cflib's send-lock race.
-
-        ``Crazyflie._link_error_cb`` closes the driver and sets ``cf.link = None`` while other
-        threads may be inside ``Crazyflie.send_packet`` between its ``link is not None`` check
-        and ``link.send_packet`` (a resend Timer starting there even yields the GIL); such a
-        sender raises and leaves ``_send_lock`` held forever, freezing every later send. The
-        real radio driver has the same race. Holding that lock from here until cflib calls our
-        ``close()`` (its first action) keeps every sender out of the window.
-        """
+        """Tell cflib the link is gone (it will close us from inside the callback)."""
         callback = self._error_cb
         if callback is None:
             return
-        owner = getattr(callback, "__self__", None)
-        lock = getattr(owner, "_send_lock", None)
-        if lock is not None and hasattr(lock, "acquire") and lock.acquire(timeout=1.0):
+        lock = self._cf_send_lock
+        if lock is not None and lock.acquire(timeout=1.0):
             self._held_send_lock = lock
         try:
             callback(message)
@@ -188,8 +192,28 @@ class SimDriver(CRTPDriver):
             log.exception("link error callback failed")
         finally:
             held, self._held_send_lock = self._held_send_lock, None
-            if held is not None:  # cflib did not close us: give the lock back anyway
+            if held is not None:  # cflib did not close us: give the lock back
                 held.release()
+
+    def _guard_cflib_link_reset(self) -> None:
+        """Keep cflib's senders out while it drops its reference to this driver.
+
+        ``Crazyflie.close_link`` and ``Crazyflie._link_error_cb`` call ``link.close()`` and then
+        set ``cf.link = None`` without holding cflib's ``_send_lock``. A thread inside
+        ``Crazyflie.send_packet`` between its ``link is not None`` check and
+        ``link.send_packet`` (a resend Timer starting there even yields the GIL) then raises
+        and leaves the lock held for good, freezing every later send; the Crazyradio driver
+        has the same race. So the lock is held from here until shortly after ``close()``
+        returns, by which time ``cf.link`` is None and waiting senders skip the send.
+        """
+        held, self._held_send_lock = self._held_send_lock, None
+        lock = self._cf_send_lock
+        if held is None and lock is not None and lock.acquire(timeout=1.0):
+            held = lock
+        if held is not None:
+            release = threading.Timer(0.05, held.release)
+            release.daemon = True
+            release.start()
 
 
 _install_lock = threading.Lock()

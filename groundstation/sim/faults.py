@@ -71,6 +71,15 @@ class DelayLine:
                     wait = remaining if wait is None else min(wait, remaining)
                 self._cond.wait(wait)
 
+    def next_due_s(self) -> float | None:
+        with self._cond:
+            return self._heap[0][0] if self._heap else None
+
+    def wait_for_put(self, timeout_wall_s: float) -> None:
+        """Sleep up to ``timeout_wall_s`` or until something is put (or ``wake`` is called)."""
+        with self._cond:
+            self._cond.wait(max(timeout_wall_s, 0.0))
+
     def clear(self) -> None:
         with self._cond:
             self._heap.clear()
@@ -212,49 +221,51 @@ class SimLink:
         self.attached = False
         self.downlink.clear()
 
-    def _decide(self, now: float) -> float | None:
-        """Due time for a packet sent now, or None if it is lost."""
+    def _decide(self, now: float) -> tuple[float | None, float]:
+        """``(due, done)`` for a packet handed to the radio now.
+
+        ``due`` is when it reaches the other side (None: lost); ``done`` is when the radio is
+        free again, later than ``now`` only while it retries (safelink "retry" mode).
+        """
         with self._lock:
-            base = now + self.latency_ms / 1000.0
+            latency = self.latency_ms / 1000.0
             if self.jitter_ms > 0:
-                base += self._rng.random() * self.jitter_ms / 1000.0
-            active = [e for s, e in self._outages if s <= now < e]
-            if self.settings.radio_loss_mode == "retry":
-                return self._retry(now, base, max(active) if active else None)
-            if active or (self.loss_rate > 0.0 and self._rng.random() < self.loss_rate):
+                latency += self._rng.random() * self.jitter_ms / 1000.0
+            outage_end = max((e for s, e in self._outages if s <= now < e), default=None)
+            if self.settings.radio_loss_mode == "drop":
+                if outage_end is not None or (self.loss_rate > 0.0 and self._rng.random() < self.loss_rate):
+                    self._window.append(False)
+                    return None, now
+                self._window.append(True)
+                return now + latency, now
+            # retry: the radio re-sends until acked; the packet only dies with the link.
+            give_up = self.settings.radio_link_error_after_s
+            done = now
+            if outage_end is not None:
                 self._window.append(False)
-                return None
+                if outage_end - now >= give_up:
+                    return None, now + give_up
+                done = outage_end
+            attempts = 0
+            while self.loss_rate > 0.0 and attempts < 100 and self._rng.random() < self.loss_rate:
+                attempts += 1
+                self._window.append(False)
             self._window.append(True)
-            return base
+            done += attempts * self.settings.radio_retry_interval_ms / 1000.0
+            return done + latency, done
 
-    def _retry(self, now: float, base: float, outage_end: float | None) -> float | None:
-        """Safelink: the radio re-sends until acked; the packet only dies with the link."""
-        give_up = self.settings.radio_link_error_after_s
-        if outage_end is not None:
-            if outage_end - now >= give_up:
-                self._window.append(False)
-                return None
-            self._window.append(False)
-            base += outage_end - now
-        attempts = 0
-        while self.loss_rate > 0.0 and self._rng.random() < self.loss_rate and attempts < 100:
-            attempts += 1
-            self._window.append(False)
-        self._window.append(True)
-        return base + attempts * self.settings.radio_retry_interval_ms / 1000.0
-
-    def send_up(self, header: int, data: bytes) -> bool:
-        """cflib -> firmware. Returns False when the packet was lost."""
-        if not self.attached:
-            return False
+    def send_up(self, header: int, data: bytes) -> tuple[bool, float]:
+        """cflib -> firmware: ``(delivered, radio_free_at_s)``."""
         now = self.clock.now()
-        due = self._decide(now)
+        if not self.attached:
+            return False, now
+        due, done = self._decide(now)
         self.up_sent += 1
         if due is None:
             self.up_lost += 1
-            return False
+            return False, done
         self.uplink.put((header, bytes(data)), due)
-        return True
+        return True, done
 
     def send_down(self, header: int, data: bytes) -> bool:
         """Firmware -> cflib. Returns False when the packet was lost (or nobody listens)."""
@@ -262,7 +273,7 @@ class SimLink:
             return False
         now = self.clock.now()
         self._last_down_s = now
-        due = self._decide(now)
+        due, _ = self._decide(now)
         self.down_sent += 1
         if due is None:
             self.down_lost += 1

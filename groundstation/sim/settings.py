@@ -140,11 +140,12 @@ class SimSettings(StrictModel):
 
     # ---- radio link -----------------------------------------------------------------------
     radio_loss_rate: float = Field(0.0, ge=0, le=1, description="Probability a packet is lost, each way.")
-    radio_loss_mode: Literal["drop", "retry"] = Field(
-        "drop",
-        description="'drop': a lost packet is gone (cflib re-sends requests it expects answers "
-        "to); 'retry': the radio re-sends until acked like a Crazyradio with safelink, so loss "
-        "shows as delay and lower link quality, never as a missing packet.",
+    radio_loss_mode: Literal["retry", "drop"] = Field(
+        "retry",
+        description="'retry': the radio re-sends until acked, like a Crazyradio PA with "
+        "safelink, so loss shows as delay, blocking sends and lower link quality; 'drop': a "
+        "lost packet is gone (cflib re-sends only requests it expects answers to; a lost "
+        "handshake packet can stall a connect, as on a real link without safelink).",
     )
     radio_retry_interval_ms: float = Field(
         1.0, ge=0, description="Delay one failed attempt costs in 'retry' mode."

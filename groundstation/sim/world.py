@@ -34,7 +34,8 @@ from groundstation.sim.settings import SimSettings
 log = logging.getLogger(__name__)
 
 HISTORY_S = 2.0
-MAX_STEPS_PER_BATCH = 100  # keep the lock short so readers and fault injection never wait long
+MAX_STEPS_PER_BATCH = 100
+IDLE_STEPS = 2  # physics steps per wake-up when nothing arrives (keeps an idle world cheap)  # keep the lock short so readers and fault injection never wait long
 
 
 @dataclass(frozen=True)
@@ -292,9 +293,15 @@ class SimWorld:
                             self._step(dt)
                             n += 1
                 self.stats.busy_wall_s += time.perf_counter() - t0
-                wait_clock_s = self.time_s + dt - self.clock.now()
-                if wait_clock_s > 0:
-                    self._stop.wait(max(wait_clock_s / scale, 2e-4))
+                # Sleep a couple of steps, but wake at once when cflib sends something so
+                # requests are answered within a step of their arrival.
+                wake_at = self.time_s + IDLE_STEPS * dt
+                due = self.link.uplink.next_due_s()
+                if due is not None:
+                    wake_at = min(wake_at, max(due, self.time_s + dt))
+                wait_clock_s = wake_at - self.clock.now()
+                if wait_clock_s > 0 and not self._stop.is_set():
+                    self.link.uplink.wait_for_put(max(wait_clock_s / scale, 2e-4))
         except Exception:  # a physics bug must be loud, not a silently frozen drone
             log.exception("sim world thread crashed")
             raise

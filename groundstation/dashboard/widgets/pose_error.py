@@ -12,6 +12,8 @@ from groundstation.dashboard.widgets._util import LEVEL_STYLES, set_text
 from groundstation.records import TrackStatus
 
 AXES = (("x_cm", "e_x", "cm"), ("y_cm", "e_y", "cm"), ("z_cm", "e_z", "cm"), ("psi_deg", "e_psi", "deg"))
+#: Smallest full scale of each sparkline (cm, cm, cm, deg): noise near zero stays flat.
+SPARK_FULL_SCALE = {"x_cm": 1.0, "y_cm": 1.0, "z_cm": 5.0, "psi_deg": 1.0}
 ROLE_STYLES = {
     "axis": "grey37",
     "ring": "green3",
@@ -87,7 +89,9 @@ class PoseErrorPanel(Horizontal):
             else:
                 text.append(f"{value:+9.1f} {unit:<4}", style="bold")
             text.append(" ")
-            text.append(sparkline([abs(v) for v in series[key]], spark_w), style="dodger_blue1")
+            text.append(
+                sparkline([abs(v) for v in series[key]], spark_w, SPARK_FULL_SCALE[key]), style="dodger_blue1"
+            )
             text.append("\n")
         est = view.estimate
         stage = est.stage if est is not None else None

@@ -1,0 +1,131 @@
+"""SimCamera: frames rendered from the world's truth, with latency, blur, drops and freezes."""
+
+from __future__ import annotations
+
+import asyncio
+
+import cv2
+import numpy as np
+import pytest
+
+from groundstation.frames import target_in_camera
+from groundstation.profile import load_profile
+from groundstation.sim import protocol as P
+from groundstation.sim.camera import SimCamera
+from groundstation.sim.settings import SimSettings
+from groundstation.sim.world import SimWorld
+
+
+def make(**sim) -> tuple[SimWorld, SimCamera]:
+    profile = load_profile()
+    settings = SimSettings(start_position_m=(0.03, -0.02, 1.2), start_flying=True, **sim)
+    profile = profile.model_copy(update={"sim": settings})
+    world = SimWorld.from_profile(profile)
+    return world, SimCamera.from_profile(world, profile)
+
+
+async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
+    out, last = [], after
+    for _ in range(n):
+        f = await asyncio.wait_for(cam.next_frame(last), 5.0)
+        out.append(f)
+        last = f.index
+    return out
+
+
+async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
+    world, cam = make(camera_latency_ms=60.0)
+    world.start()
+    try:
+        async with cam:
+            got = []
+            last = 0
+            for _ in range(6):
+                f = await asyncio.wait_for(cam.next_frame(last), 5.0)
+                got.append((f, world.clock.now()))
+                last = f.index
+    finally:
+        world.stop()
+    period = 1.0 / cam.frame_rate_hz
+    for f, received_at in got:
+        assert f.image.shape == (480, 640) and f.image.dtype == np.uint8
+        assert received_at - f.capture_time_s >= 0.06  # never earlier than the latency
+        assert f.truth is not None
+        assert f.truth.as_array() == pytest.approx(world.true_error_at(f.capture_time_s).as_array())
+    stamps = [f.capture_time_s for f, _ in got]
+    assert np.diff(stamps) == pytest.approx(period, abs=1e-6)
+    # 1.2 m up, gear at +3.5 cm: the target is ~76.5 cm above the gear.
+    assert got[-1][0].truth.z_cm == pytest.approx(76.5, abs=1.0)
+
+
+async def test_drop_and_freeze_on_demand():
+    world, cam = make()
+    world.start()
+    try:
+        async with cam:
+            before = (await frames(cam, 2))[-1]
+            cam.drop_next(3)
+            after_drop = await frames(cam, 3, before.index)
+            cam.freeze_next(2)
+            frozen = await frames(cam, 4, after_drop[-1].index)
+    finally:
+        world.stop()
+    period = 1.0 / cam.frame_rate_hz
+    stamps = [before.capture_time_s] + [f.capture_time_s for f in after_drop]
+    gaps = np.round(np.diff(stamps) / period).astype(int).tolist()
+    assert sorted(gaps) == [1, 1, 4]  # three consecutive capture slots went missing
+    assert cam.frames_dropped == 3 and cam.frames_missed == 3
+    # Two frames repeat the image before them with fresh timestamps.
+    images = [after_drop[-1]] + frozen
+    repeats = [i for i in range(1, len(images)) if np.array_equal(images[i].image, images[i - 1].image)]
+    assert len(repeats) == 2 and repeats[1] == repeats[0] + 1
+    assert cam.frames_frozen == 2 and cam.frozen_indices == [images[i].index for i in repeats]
+    assert all(images[i].capture_time_s > images[i - 1].capture_time_s for i in repeats)
+    # Sensor noise makes every rendered frame differ from the one before.
+    fresh = images[repeats[1] + 1]
+    assert not np.array_equal(fresh.image, images[repeats[1]].image)
+
+
+def test_drop_and_freeze_rates_and_bursts():
+    _, cam = make(camera_drop_rate=0.2, camera_drop_burst_rate=0.02, camera_drop_burst_frames=6,
+                  camera_freeze_rate=0.05, camera_freeze_frames=3)
+    fates = [cam._fate() for _ in range(5000)]
+    drops = np.array([f == "drop" for f in fates])
+    # Independent 20 % plus bursts of ~6 started with 2 % per frame.
+    assert 0.25 < drops.mean() < 0.40
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[0, drops.astype(int), 0])))[::2]
+    assert runs.max() >= 8  # bursts make long runs that independent drops alone would not
+    assert 0.05 < np.mean([f == "freeze" for f in fates]) < 0.2
+    cam.set_faults(drop_rate=0.0, drop_burst_rate=0.0, freeze_rate=0.0)
+    assert all(cam._fate() == "render" for _ in range(200))
+    with pytest.raises(ValueError, match="drop_rate"):
+        cam.set_faults(drop_rate=1.5)
+
+
+def test_motion_blur_follows_image_motion():
+    world, cam = make()
+    world.advance(0.5)
+    still = cam.motion_blur_px(world.time_s - 0.05)
+    for _ in range(40):  # fly sideways at the velocity limit
+        world.send_crtp(P.Port.COMMANDER_GENERIC, 0, P.encode_position(3.0, -0.02, 1.2, 0.0))
+        world.advance(0.02)
+    moving = cam.motion_blur_px(world.time_s - 0.05)
+    assert np.hypot(*still) < 0.3
+    speed = abs(world.drone.body.vx)
+    distance = world.settings.ceiling_height_m - 1.2 - 0.02
+    expected = speed * cam.exposure_s * cam.calibration.fx / distance
+    assert np.hypot(*moving) == pytest.approx(expected, rel=0.35)
+
+
+def test_rendered_target_sits_where_the_true_pose_projects_it():
+    world, cam = make(camera_noise_sigma=1.0)
+    world.advance(0.5)
+    t = world.time_s - 0.01
+    image = cam.render_at(t)
+    dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_1000)
+    corners, ids, _ = cv2.aruco.ArucoDetector(dictionary).detectMarkers(image)
+    assert ids is not None and 997 in ids.ravel()
+    found = corners[list(ids.ravel()).index(997)].reshape(4, 2).mean(axis=0)
+    _, t_ct = target_in_camera(world.pose_at(t), world.target_pose, cam.mount)
+    expected = cam.calibration.project_points(t_ct.reshape(1, 3))[0]
+    assert np.hypot(*(found - expected)) < 2.0
