@@ -14,16 +14,15 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import contextlib
 import dataclasses
 import logging
-import math
 from collections import deque
 from dataclasses import dataclass, field
 
 from groundstation.bus import TelemetryBus
 from groundstation.clock import Clock, MonotonicClock, ScaledClock
 from groundstation.profile import Profile
+from groundstation.radio.errors import LinkLost
 from groundstation.records import (
     AttitudeSetpoint,
     EstimateRecord,
@@ -35,6 +34,9 @@ from groundstation.records import (
 from groundstation.summary import RunSummary
 
 log = logging.getLogger(__name__)
+
+#: The Crazyflie firmware cuts the motors when no setpoint arrived for this long.
+WATCHDOG_CUTOFF_S = 2.0
 
 
 class AttitudeHistory:
@@ -142,14 +144,16 @@ class Pipeline:
         self._last_command = None
         self._done = asyncio.Event()
         self._interrupts = 0
+        self._link_lost = False
         self.interrupted = False
 
     # ---- operator API (call on the event loop) -----------------------------------------
 
     def available_actions(self) -> set[str]:
         a = OperatorActions
+        # Emergency stop is always accepted (a no-op when nothing is powered).
         if self.state == "disconnected":
-            return {a.CONNECT, a.QUIT}
+            return {a.CONNECT, a.QUIT, a.ESTOP}
         if self.state == "connected":
             return {a.ARM, a.QUIT, a.ESTOP}
         if self.state == "armed":
@@ -157,7 +161,7 @@ class Pipeline:
         if self.state == "perching":
             hold_or_resume = a.RESUME if self._holding else a.HOLD
             return {hold_or_resume, a.LAND, a.ESTOP, a.QUIT}
-        return {a.QUIT}
+        return {a.QUIT, a.ESTOP}
 
     @property
     def _holding(self) -> bool:
@@ -191,15 +195,22 @@ class Pipeline:
             self._actions.put_nowait(OperatorActions.QUIT)
 
     async def emergency_stop(self, reason: str) -> None:
-        if self.planner is not None:
+        """Cut the motors now, from any state; the run then ends as "aborted"."""
+        if self.state == "finished":
+            self._event("info", f"emergency stop ({reason}): run already finished, nothing to stop")
+            return
+        if self.planner is not None and self.planner.phase is not None:
             self.planner.emergency_stop(reason)
         self._outcome = self._outcome or "aborted"
         self._reason = self._reason or reason
-        if self.radio is not None:
-            with contextlib.suppress(Exception):
+        if self.radio is not None and self.state != "disconnected":
+            try:
                 await self.radio.emergency_stop()
+            except Exception as exc:  # the link may be gone: the watchdog stops the motors
+                self._event("error", f"emergency stop not sent ({exc}): firmware watchdog cuts the motors")
         self._event("error", f"emergency stop: {reason}")
         self._done.set()
+        self._actions.put_nowait(OperatorActions.ESTOP)  # wakes a control loop waiting for the operator
 
     # ---- building blocks ---------------------------------------------------------------
 
@@ -322,6 +333,8 @@ class Pipeline:
         # Operator-driven: wait for connect / arm / start.
         while self.state != "perching":
             action = await self._actions.get()
+            if action == OperatorActions.ESTOP or self._done.is_set():
+                return
             if action == OperatorActions.QUIT:
                 self._outcome = self._outcome or "landed"
                 self._reason = "quit before flight"
@@ -338,7 +351,13 @@ class Pipeline:
                 self._apply_action(self._actions.get_nowait())
             tick = self.planner.step(self._inputs(PlannerInputs))
             self._publish_tick(tick)
-            await self._execute(tick.command)
+            try:
+                await self._execute(tick.command)
+            except LinkLost as exc:
+                # Nothing more can be sent; the safe exit waits out the firmware watchdog.
+                self._reason = self._reason or f"link lost: {exc}"
+                self._link_lost = True
+                break
             self.stats.ticks += 1
             now = self.clock.now()
             self.stats.first_tick_s = self.stats.first_tick_s or now
@@ -373,7 +392,8 @@ class Pipeline:
         elif isinstance(command, Land):
             if not isinstance(self._last_command, Land):
                 radio.set_setpoint(None)
-                await radio.land(height_m=command.height_m, duration_s=command.duration_s)
+                # The planner's landing phase watches the descent; the loop keeps ticking.
+                await radio.land(height_m=command.height_m, duration_s=command.duration_s, wait=False)
         self._last_command = command
 
     async def _vision_task(self) -> None:
@@ -466,7 +486,8 @@ class Pipeline:
             elif outcome == "perched" and radio is not None:
                 await _quietly(radio.stop_motors(), "stop motors")
             if radio is not None:
-                await _quietly(radio.__aexit__(None, None, None), "close radio")
+                # Never "lands" a perched drone off the ceiling; lands one still flying.
+                await _quietly(radio.close(perched=outcome == "perched"), "close radio")
             if self.source is not None:
                 await _quietly(self.source.__aexit__(None, None, None), "close camera")
         finally:
@@ -476,8 +497,10 @@ class Pipeline:
                     outcome = "crashed"
                 self.world.stop()
         if outcome is None:
-            outcome = "error" if error is not None and not isinstance(error, asyncio.CancelledError) else "landed"
+            outcome = "landed"  # never took off, or was put down by the safe exit
         summary = self._summary(outcome)
+        if error is not None and not isinstance(error, asyncio.CancelledError):
+            summary.error = f"{type(error).__name__}: {error}"
         self._event("info" if outcome == "perched" else "warning", f"run ended: {outcome} ({summary.reason})")
         if self.writer is not None:
             self.writer.close(summary.as_dict())
@@ -489,14 +512,17 @@ class Pipeline:
         """The run stopped mid-flight (exception, Ctrl+C): hold, then land where it is; if the
         drone is already attached, stop the motors instead."""
         radio = self.radio
-        if self.world is not None and self.world.attached:
+        if self.planner is not None and self.planner.phase is not None and self.planner.phase.value == "perched":
             await _quietly(radio.stop_motors(), "stop motors")
             return "perched"
         state = radio.state
         link = radio.link_state
-        if link is not None and not link.connected:
-            # Nothing can be sent: the firmware watchdog levels out, then cuts the motors.
-            self._event("error", "link lost: relying on the firmware watchdog (motors stop within 2 s)")
+        if self._link_lost or (link is not None and not link.connected):
+            # Nothing can be sent: the firmware watchdog levels out after 0.5 s and cuts the
+            # motors after 2 s. Wait that out so the run ends with the motors known stopped.
+            self._event("error", "link lost: the firmware watchdog stops the motors within 2 s")
+            await self.clock.sleep(WATCHDOG_CUTOFF_S + 0.5)
+            self._reason = self._reason or "link lost"
             return "aborted"
         if state is not None:
             radio.set_setpoint(PositionSetpoint(state.x_m, state.y_m, state.z_m, state.yaw_deg))
@@ -510,22 +536,15 @@ class Pipeline:
 
     def _summary(self, outcome: str) -> RunSummary:
         st = self.stats
-        rate = 0.0
-        sent = getattr(self.radio, "setpoints_sent", None) if self.radio else None
-        if st.first_tick_s is not None and st.last_tick_s and st.last_tick_s > st.first_tick_s:
-            duration = st.last_tick_s - st.first_tick_s
-            rate = (sent if sent is not None else st.ticks) / duration
-        link = self.radio.link_state if self.radio is not None else None
-        if link is not None and link.setpoint_rate_hz:
-            rate = link.setpoint_rate_hz if rate == 0.0 else rate
-        final_error = None
-        if self.world is not None and getattr(self.world, "attach_error_cm", None) is not None:
+        rate = self._setpoint_rate_hz()
+        final_error = None  # simulator truth only: a real flight has no ground truth
+        if self.world is not None and self.world.attach_error_cm is not None:
             final_error = float(self.world.attach_error_cm)
         now = self.clock.now()
         return RunSummary(
             outcome=outcome,
-            reason=self._reason or (self.planner.reason if self.planner and hasattr(self.planner, "reason") else ""),
-            final_error_cm=final_error if outcome == "perched" else final_error,
+            reason=self._reason or (self.planner.reason if self.planner is not None else ""),
+            final_error_cm=final_error,
             time_to_perch_s=(self._perched_time_s - self._start_time_s)
             if (self._perched_time_s and self._start_time_s is not None)
             else None,
@@ -546,6 +565,19 @@ class Pipeline:
         )
 
 
+    def _setpoint_rate_hz(self) -> float:
+        """Setpoints the sender thread actually sent per clock second while streaming."""
+        import numpy as np
+
+        if self.radio is None:
+            return 0.0
+        intervals = np.asarray(self.radio.setpoint_intervals_s, dtype=float)
+        # Streaming pauses (landing, stop) are not part of the rate: use the median interval.
+        if intervals.size == 0 or float(np.median(intervals)) <= 0:
+            return 0.0
+        return 1.0 / float(np.median(intervals))
+
+
 def _land_duration_s(state) -> float:
     if state is None:
         return 3.0
@@ -564,6 +596,3 @@ async def _quietly(awaitable, what: str) -> bool:
         log.warning("%s failed during safe exit: %s", what, exc)
         return False
 
-
-def horizontal_cm(dx_m: float, dy_m: float) -> float:
-    return math.hypot(dx_m, dy_m) * 100.0

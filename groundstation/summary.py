@@ -36,9 +36,12 @@ class RunSummary:
     phases: list[str] = field(default_factory=list)
     log_dir: str | None = None
     interrupted: bool = False  # Ctrl+C ended the run (exit status 130 unless perched)
+    error: str | None = None  # an exception ended the run (after the safe exit)
 
     @property
     def exit_status(self) -> int:
+        if self.error is not None and self.outcome != "perched":
+            return EXIT_STATUS["error"]
         return EXIT_STATUS.get(self.outcome, EXIT_STATUS["error"])
 
     def as_dict(self) -> dict:

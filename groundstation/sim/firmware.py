@@ -148,6 +148,7 @@ class SimFirmware:
         self.commander = Commander(self.hl)
         self.commander.min_thrust = settings.thrust_min_rpyt
         self.commander.max_thrust = settings.thrust_max
+        self.commander.setpoint = null_target(boot_time_s, source="boot")
         self.supervisor = Supervisor(auto_arm=True)
         self.controller = Controller(settings)
         self.target: ControlTarget = null_target()

@@ -1,0 +1,201 @@
+"""Every way out of a flight ends in a defined state: the whole pipeline against the simulator.
+
+These run the real pipeline (cflib, the simulated Crazyflie under it, the rendered camera,
+perception, filters, planner) on a clock three times faster than the wall. They assert outcomes
+and the simulator's truth, never wall-clock speed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from groundstation.commands.fly import apply_overrides
+from groundstation.pipeline import Pipeline
+from groundstation.profile import load_profile
+from groundstation.records import Event, PhaseChange
+
+pytestmark = pytest.mark.slow
+
+SCALE = 3.0
+
+
+def _profile(**extra):
+    overrides = {
+        "sim.time_scale": SCALE,
+        "sim.start_flying": True,
+        "sim.start_position_m": [0.06, -0.04, 1.25],
+        "sim.start_yaw_deg": 30.0,
+        "planner.approach_position_m": None,
+        "logbook.enabled": False,
+    }
+    overrides.update(extra)
+    return apply_overrides(load_profile(), overrides)
+
+
+async def _fly(pipeline: Pipeline, *, when_phase: str | None = None, then=None, timeout_s: float = 120.0):
+    """Run a pipeline; once ``when_phase`` is entered, call ``then(pipeline)``."""
+    phases: list[str] = []
+    events: list[Event] = []
+    sub = pipeline.bus.subscribe(PhaseChange, Event)
+    fired = asyncio.Event()
+
+    async def watch():
+        async for rec in sub:
+            if isinstance(rec, PhaseChange):
+                phases.append(rec.phase)
+                if rec.phase == when_phase and not fired.is_set():
+                    fired.set()
+                    result = then(pipeline)
+                    if asyncio.iscoroutine(result):
+                        await result
+            else:
+                events.append(rec)
+
+    watcher = asyncio.create_task(watch())
+    try:
+        async with asyncio.timeout(timeout_s / SCALE * 4):
+            summary = await pipeline.run(autostart=True)
+    finally:
+        watcher.cancel()
+        sub.close()
+    if when_phase is not None:
+        assert fired.is_set(), f"never reached {when_phase}: {phases}"
+    return summary, phases, events
+
+
+def _motors_off(world) -> bool:
+    return world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02
+
+
+async def test_whole_perch_ends_perched_with_motors_off():
+    pipeline = Pipeline(_profile(), simulate=True, seed=11)
+    summary, phases, _ = await _fly(pipeline)
+    assert summary.outcome == "perched", summary
+    assert summary.exit_status == 0
+    assert phases[:1] == ["approach"] and phases[-1] == "perched"
+    for p in ("search", "pose_estimation", "alignment", "ascend", "perch_execution", "completion"):
+        assert p in phases
+    world = pipeline.world
+    assert world.attached and not world.crashed
+    assert _motors_off(world)
+    assert summary.final_error_cm is not None and summary.final_error_cm < 2.0
+    assert summary.frames_seen > 0 and summary.frames_processed > 0
+    assert 45.0 <= summary.setpoint_rate_hz <= 55.0
+    assert summary.attempts == 1 and summary.time_to_perch_s is not None
+
+
+async def test_emergency_stop_mid_climb_stops_the_motors():
+    pipeline = Pipeline(_profile(), simulate=True, seed=12)
+    summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=lambda p: p.request("estop"))
+    assert summary.outcome in ("aborted", "crashed")  # the drone falls once its motors stop
+    assert summary.exit_status in (2, 3)
+    assert _motors_off(pipeline.world)
+    assert not pipeline.world.attached
+
+
+async def test_an_exception_in_a_task_lands_the_drone():
+    pipeline = Pipeline(_profile(), simulate=True, seed=13)
+    state = {"calls": 0}
+
+    def arm_fault(p: Pipeline):
+        original = p.perception.process
+
+        def failing(frame, roll_deg=0.0, pitch_deg=0.0):
+            state["calls"] += 1
+            if state["calls"] > 3:
+                raise RuntimeError("injected vision fault")
+            return original(frame, roll_deg, pitch_deg)
+
+        p.perception.process = failing
+
+    summary, _, _ = await _fly(pipeline, when_phase="alignment", then=arm_fault)
+    assert summary.outcome == "landed"
+    assert summary.error is not None and "injected vision fault" in summary.error
+    assert summary.exit_status == 4
+    world = pipeline.world
+    assert not world.crashed
+    assert world.drone.body.z < 0.05 and _motors_off(world)
+
+
+async def test_ctrl_c_lands_and_says_so():
+    pipeline = Pipeline(_profile(), simulate=True, seed=14)
+    summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=lambda p: p.interrupt())
+    assert summary.outcome == "landed" and summary.interrupted
+    assert "landing" in phases or "landed" in phases
+    world = pipeline.world
+    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+
+
+async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
+    pipeline = Pipeline(_profile(), simulate=True, seed=15)
+    task = asyncio.create_task(pipeline.run(autostart=True))
+    sub = pipeline.bus.subscribe(PhaseChange)
+    async with asyncio.timeout(60):
+        async for rec in sub:
+            if rec.phase == "alignment":
+                break
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    world = pipeline.world
+    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+
+
+async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors():
+    pipeline = Pipeline(_profile(), simulate=True, seed=16)
+    lost_at = {}
+
+    def cut(p: Pipeline):
+        lost_at["t"] = p.clock.now()
+        p.world.link.lose_permanently()
+
+    summary, _, events = await _fly(pipeline, when_phase="ascend", then=cut)
+    surfaced = [e for e in events if "link lost" in e.text]
+    assert surfaced, [e.text for e in events]
+    assert surfaced[0].time_s - lost_at["t"] <= 1.0
+    assert summary.outcome in ("aborted", "crashed")
+    assert _motors_off(pipeline.world)
+
+
+async def test_lost_target_holds_then_searches_then_lands():
+    pipeline = Pipeline(
+        _profile(**{"planner.search_max_attempts": 2, "planner.search_time_s": 1.5}),
+        simulate=True, seed=17,
+    )
+
+    def blind(p: Pipeline):
+        p.source.set_faults(drop_rate=1.0)
+
+    summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=blind)
+    after = phases[phases.index("ascend") + 1:]
+    assert "search" in after and after[-1] == "landed", phases
+    assert summary.outcome == "landed"
+    world = pipeline.world
+    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+
+
+async def test_low_battery_lands_from_the_climb():
+    pipeline = Pipeline(_profile(), simulate=True, seed=18)
+
+    def drain(p: Pipeline):
+        p.world.battery.charge = 0.0
+
+    summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=drain)
+    assert summary.outcome == "landed", summary
+    assert "battery" in summary.reason or any("battery" in p for p in phases) or "landing" in phases
+    world = pipeline.world
+    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+
+
+async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
+    pipeline = Pipeline(_profile(), simulate=True, seed=19)
+    task = asyncio.create_task(pipeline.run(autostart=False))
+    await asyncio.sleep(0.2)
+    assert pipeline.available_actions() >= {"connect", "quit", "estop"}
+    assert pipeline.request("arm") is False  # not before connect
+    assert pipeline.request("quit") is True
+    async with asyncio.timeout(30):
+        summary = await task
+    assert summary.outcome == "landed" and pipeline.state == "finished"
