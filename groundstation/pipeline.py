@@ -38,6 +38,9 @@ log = logging.getLogger(__name__)
 #: The Crazyflie firmware cuts the motors when no setpoint arrived for this long.
 WATCHDOG_CUTOFF_S = 2.0
 
+#: Planner phases that end the perch (their transition reason is the run's reason).
+EXIT_PHASES = ("landing", "perched", "landed", "aborted", "crashed")
+
 
 class AttitudeHistory:
     """Recent (time, roll, pitch) from the state estimate, to take "up" at a frame's capture time."""
@@ -145,6 +148,7 @@ class Pipeline:
         self._done = asyncio.Event()
         self._interrupts = 0
         self._link_lost = False
+        self._exit_reason = ""
         self.interrupted = False
 
     # ---- operator API (call on the event loop) -----------------------------------------
@@ -324,6 +328,9 @@ class Pipeline:
             self.bus.publish(ev)
             if getattr(ev, "phase", None):
                 self.stats.phases.append(ev.phase)
+                # Why the flight ended is the reason of its first step out of the perch.
+                if ev.phase in EXIT_PHASES and not self._exit_reason:
+                    self._exit_reason = f"{ev.phase}: {ev.reason}"
 
     async def _control_task(self) -> None:
         """The planner and setpoint clock: fixed rate, independent of the camera."""
@@ -543,7 +550,7 @@ class Pipeline:
         now = self.clock.now()
         return RunSummary(
             outcome=outcome,
-            reason=self._reason or (self.planner.reason if self.planner is not None else ""),
+            reason=self._reason or self._exit_reason or (self.planner.reason if self.planner else ""),
             final_error_cm=final_error,
             time_to_perch_s=(self._perched_time_s - self._start_time_s)
             if (self._perched_time_s and self._start_time_s is not None)

@@ -15,6 +15,7 @@ import heapq
 import itertools
 import math
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,8 +97,6 @@ class DelayLine:
 
 
 def _wall() -> float:
-    import time
-
     return time.monotonic()
 
 
