@@ -31,12 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(f"groundstation.commands.{name}")
-        except ModuleNotFoundError as exc:  # a command still being written
-            if exc.name != f"groundstation.commands.{name}":
-                raise
-            continue
+        module = importlib.import_module(f"groundstation.commands.{name}")
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
