@@ -33,6 +33,7 @@ CONDITIONS = {
         camera_drop_burst_rate=0.03,
         camera_drop_burst_frames=4,
         radio_loss_rate=0.05,
+        radio_loss_mode="drop",  # a lost packet is gone (not re-sent by the radio's retries)
         radio_latency_ms=30.0,
         wind_mean_mps=0.10,
         wind_gust_std_mps=0.05,
@@ -44,6 +45,7 @@ CONDITIONS = {
         camera_drop_burst_rate=0.03,
         camera_drop_burst_frames=6,
         radio_loss_rate=0.05,
+        radio_loss_mode="drop",
         radio_latency_ms=150.0,
         wind_mean_mps=0.25,
         wind_gust_std_mps=0.20,
@@ -77,6 +79,7 @@ def run_overrides(seed: int, conditions: str, time_scale: float) -> dict[str, ob
         "sim.camera_drop_burst_rate": c["camera_drop_burst_rate"],
         "sim.camera_drop_burst_frames": c["camera_drop_burst_frames"],
         "sim.radio_loss_rate": c["radio_loss_rate"],
+        "sim.radio_loss_mode": c["radio_loss_mode"],
         "sim.radio_latency_ms": c["radio_latency_ms"],
         "sim.wind_mean_mps": [wind * math.cos(wind_dir), wind * math.sin(wind_dir), 0.0],
         "sim.wind_gust_std_mps": c["wind_gust_std_mps"],

@@ -12,8 +12,10 @@ FILE`` also writes every figure.
   true error of each frame. Goal per frame: |position error| <= max(0.3 cm, 0.5 % of range)
   and |heading error| <= 1.5 deg.
 * range: straight under the target at lens-to-target distances 6-300 cm; per marker, the
-  fraction of frames with an accepted measurement (and with the code decoded at all), the
-  same for the naive baseline, and the farthest (nearest) distance with >= 95 %.
+  fraction of frames in which the shipped ``Perception`` detects it (identified, at the right
+  place, before the pose gate) and accepts it (a measurement that passed the pose gate), the
+  detected fraction for the naive baseline on the same frames, and the farthest (nearest)
+  distance with >= 95 %.
 * speed: a 10 s approach from 150 cm to 10 cm at 30 fps, repeated; per frame detect+pose of
   ``Perception`` vs the naive baseline (one ``detectMarkers`` per dictionary on the full
   frame with OpenCV's defaults, then IPPE on the configured markers), interleaved in one
@@ -21,9 +23,9 @@ FILE`` also writes every figure.
 * corners: corner error against the renderer's true corners, with the edge fit (ours) and
   with cornerSubPix, and the resulting depth and lateral error of the marker pose.
 
-The renderer's own edge placement is good to ~0.13 px at supersample 1 and ~0.02 px at 4
-(its texture is point-sampled); accuracy and corner figures therefore render at
-supersample 4 (``--supersample``).
+The renderer's own edges sit within 0.021 px (worst per-edge mean) of the lens model at its
+default supersample 1 and 0.009 px at 4 (``benchmarks/render.py``); accuracy and corner
+figures render at supersample 4 (``--supersample``) so that what is measured is ours.
 """
 
 from __future__ import annotations
@@ -234,11 +236,20 @@ class Baseline:
 RANGE_BANDS_CM = [(5, 15), (15, 30), (30, 60), (60, 100), (100, 150), (150, 200), (200, 301)]
 
 
+def _correct(corners_px: np.ndarray, truth_px: np.ndarray) -> bool:
+    """A detection is of the right marker at the right place: every corner within
+    max(1.5 px, 10 % of the side) of the rendered truth (a misplaced 'detection' is not one)."""
+    side = float(np.mean(np.linalg.norm(np.roll(truth_px, -1, axis=0) - truth_px, axis=1)))
+    err = float(np.abs(np.asarray(corners_px, float).reshape(4, 2) - truth_px).max())
+    return err <= max(1.5, 0.1 * side)
+
+
 def run_range(frames: int, supersample: int, quick: bool) -> dict:
+    """Per distance: frames in which each marker is detected (identified at the right place,
+    before the pose gate) and accepted (a measurement the pipeline gets), by the shipped
+    ``Perception``, and detected by the naive baseline, on the same frames."""
     scene = make_scene(PROFILES_DIR / "calibration/fpv_wide_640x480.yaml", supersample)
-    accepted = Perception(scene.profile, calibration=scene.camera.calibration)
-    decoded = Perception(scene.profile, calibration=scene.camera.calibration,
-                         detection=DetectionSettings(min_pose_cell_px=0.0))
+    perception = Perception(scene.profile, calibration=scene.camera.calibration)
     baseline = Baseline(scene)
     lens_z = scene.profile.camera.mount.position_m[2]
     offset_cm = (scene.gear[2] - lens_z) * 100.0  # e_z = lens distance - (gear above lens)
@@ -247,27 +258,40 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
         distances = distances[::3]
     rows = []
     names = [m.name for m in scene.camera.target.markers]
+    keys = ("detected", "accepted", "baseline")
     for i, d in enumerate(distances):
         rng = np.random.default_rng(500 + i)
         phase = rng.uniform(0, 2 * math.pi, 6)
         psi = float(rng.uniform(-180, 180))
-        accepted.reset()
-        decoded.reset()
-        counts = {key: {n: 0 for n in names} for key in ("ours", "decoded", "baseline")}
+        perception.reset()
+        counts = {key: {n: 0 for n in names} for key in keys}
+        misplaced = {"ours": 0, "baseline": 0}
+        via: dict[str, int] = {}
         for k in range(frames):
             drone = scene.drone(0.5, -0.5, d - offset_cm, psi, wobble=(k / FPS, phase))
             r, p, _ = matrix_to_rpy(drone.rotation)
             img = scene.render(drone, rng)
-            f = records.Frame(img, k / FPS, k)
-            for key, per in (("ours", accepted), ("decoded", decoded)):
-                for n in per.process(f, r, p).by_marker():
-                    counts[key][n] += 1
-            for n in baseline.detect(img):
-                counts["baseline"][n] += 1
-        rows.append({"distance_cm": d, **{k: {n: v / frames for n, v in c.items()} for k, c in counts.items()}})
+            truth = scene.camera.marker_corners_px(drone, scene.target)
+            out = perception.process(records.Frame(img, k / FPS, k), r, p)
+            for det in perception.last_detections:
+                if _correct(det.corners_px, truth[det.marker]):
+                    counts["detected"][det.marker] += 1
+                    key = f"{det.marker}:{det.via}"
+                    via[key] = via.get(key, 0) + 1
+                else:
+                    misplaced["ours"] += 1
+            for n in out.by_marker():
+                counts["accepted"][n] += 1
+            for n, c in baseline.detect(img).items():
+                if _correct(c, truth[n]):
+                    counts["baseline"][n] += 1
+                else:
+                    misplaced["baseline"] += 1
+        rows.append({"distance_cm": d, **{k: {n: v / frames for n, v in c.items()} for k, c in counts.items()},
+                     "misplaced": misplaced, "detected_via": via})
     summary = {}
     for n in names:
-        for key in ("ours", "decoded", "baseline"):
+        for key in keys:
             ok = [r["distance_cm"] for r in rows if r[key][n] >= 0.95]
             summary[f"{n}_{key}"] = {"nearest_cm": min(ok) if ok else None, "farthest_cm": max(ok) if ok else None}
     bands = []
@@ -276,12 +300,13 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
         if not sel:
             continue
         band = {"band_cm": [lo, hi - 1 if hi == 301 else hi]}
-        for key in ("ours", "decoded", "baseline"):
+        for key in keys:
             band[key] = {n: round(float(np.mean([r[key][n] for r in sel])), 3) for n in names}
-        # Same criterion as the baseline's (the code was found); "ours" also applies the pose gate.
-        band["decoded_no_worse"] = all(band["decoded"][n] >= band["baseline"][n] - 1e-9 for n in names)
+        # The issue's criterion: markers correctly identified per frame, ours vs the baseline.
+        band["detected_no_worse"] = all(band["detected"][n] >= band["baseline"][n] - 1e-9 for n in names)
         bands.append(band)
     return {"frames_per_distance": frames, "rows": rows, "summary": summary, "bands": bands,
+            "misplaced": {k: sum(r["misplaced"][k] for r in rows) for k in ("ours", "baseline")},
             "distance": "lens to target centre along the optical axis"}
 
 
@@ -322,7 +347,7 @@ def run_speed(repeats: int, quick: bool) -> dict:
         baseline.detect_and_pose(img)
     load_before = os.getloadavg()
     ours_dp, ours_full, base = [], [], []
-    found = {"ours": {}, "baseline": {}}
+    found = {"ours": {}, "ours_detected": {}, "baseline": {}}
     for rep in range(repeats):
         perception.reset()
         for k, (img, r, p) in enumerate(seq):
@@ -337,6 +362,8 @@ def run_speed(repeats: int, quick: bool) -> dict:
                     if rep == 0:
                         for n in out.by_marker():
                             found["ours"][n] = found["ours"].get(n, 0) + 1
+                        for det in perception.last_detections:
+                            found["ours_detected"][det.marker] = found["ours_detected"].get(det.marker, 0) + 1
                 else:
                     t0 = time.perf_counter()
                     poses = baseline.detect_and_pose(img)
@@ -463,19 +490,22 @@ def print_report(res: dict) -> None:
         print(f"\nDetection range ({rg['frames_per_distance']} frames per distance; {rg['distance']})")
         s = rg["summary"]
         for n in ("large", "small"):
-            if f"{n}_ours" not in s:
+            if f"{n}_detected" not in s:
                 continue
-            print(f"  {n:5s}: ours accepted {s[n + '_ours']['nearest_cm']}-{s[n + '_ours']['farthest_cm']} cm, "
-                  f"decoded {s[n + '_decoded']['nearest_cm']}-{s[n + '_decoded']['farthest_cm']} cm, "
-                  f"baseline {s[n + '_baseline']['nearest_cm']}-{s[n + '_baseline']['farthest_cm']} cm (>= 95 % of frames)")
-        print("  detection rate per band, large/small: decoded = code found (the baseline's criterion),")
-        print("  accepted = also passed the pose gate (min_pose_cell_px) and is what the pipeline gets")
-        print(f"  {'band cm':>10s}  {'ours decoded':>13s}  {'baseline':>13s}  {'ours accepted':>13s}  decoded no worse")
+            span = {k: f"{s[f'{n}_{k}']['nearest_cm']}-{s[f'{n}_{k}']['farthest_cm']} cm" for k in ("detected", "accepted", "baseline")}
+            print(f"  {n:5s}: ours detected {span['detected']}, accepted {span['accepted']}; "
+                  f"baseline detected {span['baseline']} (>= 95 % of frames)")
+        print("  rate per band, large/small. detected = identified at the right place (corners within")
+        print("  max(1.5 px, 10 % of the side) of the truth), the criterion for ours and the baseline alike;")
+        print("  accepted = also passed the pose gate (min_pose_cell_px etc.): what the pipeline gets")
+        print(f"  {'band cm':>10s}  {'ours detected':>13s}  {'baseline':>13s}  {'ours accepted':>13s}  detected no worse")
         for b in rg["bands"]:
-            o, dc, bl = b["ours"], b["decoded"], b["baseline"]
+            o, dc, bl = b["accepted"], b["detected"], b["baseline"]
             print(f"  {b['band_cm'][0]:>4d}-{b['band_cm'][1]:<5d}  {dc.get('large', 0):6.2f}/{dc.get('small', 0):<6.2f}  "
                   f"{bl.get('large', 0):6.2f}/{bl.get('small', 0):<6.2f}  {o.get('large', 0):6.2f}/{o.get('small', 0):<6.2f}  "
-                  f"{'yes' if b['decoded_no_worse'] else 'NO'}")
+                  f"{'yes' if b['detected_no_worse'] else 'NO'}")
+        print(f"  misplaced detections (not counted above): ours {rg['misplaced']['ours']}, "
+              f"baseline {rg['misplaced']['baseline']}")
     if "speed" in res:
         sp = res["speed"]
         print(f"\nSpeed per 640x480 frame, one core (cpu {sp['pinned_cpu']}, OpenCV threads {sp['opencv_threads']}), "
@@ -487,8 +517,10 @@ def print_report(res: dict) -> None:
               f"mean {sp['baseline_mean_ms']:.3f} ms")
         print(f"  speed-up (median): {sp['speedup_vs_baseline']:.1f}x detect+pose, "
               f"{sp['speedup_process_vs_baseline']:.1f}x whole process(); mean {sp['speedup_mean_vs_baseline']:.1f}x")
-        print(f"  frames with a marker: ours {sp['frames_with_marker']['ours']}, baseline {sp['frames_with_marker']['baseline']}; "
-              f"paths {sp['via']}")
+        fw = sp["frames_with_marker"]
+        print(f"  frames with a marker: ours detected {fw['ours_detected']}, accepted {fw['ours']}; "
+              f"baseline detected and posed {fw['baseline']}")
+        print(f"  paths of accepted measurements {sp['via']}; whole-frame searches {sp['search_frames']}")
         print(f"  load average before {sp['loadavg_before']} after {sp['loadavg_after']} (2 cores shared)")
     if "corners" in res:
         co = res["corners"]

@@ -543,6 +543,7 @@ class Pipeline:
 
     def _summary(self, outcome: str) -> RunSummary:
         st = self.stats
+        missed = int(getattr(self.source, "frames_missed", 0) or 0)  # camera's own drops
         rate = self._setpoint_rate_hz()
         final_error = None  # simulator truth only: a real flight has no ground truth
         if self.world is not None and self.world.attach_error_cm is not None:
@@ -556,9 +557,11 @@ class Pipeline:
             if (self._perched_time_s and self._start_time_s is not None)
             else None,
             attempts=int(getattr(self.planner, "attempt", 0) or 0),
-            frames_seen=st.frames_seen,
-            frames_dropped=max(0, st.frames_seen - st.frames_processed)
-            + int(getattr(self.source, "frames_missed", 0) or 0),
+            # Both over the camera's frame slots: frames it delivered plus those it dropped
+            # itself (a dropped frame takes no index, so st.frames_seen alone misses it and the
+            # dropped share came out (missed + unprocessed) / delivered, e.g. 48 % for 32 %).
+            frames_seen=st.frames_seen + missed,
+            frames_dropped=max(0, st.frames_seen - st.frames_processed) + missed,
             frames_processed=st.frames_processed,
             setpoint_rate_hz=round(rate, 2),
             duration_s=round(now - (self._start_time_s or now), 3),

@@ -7,6 +7,8 @@ link and supervisor flags and check the phase, the reason and the command of eac
 
 from __future__ import annotations
 
+import dataclasses
+
 
 import numpy as np
 import pytest
@@ -323,6 +325,72 @@ def test_target_lost_during_ascend_holds_then_searches():
     assert len(set(held)) == 1  # position held while lost
     assert world.now_s - t_lost == pytest.approx(1.2, abs=1 / 30 + 2 * DT_S)
     assert planner.reason == "target lost 1.2 s during ascend: search"
+
+
+def _lose_the_target_just_below_the_surface(**settings):
+    """Ascend until the gear is 7.5 cm below (closer than lost_push_distance_cm = 8, farther
+    than the push start), then the camera sees nothing and the drone stays where it is."""
+    world, planner = drive_to(Phase.ASCEND, lost_push_distance_cm=8.0, **settings)
+    run_until(world, planner, lambda p, w: w.truth().z_cm < 7.5)
+    assert planner.phase is Phase.ASCEND
+    world.visible = False
+    world.frozen = True
+    return world, planner
+
+
+def test_target_lost_at_the_surface_pushes_after_the_hold():
+    world, planner = _lose_the_target_just_below_the_surface(lost_target_hold_s=0.8)
+    t_lost = world._last_frame_s
+    ticks = run_until(world, planner, in_phase(Phase.PERCH_EXECUTION), max_s=2.0)
+    assert planner.phase is Phase.PERCH_EXECUTION
+    assert world.now_s - t_lost == pytest.approx(0.8, abs=1 / 30 + 2 * DT_S)
+    assert "target lost" in planner.reason and "push" in planner.reason
+    held = {(t.command.x_m, t.command.y_m, t.command.z_m) for t in ticks[1:-1]}
+    assert len(held) == 1  # position held while waiting
+    assert isinstance(ticks[-1].command, records.AttitudeSetpoint)
+
+
+def test_target_lost_at_the_surface_after_coming_down_searches():
+    world, planner = _lose_the_target_just_below_the_surface()
+    world.pos_m[2] -= 0.05  # it came down since the last sighting: not at the surface
+    run_until(world, planner, in_phase(Phase.SEARCH), max_s=2.0)
+    assert planner.phase is Phase.SEARCH and "during ascend" in planner.reason
+
+
+def test_target_lost_at_the_surface_searches_when_disabled():
+    world, planner = drive_to(Phase.ASCEND, lost_push_distance_cm=0.0)
+    run_until(world, planner, lambda p, w: w.truth().z_cm < 7.5)
+    world.visible = False
+    world.frozen = True
+    run_until(world, planner, in_phase(Phase.SEARCH), max_s=2.0)
+    assert planner.phase is Phase.SEARCH
+
+
+def test_gates_act_on_the_low_passed_target_not_on_one_noisy_frame():
+    """Frames alternating 3 cm either side of the target (mean: on target) exceed the 2 cm
+    alignment gate on every frame; the low-passed target position passes it."""
+
+    def align(tau_s: float) -> Planner:
+        world, planner = drive_to(Phase.ALIGNMENT, target_filter_tau_s=tau_s)
+        world.frozen = True
+        assert world.horizontal_miss_m() < 0.005  # it starts on target and stays there
+        for _ in range(int(3.0 * 50)):
+            est = world.inputs()
+            if est.estimate is not None and est.estimate.merged is not None:
+                m = est.estimate.merged
+                sign = 1.0 if est.estimate.frame_index % 2 else -1.0
+                noisy = dataclasses.replace(
+                    est.estimate, merged=dataclasses.replace(m, x_cm=m.x_cm + 3.0 * sign)
+                )
+                est = dataclasses.replace(est, estimate=noisy)
+            tick = planner.step(est)
+            world.apply(tick.command, DT_S)
+            if planner.phase is not Phase.ALIGNMENT:
+                break
+        return planner
+
+    assert align(0.3).phase is Phase.ASCEND
+    assert align(0.0).phase is Phase.ALIGNMENT
 
 
 def test_push_waits_for_the_perch_gate_and_a_slow_drone():

@@ -95,15 +95,54 @@ def test_whole_perch_on_a_delayed_noisy_estimate(seed):
     assert planner.phase is Phase.PERCHED
 
 
-@pytest.mark.parametrize("gain, max_miss_cm, min_miss_cm", [(0.3, 0.7, 0.0), (0.0, 2.0, 1.0)])
-def test_integral_action_removes_the_steady_wind_offset(gain, max_miss_cm, min_miss_cm):
-    """A steady 5 cm/s drift against a lagging position loop leaves the drone ~1.5 cm short of
-    its setpoint; the planner's integral on the visual error removes it."""
-    world = DelayedNoisyWorld(
+def _wind_world() -> DelayedNoisyWorld:
+    return DelayedNoisyWorld(
         seed=3, noise_cm=0.2, noise_deg=0.3, drop_rate=0.0, estimate_age_s=0.05, tau_s=0.3,
         wind_drift_mps=(0.05, 0.0), pos_m=np.array([0.2, 0.1, 0.0]),
     )
-    planner = Planner(PlannerSettings(align_integral_gain_per_s=gain))
+
+
+def test_integral_action_removes_the_steady_wind_offset():
+    """A steady 5 cm/s drift against a lagging position loop leaves the drone ~1.5 cm short of
+    its setpoint; the planner's integral on the visual error removes it."""
+    world = _wind_world()
+    planner = Planner(PlannerSettings(align_integral_gain_per_s=0.3))
     fly(world, planner, 120.0)
     assert planner.outcome == "perched"
-    assert min_miss_cm <= world.horizontal_miss_m() * 100 <= max_miss_cm
+    assert world.horizontal_miss_m() * 100 <= 0.7
+
+
+def test_without_integral_the_wind_offset_keeps_the_perch_gate_shut():
+    """Without the integral the drone settles 1-2 cm off in the same wind; the (low-passed)
+    horizontal error then never meets the 1 cm perch gate, so it waits under the surface,
+    centring, instead of pushing off target."""
+    world = _wind_world()
+    planner = Planner(PlannerSettings(align_integral_gain_per_s=0.0))
+    fly(world, planner, 40.0)
+    assert planner.phase is Phase.ASCEND, planner.reason
+    assert 1.0 <= world.horizontal_miss_m() * 100 <= 2.0
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_low_passed_target_keeps_noisy_far_estimates_from_resetting_the_gates(seed):
+    """1.2 cm of frame noise (a 150 mm marker at ~1 m with a noisy sensor) is the size of the
+    alignment gate: acting on each frame, the gates keep resetting and the perch drags on with
+    re-alignments; the low-passed target position in W passes them once and perches sooner."""
+
+    def perch(tau_s: float):
+        world = DelayedNoisyWorld(
+            seed=seed, noise_cm=1.2, noise_deg=0.5, drop_rate=0.3, estimate_age_s=0.1,
+            tau_s=0.3, pos_m=np.array([0.2, -0.1, 0.0]),
+        )
+        planner = Planner(PlannerSettings(target_filter_tau_s=tau_s))
+        fly(world, planner, 120.0)
+        changes = [e for e in planner.drain_events() if isinstance(e, records.PhaseChange)]
+        alignments = sum(c.phase == Phase.ALIGNMENT.value for c in changes)
+        return planner, world, alignments
+
+    filtered, world, filtered_alignments = perch(0.3)
+    raw, raw_world, raw_alignments = perch(0.0)
+    assert filtered.outcome == "perched", filtered.reason
+    assert world.horizontal_miss_m() <= 0.02
+    assert filtered_alignments < raw_alignments
+    assert world.now_s < raw_world.now_s

@@ -139,7 +139,8 @@ def test_position_setpoints_through_cflib_move_the_drone(make_world, toc_cache):
 
 def test_watchdog_cuts_motors_two_seconds_after_setpoints_stop(make_world, toc_cache):
     clock = ScaledClock(4.0)
-    world, uri = make_world(clock=clock)
+    # A starved physics thread catches up instead of skipping time, so firmware time stays exact.
+    world, uri = make_world(clock=clock, max_lag_s=30.0)
     with connect(uri, toc_cache) as scf:
         cf = scf.cf
         t_end = clock.now() + 2.5

@@ -85,6 +85,11 @@ class Planner:
         self._last_drone: records.DroneState | None = None
         self._bias_m = np.zeros(2)  # integral correction of the horizontal goal (W)
         self._hold_frozen = False  # goal already frozen for a target loss
+        # Low-passed target position in W (x, y), from measured frames (see _update_target).
+        self._target_xy_m: np.ndarray | None = None
+        self._target_time_s = -math.inf
+        # Ascend: the last sighting (gear-to-surface cm, horizontal cm, drone z m), if any.
+        self._ascend_seen: tuple[float, float, float] | None = None
         # Estimate bookkeeping.
         self._frame_key: tuple[int, float] | None = None
         self._last_usable_s: float | None = None
@@ -231,6 +236,7 @@ class Planner:
         elif phase is Phase.SEARCH:
             self._freeze_goal()
             self._bias_m[:] = 0.0  # a new sighting starts without an old correction
+            self._target_xy_m = None  # and without an old target position
             self._speed_xy_mps = self._speed_z_mps = s.search_climb_speed_mps
             self.search_attempt = 1
             self._search_window_s = self._now_s
@@ -251,6 +257,7 @@ class Planner:
             self._yaw_rate_dps = s.align_yaw_rate_dps
             self._in_gate_since_s = None
         elif phase is Phase.ASCEND:
+            self._ascend_seen = None
             self._speed_xy_mps, self._speed_z_mps = s.align_speed_mps, s.ascend_speed_mps
             self._yaw_rate_dps = s.align_yaw_rate_dps
         elif phase is Phase.HOLD:
@@ -334,6 +341,7 @@ class Planner:
             self._last_usable_s = self._now_s
             if view.new_frame and view.measured:
                 self._stable.append(view.error)
+                self._update_target(view.error)
             if self._stale_warned:
                 self._stale_warned = False
                 self._event("info", f"estimates fresh again ({view.age_s:.2f} s old)")
@@ -348,6 +356,37 @@ class Planner:
                         age_s=view.age_s,
                     )
         return view
+
+    def _update_target(self, e: PoseError) -> None:
+        """Fold one measured frame into the low-passed target position in W.
+
+        Each frame places the target at drone + R_WL e. The target is fixed, so averaging these
+        points removes measurement noise without adding lag to the control loop (the drone's
+        own motion cancels between its position and the error). Far below the target (1 m, hard
+        camera noise) a single frame is off by ~2 cm, the size of the alignment gate, so gates
+        on the raw error keep resetting; the average is off by a few millimetres.
+        """
+        d = self._last_drone
+        if d is None:
+            return
+        s = self.settings
+        point = np.array([d.x_m, d.y_m]) + error_to_world_offset_m(e, d.yaw_deg)[:2]
+        gap_s = self._now_s - self._target_time_s
+        if self._target_xy_m is None or s.target_filter_tau_s <= 0 or gap_s > s.target_filter_reset_s:
+            self._target_xy_m = point
+        else:
+            a = 1.0 - math.exp(-max(0.0, gap_s) / s.target_filter_tau_s)
+            self._target_xy_m = self._target_xy_m + a * (point - self._target_xy_m)
+        self._target_time_s = self._now_s
+
+    def _horizontal_error(self, d: records.DroneState, e: PoseError) -> tuple[np.ndarray, float]:
+        """The horizontal offset drone -> target in W (m) and its size (cm) that gates and goals
+        act on: from the low-passed target when there is one, else from this tick's error."""
+        if self._target_xy_m is not None and self.settings.target_filter_tau_s > 0:
+            offset = self._target_xy_m - np.array([d.x_m, d.y_m])
+        else:
+            offset = error_to_world_offset_m(e, d.yaw_deg)[:2]
+        return offset, float(np.hypot(*offset)) * 100.0
 
     def _lost_for_s(self) -> float:
         if self._last_usable_s is None:
@@ -549,6 +588,36 @@ class Planner:
             return True
         return False
 
+    def _lost_at_the_surface(self, d: records.DroneState | None) -> bool:
+        """Lost in ascend just under the surface, centred: push instead of searching.
+
+        Within a few centimetres the camera sees little of the target and frames come late
+        (the large marker overfills the view, the small one fills it), while the drone is
+        centred and often already pulled up by the ceiling effect. Searching would pull it
+        down off the magnet; the push and its ramp-down check decide from the state estimate
+        alone, and a failed attempt retries 10 cm lower as usual.
+        """
+        s = self.settings
+        seen = self._ascend_seen
+        if seen is None or d is None or s.lost_push_distance_cm <= 0:
+            return False
+        z_cm, h_cm, z_m = seen
+        if z_cm > s.lost_push_distance_cm or h_cm > s.perch_gate_cm:
+            return False
+        if d.z_m < z_m - s.drop_tolerance_m:  # it has come down since: not at the surface
+            return False
+        lost_s = self._lost_for_s()
+        if lost_s < s.lost_target_hold_s:
+            if not self._hold_frozen:
+                self._stop_here()
+            return True
+        self._enter(
+            Phase.PERCH_EXECUTION,
+            f"target lost {lost_s:.1f} s {z_cm:.1f} cm below the surface, {h_cm:.1f} cm off: "
+            "push (the attachment check needs no camera)",
+        )
+        return True
+
     def _pose_estimation(
         self, d: records.DroneState | None, view: EstimateView, dt_s: float
     ) -> None:
@@ -589,9 +658,9 @@ class Planner:
         """
         s = self.settings
         self._hold_frozen = False
-        offset_m = error_to_world_offset_m(e, d.yaw_deg)
-        if s.align_integral_gain_per_s > 0 and e.horizontal_cm <= s.align_integral_zone_cm:
-            self._bias_m += s.align_integral_gain_per_s * offset_m[:2] * dt_s
+        offset_m, horizontal_cm = self._horizontal_error(d, e)
+        if s.align_integral_gain_per_s > 0 and horizontal_cm <= s.align_integral_zone_cm:
+            self._bias_m += s.align_integral_gain_per_s * offset_m * dt_s
             norm_m = float(np.hypot(*self._bias_m))
             limit_m = s.align_integral_limit_cm / 100.0
             if norm_m > limit_m:
@@ -610,13 +679,14 @@ class Planner:
             return
         e = view.error
         self._track_target(d, e, dt_s)
-        if e.horizontal_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg:
+        _, h_cm = self._horizontal_error(d, e)
+        if h_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg:
             if self._in_gate_since_s is None:
                 self._in_gate_since_s = self._now_s
             if self._now_s - self._in_gate_since_s >= s.align_hold_s:
                 self._enter(
                     Phase.ASCEND,
-                    f"aligned: {e.horizontal_cm:.1f} cm, {abs(e.psi_deg):.1f} deg: ascend",
+                    f"aligned: {h_cm:.1f} cm, {abs(e.psi_deg):.1f} deg: ascend",
                 )
         else:
             self._in_gate_since_s = None
@@ -624,24 +694,27 @@ class Planner:
     def _ascend(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
         s = self.settings
         if not view.usable:
-            self._lost(" during ascend")
+            if not self._lost_at_the_surface(d):
+                self._lost(" during ascend")
             return
         if d is None or self._sp is None:
             self._freeze_goal()
             return
         e = view.error
+        _, h_cm = self._horizontal_error(d, e)
+        self._ascend_seen = (e.z_cm, h_cm, d.z_m)
         if e.z_cm <= s.perch_contact_distance_cm:
             self._enter(
                 Phase.PERCH_EXECUTION,
-                f"gear touching ({e.z_cm:.1f} cm), {e.horizontal_cm:.1f} cm off: push",
+                f"gear touching ({e.z_cm:.1f} cm), {h_cm:.1f} cm off: push",
             )
             return
         near = e.z_cm < s.ascend_near_distance_cm
         gate_cm = s.ascend_gate_near_cm if near else s.ascend_gate_cm
-        if e.horizontal_cm > gate_cm:
+        if h_cm > gate_cm:
             self._enter(
                 Phase.ALIGNMENT,
-                f"error left the ascend gate: {e.horizontal_cm:.1f} cm > {gate_cm} cm: re-align",
+                f"error left the ascend gate: {h_cm:.1f} cm > {gate_cm} cm: re-align",
             )
             return
         if abs(e.psi_deg) > s.ascend_gate_deg:
@@ -654,10 +727,10 @@ class Planner:
         self._track_target(d, e, dt_s)
         if e.z_cm <= s.perch_start_distance_cm:
             speed_mps = math.hypot(d.vx_mps, d.vy_mps)
-            if e.horizontal_cm <= s.perch_gate_cm and speed_mps <= s.perch_max_horizontal_speed_mps:
+            if h_cm <= s.perch_gate_cm and speed_mps <= s.perch_max_horizontal_speed_mps:
                 self._enter(
                     Phase.PERCH_EXECUTION,
-                    f"gear {e.z_cm:.1f} cm below the surface, {e.horizontal_cm:.1f} cm off: push",
+                    f"gear {e.z_cm:.1f} cm below the surface, {h_cm:.1f} cm off: push",
                 )
                 return
             self._goal[2] = self._sp[2]  # close enough: stop climbing, keep centring

@@ -65,6 +65,17 @@ class PlannerSettings(StrictModel):
         1.0, gt=0, description="Hold position this long without a usable estimate, then search."
     )
 
+    target_filter_tau_s: float = Field(
+        0.3, ge=0, le=5.0, description="Time constant of the low-pass on the target position in "
+        "W (drone + R_WL e per measured frame) that the phase 4/5 goals and horizontal gates act "
+        "on. The target is fixed, so this averages camera noise without lagging the loop; "
+        "0: act on each tick's error directly.",
+    )
+    target_filter_reset_s: float = Field(
+        1.0, gt=0, description="A gap this long between measured frames restarts the low-pass "
+        "at the next frame.",
+    )
+
     # ---- Phase 3: pose estimation ---------------------------------------------------------
     stable_estimate_count: int = Field(
         5, ge=1, le=100, description="Consecutive measured frames needed for a stable estimate."
@@ -127,6 +138,11 @@ class PlannerSettings(StrictModel):
     ascend_gate_deg: float = Field(10.0, gt=0, description="Heading error that re-aligns.")
     ascend_max_lead_m: float = Field(
         0.10, gt=0, description="The climbing setpoint is never more than this above the drone."
+    )
+    lost_push_distance_cm: float = Field(
+        10.0, ge=0, description="Target lost in ascend for lost_target_hold_s with the last "
+        "sighting this close to the surface (and within perch_gate_cm, the drone not come "
+        "down since): push instead of searching. 0: always search.",
     )
     ascend_setpoint_margin_cm: float = Field(
         2.0, ge=0, description="Position control never aims the gear closer than this to the "

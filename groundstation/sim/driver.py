@@ -3,10 +3,13 @@
 ``install_sim_driver()`` puts :class:`SimDriver` first in ``cflib.crtp.CLASSES`` so that
 ``cflib.crtp.get_link_driver`` (and therefore ``Crazyflie.open_link`` and ``SyncCrazyflie``) reach
 the simulator for ``sim://<name>`` and the real drivers for everything else. From cflib's side
-it behaves like the Crazyradio driver: packets may be lost (so ``needs_resending`` is True and
-cflib re-sends requests it got no answer to), link statistics are reported through the
+it behaves like the Crazyradio driver: with safelink-like retries (``radio_loss_mode =
+"retry"``) nothing is lost but ``send_packet`` blocks while the radio retries, and cflib need
+not re-send; with ``"drop"`` packets vanish and ``needs_resending`` makes cflib re-send the
+requests it expects answers to. Link statistics go through the
 ``radio_link_statistics_callback`` (link quality, uplink RSSI, rates), and a silent link ends in
-``link_error_callback('Too many packets lost')`` after ``radio_link_error_after_s``.
+``link_error_callback('Too many packets lost')`` after ``radio_link_error_after_s``. One drone,
+one radio: a newer connection to the same world silences the older one.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ class SimDriver(CRTPDriver):
         self._monitor: threading.Thread | None = None
         self._held_send_lock = None
         self._cf_send_lock = None
+        self._cf_owner = None
         self._radio_free_at = -float("inf")
         self.link_error: str | None = None
 
@@ -60,6 +64,7 @@ class SimDriver(CRTPDriver):
         self.needs_resending = world.settings.radio_loss_mode != "retry"
         self._stats_cb, self._error_cb = radio_link_statistics_callback, link_error_callback
         owner = getattr(link_error_callback, "__self__", None)  # the cflib Crazyflie
+        self._cf_owner = owner
         self._cf_send_lock = getattr(owner, "_send_lock", None)
         with _active_lock:
             previous = _active.get(id(world))
@@ -115,7 +120,6 @@ class SimDriver(CRTPDriver):
 
     def close(self):
         self._closed.set()
-        self._guard_cflib_link_reset()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
             if mine:
@@ -125,6 +129,7 @@ class SimDriver(CRTPDriver):
         monitor, self._monitor = self._monitor, None
         if monitor is not None and monitor is not threading.current_thread():
             monitor.join(timeout=1.0)
+        self._guard_cflib_link_reset()  # last: cflib drops its reference right after this
 
     def get_status(self):
         return "Simulated Crazyflie (groundstation.sim)"
@@ -203,17 +208,23 @@ class SimDriver(CRTPDriver):
         ``Crazyflie.send_packet`` between its ``link is not None`` check and
         ``link.send_packet`` (a resend Timer starting there even yields the GIL) then raises
         and leaves the lock held for good, freezing every later send; the Crazyradio driver
-        has the same race. So the lock is held from here until shortly after ``close()``
-        returns, by which time ``cf.link`` is None and waiting senders skip the send.
+        has the same race. So the lock is held from here until ``cf.link`` no longer refers to
+        this driver (at most 2 s); waiting senders then see None and skip the send.
         """
         held, self._held_send_lock = self._held_send_lock, None
-        lock = self._cf_send_lock
+        lock, owner = self._cf_send_lock, self._cf_owner
         if held is None and lock is not None and lock.acquire(timeout=1.0):
             held = lock
-        if held is not None:
-            release = threading.Timer(0.05, held.release)
-            release.daemon = True
-            release.start()
+        if held is None:
+            return
+
+        def release_when_dropped() -> None:
+            deadline = time.monotonic() + 2.0
+            while getattr(owner, "link", None) is self and time.monotonic() < deadline:
+                time.sleep(0.002)
+            held.release()
+
+        threading.Thread(target=release_when_dropped, name="sim-radio-close", daemon=True).start()
 
 
 _install_lock = threading.Lock()

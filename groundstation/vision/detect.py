@@ -11,6 +11,10 @@ corners in OpenCV's corner order (top-left, top-right, bottom-right, bottom-left
   sized to its cells and only this marker's code.
 * **search**: nothing is known. One ``detectMarkersMultiDict`` pass over the whole frame
   with both markers' codes.
+* **read**: a nested marker still missing, too small to track or detect (down to
+  ``nested_read_min_cell_px``), is identified by solving its code cells through the blur where
+  the marker around it puts it (``vision.code_read``). Its corners are that prediction, so it
+  gives no pose of its own (``refined == "predicted"``); it counts as detected, nothing more.
 
 WHY a one-code dictionary per marker: OpenCV identifies every candidate quad by comparing its
 bits with every code of the dictionary in all four rotations, which for DICT_4X4_1000 costs
@@ -32,6 +36,7 @@ from typing import Protocol
 import cv2
 import numpy as np
 
+from groundstation.vision.code_read import CodeReader
 from groundstation.vision.edges import EdgeFit, EdgeRefiner, quad_side_px
 from groundstation.vision.lens import Lens
 from groundstation.vision.settings import DetectionSettings
@@ -66,9 +71,11 @@ class Detection:
 
     marker: str
     corners_px: np.ndarray
-    via: str  # "track", "nested" (predicted by the other marker), "window" or "search"
+    via: str  # "track", "nested" (predicted by the other marker), "window", "search" or "read"
     corners_n: np.ndarray | None = None  # ideal normalised corners when the edge fit made them
-    refined: str = "none"  # "edges", "subpix", "contour" or "none"
+    #: "edges", "subpix", "contour", "none", or "predicted" (a "read": the corners are where
+    #: the other marker puts this one, so they carry no pose information of their own)
+    refined: str = "none"
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,8 +142,13 @@ class MarkerDetector:
         self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
         self._sides_m = [float(np.ptp(np.asarray(m.object_points_m)[:, 0])) for m in markers]
         self._edges = EdgeRefiner(lens) if lens is not None else None
-        # A predicted marker smaller than the pose gate accepts is not worth looking for.
+        # A predicted marker smaller than the pose gate accepts is not worth tracking or
+        # detecting (its pose would be dropped); it is only identified by reading its code.
         self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
+        self._min_read_cell_px = settings.nested_read_min_cell_px
+        self._readers = [CodeReader(m.cells_white) for m in markers]
+        #: Blur width (px) of each marker's last successful read: tried alone first.
+        self._read_sigma_px: dict[str, float] = {}
         self._refinement = settings.corner_refinement
         if self._refinement == "edges" and self._edges is None:
             self._refinement = "subpix"
@@ -172,6 +184,10 @@ class MarkerDetector:
     @property
     def can_track(self) -> bool:
         return self._refinement == "edges" and self.settings.track_roi
+
+    def reset(self) -> None:
+        """Forget what earlier frames taught (the blur width of the last code reads)."""
+        self._read_sigma_px.clear()
 
     # ---- whole frame -------------------------------------------------------------------
 
@@ -305,16 +321,21 @@ class MarkerDetector:
         the other marker's corners; the lens then gives pixels. None if ``seen`` has no
         normalised corners, or the prediction is off the image or too small to read.
         """
-        if seen.corners_n is None or self._edges is None:
+        if seen.corners_n is None or self._edges is None or seen.refined == "predicted":
             return None
         if not self.could_read(name, seen):
             return None
+        _, quad = self._predicted_quad(seen, name)
+        return quad if self.usable_quad(name, quad, image_size) else None
+
+    def _predicted_quad(self, seen: Detection, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Marker ``name``'s (normalised, pixel) corners from ``seen``'s normalised corners."""
+        assert seen.corners_n is not None and self._edges is not None
         src = self.markers[self._index_of[seen.marker]].object_points_m[:, :2]
         hom = cv2.getPerspectiveTransform(src.astype(np.float32), seen.corners_n.astype(np.float32))
         other = self.markers[self._index_of[name]].object_points_m[:, :2].reshape(-1, 1, 2)
-        quad_n = cv2.perspectiveTransform(other.astype(np.float64), hom.astype(np.float64))
-        quad = self._edges.lens.project(quad_n.reshape(4, 2))
-        return quad if self.usable_quad(name, quad, image_size) else None
+        quad_n = cv2.perspectiveTransform(other.astype(np.float64), hom.astype(np.float64)).reshape(4, 2)
+        return quad_n, self._edges.lens.project(quad_n)
 
     def could_read(self, name: str, seen: Detection) -> bool:
         """Cheap first check: marker ``name`` would be big enough, judging by ``seen``'s size."""
@@ -372,7 +393,54 @@ class MarkerDetector:
                 found[name] = self.finish(gray, name, corners, "search")
         if self.can_track or self._refinement == "edges":
             self._track_predicted(gray, found, size)
+            self._read_predicted(gray, found, size)
         return result
+
+    def _read_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
+        """Identify each missing nested marker by reading its code where its host puts it."""
+        if len(found) == len(self.markers) or self._edges is None:
+            return
+        w, h = size
+        for marker in self.markers:
+            name = marker.name
+            i = self._index_of[name]
+            if name in found:
+                continue
+            for seen in list(found.values()):
+                j = self._index_of[seen.marker]
+                if seen.corners_n is None or seen.refined == "predicted" or self._sides_m[i] >= self._sides_m[j]:
+                    continue  # only a marker printed inside a bigger one that was really seen
+                ratio = self._sides_m[i] / self._sides_m[j]
+                if quad_side_px(seen.corners_px) * ratio < 0.7 * self._min_read_cell_px * self._cells[i]:
+                    continue
+                quad_n, quad = self._predicted_quad(seen, name)
+                if not np.isfinite(quad).all():
+                    continue
+                cell = quad_side_px(quad) / self._cells[i]
+                pad = _BORDER_PX + cell  # the read's fit margin must be in the image too
+                if (cell < self._min_read_cell_px or quad[:, 0].min() < pad or quad[:, 1].min() < pad
+                        or quad[:, 0].max() > w - 1 - pad or quad[:, 1].max() > h - 1 - pad):
+                    continue
+                if self.read_code(gray, name, quad):
+                    found[name] = Detection(name, quad, "read", quad_n, "predicted")
+                    break
+
+    def read_code(self, gray: np.ndarray, name: str, quad_px: np.ndarray) -> bool:
+        """Marker ``name``'s code reads bit for bit at ``quad_px`` (``vision.code_read``).
+
+        The blur width found by the last successful read is tried alone first (blur changes
+        slowly from frame to frame); failing that, every candidate width and the best fit.
+        """
+        reader = self._readers[self._index_of[name]]
+        last = self._read_sigma_px.get(name)
+        if last is not None and reader.matches(reader.read(gray, quad_px, (last,))):
+            return True
+        read = reader.read(gray, quad_px)
+        if reader.matches(read):
+            assert read is not None
+            self._read_sigma_px[name] = read.sigma_px
+            return True
+        return False
 
     def _track_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
         """Track every missing marker from the position a found marker predicts for it."""

@@ -55,9 +55,12 @@ class PerceptionStats:
     #: Seconds the last frame spent detecting (incl. corner refinement) and solving poses.
     last_detect_s: float = 0.0
     last_pose_s: float = 0.0
-    found: dict[str, int] = field(default_factory=dict)
-    via: dict[str, int] = field(default_factory=dict)
+    found: dict[str, int] = field(default_factory=dict)  # frames with an accepted measurement
+    via: dict[str, int] = field(default_factory=dict)  # detection path of accepted measurements
     rejected: int = 0
+    #: Frames in which the detector identified each marker, before the pose gate (a marker
+    #: too small for an accurate pose, or only "read", counts here but not in ``found``).
+    detected: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -116,6 +119,9 @@ class Perception:
             self._predicted: dict[str, np.ndarray] = {}
             self.stats = PerceptionStats()
             self.last_problems: tuple[str, ...] = ()
+            #: The detector's output of the last frame, before the pose gate.
+            self.last_detections: tuple[Detection, ...] = ()
+            self.detector.reset()
 
     # ---- one frame ---------------------------------------------------------------------
 
@@ -152,10 +158,17 @@ class Perception:
         stats.last_detect_s = t1 - t0
         stats.searches += int(result.searched)
         problems = list(result.rejected)
+        self.last_detections = tuple(result.detections.values())
+        for name in result.detections:
+            stats.detected[name] = stats.detected.get(name, 0) + 1
         expected = expected_target_normal_c(self.mount, roll_deg, pitch_deg)
         poses: dict[str, tuple[Detection, MarkerPose]] = {}
         for name, det in result.detections.items():
             cell_px = quad_side_px(det.corners_px) / self._markers[name].cells
+            if det.refined == "predicted":
+                problems.append(f"{name}: identified by its code where the other marker puts it "
+                                f"({cell_px:.1f} px cells), no pose of its own")
+                continue
             if cell_px < self.settings.min_pose_cell_px:
                 problems.append(f"{name}: cells of {cell_px:.1f} px < min_pose_cell_px "
                                 f"{self.settings.min_pose_cell_px:g}, too small for an accurate pose")

@@ -8,8 +8,9 @@ How a frame is made (fast enough for the simulator's 30 frames per simulated sec
    ``[r1 r2 t]^-1`` (``frames.target_in_camera`` gives R_CT, t_CT); composed with the texel
    scale it is applied to the whole table by ``cv2.perspectiveTransform``.
 3. ``cv2.remap`` samples a pre-filtered texture (exact area coverage, ``NestedTarget.paper_fraction``)
-   whose resolution is chosen per frame so a texel is 1/2 to 1 pixel where the target is
-   most magnified (a mip level): anti-aliased without a bias in edge positions.
+   whose resolution is chosen per frame so a texel is 0.35 to 0.5 pixel where the target is
+   most magnified (a mip level), pre-blurred to ~0.55-0.8 px: anti-aliased without a bias in
+   edge positions (see ``MIN_TEXELS_PER_PX``).
 4. Optical blur, motion blur along a pixel vector, exposure gain, Gaussian sensor noise and
    8-bit quantisation. Noise comes from a pre-drawn bank (seeded) read at offsets drawn from
    the caller's generator, so frames are deterministic and noise costs no RNG time.
@@ -30,11 +31,18 @@ from groundstation.vision.target import NestedTarget
 MIN_LEVEL, MAX_LEVEL = 10, 28
 #: Largest texture a level may have (texels); deeper zoom reuses the finest level allowed.
 MAX_TEXELS = 16_000_000
-#: Gaussian pre-blur of every level, in texels. With half-octave levels a texel is 0.71 to 1
-#: pixel, so the image's blur is 0.55 to 0.8 px: enough that sampling at pixel spacing does not
-#: alias (an edge's position does not depend on its phase against the pixel grid), about the
+#: Gaussian pre-blur of every level, in texels, at one texel per (sub)pixel. With half-octave
+#: levels a texel is 0.71 to 1 of that, so the image's blur is 0.55 to 0.8 px: about the
 #: softness of pixel integration plus a small FPV lens.
 LEVEL_BLUR_TEXELS = 0.78
+#: Texels per output pixel at least (the level is chosen this much finer, and its pre-blur in
+#: texels this much wider, so the blur in pixels stays the same). WHY: ``cv2.remap``'s bilinear
+#: reconstruction of a texture sampled at about the pixel pitch lets a spectral replica of
+#: the texture through, so an edge's rendered position depended on its phase against the
+#: pixel grid: up to 0.047 px per edge at one texel per pixel (``benchmarks/render.py``), as
+#: good as supersample 2 at twice the texture density, at the same cost per frame (the
+#: remap reads four texels per ray whatever the texture's size).
+MIN_TEXELS_PER_PX = 2.0
 
 #: Texels the shared level cache may hold (float32, so 4 bytes each) before dropping the oldest.
 CACHE_TEXELS = 40_000_000
@@ -84,7 +92,9 @@ class SyntheticCamera:
     Radiometry is in grey levels: ``white_level`` for the paper, ``black_level`` for the ink
     and ``ceiling_level`` for the ceiling around the sheet, all before ``exposure_gain``.
     ``supersample`` > 1 renders s x s rays per pixel and averages them (box filter) for the
-    most faithful pixel integration, at s^2 the cost.
+    most faithful pixel integration, at s^2 the cost. ``texels_per_px`` is the least texture
+    density per output pixel (``MIN_TEXELS_PER_PX``; 1 reproduces the earlier, phase-biased
+    renderer for comparison).
     """
 
     def __init__(
@@ -99,9 +109,12 @@ class SyntheticCamera:
         ceiling_level: float = 175.0,
         noise_seed: int = 0,
         seed: int = 0,
+        texels_per_px: float = MIN_TEXELS_PER_PX,
     ):
         if supersample < 1:
             raise ValueError(f"supersample must be >= 1, got {supersample}")
+        if not texels_per_px >= 1.0:
+            raise ValueError(f"texels_per_px must be >= 1, got {texels_per_px}")
         if not white_level > black_level:
             raise ValueError(f"white_level ({white_level}) must exceed black_level ({black_level})")
         self.calibration = calibration
@@ -125,7 +138,9 @@ class SyntheticCamera:
         h, w = calibration.height_px, calibration.width_px
         bank_rng = np.random.default_rng(noise_seed)
         self._noise_bank = bank_rng.standard_normal((2 * h, 2 * w), dtype=np.float32)
-        self.level_blur_texels = LEVEL_BLUR_TEXELS
+        #: Texels per (sub)pixel ray: supersampling already gives s rays per pixel.
+        self.texel_oversample = max(1.0, float(texels_per_px) / self.supersample)
+        self.level_blur_texels = LEVEL_BLUR_TEXELS * self.texel_oversample
         self._x0, self._x1, self._y0, self._y1 = target.extent_m()
 
     # --------------------------------------------------------------------------- geometry
@@ -177,7 +192,8 @@ class SyntheticCamera:
 
     # --------------------------------------------------------------------------- texture levels
     def _texels_per_px_needed(self, r_ct: np.ndarray, t_ct: np.ndarray) -> float:
-        """Largest image magnification (pixels per metre on the target) over the markers."""
+        """Texels per metre the level needs: the largest image magnification over the markers
+        (pixels per metre on the target) times the rays and texels per pixel."""
         cal = self.calibration
         d = 1e-4
         base = np.vstack([self.target.large.object_points_m, self.target.large.offset_m[None, :]])
@@ -187,14 +203,15 @@ class SyntheticCamera:
         jy = (px[2] - px[0]) / d
         ok = np.all(np.isfinite(jx), axis=1) & np.all(np.isfinite(jy), axis=1)
         if not ok.any():
-            return max(cal.fx, cal.fy) / max(float(np.linalg.norm(t_ct)), 1e-3)
+            best = max(cal.fx, cal.fy) / max(float(np.linalg.norm(t_ct)), 1e-3)
+            return best * self.supersample * self.texel_oversample
         best = 0.0
         for a, b in zip(jx[ok], jy[ok]):
             best = max(best, float(np.linalg.svd(np.column_stack([a, b]), compute_uv=False)[0]))
-        return best * self.supersample
+        return best * self.supersample * self.texel_oversample
 
     def _choose_level(self, px_per_m: float) -> int:
-        """Coarsest half-octave level whose texels are at most one pixel."""
+        """Coarsest half-octave level with at least ``px_per_m`` texels per metre."""
         k = int(math.ceil(2.0 * math.log2(max(px_per_m, 1.0)) - 1e-9))
         k = min(max(k, MIN_LEVEL), MAX_LEVEL)
         area_m2 = (self._x1 - self._x0) * (self._y1 - self._y0)

@@ -173,6 +173,12 @@ class DetectionSettings(StrictModel):
         "its edges then blur into the code and its range is off by up to ~2 %. 3.5 px keeps "
         "the small 25 mm marker to ~34 cm and the large 150 mm one to ~2.4 m on the default lens.",
     )
+    nested_read_min_cell_px: float = Field(
+        1.2, ge=0.5, le=50,
+        description="A nested marker too small to track or detect (px per code cell) is still "
+        "identified down to this cell size by reading its code cells, deblurred, where the "
+        "other marker puts it (detection only: such a read gives no pose of its own).",
+    )
     max_tilt_from_up_deg: float = Field(
         40.0, gt=0, le=90,
         description="Reject a pose whose recovered target normal is further than this from the "
