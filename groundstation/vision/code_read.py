@@ -5,23 +5,28 @@ pixel) then spreads each cell over its neighbours: a lone white cell among black
 reaches the midway grey level, so a per-cell threshold (ArUco's, or ``EdgeRefiner.code_matches``)
 misreads it, and the naive whole-frame ArUco pass decodes the marker in only a fraction of
 frames. But where the large marker is found, the small one's corners are known to a small
-fraction of a pixel (the target is planar), so the pixels can be explained instead of
-thresholded: each pixel is modelled as
+fraction of a pixel (the target is planar), so the blur can be undone instead of thresholded:
 
-    I(p) = dark + (light - dark) * sum_c w_c * K_c(p)
+1. the image is sampled (bilinear) on a grid of ``_SAMPLES_PER_CELL`` points per cell in the
+   marker's own cell coordinates, through the homography of the predicted corners, over the
+   marker and one cell of paper around it (perspective is then gone);
+2. in those coordinates the blur (optics, pixel integration and the bilinear sampling, a
+   Gaussian of width sigma in pixels) is separable, so the samples are O = B_y V B_x^T where
+   B_y, B_x hold the fraction of the blur centred on each sample that falls on each row /
+   column of cells and V is each cell's grey level: ``dark`` on the black border, ``light``
+   on the margin, and unknown on the code cells. ``dark``, ``light`` and the code cells are
+   solved by linear least squares; the separable structure makes the normal equations
+   Kronecker products of two small matrices, so a solve costs a few microseconds. The blur
+   width is the candidate with the smallest residual;
+3. a code cell reads white when its solved level is above the midway level.
 
-where K_c(p) is the fraction of a Gaussian blur centred on pixel p that falls on cell c (in
-the marker's cell coordinates, through the homography of the predicted corners), w_c = 0 for
-the black border, 1 for the white paper around it, and unknown for the code cells. Dark,
-light and the code cells' whiteness are solved by linear least squares over every pixel up to
-``_FIT_MARGIN_CELLS`` outside the marker; the blur width is the candidate with the smallest
-residual. A code cell reads white when its solved whiteness is above 0.5: the code is read
-bit by bit from the pixels and must equal the configured one exactly (no expected value
-enters the fit), so a look-alike with a flipped bit at the same place is not our marker.
+The code is read bit by bit from the pixels and must equal the configured one exactly (no
+expected value enters the fit), with ink darker than paper and a fit that explains the
+samples, so a look-alike with a flipped bit at the same place is not our marker.
 
 The corners come from the other marker, not from this one, so such a read detects and
 identifies the marker but gives no pose of its own (``vision.detect`` marks it "read").
-Compiled with numba (``nogil``): ~10-25 us per blur candidate for a 10-20 px marker.
+Compiled with numba (``nogil``): a few microseconds per blur candidate.
 """
 
 from __future__ import annotations
@@ -34,13 +39,18 @@ from numba import njit
 
 #: Blur widths tried (px, Gaussian sigma of optics + pixel integration); the best fit wins.
 DEFAULT_SIGMAS_PX = (0.65, 0.85, 1.1)
-#: Pixels this many cells outside the marker's border still enter the fit (the white paper
-#: there pins the light level; the nested marker has at least one white cell round it).
-_FIT_MARGIN_CELLS = 0.75
-#: Cells modelled round the marker (white); blur reaching beyond them also counts as white.
-_RINGS = 2
-#: A cell whose blur weight on a pixel is below this is left out of that pixel's row.
-_SUPPORT_SIGMAS = 3.2
+#: A read must see the ink at least this much darker than the paper (grey levels) ...
+MIN_CONTRAST = 8.0
+#: ... and explain the samples to an RMS residual of at most this fraction of that contrast
+#: (a border that is not black, a different pattern or no marker at all does not fit).
+MAX_RMS_FRACTION = 0.2
+#: Sample points per cell and axis of the resampled marker.
+_SAMPLES_PER_CELL = 2
+#: Cells of paper modelled round the marker (the nested marker has at least one white cell
+#: round it, ``NestedTarget.check_layout``); blur reaching beyond counts as that paper.
+_RINGS = 1
+#: Variance (px^2) the bilinear resampling adds to the blur, averaged over sample phases.
+_BILINEAR_VAR_PX2 = 1.0 / 6.0
 #: Tabulated normal CDF: Phi(t) for t in [-6, 6] at 1/128 steps (linear interpolation).
 _PHI_MIN = -6.0
 _PHI_SCALE = 128.0
@@ -49,12 +59,11 @@ _PHI = np.array([0.5 * (1.0 + math.erf((_PHI_MIN + i / _PHI_SCALE) / math.sqrt(2
 
 
 class CodeRead(NamedTuple):
-    whiteness: np.ndarray  # (n-2, n-2) solved whiteness of the code cells, row 0 at the top
+    whiteness: np.ndarray  # (n-2, n-2) the code cells, 0 = ink .. 1 = paper, row 0 on top
     dark: float  # solved grey level of the ink
     light: float  # solved grey level of the paper
     rms: float  # RMS residual of the fit (grey levels)
     sigma_px: float  # blur width of the best fit
-    pixels: int
 
 
 @njit(cache=True, nogil=True)
@@ -70,22 +79,110 @@ def _phi(t, table):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _cell_homography(corners, n):  # pragma: no cover - compiled
-    """3x3 map from pixels to cell coordinates (x = column, y = row, 0..n across the marker)."""
+def _solve_small(a, b):  # pragma: no cover - compiled
+    """Gaussian elimination with partial pivoting of a small system (NaN if singular).
+
+    WHY not np.linalg.solve: for these sizes its LAPACK call costs more than the solve.
+    """
+    n = a.shape[0]
+    m = a.copy()
+    x = b.copy()
+    for c in range(n):
+        piv = c
+        big = abs(m[c, c])
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > big:
+                big = abs(m[r, c])
+                piv = r
+        if not big > 0.0:
+            return np.full(n, np.nan)
+        if piv != c:
+            for k in range(n):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+            x[c], x[piv] = x[piv], x[c]
+        for r in range(c + 1, n):
+            f = m[r, c] / m[c, c]
+            if f != 0.0:
+                for k in range(c, n):
+                    m[r, k] -= f * m[c, k]
+                x[r] -= f * x[c]
+    for r in range(n - 1, -1, -1):
+        t = x[r]
+        for k in range(r + 1, n):
+            t -= m[r, k] * x[k]
+        x[r] = t / m[r, r]
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _invert_into(a, out):  # pragma: no cover - compiled
+    """Gauss-Jordan inverse of a small symmetric positive definite matrix into ``out``
+    (no pivoting needed); False if it is singular. ``a`` is overwritten."""
+    k = a.shape[0]
+    for i in range(k):
+        for j in range(k):
+            out[i, j] = 1.0 if i == j else 0.0
+    for c in range(k):
+        d = a[c, c]
+        if not d > 0.0:
+            return False
+        for j in range(k):
+            a[c, j] /= d
+            out[c, j] /= d
+        for r in range(k):
+            if r != c:
+                f = a[r, c]
+                if f != 0.0:
+                    for j in range(k):
+                        a[r, j] -= f * a[c, j]
+                        out[r, j] -= f * out[c, j]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _kron_apply(left, mat, right, tmp, out):  # pragma: no cover - compiled
+    """(left (x) right) applied to vec(mat), row-major: out = left @ mat @ right^T."""
+    k = mat.shape[0]
+    for r in range(k):
+        for c in range(k):
+            acc = 0.0
+            for j in range(k):
+                acc += left[r, j] * mat[j, c]
+            tmp[r, c] = acc
+    for r in range(k):
+        for c in range(k):
+            acc = 0.0
+            for j in range(k):
+                acc += tmp[r, j] * right[c, j]
+            out[r, c] = acc
+
+
+@njit(cache=True, nogil=True)
+def _dot(a, b):  # pragma: no cover - compiled
+    acc = 0.0
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            acc += a[i, j] * b[i, j]
+    return acc
+
+
+@njit(cache=True, nogil=True)
+def _cell_to_pixel(corners, n):  # pragma: no cover - compiled
+    """3x3 homography from cell coordinates (x = column, y = row, 0..n) to pixels."""
     fn = float(n)
-    dst = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
+    src = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
     a = np.zeros((8, 8))
     b = np.zeros(8)
     for i in range(4):
-        x, y = corners[i, 0], corners[i, 1]
-        u, v = dst[i, 0], dst[i, 1]
+        x, y = src[i, 0], src[i, 1]
+        u, v = corners[i, 0], corners[i, 1]
         a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
         a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
         a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
         a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
         b[2 * i] = u
         b[2 * i + 1] = v
-    h = np.linalg.solve(a, b)
+    h = _solve_small(a, b)
     out = np.ones((3, 3))
     for i in range(8):
         out[i // 3, i % 3] = h[i]
@@ -93,144 +190,214 @@ def _cell_homography(corners, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _solve_spd(a, b):  # pragma: no cover - compiled
-    """Cholesky solve of a small symmetric positive definite system (NaN if it is not).
+def _blur_into(pos, sigma_u, table, out):  # pragma: no cover - compiled
+    """(samples, cells) fraction of a Gaussian at each sample position on each cell.
 
-    WHY not np.linalg.solve: its LAPACK call costs ~20 us for 27 unknowns here, this ~4 us.
+    Cells are [j - _RINGS, j - _RINGS + 1]; the blur beyond the first and last cells is
+    counted on them (the paper continues), so every row sums to one.
     """
-    n = a.shape[0]
-    low = np.zeros((n, n))
-    for j in range(n):
-        s = a[j, j]
-        for k in range(j):
-            s -= low[j, k] * low[j, k]
-        if not s > 0.0:
-            return np.full(n, np.nan)
-        low[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            t = a[i, j]
-            for k in range(j):
-                t -= low[i, k] * low[j, k]
-            low[i, j] = t / low[j, j]
-    y = np.empty(n)
-    for i in range(n):
-        t = b[i]
-        for k in range(i):
-            t -= low[i, k] * y[k]
-        y[i] = t / low[i, i]
-    x = np.empty(n)
-    for i in range(n - 1, -1, -1):
-        t = y[i]
-        for k in range(i + 1, n):
-            t -= low[k, i] * x[k]
-        x[i] = t / low[i, i]
-    return x
+    m, cells = out.shape
+    for i in range(m):
+        prev = 0.0
+        for j in range(cells):
+            edge = 1.0 if j == cells - 1 else _phi((j + 1 - _RINGS - pos[i]) / sigma_u, table)
+            out[i, j] = edge - prev
+            prev = edge
 
 
 @njit(cache=True, nogil=True)
-def _read(gray, corners, known, unknown_index, n_unknown, sigmas, table):  # pragma: no cover
-    """Least-squares read at each blur width; returns the best (solution, ss, pixels, sigma)."""
-    n = known.shape[0] - 2 * _RINGS
-    size = known.shape[0]
-    g = _cell_homography(corners, n)
-    # Pixels per cell along the marker's two axes (blur is isotropic in the image).
+def _gram_into(b, out):  # pragma: no cover - compiled
+    m, k = b.shape
+    for r in range(k):
+        for c in range(r, k):
+            acc = 0.0
+            for i in range(m):
+                acc += b[i, r] * b[i, c]
+            out[r, c] = acc
+            out[c, r] = acc
+
+
+@njit(cache=True, nogil=True)
+def _sandwich_into(by, mat, bx, tmp, out):  # pragma: no cover - compiled
+    """out = by^T @ mat @ bx (tmp holds mat @ bx)."""
+    m, k = by.shape
+    for i in range(mat.shape[0]):
+        for c in range(k):
+            acc = 0.0
+            for j in range(mat.shape[1]):
+                acc += mat[i, j] * bx[j, c]
+            tmp[i, c] = acc
+    for r in range(k):
+        for c in range(k):
+            acc = 0.0
+            for i in range(mat.shape[0]):
+                acc += by[i, r] * tmp[i, c]
+            out[r, c] = acc
+
+
+@njit(cache=True, nogil=True)
+def _read(gray, corners, known, sigmas, table):  # pragma: no cover - compiled
+    """Best fit over ``sigmas``: (solution [dark, contrast, code cells row-major], rms, sigma).
+
+    ``known`` (cells, cells) is 0 for ink, 1 for paper, -1 for the code cells (the marker's
+    inner square). rms is inf when a sample falls outside the image.
+    """
+    cells = known.shape[0]
+    n = cells - 2 * _RINGS
+    m = cells * _SAMPLES_PER_CELL
+    k = n - 2
+    lo = _RINGS + 1
+    best = np.zeros(2 + k * k)
+    g = _cell_to_pixel(corners, n)
+    pos = np.empty(m)
+    for i in range(m):
+        pos[i] = -_RINGS + (i + 0.5) / _SAMPLES_PER_CELL
+    h, w = gray.shape
+    obs = np.empty((m, m))
+    total = 0.0
+    obs_sq = 0.0
+    for i in range(m):
+        for j in range(m):
+            u, v = pos[j], pos[i]
+            den = g[2, 0] * u + g[2, 1] * v + g[2, 2]
+            x = (g[0, 0] * u + g[0, 1] * v + g[0, 2]) / den
+            y = (g[1, 0] * u + g[1, 1] * v + g[1, 2]) / den
+            if not (x >= 0.0 and y >= 0.0 and x <= w - 1.0 and y <= h - 1.0):
+                return best, math.inf, math.nan
+            x0 = min(int(x), w - 2)
+            y0 = min(int(y), h - 2)
+            fx = x - x0
+            fy = y - y0
+            top = gray[y0, x0] * (1.0 - fx) + gray[y0, x0 + 1] * fx
+            bottom = gray[y0 + 1, x0] * (1.0 - fx) + gray[y0 + 1, x0 + 1] * fx
+            o = top * (1.0 - fy) + bottom * fy
+            obs[i, j] = o
+            total += o
+            obs_sq += o * o
+    # Pixels per cell along the marker's two axes (the blur is isotropic in the image).
     sx = 0.5 * (math.hypot(corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1])
                 + math.hypot(corners[2, 0] - corners[3, 0], corners[2, 1] - corners[3, 1])) / n
     sy = 0.5 * (math.hypot(corners[3, 0] - corners[0, 0], corners[3, 1] - corners[0, 1])
                 + math.hypot(corners[2, 0] - corners[1, 0], corners[2, 1] - corners[1, 1])) / n
-    h, w = gray.shape
-    fm = _FIT_MARGIN_CELLS
-    x0 = max(0, int(math.floor(corners[:, 0].min() - fm * sx)))
-    x1 = min(w - 1, int(math.ceil(corners[:, 0].max() + fm * sx)))
-    y0 = max(0, int(math.floor(corners[:, 1].min() - fm * sy)))
-    y1 = min(h - 1, int(math.ceil(corners[:, 1].max() + fm * sy)))
-    cap = (x1 - x0 + 1) * (y1 - y0 + 1)
-    us = np.empty((cap, 2))
-    values = np.empty(cap)
-    p = 0
-    for y in range(y0, y1 + 1):
-        for x in range(x0, x1 + 1):
-            den = g[2, 0] * x + g[2, 1] * y + g[2, 2]
-            ux = (g[0, 0] * x + g[0, 1] * y + g[0, 2]) / den
-            uy = (g[1, 0] * x + g[1, 1] * y + g[1, 2]) / den
-            if ux < -fm or ux > n + fm or uy < -fm or uy > n + fm:
-                continue
-            us[p, 0] = ux
-            us[p, 1] = uy
-            values[p] = gray[y, x]
-            p += 1
-    nu = 2 + n_unknown
-    best_sol = np.zeros(nu)
+    white = np.empty((cells, cells))
+    for r in range(cells):
+        for c in range(cells):
+            white[r, c] = 1.0 if known[r, c] > 0.0 else 0.0
+    bx = np.empty((m, cells))
+    by = np.empty((m, cells))
+    gx = np.empty((cells, cells))
+    gy = np.empty((cells, cells))
+    tmp = np.empty((m, cells))
+    proj = np.empty((cells, cells))
+    gwg = np.empty((cells, cells))
+    sub = np.empty((k, k))
+    gx_inv = np.empty((k, k))
+    gy_inv = np.empty((k, k))
+    c_one = np.empty((k, k))
+    c_white = np.empty((k, k))
+    q = np.empty((k, k))
+    kq = np.empty((k, k))
+    k1 = np.empty((k, k))
+    kw = np.empty((k, k))
+    ktmp = np.empty((k, k))
+    colx = np.empty(cells)
+    coly = np.empty(cells)
     best_ss = math.inf
     best_sigma = math.nan
-    if p < nu + 4:
-        return best_sol, best_ss, p, best_sigma
-    ex = np.empty(size + 1)
-    ey = np.empty(size + 1)
-    cols = np.empty(nu, np.int64)
-    vals = np.empty(nu)
-    sum_sq = 0.0
-    for i in range(p):
-        sum_sq += values[i] * values[i]
     for s in range(sigmas.shape[0]):
-        sux = sigmas[s] / sx
-        suy = sigmas[s] / sy
-        # Normal equations accumulated row by row: a pixel's row has only the few cells its
-        # blur reaches (upper triangle; the unknowns' indices rise with the loops below).
-        ata = np.zeros((nu, nu))
-        atb = np.zeros(nu)
-        for i in range(p):
-            ux = us[i, 0]
-            uy = us[i, 1]
-            cx0 = max(0, int(math.floor(ux - _SUPPORT_SIGMAS * sux)) + _RINGS)
-            cx1 = min(size - 1, int(math.floor(ux + _SUPPORT_SIGMAS * sux)) + _RINGS)
-            cy0 = max(0, int(math.floor(uy - _SUPPORT_SIGMAS * suy)) + _RINGS)
-            cy1 = min(size - 1, int(math.floor(uy + _SUPPORT_SIGMAS * suy)) + _RINGS)
-            for j in range(cx0, cx1 + 2):
-                ex[j] = _phi((j - _RINGS - ux) / sux, table)
-            for j in range(cy0, cy1 + 2):
-                ey[j] = _phi((j - _RINGS - uy) / suy, table)
-            white = 1.0 - (ex[cx1 + 1] - ex[cx0]) * (ey[cy1 + 1] - ey[cy0])  # beyond: paper
-            m = 2
-            for r in range(cy0, cy1 + 1):
-                ky = ey[r + 1] - ey[r]
-                for c in range(cx0, cx1 + 1):
-                    v = ky * (ex[c + 1] - ex[c])
-                    k = known[r, c]
-                    if k >= 0.0:
-                        white += k * v
-                    else:
-                        cols[m] = 2 + unknown_index[r, c]
-                        vals[m] = v
-                        m += 1
-            cols[0] = 0
-            vals[0] = 1.0
-            cols[1] = 1
-            vals[1] = white
-            value = values[i]
-            for a in range(m):
-                ca = cols[a]
-                va = vals[a]
-                atb[ca] += va * value
-                for b in range(a, m):
-                    ata[ca, cols[b]] += va * vals[b]
-        for u in range(nu):
-            for v in range(u):
-                ata[u, v] = ata[v, u]
-        trace = 0.0
-        for u in range(nu):
-            trace += ata[u, u]
-        for u in range(nu):
-            ata[u, u] += 1e-9 * trace
-        sol = _solve_spd(ata, atb)
-        if not np.isfinite(sol).all():
+        spread = math.sqrt(sigmas[s] ** 2 + _BILINEAR_VAR_PX2)
+        _blur_into(pos, spread / sx, table, bx)
+        _blur_into(pos, spread / sy, table, by)
+        _gram_into(bx, gx)
+        _gram_into(by, gy)
+        # Model: O = dark + contrast * B_y White B_x^T + sum over code cells of v_rc E_rc with
+        # E_rc = (B_y e_r)(B_x e_c)^T, whose inner products are <E_rc, E_r'c'> = Gy[r, r'] Gx[c, c'],
+        # <1, E_rc> = colsum(B_y)[r] colsum(B_x)[c], <O, E_rc> = (B_y^T O B_x)[r, c].
+        _sandwich_into(by, obs, bx, tmp, proj)
+        _sandwich_into(gy, white, gx, tmp, gwg)  # G symmetric: G^T W G
+        for c in range(cells):
+            ax = 0.0
+            ay = 0.0
+            for i in range(m):
+                ax += bx[i, c]
+                ay += by[i, c]
+            colx[c] = ax
+            coly[c] = ay
+        # Normal equations [[A00, A01], [A01^T, K]] [levels; code] = [t; q], where the code
+        # block is K = Gy_code (x) Gx_code (the code cells are the marker's inner square, in
+        # row-major order), solved through K^-1 = Gy^-1 (x) Gx^-1 and a 2x2 Schur complement.
+        for r in range(k):
+            for c in range(k):
+                sub[r, c] = gy[lo + r, lo + c]
+        if not _invert_into(sub, gy_inv):
             continue
-        ss = sum_sq - 2.0 * np.dot(sol, atb) + np.dot(sol, ata @ sol)
+        for r in range(k):
+            for c in range(k):
+                sub[r, c] = gx[lo + r, lo + c]
+        if not _invert_into(sub, gx_inv):
+            continue
+        a00 = m * m
+        a01 = 0.0
+        a11 = 0.0
+        t0 = total
+        t1 = 0.0
+        for r in range(cells):
+            for c in range(cells):
+                if white[r, c] > 0.0:
+                    a01 += coly[r] * colx[c]
+                    a11 += gwg[r, c]
+                    t1 += proj[r, c]
+        for r in range(k):
+            for c in range(k):
+                c_one[r, c] = coly[lo + r] * colx[lo + c]  # code cells vs the dark level
+                c_white[r, c] = gwg[lo + r, lo + c]  # ... vs the contrast
+                q[r, c] = proj[lo + r, lo + c]
+        _kron_apply(gy_inv, q, gx_inv, ktmp, kq)
+        _kron_apply(gy_inv, c_one, gx_inv, ktmp, k1)
+        _kron_apply(gy_inv, c_white, gx_inv, ktmp, kw)
+        s00 = a00 - _dot(c_one, k1)
+        s01 = a01 - _dot(c_one, kw)
+        s10 = a01 - _dot(c_white, k1)
+        s11 = a11 - _dot(c_white, kw)
+        r0 = t0 - _dot(c_one, kq)
+        r1 = t1 - _dot(c_white, kq)
+        det = s00 * s11 - s01 * s10
+        if not abs(det) > 0.0:
+            continue
+        dark = (s11 * r0 - s01 * r1) / det
+        contrast = (s00 * r1 - s10 * r0) / det
+        # At the least-squares optimum the residual is |O|^2 - solution . right-hand side.
+        ss = obs_sq - dark * t0 - contrast * t1
+        for r in range(k):
+            for c in range(k):
+                v = kq[r, c] - dark * k1[r, c] - contrast * kw[r, c]
+                ss -= v * q[r, c]
+                ktmp[r, c] = v
         if ss < best_ss:
             best_ss = ss
-            best_sol = sol
             best_sigma = sigmas[s]
-    return best_sol, best_ss, p, best_sigma
+            best[0] = dark
+            best[1] = contrast
+            for r in range(k):
+                for c in range(k):
+                    best[2 + r * k + c] = ktmp[r, c]
+    return best, math.sqrt(max(best_ss, 0.0) / (m * m)), best_sigma
+
+
+@njit(cache=True, nogil=True)
+def _matches(gray, corners, known, code, sigmas, table, min_contrast, max_rms_fraction):  # pragma: no cover
+    """(the read is the code bit for bit with a sound fit, blur width of the fit)."""
+    sol, rms, sigma = _read(gray, corners, known, sigmas, table)
+    contrast = sol[1]
+    if not (math.isfinite(rms) and contrast >= min_contrast and rms <= max_rms_fraction * contrast):
+        return False, sigma
+    k = code.shape[0]
+    threshold = 0.5 * contrast
+    for r in range(k):
+        for c in range(k):
+            if (sol[2 + r * k + c] > threshold) != code[r, c]:
+                return False, sigma
+    return True, sigma
 
 
 class CodeReader:
@@ -242,44 +409,47 @@ class CodeReader:
         if cells.shape != (n, n) or n < 3:
             raise ValueError(f"cells_white must be a square grid of at least 3x3, got {cells.shape}")
         size = n + 2 * _RINGS
-        self.cells_white = cells
+        self.cells_white = cells.copy()
         self.code = cells[1:-1, 1:-1].copy()
         self._known = np.ones((size, size))
         self._known[_RINGS : _RINGS + n, _RINGS : _RINGS + n] = cells
-        self._unknown = -np.ones((size, size), np.int64)
-        k = 0
-        for r in range(1, n - 1):
-            for c in range(1, n - 1):
-                self._known[_RINGS + r, _RINGS + c] = -1.0
-                self._unknown[_RINGS + r, _RINGS + c] = k
-                k += 1
-        self._n_unknown = k
+        self._known[_RINGS + 1 : _RINGS + n - 1, _RINGS + 1 : _RINGS + n - 1] = -1.0
         self._sigmas = np.asarray(sigmas_px, np.float64)
 
     def read(self, gray: np.ndarray, corners_px: np.ndarray,
              sigmas_px: tuple[float, ...] | None = None) -> CodeRead | None:
-        """Solve the code cells at ``corners_px`` (TL, TR, BR, BL as printed); None if unfit.
+        """Solve the code cells at ``corners_px`` (TL, TR, BR, BL as printed); None if the
+        marker and its one-cell margin are not wholly inside ``gray`` (a 2-D uint8 frame).
 
-        ``gray`` is a 2-D uint8 frame; the marker plus its fit margin should lie inside it
-        (pixels outside are simply not used). ``sigmas_px`` overrides the blur widths tried
-        (e.g. only the one the last frame's read found, which is the cheap common case).
+        ``sigmas_px`` overrides the blur widths tried (e.g. only the one the last frame's read
+        found, which is the cheap common case).
         """
         corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
         if not np.isfinite(corners).all():
             return None
         sigmas = self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
-        sol, ss, pixels, sigma = _read(gray, corners, self._known, self._unknown, self._n_unknown,
-                                       sigmas, _PHI)
-        if not math.isfinite(ss):
+        sol, rms, sigma = _read(gray, corners, self._known, sigmas, _PHI)
+        if not math.isfinite(rms):
             return None
         dark, contrast = float(sol[0]), float(sol[1])
-        m = self.code.shape[0]
-        whiteness = (sol[2:] / contrast).reshape(m, m) if contrast != 0.0 else np.full((m, m), np.nan)
-        return CodeRead(whiteness, dark, dark + contrast, math.sqrt(max(ss, 0.0) / pixels), float(sigma), pixels)
+        k = self.code.shape[0]
+        whiteness = sol[2:].reshape(k, k) / contrast if contrast != 0.0 else np.full((k, k), np.nan)
+        return CodeRead(whiteness, dark, dark + contrast, float(rms), float(sigma))
 
-    def matches(self, read: CodeRead | None, min_contrast: float = 8.0, max_rms_fraction: float = 0.2) -> bool:
-        """The read is our code bit for bit, with ink darker than paper and a fit that explains
-        the pixels (RMS residual below ``max_rms_fraction`` of the contrast)."""
+    def matches_at(self, gray: np.ndarray, corners_px: np.ndarray,
+                   sigmas_px: tuple[float, ...] | None = None) -> tuple[bool, float]:
+        """``matches(read(...))`` in one compiled call (the per-frame path): (ok, blur width)."""
+        corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
+        sigmas = self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
+        ok, sigma = _matches(gray, corners, self._known, self.code, sigmas, _PHI,
+                             MIN_CONTRAST, MAX_RMS_FRACTION)
+        return bool(ok), float(sigma)
+
+    def matches(self, read: CodeRead | None, min_contrast: float = MIN_CONTRAST,
+                max_rms_fraction: float = MAX_RMS_FRACTION) -> bool:
+        """The read is our code bit for bit, with ink darker than paper by ``min_contrast`` grey
+        levels and a fit that explains the samples (RMS residual below ``max_rms_fraction`` of
+        the contrast: a border that is not black, or no marker at all, does not fit)."""
         if read is None:
             return False
         contrast = read.light - read.dark

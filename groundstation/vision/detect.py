@@ -35,10 +35,11 @@ from typing import Protocol
 
 import cv2
 import numpy as np
+from numba import njit
 
-from groundstation.vision.code_read import CodeReader
+from groundstation.vision.code_read import CodeReader, _solve_small
 from groundstation.vision.edges import EdgeFit, EdgeRefiner, quad_side_px
-from groundstation.vision.lens import Lens
+from groundstation.vision.lens import Lens, _project
 from groundstation.vision.settings import DetectionSettings
 
 __all__ = [
@@ -112,6 +113,35 @@ def single_code_dictionary(name: str, marker_id: int) -> cv2.aruco.Dictionary:
     )
 
 
+@njit(cache=True, nogil=True)
+def _planar_map(src, dst, pts, k, d, r_max, fisheye):  # pragma: no cover - compiled
+    """Points ``pts`` of the plane mapped by the homography taking ``src`` (4, 2) to ``dst``
+    (4, 2, ideal normalised), then through the lens: (normalised (4, 2), pixels (4, 2)).
+
+    One compiled call for what the read path does every frame (~2 us instead of ~8 us of
+    OpenCV and numpy calls).
+    """
+    a = np.zeros((8, 8))
+    b = np.zeros(8)
+    for i in range(4):
+        x, y = src[i, 0], src[i, 1]
+        u, v = dst[i, 0], dst[i, 1]
+        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
+        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
+        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
+        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
+        b[2 * i] = u
+        b[2 * i + 1] = v
+    h = _solve_small(a, b)
+    out_n = np.empty((pts.shape[0], 2))
+    for i in range(pts.shape[0]):
+        x, y = pts[i, 0], pts[i, 1]
+        w = h[6] * x + h[7] * y + 1.0
+        out_n[i, 0] = (h[0] * x + h[1] * y + h[2]) / w
+        out_n[i, 1] = (h[3] * x + h[4] * y + h[5]) / w
+    return out_n, _project(out_n, k, d, r_max, fisheye)
+
+
 def _odd(value: float, lo: int = 3) -> int:
     v = max(lo, int(round(value)))
     return v if v % 2 else v + 1
@@ -141,6 +171,7 @@ class MarkerDetector:
         self._dicts = [single_code_dictionary(m.dictionary, m.id) for m in markers]
         self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
         self._sides_m = [float(np.ptp(np.asarray(m.object_points_m)[:, 0])) for m in markers]
+        self._plane_xy = [np.ascontiguousarray(np.asarray(m.object_points_m, np.float64)[:, :2]) for m in markers]
         self._edges = EdgeRefiner(lens) if lens is not None else None
         # A predicted marker smaller than the pose gate accepts is not worth tracking or
         # detecting (its pose would be dropped); it is only identified by reading its code.
@@ -331,11 +362,11 @@ class MarkerDetector:
     def _predicted_quad(self, seen: Detection, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Marker ``name``'s (normalised, pixel) corners from ``seen``'s normalised corners."""
         assert seen.corners_n is not None and self._edges is not None
-        src = self.markers[self._index_of[seen.marker]].object_points_m[:, :2]
-        hom = cv2.getPerspectiveTransform(src.astype(np.float32), seen.corners_n.astype(np.float32))
-        other = self.markers[self._index_of[name]].object_points_m[:, :2].reshape(-1, 1, 2)
-        quad_n = cv2.perspectiveTransform(other.astype(np.float64), hom.astype(np.float64)).reshape(4, 2)
-        return quad_n, self._edges.lens.project(quad_n)
+        lens = self._edges.lens
+        return _planar_map(
+            self._plane_xy[self._index_of[seen.marker]], np.ascontiguousarray(seen.corners_n, np.float64),
+            self._plane_xy[self._index_of[name]], lens.k, lens.d, lens.r_max, lens.fisheye,
+        )
 
     def could_read(self, name: str, seen: Detection) -> bool:
         """Cheap first check: marker ``name`` would be big enough, judging by ``seen``'s size."""
@@ -414,12 +445,12 @@ class MarkerDetector:
                 if quad_side_px(seen.corners_px) * ratio < 0.7 * self._min_read_cell_px * self._cells[i]:
                     continue
                 quad_n, quad = self._predicted_quad(seen, name)
-                if not np.isfinite(quad).all():
-                    continue
                 cell = quad_side_px(quad) / self._cells[i]
-                pad = _BORDER_PX + cell  # the read's fit margin must be in the image too
-                if (cell < self._min_read_cell_px or quad[:, 0].min() < pad or quad[:, 1].min() < pad
-                        or quad[:, 0].max() > w - 1 - pad or quad[:, 1].max() > h - 1 - pad):
+                if not cell >= self._min_read_cell_px:  # also False for NaN corners
+                    continue
+                pad = _BORDER_PX + cell  # the read's one-cell margin must be in the image too
+                (x_lo, y_lo), (x_hi, y_hi) = quad.min(axis=0), quad.max(axis=0)
+                if x_lo < pad or y_lo < pad or x_hi > w - 1 - pad or y_hi > h - 1 - pad:
                     continue
                 if self.read_code(gray, name, quad):
                     found[name] = Detection(name, quad, "read", quad_n, "predicted")
@@ -433,14 +464,12 @@ class MarkerDetector:
         """
         reader = self._readers[self._index_of[name]]
         last = self._read_sigma_px.get(name)
-        if last is not None and reader.matches(reader.read(gray, quad_px, (last,))):
+        if last is not None and reader.matches_at(gray, quad_px, (last,))[0]:
             return True
-        read = reader.read(gray, quad_px)
-        if reader.matches(read):
-            assert read is not None
-            self._read_sigma_px[name] = read.sigma_px
-            return True
-        return False
+        ok, sigma = reader.matches_at(gray, quad_px)
+        if ok:
+            self._read_sigma_px[name] = sigma
+        return ok
 
     def _track_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
         """Track every missing marker from the position a found marker predicts for it."""

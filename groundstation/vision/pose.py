@@ -94,6 +94,41 @@ def _exp_so3(wx, wy, wz):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _solve_normal(a, b):  # pragma: no cover - compiled
+    """Cholesky solve of the 6x6 normal equations (NaN if not positive definite).
+
+    WHY not np.linalg.solve: its LAPACK call costs ~1 us per step, more than the solve, and
+    a pose takes up to 12 steps.
+    """
+    n = a.shape[0]
+    low = np.zeros((n, n))
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= low[j, k] * low[j, k]
+        if not s > 0.0:
+            return np.full(n, np.nan)
+        low[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = a[i, j]
+            for k in range(j):
+                t -= low[i, k] * low[j, k]
+            low[i, j] = t / low[j, j]
+    x = np.empty(n)
+    for i in range(n):
+        t = b[i]
+        for k in range(i):
+            t -= low[i, k] * x[k]
+        x[i] = t / low[i, i]
+    for i in range(n - 1, -1, -1):
+        t = x[i]
+        for k in range(i + 1, n):
+            t -= low[k, i] * x[k]
+        x[i] = t / low[i, i]
+    return x
+
+
+@njit(cache=True, nogil=True)
 def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
     """Gauss-Newton on the normalised reprojection error of the four corners.
 
@@ -134,7 +169,9 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
                 jtj[u, v] = jtj[v, u]
         for u in range(6):
             jtj[u, u] += 1e-12
-        step = np.linalg.solve(jtj, -jtr)
+        step = _solve_normal(jtj, -jtr)
+        if not np.isfinite(step).all():
+            break
         theta = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2)
         r = _exp_so3(step[0], step[1], step[2]) @ r
         t = t + step[3:]
