@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -9,9 +11,11 @@ import pytest
 from perception_kit import camera, drone_at, frame, profile, target_pose
 from groundstation import records
 from groundstation.vision.calibration import load_calibration
+from groundstation.vision.code_read import CodeReader
 from groundstation.vision.detect import MarkerDetector
 from groundstation.vision.lens import Lens
 from groundstation.vision.perception import Perception
+from groundstation.vision.render import SyntheticCamera
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget, aruco_dictionary
 
@@ -177,3 +181,88 @@ def test_edges_are_unbiased_where_corner_refinement_is_pulled_inward(target):
         biases[method] = float(np.mean(shifts))
     assert abs(biases["edges"]) < 0.05
     assert biases["subpix"] > 0.1
+
+
+def _flipped_small_target(row: int, col: int) -> NestedTarget:
+    """The profile's target with one code cell of the small marker printed the other way."""
+    real = NestedTarget.from_settings(profile().target)
+    cells = real.small.cells_white.copy()
+    cells[row, col] = not cells[row, col]
+    return NestedTarget([real.large, dataclasses.replace(real.small, cells_white=cells)], real.quiet_zone_m)
+
+
+def _frames_at(cam, drone, n):
+    return [records.Frame(cam.render(drone, target_pose(), rng=np.random.default_rng(k), noise_sigma=2.0,
+                                     blur_sigma_px=0.6), k / 30.0, k) for k in range(n)]
+
+
+def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
+    """At 70 cm the small marker's cells are ~1.7 px: it is identified where the large marker
+    puts it (read through the blur), at its true corners, and gives no measurement."""
+    drone = drone_at(2.0, -1.0, 70.0, 25.0)
+    truth = camera().marker_corners_px(drone, target_pose())["small"]
+    assert 1.4 < np.linalg.norm(truth[1] - truth[0]) / 7 < 2.0
+    for gate in (DetectionSettings(), DetectionSettings(min_pose_cell_px=0.0)):
+        perception = Perception(profile(), detection=gate)
+        read = 0
+        for f in _frames_at(camera(), drone, 6):
+            out = perception.process(f)
+            assert set(out.by_marker()) == {"large"}  # never a pose from predicted corners
+            dets = {d.marker: d for d in perception.last_detections}
+            if "small" in dets:
+                assert dets["small"].via == "read" and dets["small"].refined == "predicted"
+                assert np.abs(dets["small"].corners_px - truth).max() < 0.5
+                assert any("small: identified by its code" in p for p in perception.last_problems)
+                read += 1
+        assert read >= 5
+        assert perception.stats.detected.get("small", 0) == read
+
+
+@pytest.mark.parametrize("cell", [(1, 1), (3, 2), (5, 4)])
+def test_a_look_alike_with_one_flipped_bit_is_not_read_as_our_small_marker(cell):
+    """The same blurred 1.7 px cells with one code bit printed the other way are rejected."""
+    look_alike = _flipped_small_target(*cell)
+    p = profile()
+    cam = SyntheticCamera(camera().calibration, look_alike, p.camera.mount.camera_mount())
+    perception = Perception(p)
+    drone = drone_at(2.0, -1.0, 70.0, 25.0)
+    for f in _frames_at(cam, drone, 6):
+        perception.process(f)
+        assert {d.marker for d in perception.last_detections} == {"large"}
+
+
+def test_code_reader_solves_blurred_cells_a_threshold_misreads():
+    """A 1.5 px-per-cell marker blurred by ~1 px: thresholding the cell centres gets some cells
+    wrong, the deblurred read gets every cell right and says so."""
+    target = NestedTarget.from_settings(profile().target)
+    small = target.small
+    reader = CodeReader(small.cells_white)
+    n = small.cells
+    scale = 8  # supersampled drawing, then area-averaged to pixels
+    cell_px = 1.5
+    margin = 3.5  # (n + 2 margin) cells of 1.5 px: a whole number of pixels
+    size = int(round((n + 2 * margin) * cell_px * scale))
+    big = np.full((size, size), 230.0)
+    off = margin * cell_px * scale
+    step = cell_px * scale
+    for r in range(n):
+        for c in range(n):
+            if not small.cells_white[r, c]:
+                big[int(round(off + r * step)) : int(round(off + (r + 1) * step)),
+                    int(round(off + c * step)) : int(round(off + (c + 1) * step))] = 20.0
+    img = cv2.resize(big, (size // scale, size // scale), interpolation=cv2.INTER_AREA)
+    img = cv2.GaussianBlur(img, (0, 0), 0.9)
+    img = np.clip(img + np.random.default_rng(0).normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    o = margin * cell_px - 0.5  # pixel-centre coordinates of the marker's top-left corner
+    side = n * cell_px
+    corners = np.array([[o, o], [o + side, o], [o + side, o + side], [o, o + side]])
+    centres = o + (np.arange(n) + 0.5) * cell_px
+    sampled = cv2.remap(img.astype(np.float32), *np.meshgrid(centres.astype(np.float32), centres.astype(np.float32)),
+                        cv2.INTER_LINEAR)
+    assert not np.array_equal(sampled > 125, small.cells_white)  # a plain threshold fails here
+    read = reader.read(img, corners)
+    assert read is not None and abs(read.dark - 20) < 15 and abs(read.light - 230) < 15
+    assert np.array_equal(read.whiteness > 0.5, small.cells_white[1:-1, 1:-1])
+    assert reader.matches(read) and reader.matches_at(img, corners)[0]
+    # Shifted by a whole cell, the same pixels are not our code.
+    assert not reader.matches_at(img, corners + cell_px)[0]

@@ -181,3 +181,33 @@ def test_lens_matches_calibration_and_opencv(coeffs):
         project = cv2.fisheye.projectPoints if cal.is_fisheye else cv2.projectPoints
         cv_px, _ = project(pts, zero, zero, cal.camera_matrix, cal.dist_coeffs)
         assert np.abs(cv_px.reshape(-1, 2) - back).max() < 1e-6
+
+
+def test_compiled_ippe_gives_opencvs_two_poses():
+    """The per-frame IPPE-square (compiled) returns the same two poses as OpenCV's, from
+    fronto-parallel to steeply tilted markers, with and without corner noise."""
+    from groundstation.frames import rpy_to_matrix
+    from groundstation.vision.pose import _ippe_square
+
+    rng = np.random.default_rng(3)
+    half = 0.075
+    obj = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]], float)
+    checked = 0
+    for trial in range(400):
+        r = rpy_to_matrix(*rng.uniform([-60, -60, -180], [60, 60, 180])) @ np.diag([1.0, -1.0, -1.0])
+        t = rng.uniform([-0.5, -0.4, 0.1], [0.5, 0.4, 2.0])
+        p = obj @ r.T + t
+        if (p[:, 2] < 0.02).any():
+            continue
+        xy = p[:, :2] / p[:, 2:3] + rng.normal(0.0, 1e-3 if trial % 2 else 0.0, (4, 2))
+        n, rots, ts = _ippe_square(obj, np.ascontiguousarray(xy))
+        m, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, xy.reshape(4, 1, 2), np.eye(3), None,
+                                                 flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        assert n == m == 2
+        theirs = [(cv2.Rodrigues(rv)[0], tv.ravel()) for rv, tv in zip(rvecs, tvecs)]
+        for i in range(2):
+            assert min(np.abs(rots[i] - rr).max() + np.abs(ts[i] - tt).max() for rr, tt in theirs) < 1e-7
+            assert np.allclose(rots[i] @ rots[i].T, np.eye(3), atol=1e-9) and np.linalg.det(rots[i]) > 0
+        checked += 1
+    assert checked > 300
+    assert _ippe_square(obj[[0, 1, 3, 2]], np.zeros((4, 2)))[0] == -1  # not the square layout

@@ -208,3 +208,55 @@ def test_supersampling_agrees_with_single_rays():
     a, b = one.render_ideal(r, t), four.render_ideal(r, t)
     assert a.shape == b.shape == (480, 640)
     assert np.abs(a - b).mean() < 1.0
+
+
+def _row_sum_edge_offsets(camera, img, r, t, a_t, b_t, half_window_px):
+    """Signed offsets (px, + = outward) of a pixel-aligned edge a->b from the lens model.
+
+    Each image row (column) crossing the edge is summed across it: for samples of a blurred
+    step the normalised sum is the edge's distance from the window's end, exactly up to the
+    sampling's own phase error, which is what this measures (no interpolation involved).
+    """
+    cal = camera.calibration
+    s = np.linspace(0.15, 0.85, 200)
+    q = a_t[None] + s[:, None] * (b_t - a_t)[None]
+    tangent = (b_t - a_t) / np.linalg.norm(b_t - a_t)
+    outward = np.array([-tangent[1], tangent[0], 0.0])
+    px = cal.project_points(q @ r.T + t)
+    out_px = cal.project_points((q + 1e-4 * outward) @ r.T + t)
+    axis = 1 if np.ptp(px[:, 1]) > np.ptp(px[:, 0]) else 0  # 1: edge runs down the image
+    across = 1 - axis
+    sign = float(np.sign(np.mean(out_px[:, across] - px[:, across])))
+    order = np.argsort(px[:, axis])
+    contrast = camera.white_level - camera.black_level
+    offsets = []
+    for line in range(int(np.ceil(px[:, axis].min())), int(np.floor(px[:, axis].max())) + 1):
+        edge = float(np.interp(line, px[order, axis], px[order, across]))
+        lo, hi = int(np.floor(edge - half_window_px)), int(np.ceil(edge + half_window_px))
+        prof = img[line, lo : hi + 1] if axis == 1 else img[lo : hi + 1, line]
+        f = (prof.astype(np.float64) - camera.black_level) / contrast
+        if sign < 0:
+            f = f[::-1]
+        assert abs(f[0]) < 0.02 and abs(f[-1] - 1.0) < 0.02  # window spans ink to paper
+        from_ink_end = len(f) - f.sum() - 0.5
+        offsets.append(((lo + from_ink_end if sign > 0 else hi - from_ink_end) - edge) * sign)
+    return np.array(offsets)
+
+
+def test_pixel_aligned_edges_sit_where_the_lens_puts_them_at_any_phase(camera):
+    """The worst case for a point-sampled texture: edges along the pixel grid, stepped through
+    sub-pixel phases. Every edge's mean offset stays within 0.025 px at the default setting
+    (one texel per pixel, the renderer before texels_per_px, was off by up to ~0.04 px)."""
+    worst = 0.0
+    for range_m in (0.3, 0.65):
+        for step in range(6):  # lateral steps of ~1/6 px at the image centre
+            shift_m = step / 6.0 * range_m / camera.calibration.fx
+            drone = Pose.from_xyz_rpy(shift_m, 0.7 * shift_m, 1.0 - 0.02 - range_m, 0.0, 0.0, 0.0)
+            r, t = camera.target_in_camera(drone, ALIGNED)
+            img = camera.render_ideal(r, t)
+            pts = camera.target.large.object_points_m
+            for i in range(4):
+                e = _row_sum_edge_offsets(camera, img, r, t, pts[i], pts[(i + 1) % 4], 3.5)
+                assert len(e) > 10
+                worst = max(worst, abs(float(e.mean())))
+    assert worst < 0.025

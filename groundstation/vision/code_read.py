@@ -408,6 +408,8 @@ class CodeReader:
         n = cells.shape[0]
         if cells.shape != (n, n) or n < 3:
             raise ValueError(f"cells_white must be a square grid of at least 3x3, got {cells.shape}")
+        if cells[[0, -1], :].any() or cells[:, [0, -1]].any():
+            raise ValueError("cells_white: the marker's border cells must all be black (False)")
         size = n + 2 * _RINGS
         self.cells_white = cells.copy()
         self.code = cells[1:-1, 1:-1].copy()
@@ -437,7 +439,7 @@ class CodeReader:
         return CodeRead(whiteness, dark, dark + contrast, float(rms), float(sigma))
 
     def matches_at(self, gray: np.ndarray, corners_px: np.ndarray,
-                   sigmas_px: tuple[float, ...] | None = None) -> tuple[bool, float]:
+                   sigmas_px: np.ndarray | tuple[float, ...] | None = None) -> tuple[bool, float]:
         """``matches(read(...))`` in one compiled call (the per-frame path): (ok, blur width)."""
         corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
         sigmas = self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)

@@ -142,6 +142,24 @@ def _planar_map(src, dst, pts, k, d, r_max, fisheye):  # pragma: no cover - comp
     return out_n, _project(out_n, k, d, r_max, fisheye)
 
 
+@njit(cache=True, nogil=True)
+def _readable_cell_px(quad, cells, min_cell_px, border_px, width, height):  # pragma: no cover
+    """Cell size (px) of a predicted quad whose one-cell margin lies inside the image and
+    whose cells are at least ``min_cell_px``; 0 otherwise (also for NaN corners)."""
+    side = 0.0
+    for i in range(4):
+        j = (i + 1) % 4
+        side += math.sqrt((quad[j, 0] - quad[i, 0]) ** 2 + (quad[j, 1] - quad[i, 1]) ** 2)
+    cell = side / (4.0 * cells)
+    if not cell >= min_cell_px:
+        return 0.0
+    pad = border_px + cell
+    for i in range(4):
+        if not (pad <= quad[i, 0] <= width - 1 - pad and pad <= quad[i, 1] <= height - 1 - pad):
+            return 0.0
+    return cell
+
+
 def _odd(value: float, lo: int = 3) -> int:
     v = max(lo, int(round(value)))
     return v if v % 2 else v + 1
@@ -178,8 +196,9 @@ class MarkerDetector:
         self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
         self._min_read_cell_px = settings.nested_read_min_cell_px
         self._readers = [CodeReader(m.cells_white) for m in markers]
-        #: Blur width (px) of each marker's last successful read: tried alone first.
-        self._read_sigma_px: dict[str, float] = {}
+        #: Blur width (px, as a 1-element array) of each marker's last successful read:
+        #: tried alone first.
+        self._read_sigma_px: dict[str, np.ndarray] = {}
         self._refinement = settings.corner_refinement
         if self._refinement == "edges" and self._edges is None:
             self._refinement = "subpix"
@@ -395,7 +414,8 @@ class MarkerDetector:
         remaining hinted markers are looked for in their window. Only if nothing was found
         so (or there are no hints, or ``track_roi`` is off) is the whole frame searched,
         once, for every marker; markers the search missed are then still tried at the
-        position the found ones predict.
+        position the found ones predict, and a nested marker still missing is identified by
+        reading its code there (``via == "read"``, no pose of its own).
         """
         result = DetectResult()
         found = result.detections
@@ -445,12 +465,8 @@ class MarkerDetector:
                 if quad_side_px(seen.corners_px) * ratio < 0.7 * self._min_read_cell_px * self._cells[i]:
                     continue
                 quad_n, quad = self._predicted_quad(seen, name)
-                cell = quad_side_px(quad) / self._cells[i]
-                if not cell >= self._min_read_cell_px:  # also False for NaN corners
-                    continue
-                pad = _BORDER_PX + cell  # the read's one-cell margin must be in the image too
-                (x_lo, y_lo), (x_hi, y_hi) = quad.min(axis=0), quad.max(axis=0)
-                if x_lo < pad or y_lo < pad or x_hi > w - 1 - pad or y_hi > h - 1 - pad:
+                # The read samples one cell of paper round the marker: that must be in view too.
+                if not _readable_cell_px(quad, self._cells[i], self._min_read_cell_px, _BORDER_PX, w, h):
                     continue
                 if self.read_code(gray, name, quad):
                     found[name] = Detection(name, quad, "read", quad_n, "predicted")
@@ -464,11 +480,11 @@ class MarkerDetector:
         """
         reader = self._readers[self._index_of[name]]
         last = self._read_sigma_px.get(name)
-        if last is not None and reader.matches_at(gray, quad_px, (last,))[0]:
+        if last is not None and reader.matches_at(gray, quad_px, last)[0]:
             return True
         ok, sigma = reader.matches_at(gray, quad_px)
         if ok:
-            self._read_sigma_px[name] = sigma
+            self._read_sigma_px[name] = np.array([sigma])
         return ok
 
     def _track_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:

@@ -189,21 +189,189 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _polish(obj, xy, corners, rvecs, tvecs, expected, k, d, r_max, fisheye):  # pragma: no cover
+def _ippe_square(obj, xy):  # pragma: no cover - compiled
+    """The two poses (rotations (2, 3, 3), translations (2, 3)) of a square marker from its
+    four corners in ideal normalised coordinates; n = 0 if degenerate, -1 if ``obj`` is not the
+    IPPE_SQUARE layout ((-s/2, s/2, 0), (s/2, s/2, 0), (s/2, -s/2, 0), (-s/2, -s/2, 0)).
+
+    Infinitesimal plane-based pose estimation (Collins & Bartoli, IJCV 2014), as OpenCV's
+    SOLVEPNP_IPPE_SQUARE does it, in one compiled call. WHY: the OpenCV call costs ~16-20 us
+    per marker on this project's machines, mostly argument handling, for ~1 us of
+    arithmetic; both poses are polished by Gauss-Newton afterwards anyway.
+
+    With H the homography from the marker plane to the image, the marker origin images at
+    v = H(0) and the image's Jacobian there is J = dH/dX(0). For the pose (R, t), t is along
+    (v, 1) and J = [I | -v] R[:, :2] / t_z. Writing R = R_v R~ with R_v the rotation taking
+    z to (v, 1), [I | -v] R_v = [B | 0], so the top-left 2x2 block of R~ is t_z B^-1 J: a
+    2x2 block of a rotation, whose largest singular value is one. That fixes t_z and the
+    block; the block's completion to a rotation has two solutions (the third row's sign),
+    the two poses. Each translation is then the least-squares fit to the four corners.
+    """
+    rots = np.zeros((2, 3, 3))
+    ts = np.zeros((2, 3))
+    half = 0.5 * (obj[1, 0] - obj[0, 0])
+    tol = 1e-9 * max(1.0, half)
+    for i in range(4):
+        sx = -1.0 if i == 0 or i == 3 else 1.0
+        sy = 1.0 if i < 2 else -1.0
+        if not (half > 0.0 and abs(obj[i, 0] - sx * half) <= tol and abs(obj[i, 1] - sy * half) <= tol
+                and abs(obj[i, 2]) <= tol):
+            return -1, rots, ts
+    a = np.zeros((8, 8))
+    b = np.zeros(8)
+    for i in range(4):
+        x, y = obj[i, 0], obj[i, 1]
+        u, v = xy[i, 0], xy[i, 1]
+        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
+        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
+        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
+        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
+        b[2 * i] = u
+        b[2 * i + 1] = v
+    h = _solve_8(a, b)
+    if not np.isfinite(h).all():
+        return 0, rots, ts
+    vx, vy = h[2], h[5]
+    j00, j01 = h[0] - h[6] * vx, h[1] - h[7] * vx
+    j10, j11 = h[3] - h[6] * vy, h[4] - h[7] * vy
+    # R_v: rotation about z x (v, 1) taking z onto (v, 1) / |(v, 1)|.
+    nv = math.sqrt(vx * vx + vy * vy)
+    s = math.sqrt(1.0 + nv * nv)
+    rv = np.eye(3)
+    if nv > 1e-12:
+        kx, ky = -vy / nv, vx / nv  # unit axis (kx, ky, 0)
+        sin_t, cos_t = nv / s, 1.0 / s
+        c1 = 1.0 - cos_t
+        rv[0, 0] = cos_t + kx * kx * c1
+        rv[0, 1] = kx * ky * c1
+        rv[0, 2] = ky * sin_t
+        rv[1, 0] = kx * ky * c1
+        rv[1, 1] = cos_t + ky * ky * c1
+        rv[1, 2] = -kx * sin_t
+        rv[2, 0] = -ky * sin_t
+        rv[2, 1] = kx * sin_t
+        rv[2, 2] = cos_t
+    b00 = rv[0, 0] - vx * rv[2, 0]
+    b01 = rv[0, 1] - vx * rv[2, 1]
+    b10 = rv[1, 0] - vy * rv[2, 0]
+    b11 = rv[1, 1] - vy * rv[2, 1]
+    det_b = b00 * b11 - b01 * b10
+    if abs(det_b) < 1e-15:
+        return 0, rots, ts
+    # A = B^-1 J
+    a00 = (b11 * j00 - b01 * j10) / det_b
+    a01 = (b11 * j01 - b01 * j11) / det_b
+    a10 = (-b10 * j00 + b00 * j10) / det_b
+    a11 = (-b10 * j01 + b00 * j11) / det_b
+    frob = a00 * a00 + a01 * a01 + a10 * a10 + a11 * a11
+    det_a = a00 * a11 - a01 * a10
+    gamma = math.sqrt(0.5 * (frob + math.sqrt(max(frob * frob - 4.0 * det_a * det_a, 0.0))))
+    if not gamma > 0.0:
+        return 0, rots, ts
+    r00, r01, r10, r11 = a00 / gamma, a01 / gamma, a10 / gamma, a11 / gamma
+    # Third-row entries (c0, c1) of the first two columns: unit columns, orthogonal.
+    q0 = max(0.0, 1.0 - r00 * r00 - r10 * r10)
+    q1 = max(0.0, 1.0 - r01 * r01 - r11 * r11)
+    dot = -(r00 * r01 + r10 * r11)  # = c0 * c1
+    if q0 >= q1:
+        c0 = math.sqrt(q0)
+        c1 = dot / c0 if c0 > 1e-12 else math.sqrt(q1)
+    else:
+        c1 = math.sqrt(q1)
+        c0 = dot / c1 if c1 > 1e-12 else math.sqrt(q0)
+    for sol in range(2):
+        sign = 1.0 if sol == 0 else -1.0
+        col0 = np.array([r00, r10, sign * c0])
+        col1 = np.array([r01, r11, sign * c1])
+        col0 /= math.sqrt(col0[0] ** 2 + col0[1] ** 2 + col0[2] ** 2)
+        col1 -= (col1[0] * col0[0] + col1[1] * col0[1] + col1[2] * col0[2]) * col0
+        col1 /= math.sqrt(col1[0] ** 2 + col1[1] ** 2 + col1[2] ** 2)
+        col2 = np.array([col0[1] * col1[2] - col0[2] * col1[1],
+                         col0[2] * col1[0] - col0[0] * col1[2],
+                         col0[0] * col1[1] - col0[1] * col1[0]])
+        rt = np.empty((3, 3))
+        for r in range(3):
+            rt[r, 0], rt[r, 1], rt[r, 2] = col0[r], col1[r], col2[r]
+        rot = rv @ rt
+        # Translation: x_i (r3 . X_i + t_z) = r1 . X_i + t_x (and y), least squares in t.
+        ata = np.zeros((3, 3))
+        atb = np.zeros(3)
+        for i in range(4):
+            px = rot[0, 0] * obj[i, 0] + rot[0, 1] * obj[i, 1] + rot[0, 2] * obj[i, 2]
+            py = rot[1, 0] * obj[i, 0] + rot[1, 1] * obj[i, 1] + rot[1, 2] * obj[i, 2]
+            pz = rot[2, 0] * obj[i, 0] + rot[2, 1] * obj[i, 1] + rot[2, 2] * obj[i, 2]
+            for row in range(2):
+                coord = xy[i, row]
+                rhs = (px if row == 0 else py) - coord * pz
+                # row: t_row - coord * t_z = -rhs
+                e0 = 1.0 if row == 0 else 0.0
+                e1 = 1.0 if row == 1 else 0.0
+                e2 = -coord
+                ata[0, 0] += e0 * e0
+                ata[0, 1] += e0 * e1
+                ata[0, 2] += e0 * e2
+                ata[1, 1] += e1 * e1
+                ata[1, 2] += e1 * e2
+                ata[2, 2] += e2 * e2
+                atb[0] -= e0 * rhs
+                atb[1] -= e1 * rhs
+                atb[2] -= e2 * rhs
+        ata[1, 0], ata[2, 0], ata[2, 1] = ata[0, 1], ata[0, 2], ata[1, 2]
+        t = _solve_normal(ata, atb)
+        if not np.isfinite(t).all():
+            return 0, rots, ts
+        rots[sol] = rot
+        ts[sol] = t
+    return 2, rots, ts
+
+
+@njit(cache=True, nogil=True)
+def _solve_8(a, b):  # pragma: no cover - compiled
+    """Gaussian elimination with partial pivoting of a small system (NaN if singular)."""
+    n = a.shape[0]
+    m = a.copy()
+    x = b.copy()
+    for c in range(n):
+        piv = c
+        big = abs(m[c, c])
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > big:
+                big = abs(m[r, c])
+                piv = r
+        if not big > 1e-300:
+            return np.full(n, np.nan)
+        if piv != c:
+            for k in range(n):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+            x[c], x[piv] = x[piv], x[c]
+        for r in range(c + 1, n):
+            f = m[r, c] / m[c, c]
+            if f != 0.0:
+                for k in range(c, n):
+                    m[r, k] -= f * m[c, k]
+                x[r] -= f * x[c]
+    for r in range(n - 1, -1, -1):
+        t = x[r]
+        for k in range(r + 1, n):
+            t -= m[r, k] * x[k]
+        x[r] = t / m[r, r]
+    return x
+
+
+@njit(cache=True, nogil=True)
+def _polish(obj, xy, corners, rots0, ts0, expected, k, d, r_max, fisheye):  # pragma: no cover
     """Refine each IPPE solution; return rotations, translations, px errors, tilts (deg).
 
     One compiled call instead of ~20 small array operations per solution. ``expected`` of
     zeros means no expected facing (tilt NaN).
     """
-    n = rvecs.shape[0]
+    n = rots0.shape[0]
     rots = np.empty((n, 3, 3))
     ts = np.empty((n, 3))
     errs = np.empty(n)
     tilts = np.empty(n)
     for i in range(n):
-        w = rvecs[i].reshape(3)
-        rot = _exp_so3(w[0], w[1], w[2])
-        r, t, _ = _refine_pose(obj, xy, rot, tvecs[i].reshape(3).copy(), 6)
+        r, t, _ = _refine_pose(obj, xy, rots0[i].copy(), ts0[i].copy(), 6)
         rots[i] = r
         ts[i] = t
         errs[i] = _rms_px(obj, r, t, corners, k, d, r_max, fisheye)
@@ -242,15 +410,17 @@ def solve_marker_pose(
     xy = np.ascontiguousarray(xy, np.float64).reshape(4, 1, 2)
     if not np.isfinite(xy).all():
         raise PoseRejected("corner outside the lens model's valid field")
-    n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-        obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-    )
+    xy2 = np.ascontiguousarray(xy.reshape(4, 2))
+    n_sol, rots0, ts0 = _ippe_square(obj, xy2)
+    if n_sol < 0:  # not the layout the compiled IPPE assumes: OpenCV's (which then refuses it too)
+        n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        rots0 = np.array([cv2.Rodrigues(np.asarray(r, np.float64))[0] for r in rvecs[:n_sol]]).reshape(-1, 3, 3)
+        ts0 = np.asarray(tvecs[:n_sol], np.float64).reshape(-1, 3)
     if n_sol == 0:
         raise PoseRejected("IPPE found no pose")
     expected = _NO_NORMAL if expected_normal_c is None else np.asarray(expected_normal_c, np.float64)
     rots, ts, errs, tilts = _polish(
-        obj, np.ascontiguousarray(xy.reshape(4, 2)), corners, np.asarray(rvecs[:n_sol], np.float64),
-        np.asarray(tvecs[:n_sol], np.float64), expected, lens.k, lens.d, lens.r_max, lens.fisheye,
+        obj, xy2, corners, rots0[:n_sol], ts0[:n_sol], expected, lens.k, lens.d, lens.r_max, lens.fisheye,
     )
     candidates = [(None, ts[i], rots[i], float(errs[i]), float(tilts[i])) for i in range(n_sol)]
     candidates.sort(key=lambda c: c[3])  # best fit first

@@ -27,7 +27,8 @@ from groundstation.vision.calibration import CameraCalibration
 from groundstation.vision.target import NestedTarget
 
 #: Texture levels are 2**(k/2) texels per metre (half-octave steps), k in this range
-#: (32 .. 16384 px/m). Closer than ~2 cm the finest level is magnified (and blurred) a little.
+#: (32 .. 16384 px/m). Closer than ~4 cm the finest level has fewer than the asked-for
+#: ``MIN_TEXELS_PER_PX`` (one texel per pixel at ~2 cm, where it is magnified and blurred a little).
 MIN_LEVEL, MAX_LEVEL = 10, 28
 #: Largest texture a level may have (texels); deeper zoom reuses the finest level allowed.
 MAX_TEXELS = 16_000_000
