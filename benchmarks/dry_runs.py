@@ -33,7 +33,9 @@ CONDITIONS = {
         camera_drop_burst_rate=0.03,
         camera_drop_burst_frames=4,
         radio_loss_rate=0.05,
-        radio_loss_mode="drop",  # a lost packet is gone (not re-sent by the radio's retries)
+        # A Crazyradio PA re-sends an unacknowledged packet (ARC), so 5% loss per attempt shows
+        # as retries, delay and lower link quality; "drop" (no retries) is --loss-mode drop.
+        radio_loss_mode="retry",
         radio_latency_ms=30.0,
         wind_mean_mps=0.10,
         wind_gust_std_mps=0.05,
@@ -45,7 +47,7 @@ CONDITIONS = {
         camera_drop_burst_rate=0.03,
         camera_drop_burst_frames=6,
         radio_loss_rate=0.05,
-        radio_loss_mode="drop",
+        radio_loss_mode="retry",
         radio_latency_ms=150.0,
         wind_mean_mps=0.25,
         wind_gust_std_mps=0.20,
@@ -53,7 +55,9 @@ CONDITIONS = {
 }
 
 
-def run_overrides(seed: int, conditions: str, time_scale: float) -> dict[str, object]:
+def run_overrides(
+    seed: int, conditions: str, time_scale: float, loss_mode: str | None = None
+) -> dict[str, object]:
     """The seeded random start and conditions of one run, as dotted profile overrides."""
     from groundstation.profile import load_profile
 
@@ -79,7 +83,7 @@ def run_overrides(seed: int, conditions: str, time_scale: float) -> dict[str, ob
         "sim.camera_drop_burst_rate": c["camera_drop_burst_rate"],
         "sim.camera_drop_burst_frames": c["camera_drop_burst_frames"],
         "sim.radio_loss_rate": c["radio_loss_rate"],
-        "sim.radio_loss_mode": c["radio_loss_mode"],
+        "sim.radio_loss_mode": loss_mode or c["radio_loss_mode"],
         "sim.radio_latency_ms": c["radio_latency_ms"],
         "sim.wind_mean_mps": [wind * math.cos(wind_dir), wind * math.sin(wind_dir), 0.0],
         "sim.wind_gust_std_mps": c["wind_gust_std_mps"],
@@ -91,7 +95,7 @@ def run_overrides(seed: int, conditions: str, time_scale: float) -> dict[str, ob
     return o
 
 
-def one_run(seed: int, conditions: str, time_scale: float) -> dict:
+def one_run(seed: int, conditions: str, time_scale: float, loss_mode: str | None = None) -> dict:
     """Worker: one whole dry run; returns its summary plus the wall time it took."""
     import cv2
 
@@ -100,7 +104,7 @@ def one_run(seed: int, conditions: str, time_scale: float) -> dict:
     from groundstation.pipeline import Pipeline
     from groundstation.profile import load_profile
 
-    profile = apply_overrides(load_profile(), run_overrides(seed, conditions, time_scale))
+    profile = apply_overrides(load_profile(), run_overrides(seed, conditions, time_scale, loss_mode))
     t0 = time.monotonic()
     try:
         summary = asyncio.run(Pipeline(profile, simulate=True, seed=seed, log_runs=False).run())
@@ -186,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     p.add_argument("--time-scale", type=float, default=2.0, help="simulated seconds per wall second per run")
     p.add_argument("--first-seed", type=int, default=1)
+    p.add_argument("--loss-mode", choices=["retry", "drop"], help="override the radio loss model")
     p.add_argument("--json", type=str, help="write the figures here")
     args = p.parse_args(argv)
     sets = list(CONDITIONS) if args.conditions == "both" else [args.conditions]
@@ -196,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         results = []
         t0 = time.monotonic()
         with ProcessPoolExecutor(args.workers, mp_context=ctx, max_tasks_per_child=20) as pool:
-            futures = [pool.submit(one_run, s, conditions, args.time_scale) for s in seeds]
+            futures = [pool.submit(one_run, s, conditions, args.time_scale, args.loss_mode) for s in seeds]
             for i, fut in enumerate(as_completed(futures), 1):
                 r = fut.result()
                 results.append(r)
