@@ -230,6 +230,7 @@ class Pipeline:
 
         p = self.profile
         self.perception = Perception(p)
+        self.perception.warm_up()  # compile the vision hot loops before the link is up
         names = tuple(m.name for m in p.target.markers)
         self.estimator = Estimator(p.estimation, marker_names=names if len(names) == 2 else (names[0], ""))
         self.planner = Planner(p.planner)

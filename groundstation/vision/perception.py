@@ -112,6 +112,27 @@ class Perception:
         return cls(None, calibration=calibration, target=target, mount=mount, gear_b_m=gear_b_m,
                    detection=detection)
 
+    def warm_up(self) -> None:
+        """Run every detection path once on rendered frames, then forget them.
+
+        The hot loops are compiled (numba) on first use, which takes seconds on a fresh install
+        and holds the interpreter meanwhile: done in flight it would starve the radio threads.
+        With the compile cache present this takes a few milliseconds.
+        """
+        from groundstation.frames import Pose, ceiling_target_pose
+        from groundstation.records import Frame
+        from groundstation.vision.render import SyntheticCamera
+
+        if self.calibration is None:
+            return
+        camera = SyntheticCamera(self.calibration, self.target, self.mount)
+        target = ceiling_target_pose(0.0, 0.0, 2.0, 0.0)
+        for i, below_m in enumerate((0.9, 0.5, 0.25, 0.25, 0.12)):
+            drone = Pose.from_xyz_rpy(0.01, -0.01, 2.0 - below_m, 0.0, 0.0, 10.0)
+            image = camera.render(drone, target, rng=None, noise_sigma=0.0)
+            self.process(Frame(image=image, capture_time_s=float(i), index=i + 1, source="warm-up"))
+        self.reset()
+
     def reset(self) -> None:
         """Forget every track (the next frame is searched whole) and the counters."""
         with self._lock:
