@@ -35,8 +35,8 @@ SCALE = 4.0
 
 
 class Rig:
-    def __init__(self, name: str, tmp_path, **sim):
-        self.clock = ScaledClock(SCALE)
+    def __init__(self, name: str, tmp_path, clock: ScaledClock | None = None, **sim):
+        self.clock = clock or ScaledClock(SCALE)
         self.world = SimWorld(SimSettings(seed=3, **sim), clock=self.clock)
         self.uri = register_world(self.world, name)
         self.settings = RadioSettings(toc_cache_dir=tmp_path / "toc", connect_timeout_s=10.0)
@@ -63,8 +63,8 @@ def rig_factory(tmp_path, request):
     rigs: list[Rig] = []
     base = re.sub(r"[^A-Za-z0-9_-]", "-", request.node.name)
 
-    def make(**sim) -> Rig:
-        rig = Rig(f"{base}-{len(rigs)}", tmp_path, **sim)
+    def make(clock: ScaledClock | None = None, **sim) -> Rig:
+        rig = Rig(f"{base}-{len(rigs)}", tmp_path, clock, **sim)
         rigs.append(rig)
         return rig
 
@@ -126,6 +126,24 @@ async def test_toc_cache_makes_the_second_connect_download_nothing(rig):
     assert second.stats.toc_item_requests_per_connect == [0]
     assert second.stats.toc_info_requests == 2  # only the CRCs (log, param) were asked
     assert any((rig.settings.toc_cache_dir).glob("*.json"))
+
+
+async def test_connect_survives_a_lost_handshake_packet(rig_factory):
+    # cflib sends the platform handshake requests once; on a dropping link (no radio retries)
+    # a lost one stalled the connect until connect_timeout_s. The radio starts it over.
+    rig = rig_factory(radio_loss_mode="drop")
+    rig.world.link.set_loss_rate(1.0)  # the first requests and answers are lost
+
+    async def heal() -> None:
+        await rig.clock.sleep(0.4)
+        rig.world.link.set_loss_rate(0.0)
+
+    healer = asyncio.create_task(heal())
+    async with rig.radio(connect_timeout_s=6.0) as radio:
+        assert radio.connected and radio.state is not None
+        assert radio.stats.connect_retries >= 1
+        assert radio.stats.connects == 1
+    await healer
 
 
 async def test_scan_lists_registered_worlds(rig):
@@ -333,6 +351,41 @@ async def test_permanent_loss_raises_link_lost_and_reconnect_fails_typed(hoverin
     await radio.close()
     with pytest.raises(StopAsyncIteration):
         await anext(states)
+
+
+class StallingClock(ScaledClock):
+    """A ScaledClock that can jump ahead: to every thread the process looks frozen for that
+    long (as when the GIL is held by a JIT compile or the CPU is taken by others)."""
+
+    def stall(self, duration_s: float) -> None:
+        self._start_s += duration_s
+
+
+async def test_a_ground_station_stall_is_not_taken_for_a_lost_link(rig_factory):
+    # Dropping 5 % loss each way (no radio retries), as the dry runs fly. A stall of the ground
+    # station longer than link_timeout_s stops every thread, cflib's receiver included; the
+    # link itself never went quiet, so the radio must not report it lost.
+    rig = rig_factory(StallingClock(SCALE), start_flying=True, start_position_m=(0.0, 0.0, 0.6),
+                      radio_loss_mode="drop", radio_latency_ms=30.0)
+    async with rig.radio() as radio:
+        rig.world.link.set_loss_rate(0.05)  # after connecting: cflib does not retry every request
+        radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
+        await rig.clock.sleep(0.5)
+        for _ in range(3):
+            # Freeze the downlink (cflib's receiver and the firmware's sends wait on it) while
+            # the clock jumps, and let the radio's watchdog wake once before it thaws: after a
+            # real stall every thread resumes together and the watchdog may well run first.
+            with rig.world.link.downlink._cond:
+                rig.clock.stall(1.5 * radio.settings.link_timeout_s)
+                await asyncio.sleep(0.08 / SCALE)
+            await rig.clock.sleep(0.5)
+            assert radio.stats.link_losses == 0, [e.text for e in radio.events]
+        assert radio.link_state.connected and radio.link_state.last_packet_age_s < 0.2
+        # A link that really goes quiet is still reported within a second.
+        t_loss = rig.clock.now()
+        rig.world.link.lose_permanently()
+        await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
+        assert rig.clock.now() - t_loss < 1.0
 
 
 async def test_packet_loss_lowers_link_quality_but_the_drone_still_follows(hovering):

@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import threading
+import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
@@ -67,6 +68,15 @@ _PORT_LOGGING = 5
 _CHAN_TOC = 0
 _TOC_ITEM_COMMANDS = (0, 2)  # CMD_TOC_ELEMENT, CMD_GET_ITEM_V2
 _TOC_INFO_COMMANDS = (1, 3)  # CMD_TOC_INFO, CMD_GET_INFO_V2
+_PORT_LINK = 15
+_CHAN_NULL = 3  # empty/RSSI ack payloads
+#: Wall seconds without an answer after which a connect counts as stalled and is started over.
+HANDSHAKE_STALL_WALL_S = 1.0
+
+# Link watchdog: a check that comes this many periods late means the ground station stalled;
+# the silence is then judged only after this many on-schedule checks (docs/radio.md).
+STALL_CHECK_PERIODS = 3
+RESUME_GRACE_CHECKS = 5
 
 _drivers_lock = threading.Lock()
 _drivers_ready = False
@@ -143,6 +153,7 @@ class RadioStats:
     pose_records: int = 0
     status_records: int = 0
     link_losses: int = 0
+    connect_retries: int = 0  # connects started over because a set-up packet was lost
     # Per connect: TOC item requests that connect needed (the TOC cache makes it 0).
     toc_item_requests_per_connect: list[int] = field(default_factory=list)
 
@@ -180,6 +191,7 @@ class Radio:
         self._lost_reason = ""
         self._cflib_lost = False  # cflib itself dropped the link: only reconnect helps
         self._last_rx_s: float | None = None
+        self._last_progress_wall_s = 0.0  # wall time of the last answer (connect stall check)
         self._streamed = False  # low-level setpoints were streamed since the last notify-stop
         self._airborne = False  # we commanded a flight and have not landed/stopped since
         self._rpyt_unlock_pending = False  # next attitude setpoint goes after a zero-thrust one
@@ -265,11 +277,7 @@ class Radio:
         except OSError as exc:
             raise ConnectionFailed(self.uri, f"TOC cache folder {cache_dir}: {exc}") from exc
 
-        cf = Crazyflie(rw_cache=str(cache_dir))
-        self._cf = cf
         loop = self._loop
-        connected: asyncio.Future[None] = loop.create_future()
-        self._fully_connected = loop.create_future()
         toc_items_before = self.stats.toc_item_requests
 
         def settle(fut: asyncio.Future, exc: BaseException | None = None) -> None:
@@ -279,24 +287,29 @@ class Radio:
                 else:
                     fut.set_exception(exc)
 
-        cf.connected.add_callback(lambda uri: self._threadsafe(settle, connected))
-        cf.fully_connected.add_callback(
-            lambda uri: self._threadsafe(settle, self._fully_connected)
-        )
-        cf.connection_failed.add_callback(
-            lambda uri, msg: self._threadsafe(
-                settle, connected, ConnectionFailed(self.uri, str(msg).splitlines()[0])
+        def new_crazyflie() -> tuple[Any, asyncio.Future[None]]:
+            cf = Crazyflie(rw_cache=str(cache_dir))
+            self._cf = cf
+            connected: asyncio.Future[None] = loop.create_future()
+            self._fully_connected = loop.create_future()
+            fully = self._fully_connected
+            cf.connected.add_callback(lambda uri: self._threadsafe(settle, connected))
+            cf.fully_connected.add_callback(lambda uri: self._threadsafe(settle, fully))
+            cf.connection_failed.add_callback(
+                lambda uri, msg: self._threadsafe(
+                    settle, connected, ConnectionFailed(self.uri, str(msg).splitlines()[0])
+                )
             )
-        )
-        cf.connection_lost.add_callback(
-            lambda uri, msg: self._threadsafe(self._on_cflib_lost, str(msg))
-        )
-        cf.packet_received.add_callback(self._on_packet_received)
-        cf.packet_sent.add_callback(self._on_packet_sent)
-        stats = cf.link_statistics
-        stats.link_quality_updated.add_callback(self._on_link_quality)
-        stats.uplink_rssi_updated.add_callback(self._on_uplink_rssi)
-        stats.latency_updated.add_callback(self._on_latency)
+            cf.connection_lost.add_callback(  # only this attempt's link counts
+                lambda uri, msg: cf is self._cf and self._threadsafe(self._on_cflib_lost, str(msg))
+            )
+            cf.packet_received.add_callback(self._on_packet_received)
+            cf.packet_sent.add_callback(self._on_packet_sent)
+            stats = cf.link_statistics
+            stats.link_quality_updated.add_callback(self._on_link_quality)
+            stats.uplink_rssi_updated.add_callback(self._on_uplink_rssi)
+            stats.latency_updated.add_callback(self._on_latency)
+            return cf, connected
 
         self._lost = False
         self._cflib_lost = False
@@ -304,10 +317,21 @@ class Radio:
         self._lost_reason = ""
         self._last_rx_s = None
         self.link_lost.clear()
+        deadline_wall_s = loop.time() + self.settings.connect_timeout_s
         try:
-            await asyncio.to_thread(cf.open_link, self.uri)
-            async with asyncio.timeout(self.settings.connect_timeout_s):
-                await connected
+            while True:
+                cf, connected = new_crazyflie()
+                self._last_progress_wall_s = time.monotonic()
+                await asyncio.to_thread(cf.open_link, self.uri)
+                if await self._handshake(connected, deadline_wall_s):
+                    break
+                # cflib's platform handshake (link source, protocol and firmware version)
+                # sends each request once: on a link that drops packets one lost request or
+                # answer stalls the connect for good. Opening the link again starts it over
+                # (the TOC cache keeps that cheap).
+                self.stats.connect_retries += 1
+                self._event("warning", "connect stalled (a set-up packet was lost): retrying")
+                await self._close_link_quietly()
         except TimeoutError:
             await self._close_link_quietly()
             raise ConnectionFailed(
@@ -341,6 +365,25 @@ class Radio:
         self._link.put(self._make_link_state())
         self._monitor = asyncio.create_task(self._monitor_link(), name=f"radio-link {self.uri}")
         self._event("info", f"connected to {self.uri}")
+
+    async def _handshake(self, connected: asyncio.Future[None], deadline_wall_s: float) -> bool:
+        """Wait for cflib's ``connected``: True once there, False when the set-up stalled (no
+        answer for ``HANDSHAKE_STALL_WALL_S``; cflib re-sends TOC requests every 0.2 s, so a
+        healthy download never goes that quiet). TimeoutError past the deadline."""
+        loop = asyncio.get_running_loop()
+        while True:
+            remaining = deadline_wall_s - loop.time()
+            if remaining <= 0:
+                raise TimeoutError
+            try:
+                async with asyncio.timeout(min(remaining, 0.1)):
+                    await asyncio.shield(connected)
+                return True
+            except TimeoutError:
+                if connected.done():
+                    connected.result()
+                if time.monotonic() - self._last_progress_wall_s > HANDSHAKE_STALL_WALL_S:
+                    return False
 
     async def _start_logging(self) -> None:
         from cflib.crazyflie.log import LogConfig
@@ -899,6 +942,8 @@ class Radio:
     def _on_packet_received(self, pk: Any) -> None:
         self._last_rx_s = self.clock.now()
         self.stats.packets_received += 1
+        if not (pk.port == _PORT_LINK and pk.channel == _CHAN_NULL):  # idle acks are no answer
+            self._last_progress_wall_s = time.monotonic()
 
     def _on_packet_sent(self, pk: Any) -> None:
         self.stats.packets_sent += 1
@@ -1021,12 +1066,23 @@ class Radio:
         publish_every = max(1, round(0.1 / check_s))
         tick = 0
         started_s = self.clock.now()
+        last_check_s = started_s
+        resumed_s = started_s  # since when this task has been running on schedule
         while True:
             await self.clock.sleep(check_s)
             now_s = self.clock.now()
+            if now_s - last_check_s > STALL_CHECK_PERIODS * check_s:
+                # This task woke far too late: the ground station itself did not run (GIL held
+                # by a JIT compile, a GC pass, an overloaded CPU; a ScaledClock multiplies the
+                # wall stall). cflib's receive thread stalled too and has not yet handed over
+                # what the radio holds, so the silence seen now is ours, not the link's.
+                resumed_s = now_s
+            last_check_s = now_s
             last = self._last_rx_s if self._last_rx_s is not None else started_s
             silent_s = now_s - last
-            if not self._lost and (silent_s > self.settings.link_timeout_s or self._cflib_lost):
+            catching_up = now_s - resumed_s < RESUME_GRACE_CHECKS * check_s
+            silent = silent_s > self.settings.link_timeout_s and not catching_up
+            if not self._lost and (silent or self._cflib_lost):
                 self._mark_lost(self._lost_reason or f"no packet for {silent_s:.2f} s")
             elif self._lost and not self._cflib_lost and silent_s < self.settings.link_timeout_s:
                 self._mark_restored()
