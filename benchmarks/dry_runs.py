@@ -200,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         seeds = range(args.first_seed, args.first_seed + args.runs)
         results = []
         t0 = time.monotonic()
-        with ProcessPoolExecutor(args.workers, mp_context=ctx, max_tasks_per_child=20) as pool:
+        # (No max_tasks_per_child: on Python 3.11 replacing workers can deadlock the pool.)
+        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
             futures = [pool.submit(one_run, s, conditions, args.time_scale, args.loss_mode) for s in seeds]
             for i, fut in enumerate(as_completed(futures), 1):
                 r = fut.result()
