@@ -20,6 +20,7 @@ import numpy as np
 
 from groundstation import records
 from groundstation.frames import PoseError, error_to_world_offset_m, wrap_deg
+from groundstation.planner.held import HeldFor
 from groundstation.planner.inputs import EstimateView, PlannerInputs, read_estimate
 from groundstation.planner.phases import (
     OUTCOME_OF,
@@ -98,14 +99,14 @@ class Planner:
         # Per-phase state.
         self._approach_goal = np.zeros(3)
         self._approach_yaw = 0.0
-        self._arrived_since_s: float | None = None
+        self._arrived = HeldFor()
         self._search_window_s = 0.0
-        self._in_gate_since_s: float | None = None
+        self._in_gate = HeldFor()
         self._z_ref_m = -math.inf
         self._max_drop_m = 0.0
         self._ramp_elapsed_s = 0.0
         self._land_deadline_s = math.inf
-        self._landed_since_s: float | None = None
+        self._landed = HeldFor()
         self._held_from: Phase | None = None
         self._perch_clock_s: float | None = None
         # Requests and safety latches.
@@ -115,7 +116,7 @@ class Planner:
         self._link_lost_reason: str | None = None
         self._deferred_land: str | None = None
         self._deferred_hold: str | None = None
-        self._battery_low_since_s: float | None = None
+        self._battery_low_held = HeldFor()
 
     # ---- public API --------------------------------------------------------------------
 
@@ -232,7 +233,7 @@ class Planner:
             self._goal = self._approach_goal.copy()
             self._goal_yaw = self._approach_yaw
             self._speed_xy_mps, self._speed_z_mps = s.approach_speed_mps, s.approach_climb_speed_mps
-            self._arrived_since_s = None
+            self._arrived.reset()
         elif phase is Phase.SEARCH:
             self._freeze_goal()
             self._bias_m[:] = 0.0  # a new sighting starts without an old correction
@@ -255,7 +256,7 @@ class Planner:
             self._stop_here()
             self._speed_xy_mps, self._speed_z_mps = s.align_speed_mps, s.ascend_speed_mps
             self._yaw_rate_dps = s.align_yaw_rate_dps
-            self._in_gate_since_s = None
+            self._in_gate.reset()
         elif phase is Phase.ASCEND:
             self._ascend_seen = None
             self._speed_xy_mps, self._speed_z_mps = s.align_speed_mps, s.ascend_speed_mps
@@ -284,7 +285,7 @@ class Planner:
             height_m = (d.z_m - s.floor_height_m) if d is not None else 0.0
             duration_s = max(s.land_min_duration_s, height_m / s.land_speed_mps)
             self._land_deadline_s = self._now_s + duration_s + s.land_timeout_margin_s
-            self._landed_since_s = None
+            self._landed.reset()
             self._command = records.Land(height_m=s.floor_height_m, duration_s=duration_s)
         elif phase in TERMINAL_PHASES:
             self._sp = None
@@ -398,20 +399,16 @@ class Planner:
     def _battery_low(self, battery: records.BatteryState | None) -> str | None:
         s = self.settings
         if battery is None:
-            self._battery_low_since_s = None
+            self._battery_low_held.reset()
             return None
         if battery.low:
             return f"low battery ({battery.power_state}, {battery.voltage_v:.2f} V)"
-        if s.low_battery_voltage_v > 0 and battery.voltage_v < s.low_battery_voltage_v:
-            if self._battery_low_since_s is None:
-                self._battery_low_since_s = self._now_s
-            if self._now_s - self._battery_low_since_s >= s.low_battery_debounce_s:
-                return (
-                    f"low battery: {battery.voltage_v:.2f} V < {s.low_battery_voltage_v} V "
-                    f"for {s.low_battery_debounce_s} s"
-                )
-        else:
-            self._battery_low_since_s = None
+        below = s.low_battery_voltage_v > 0 and battery.voltage_v < s.low_battery_voltage_v
+        if self._battery_low_held.update(below, self._now_s, s.low_battery_debounce_s):
+            return (
+                f"low battery: {battery.voltage_v:.2f} V < {s.low_battery_voltage_v} V "
+                f"for {s.low_battery_debounce_s} s"
+            )
         return None
 
     def _safety(self, inputs: PlannerInputs) -> bool:
@@ -521,16 +518,12 @@ class Planner:
         if d is None or self._sp is None:
             return
         dist_m = float(np.linalg.norm(np.array([d.x_m, d.y_m, d.z_m]) - self._goal))
-        if at_goal(self._sp, self._goal) and dist_m <= s.approach_tolerance_m:
-            if self._arrived_since_s is None:
-                self._arrived_since_s = self._now_s
-            if self._now_s - self._arrived_since_s >= s.approach_settle_s:
-                self._enter(
-                    Phase.SEARCH,
-                    f"perching area reached ({dist_m * 100:.0f} cm from the goal): search",
-                )
-        else:
-            self._arrived_since_s = None
+        arrived = at_goal(self._sp, self._goal) and dist_m <= s.approach_tolerance_m
+        if self._arrived.update(arrived, self._now_s, s.approach_settle_s):
+            self._enter(
+                Phase.SEARCH,
+                f"perching area reached ({dist_m * 100:.0f} cm from the goal): search",
+            )
 
     def _search(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
         s = self.settings
@@ -672,7 +665,7 @@ class Planner:
     def _alignment(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
         s = self.settings
         if not view.usable:
-            self._in_gate_since_s = None
+            self._in_gate.reset()
             self._lost("")
             return
         if d is None:
@@ -680,16 +673,12 @@ class Planner:
         e = view.error
         self._track_target(d, e, dt_s)
         _, h_cm = self._horizontal_error(d, e)
-        if h_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg:
-            if self._in_gate_since_s is None:
-                self._in_gate_since_s = self._now_s
-            if self._now_s - self._in_gate_since_s >= s.align_hold_s:
-                self._enter(
-                    Phase.ASCEND,
-                    f"aligned: {h_cm:.1f} cm, {abs(e.psi_deg):.1f} deg: ascend",
-                )
-        else:
-            self._in_gate_since_s = None
+        in_gate = h_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg
+        if self._in_gate.update(in_gate, self._now_s, s.align_hold_s):
+            self._enter(
+                Phase.ASCEND,
+                f"aligned: {h_cm:.1f} cm, {abs(e.psi_deg):.1f} deg: ascend",
+            )
 
     def _ascend(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
         s = self.settings
@@ -817,14 +806,10 @@ class Planner:
 
     def _landing(self, d: records.DroneState | None, view: EstimateView, dt_s: float) -> None:
         s = self.settings
-        if d is not None and d.z_m - s.floor_height_m <= s.landed_height_m:
-            if self._landed_since_s is None:
-                self._landed_since_s = self._now_s
-            if self._now_s - self._landed_since_s >= s.landed_settle_s:
-                self._enter(Phase.LANDED, f"on the floor (z {d.z_m:.2f} m): motors off")
-                return
-        else:
-            self._landed_since_s = None
+        down = d is not None and d.z_m - s.floor_height_m <= s.landed_height_m
+        if self._landed.update(down, self._now_s, s.landed_settle_s):
+            self._enter(Phase.LANDED, f"on the floor (z {d.z_m:.2f} m): motors off")
+            return
         if self._now_s >= self._land_deadline_s:
             where = f"z {d.z_m:.2f} m" if d is not None else "no state"
             self._enter(Phase.LANDED, f"land time elapsed ({where}): motors off")
