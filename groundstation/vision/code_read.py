@@ -37,6 +37,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from groundstation.vision.small_linalg import homography_4pt
+
 #: Blur widths tried (px, Gaussian sigma of optics + pixel integration); the best fit wins.
 DEFAULT_SIGMAS_PX = (0.65, 0.85, 1.1)
 #: A read must see the ink at least this much darker than the paper (grey levels) ...
@@ -76,42 +78,6 @@ def _phi(t, table):  # pragma: no cover - compiled
         return 1.0
     f = s - i
     return table[i] * (1.0 - f) + table[i + 1] * f
-
-
-@njit(cache=True, nogil=True)
-def _solve_small(a, b):  # pragma: no cover - compiled
-    """Gaussian elimination with partial pivoting of a small system (NaN if singular).
-
-    WHY not np.linalg.solve: for these sizes its LAPACK call costs more than the solve.
-    """
-    n = a.shape[0]
-    m = a.copy()
-    x = b.copy()
-    for c in range(n):
-        piv = c
-        big = abs(m[c, c])
-        for r in range(c + 1, n):
-            if abs(m[r, c]) > big:
-                big = abs(m[r, c])
-                piv = r
-        if not big > 0.0:
-            return np.full(n, np.nan)
-        if piv != c:
-            for k in range(n):
-                m[c, k], m[piv, k] = m[piv, k], m[c, k]
-            x[c], x[piv] = x[piv], x[c]
-        for r in range(c + 1, n):
-            f = m[r, c] / m[c, c]
-            if f != 0.0:
-                for k in range(c, n):
-                    m[r, k] -= f * m[c, k]
-                x[r] -= f * x[c]
-    for r in range(n - 1, -1, -1):
-        t = x[r]
-        for k in range(r + 1, n):
-            t -= m[r, k] * x[k]
-        x[r] = t / m[r, r]
-    return x
 
 
 @njit(cache=True, nogil=True)
@@ -171,18 +137,7 @@ def _cell_to_pixel(corners, n):  # pragma: no cover - compiled
     """3x3 homography from cell coordinates (x = column, y = row, 0..n) to pixels."""
     fn = float(n)
     src = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i in range(4):
-        x, y = src[i, 0], src[i, 1]
-        u, v = corners[i, 0], corners[i, 1]
-        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
-        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
-        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
-        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
-        b[2 * i] = u
-        b[2 * i + 1] = v
-    h = _solve_small(a, b)
+    h = homography_4pt(src, corners)
     out = np.ones((3, 3))
     for i in range(8):
         out[i // 3, i % 3] = h[i]

@@ -37,10 +37,11 @@ import cv2
 import numpy as np
 from numba import njit
 
-from groundstation.vision.code_read import CodeReader, _solve_small
+from groundstation.vision.code_read import CodeReader
 from groundstation.vision.edges import EdgeFit, EdgeRefiner, quad_side_px
 from groundstation.vision.lens import Lens, _project
 from groundstation.vision.settings import DetectionSettings
+from groundstation.vision.small_linalg import homography_4pt
 
 __all__ = [
     "Detection", "DetectResult", "Hint", "MarkerDetector", "MarkerSpec",
@@ -121,18 +122,7 @@ def _planar_map(src, dst, pts, k, d, r_max, fisheye):  # pragma: no cover - comp
     One compiled call for what the read path does every frame (~2 us instead of ~8 us of
     OpenCV and numpy calls).
     """
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i in range(4):
-        x, y = src[i, 0], src[i, 1]
-        u, v = dst[i, 0], dst[i, 1]
-        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
-        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
-        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
-        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
-        b[2 * i] = u
-        b[2 * i + 1] = v
-    h = _solve_small(a, b)
+    h = homography_4pt(src, dst)
     out_n = np.empty((pts.shape[0], 2))
     for i in range(pts.shape[0]):
         x, y = pts[i, 0], pts[i, 1]

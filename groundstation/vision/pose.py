@@ -27,6 +27,7 @@ from numba import njit
 
 from groundstation.frames import CameraMount, level_from_body
 from groundstation.vision.lens import Lens, _project
+from groundstation.vision.small_linalg import homography_4pt
 
 #: The other IPPE solution wins only if it fits this many times better and by this much (px).
 _AMBIGUITY_RATIO = 4.0
@@ -217,18 +218,7 @@ def _ippe_square(obj, xy):  # pragma: no cover - compiled
         if not (half > 0.0 and abs(obj[i, 0] - sx * half) <= tol and abs(obj[i, 1] - sy * half) <= tol
                 and abs(obj[i, 2]) <= tol):
             return -1, rots, ts
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i in range(4):
-        x, y = obj[i, 0], obj[i, 1]
-        u, v = xy[i, 0], xy[i, 1]
-        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
-        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
-        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
-        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
-        b[2 * i] = u
-        b[2 * i + 1] = v
-    h = _solve_8(a, b)
+    h = homography_4pt(obj[:, :2].copy(), xy)
     if not np.isfinite(h).all():
         return 0, rots, ts
     vx, vy = h[2], h[5]
@@ -323,39 +313,6 @@ def _ippe_square(obj, xy):  # pragma: no cover - compiled
         rots[sol] = rot
         ts[sol] = t
     return 2, rots, ts
-
-
-@njit(cache=True, nogil=True)
-def _solve_8(a, b):  # pragma: no cover - compiled
-    """Gaussian elimination with partial pivoting of a small system (NaN if singular)."""
-    n = a.shape[0]
-    m = a.copy()
-    x = b.copy()
-    for c in range(n):
-        piv = c
-        big = abs(m[c, c])
-        for r in range(c + 1, n):
-            if abs(m[r, c]) > big:
-                big = abs(m[r, c])
-                piv = r
-        if not big > 1e-300:
-            return np.full(n, np.nan)
-        if piv != c:
-            for k in range(n):
-                m[c, k], m[piv, k] = m[piv, k], m[c, k]
-            x[c], x[piv] = x[piv], x[c]
-        for r in range(c + 1, n):
-            f = m[r, c] / m[c, c]
-            if f != 0.0:
-                for k in range(c, n):
-                    m[r, k] -= f * m[c, k]
-                x[r] -= f * x[c]
-    for r in range(n - 1, -1, -1):
-        t = x[r]
-        for k in range(r + 1, n):
-            t -= m[r, k] * x[k]
-        x[r] = t / m[r, r]
-    return x
 
 
 @njit(cache=True, nogil=True)

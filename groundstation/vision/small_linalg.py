@@ -1,0 +1,61 @@
+"""Compiled tiny linear algebra shared by the vision hot loops (numba).
+
+WHY not np.linalg / cv2.getPerspectiveTransform: for 8x8 systems solved every frame their call
+overhead costs more than the solve itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def solve_small(a, b):  # pragma: no cover - compiled
+    """Gaussian elimination with partial pivoting of a small system (NaN if singular)."""
+    n = a.shape[0]
+    m = a.copy()
+    x = b.copy()
+    for c in range(n):
+        piv = c
+        big = abs(m[c, c])
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > big:
+                big = abs(m[r, c])
+                piv = r
+        if not big > 1e-300:
+            return np.full(n, np.nan)
+        if piv != c:
+            for k in range(n):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+            x[c], x[piv] = x[piv], x[c]
+        for r in range(c + 1, n):
+            f = m[r, c] / m[c, c]
+            if f != 0.0:
+                for k in range(c, n):
+                    m[r, k] -= f * m[c, k]
+                x[r] -= f * x[c]
+    for r in range(n - 1, -1, -1):
+        t = x[r]
+        for k in range(r + 1, n):
+            t -= m[r, k] * x[k]
+        x[r] = t / m[r, r]
+    return x
+
+
+@njit(cache=True, nogil=True)
+def homography_4pt(src, dst):  # pragma: no cover - compiled
+    """The 8 free entries (h33 = 1) of the homography taking the 4 points ``src`` to ``dst``
+    (both (4, 2)), row-major; NaN if the points are degenerate."""
+    a = np.zeros((8, 8))
+    b = np.zeros(8)
+    for i in range(4):
+        x, y = src[i, 0], src[i, 1]
+        u, v = dst[i, 0], dst[i, 1]
+        a[2 * i, 0], a[2 * i, 1], a[2 * i, 2] = x, y, 1.0
+        a[2 * i, 6], a[2 * i, 7] = -u * x, -u * y
+        a[2 * i + 1, 3], a[2 * i + 1, 4], a[2 * i + 1, 5] = x, y, 1.0
+        a[2 * i + 1, 6], a[2 * i + 1, 7] = -v * x, -v * y
+        b[2 * i] = u
+        b[2 * i + 1] = v
+    return solve_small(a, b)
