@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import os
 import statistics
@@ -33,7 +34,7 @@ def _pct(values: list[float], q: float) -> float:
     if not values:
         return float("nan")
     s = sorted(values)
-    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
 
 
 async def _lag_probe(samples: list[float], period_s: float = 0.005) -> None:
@@ -53,7 +54,9 @@ async def _one_inproc(seed: int, with_dashboard: bool, timeout_s: float) -> dict
     from groundstation.records import PlannerTick
 
     profile = load_profile(None)
-    profile = profile.model_copy(update={"logbook": profile.logbook.model_copy(update={"enabled": False})})
+    profile = profile.model_copy(
+        update={"logbook": profile.logbook.model_copy(update={"enabled": False})}
+    )
     pipeline = Pipeline(profile, simulate=True, seed=seed)
     ticks = pipeline.bus.subscribe(PlannerTick, coalesce=False, max_events=1_000_000)
     lag: list[float] = []
@@ -90,7 +93,7 @@ async def _one_inproc(seed: int, with_dashboard: bool, timeout_s: float) -> dict
     while (rec := ticks.get_nowait()) is not None:
         times.append(rec.time_s)
     scale = pipeline.clock.scale
-    intervals_ms = [(b - a) * 1000.0 / scale for a, b in zip(times, times[1:])]
+    intervals_ms = [(b - a) * 1000.0 / scale for a, b in itertools.pairwise(times)]
     span_s = (times[-1] - times[0]) if len(times) > 1 else float("nan")
     return {
         "seed": seed,
@@ -115,12 +118,28 @@ def _one_pty(seed: int, with_dashboard: bool, timeout_s: float) -> dict:
     import subprocess
 
     out = Path(tempfile.mkdtemp()) / "summary.json"
-    cmd = [sys.executable, "-m", "groundstation", "fly", "--sim", "--seed", str(seed), "--no-log",
-           "--summary-json", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "groundstation",
+        "fly",
+        "--sim",
+        "--seed",
+        str(seed),
+        "--no-log",
+        "--summary-json",
+        str(out),
+    ]
     wall0 = time.monotonic()
     if not with_dashboard:
-        subprocess.run(cmd + ["--headless"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       timeout=timeout_s, check=False)
+        subprocess.run(
+            cmd + ["--headless"],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            timeout=timeout_s,
+            check=False,
+        )
     else:
         pid, fd = pty.fork()
         if pid == 0:  # child: the operator's terminal
@@ -152,7 +171,11 @@ def _one_pty(seed: int, with_dashboard: bool, timeout_s: float) -> dict:
                     os.write(fd, typed.pop(0)[1].encode())
                     tail = b""
                 # The dashboard stays open after the run ends (the operator reads it): quit then.
-                if not typed and b"RUN ENDED" in tail and (quit_sent_s is None or now - quit_sent_s > 2.0):
+                if (
+                    not typed
+                    and b"RUN ENDED" in tail
+                    and (quit_sent_s is None or now - quit_sent_s > 2.0)
+                ):
                     os.write(fd, b"q")
                     quit_sent_s = now
                 done, _ = os.waitpid(pid, os.WNOHANG)
@@ -166,11 +189,21 @@ def _one_pty(seed: int, with_dashboard: bool, timeout_s: float) -> dict:
             os.close(fd)
     wall_s = time.monotonic() - wall0
     if not out.exists():
-        return {"seed": seed, "dashboard": with_dashboard, "outcome": "no summary", "setpoint_rate_hz": float("nan"),
-                "wall_s": wall_s}
+        return {
+            "seed": seed,
+            "dashboard": with_dashboard,
+            "outcome": "no summary",
+            "setpoint_rate_hz": float("nan"),
+            "wall_s": wall_s,
+        }
     s = json.loads(out.read_text())
-    return {"seed": seed, "dashboard": with_dashboard, "outcome": s["outcome"],
-            "setpoint_rate_hz": s["setpoint_rate_hz"], "wall_s": wall_s}
+    return {
+        "seed": seed,
+        "dashboard": with_dashboard,
+        "outcome": s["outcome"],
+        "setpoint_rate_hz": s["setpoint_rate_hz"],
+        "wall_s": wall_s,
+    }
 
 
 def _table(rows: list[dict], keys: list[str]) -> str:
@@ -205,12 +238,28 @@ def main(argv: list[str] | None = None) -> int:
         for seed in seeds:
             for dash in (False, True):
                 rows.append(asyncio.run(_one_inproc(seed, dash, args.timeout)))
-                print(f"inproc seed {seed} dashboard={dash}: {rows[-1]['outcome']}", file=sys.stderr)
-        keys = ["seed", "dashboard", "outcome", "setpoint_rate_hz", "planner_rate_hz", "tick_p50_ms",
-                "tick_p99_ms", "tick_max_ms", "loop_lag_p99_ms", "loop_lag_max_ms", "ui_refresh_hz"]
+                print(
+                    f"inproc seed {seed} dashboard={dash}: {rows[-1]['outcome']}", file=sys.stderr
+                )
+        keys = [
+            "seed",
+            "dashboard",
+            "outcome",
+            "setpoint_rate_hz",
+            "planner_rate_hz",
+            "tick_p50_ms",
+            "tick_p99_ms",
+            "tick_max_ms",
+            "loop_lag_p99_ms",
+            "loop_lag_max_ms",
+            "ui_refresh_hz",
+        ]
         print("in-process (Textual headless driver), clock x1\n" + _table(rows, keys))
-        means = {f"{k}_{'dashboard' if d else 'headless'}": _mean(rows, k, d)
-                 for k in keys[3:] for d in (False, True)}
+        means = {
+            f"{k}_{'dashboard' if d else 'headless'}": _mean(rows, k, d)
+            for k in keys[3:]
+            for d in (False, True)
+        }
         print("means: " + ", ".join(f"{k}={v:.2f}" for k, v in means.items()) + "\n")
         result["inproc"] = {"rows": rows, "means": means}
     if args.mode in ("pty", "both"):
@@ -220,9 +269,16 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(_one_pty(seed, dash, args.timeout))
                 print(f"pty seed {seed} dashboard={dash}: {rows[-1]['outcome']}", file=sys.stderr)
         keys = ["seed", "dashboard", "outcome", "setpoint_rate_hz", "wall_s"]
-        print("real command (groundstation fly --sim, dashboard in a pseudo-terminal)\n" + _table(rows, keys))
-        means = {f"setpoint_rate_hz_{'dashboard' if d else 'headless'}": _mean(rows, "setpoint_rate_hz", d)
-                 for d in (False, True)}
+        print(
+            "real command (groundstation fly --sim, dashboard in a pseudo-terminal)\n"
+            + _table(rows, keys)
+        )
+        means = {
+            f"setpoint_rate_hz_{'dashboard' if d else 'headless'}": _mean(
+                rows, "setpoint_rate_hz", d
+            )
+            for d in (False, True)
+        }
         print("means: " + ", ".join(f"{k}={v:.2f}" for k, v in means.items()))
         result["pty"] = {"rows": rows, "means": means}
     if args.json:

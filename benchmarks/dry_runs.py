@@ -18,7 +18,6 @@ import json
 import math
 import multiprocessing
 import os
-import statistics
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -28,30 +27,30 @@ import numpy as np
 CONDITIONS = {
     # The nominal set: camera noise, bursts of dropped frames, 5% radio loss, 30 ms
     # latency (one way, each way), light wind.
-    "nominal": dict(
-        camera_noise_sigma=(1.5, 4.0),
-        camera_drop_burst_rate=0.03,
-        camera_drop_burst_frames=4,
-        radio_loss_rate=0.05,
+    "nominal": {
+        "camera_noise_sigma": (1.5, 4.0),
+        "camera_drop_burst_rate": 0.03,
+        "camera_drop_burst_frames": 4,
+        "radio_loss_rate": 0.05,
         # A Crazyradio PA re-sends an unacknowledged packet (ARC), so 5% loss per attempt shows
         # as retries, delay and lower link quality; "drop" (no retries) is --loss-mode drop.
-        radio_loss_mode="retry",
-        radio_latency_ms=30.0,
-        wind_mean_mps=0.10,
-        wind_gust_std_mps=0.05,
-    ),
+        "radio_loss_mode": "retry",
+        "radio_latency_ms": 30.0,
+        "wind_mean_mps": 0.10,
+        "wind_gust_std_mps": 0.05,
+    },
     # Harder: stronger gusts, 20% dropped frames, 150 ms latency.
-    "hard": dict(
-        camera_noise_sigma=(2.0, 5.0),
-        camera_drop_rate=0.20,
-        camera_drop_burst_rate=0.03,
-        camera_drop_burst_frames=6,
-        radio_loss_rate=0.05,
-        radio_loss_mode="retry",
-        radio_latency_ms=150.0,
-        wind_mean_mps=0.25,
-        wind_gust_std_mps=0.20,
-    ),
+    "hard": {
+        "camera_noise_sigma": (2.0, 5.0),
+        "camera_drop_rate": 0.20,
+        "camera_drop_burst_rate": 0.03,
+        "camera_drop_burst_frames": 6,
+        "radio_loss_rate": 0.05,
+        "radio_loss_mode": "retry",
+        "radio_latency_ms": 150.0,
+        "wind_mean_mps": 0.25,
+        "wind_gust_std_mps": 0.20,
+    },
 }
 
 
@@ -77,7 +76,11 @@ def run_overrides(
         "sim.seed": seed,
         "sim.time_scale": time_scale,
         "sim.start_flying": True,
-        "sim.start_position_m": [tx + r_m * math.cos(a), ty + r_m * math.sin(a), ceiling - below_m - gear_z],
+        "sim.start_position_m": [
+            tx + r_m * math.cos(a),
+            ty + r_m * math.sin(a),
+            ceiling - below_m - gear_z,
+        ],
         "sim.start_yaw_deg": float(rng.uniform(-180.0, 180.0)),
         "sim.camera_noise_sigma": float(rng.uniform(lo, hi)),
         "sim.camera_drop_burst_rate": c["camera_drop_burst_rate"],
@@ -104,12 +107,14 @@ def one_run(seed: int, conditions: str, time_scale: float, loss_mode: str | None
     from groundstation.pipeline import Pipeline
     from groundstation.profile import load_profile
 
-    profile = apply_overrides(load_profile(), run_overrides(seed, conditions, time_scale, loss_mode))
+    profile = apply_overrides(
+        load_profile(), run_overrides(seed, conditions, time_scale, loss_mode)
+    )
     t0 = time.monotonic()
     try:
         summary = asyncio.run(Pipeline(profile, simulate=True, seed=seed, log_runs=False).run())
         out = summary.as_dict()
-    except Exception as exc:  # a crash of the harness is a result too, never hidden
+    except Exception as exc:  # noqa: BLE001 - a crash of the harness is a result too, never hidden
         out = {"outcome": "error", "reason": f"{type(exc).__name__}: {exc}", "duration_s": 0.0}
     out["wall_s"] = time.monotonic() - t0
     out["seed"] = seed
@@ -120,7 +125,9 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def summarise(results: list[dict], wall_s: float, conditions: str, workers: int, scale: float) -> dict:
+def summarise(
+    results: list[dict], wall_s: float, conditions: str, workers: int, scale: float
+) -> dict:
     n = len(results)
     perched = [r for r in results if r["outcome"] == "perched"]
     errors = [r["final_error_cm"] for r in perched if r.get("final_error_cm") is not None]
@@ -139,13 +146,20 @@ def summarise(results: list[dict], wall_s: float, conditions: str, workers: int,
         "outcomes": outcomes,
         "crashes": outcomes.get("crashed", 0),
         "final_error_cm": {
-            "median": _pct(errors, 50), "p95": _pct(errors, 95), "max": max(errors, default=float("nan"))
+            "median": _pct(errors, 50),
+            "p95": _pct(errors, 95),
+            "max": max(errors, default=float("nan")),
         },
-        "time_to_perch_s": {"median": _pct(ttp, 50), "p95": _pct(ttp, 95), "max": max(ttp, default=float("nan"))},
+        "time_to_perch_s": {
+            "median": _pct(ttp, 50),
+            "p95": _pct(ttp, 95),
+            "max": max(ttp, default=float("nan")),
+        },
         "attempts_when_perched": dict(sorted(attempts.items())),
         "setpoint_rate_hz_median": _pct([r.get("setpoint_rate_hz", 0.0) for r in results], 50),
         "frames_dropped_fraction": (
-            sum(r.get("frames_dropped", 0) for r in results) / max(1, sum(r.get("frames_seen", 0) for r in results))
+            sum(r.get("frames_dropped", 0) for r in results)
+            / max(1, sum(r.get("frames_seen", 0) for r in results))
         ),
         "wall_s": wall_s,
         "simulated_s": sim_s,
@@ -154,7 +168,8 @@ def summarise(results: list[dict], wall_s: float, conditions: str, workers: int,
         "time_scale": scale,
         "failures": [
             {k: r.get(k) for k in ("seed", "outcome", "reason", "final_error_cm", "attempts")}
-            for r in results if r["outcome"] != "perched"
+            for r in results
+            if r["outcome"] != "perched"
         ],
     }
 
@@ -167,13 +182,25 @@ def print_table(s: dict) -> None:
         ("perch success", f"{100 * s['success_rate']:.1f} %"),
         ("outcomes", ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items()))),
         ("crashes", str(s["crashes"])),
-        ("final error median / p95 / max", f"{fe['median']:.2f} / {fe['p95']:.2f} / {fe['max']:.2f} cm"),
-        ("time to perch median / p95 / max", f"{tp['median']:.1f} / {tp['p95']:.1f} / {tp['max']:.1f} s"),
-        ("attempts (perched runs)", ", ".join(f"{k}: {v}" for k, v in s["attempts_when_perched"].items())),
+        (
+            "final error median / p95 / max",
+            f"{fe['median']:.2f} / {fe['p95']:.2f} / {fe['max']:.2f} cm",
+        ),
+        (
+            "time to perch median / p95 / max",
+            f"{tp['median']:.1f} / {tp['p95']:.1f} / {tp['max']:.1f} s",
+        ),
+        (
+            "attempts (perched runs)",
+            ", ".join(f"{k}: {v}" for k, v in s["attempts_when_perched"].items()),
+        ),
         ("setpoint rate (median run)", f"{s['setpoint_rate_hz_median']:.1f} Hz"),
         ("frames dropped", f"{100 * s['frames_dropped_fraction']:.1f} %"),
         ("wall time", f"{s['wall_s']:.0f} s for {s['simulated_s']:.0f} simulated s"),
-        ("speed-up vs real time", f"{s['speedup_vs_real_time']:.2f}x ({s['workers']} workers, clock x{s['time_scale']:g})"),
+        (
+            "speed-up vs real time",
+            f"{s['speedup_vs_real_time']:.2f}x ({s['workers']} workers, clock x{s['time_scale']:g})",
+        ),
     ]
     width = max(len(k) for k, _ in rows)
     print()
@@ -184,11 +211,15 @@ def print_table(s: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--runs", type=int, default=200)
     p.add_argument("--conditions", choices=[*CONDITIONS, "both"], default="nominal")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 2)
-    p.add_argument("--time-scale", type=float, default=2.0, help="simulated seconds per wall second per run")
+    p.add_argument(
+        "--time-scale", type=float, default=2.0, help="simulated seconds per wall second per run"
+    )
     p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--loss-mode", choices=["retry", "drop"], help="override the radio loss model")
     p.add_argument("--json", type=str, help="write the figures here")
@@ -202,7 +233,9 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.monotonic()
         # (No max_tasks_per_child: on Python 3.11 replacing workers can deadlock the pool.)
         with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            futures = [pool.submit(one_run, s, conditions, args.time_scale, args.loss_mode) for s in seeds]
+            futures = [
+                pool.submit(one_run, s, conditions, args.time_scale, args.loss_mode) for s in seeds
+            ]
             for i, fut in enumerate(as_completed(futures), 1):
                 r = fut.result()
                 results.append(r)
@@ -210,9 +243,16 @@ def main(argv: list[str] | None = None) -> int:
                     f"  [{i:3d}/{args.runs}] seed {r['seed']:4d} {r['outcome']:<8} "
                     f"err {r.get('final_error_cm') if r.get('final_error_cm') is None else round(r['final_error_cm'], 2)} cm  "
                     f"{r.get('duration_s', 0):5.1f} sim-s in {r['wall_s']:5.1f} s",
-                    file=sys.stderr, flush=True,
+                    file=sys.stderr,
+                    flush=True,
                 )
-        s = summarise(sorted(results, key=lambda r: r["seed"]), time.monotonic() - t0, conditions, args.workers, args.time_scale)
+        s = summarise(
+            sorted(results, key=lambda r: r["seed"]),
+            time.monotonic() - t0,
+            conditions,
+            args.workers,
+            args.time_scale,
+        )
         print_table(s)
         report[conditions] = s
     if args.json:

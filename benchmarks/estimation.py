@@ -86,7 +86,9 @@ def frame_times(rng: np.random.Generator) -> np.ndarray:
     return np.cumsum(dt)
 
 
-def dropped_mask(times: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[int, int]]]:
+def dropped_mask(
+    times: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Frames lost in transmission: bursts of 1-12 frames and the 1 s outage at 18 s."""
     drop = np.zeros(len(times), bool)
     bursts = []
@@ -102,7 +104,7 @@ def dropped_mask(times: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarra
     outage = (times >= OUTAGE_START_S) & (times < OUTAGE_START_S + OUTAGE_S)
     drop |= outage
     idx = np.flatnonzero(outage)
-    bursts.append((int(idx[0]), int(len(idx))))
+    bursts.append((int(idx[0]), len(idx)))
     return drop, bursts
 
 
@@ -123,8 +125,15 @@ class Sequence:
 
 def _measurement(marker: str, error: PoseError, t: float) -> records.MarkerMeasurement:
     return records.MarkerMeasurement(
-        marker=marker, dictionary="", id=0, corners_px=np.zeros((4, 2)), rvec=np.zeros(3),
-        tvec_m=np.zeros(3), reprojection_error_px=0.0, error=error, vision_tilt_deg=0.0,
+        marker=marker,
+        dictionary="",
+        id=0,
+        corners_px=np.zeros((4, 2)),
+        rvec=np.zeros(3),
+        tvec_m=np.zeros(3),
+        reprojection_error_px=0.0,
+        error=error,
+        vision_tilt_deg=0.0,
         capture_time_s=t,
     )
 
@@ -153,14 +162,18 @@ def build_sequence(profile: Profile, source: str, seed: int = 7) -> Sequence:
     times = frame_times(rng)
     dropped, bursts = dropped_mask(times, rng)
     ceiling = profile.sim.ceiling_height_m
-    target = ceiling_target_pose(*profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg)
+    target = ceiling_target_pose(
+        *profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg
+    )
     gear = np.asarray(profile.gear.position_m)
     poses = [drone_pose(float(t), ceiling) for t in times]
     truth = [true_error(p, target, gear) for p in poses]
     detections: list[records.FrameDetections] = []
     perception_ms = None
     if source == "render":
-        detections, perception_ms = rendered_detections(profile, poses, target, times, truth, dropped, seed)
+        detections, perception_ms = rendered_detections(
+            profile, poses, target, times, truth, dropped, seed
+        )
     else:
         for k, (t, e) in enumerate(zip(times, truth)):
             ms = () if dropped[k] else simulated_measurements(e, float(t), rng)
@@ -182,10 +195,17 @@ def rendered_detections(profile, poses, target, times, truth, dropped, seed):
 
     calibration = load_calibration(profile.calibration_path)
     camera = SyntheticCamera(
-        calibration, NestedTarget.from_settings(profile.target),
-        profile.camera.mount.camera_mount(), seed=seed, noise_seed=seed,
+        calibration,
+        NestedTarget.from_settings(profile.target),
+        profile.camera.mount.camera_mount(),
+        seed=seed,
+        noise_seed=seed,
     )
-    perception = Perception.from_profile(profile) if hasattr(Perception, "from_profile") else Perception(profile)
+    perception = (
+        Perception.from_profile(profile)
+        if hasattr(Perception, "from_profile")
+        else Perception(profile)
+    )
     rng = np.random.default_rng(seed + 1)
     out = []
     spent = []
@@ -194,8 +214,9 @@ def rendered_detections(profile, poses, target, times, truth, dropped, seed):
             out.append(records.FrameDetections(k, float(t), (), truth=e))
             continue
         gain = 1.0 + 0.15 * math.sin(0.3 * float(t))
-        image = camera.render(pose, target, rng=rng, noise_sigma=2.5, blur_sigma_px=0.3,
-                              exposure_gain=gain)
+        image = camera.render(
+            pose, target, rng=rng, noise_sigma=2.5, blur_sigma_px=0.3, exposure_gain=gain
+        )
         frame = records.Frame(image=image, capture_time_s=float(t), index=k, source="sim", truth=e)
         roll, pitch = _roll_pitch(pose)
         t0 = time.perf_counter()
@@ -234,16 +255,29 @@ def _stats(errors: list[np.ndarray]) -> dict:
     if not errors:
         return {"n": 0, "rms": [math.nan] * 4, "max": [math.nan] * 4}
     a = np.abs(np.array(errors))
-    return {"n": int(len(a)), "rms": np.sqrt(np.mean(a**2, axis=0)).tolist(), "max": a.max(axis=0).tolist()}
+    return {
+        "n": len(a),
+        "rms": np.sqrt(np.mean(a**2, axis=0)).tolist(),
+        "max": a.max(axis=0).tolist(),
+    }
 
 
 def run_estimator(seq: Sequence, settings: EstimationSettings, latency_s: float = 0.04) -> dict:
     """Feed the sequence through an Estimator; collect every figure of the table."""
     est = Estimator(settings)
     buckets: dict[str, list[np.ndarray]] = {
-        k: [] for k in ("raw large", "raw small", "raw merged", "filtered large",
-                        "filtered small", "merged", "merged in gaps", "merged stale",
-                        "merged predicted")
+        k: []
+        for k in (
+            "raw large",
+            "raw small",
+            "raw merged",
+            "filtered large",
+            "filtered small",
+            "merged",
+            "merged in gaps",
+            "merged stale",
+            "merged predicted",
+        )
     }
     missing_raw = missing_out = missing_short_gap = 0
     gap_run = 0
@@ -300,12 +334,17 @@ def run_estimator(seq: Sequence, settings: EstimationSettings, latency_s: float 
     for start, length in seq.bursts:
         errs = [merged_err[i] for i in range(start, start + length)]
         present = [e for e in errs if e is not None]
-        gaps.append({
-            "start_s": float(seq.times[start]), "frames": length,
-            "missing_frames": sum(e is None for e in errs),
-            "max_pos_err_cm": float(max(np.linalg.norm(e[:3]) for e in present)) if present else None,
-            "max_psi_err_deg": float(max(abs(e[3]) for e in present)) if present else None,
-        })
+        gaps.append(
+            {
+                "start_s": float(seq.times[start]),
+                "frames": length,
+                "missing_frames": sum(e is None for e in errs),
+                "max_pos_err_cm": float(max(np.linalg.norm(e[:3]) for e in present))
+                if present
+                else None,
+                "max_psi_err_deg": float(max(abs(e[3]) for e in present)) if present else None,
+            }
+        )
     return {
         "errors": {k: _stats(v) for k, v in buckets.items()},
         "frames": len(seq.detections),
@@ -337,9 +376,14 @@ def sweep(seq: Sequence, base: EstimationSettings, quick: bool) -> list[dict]:
             rows.append(_sweep_row(s, run_estimator(seq, s)))
     for k1 in k1s:
         for accel in accels:
-            s = base.model_copy(update={
-                "k1": k1, "process_noise": "white_acceleration",
-                "accel_std_cm_s2": accel, "yaw_accel_std_deg_s2": accel})
+            s = base.model_copy(
+                update={
+                    "k1": k1,
+                    "process_noise": "white_acceleration",
+                    "accel_std_cm_s2": accel,
+                    "yaw_accel_std_deg_s2": accel,
+                }
+            )
             rows.append(_sweep_row(s, run_estimator(seq, s)))
     return rows
 
@@ -347,7 +391,9 @@ def sweep(seq: Sequence, base: EstimationSettings, quick: bool) -> list[dict]:
 def _sweep_row(s: EstimationSettings, r: dict) -> dict:
     gaps = r["errors"]["merged in gaps"]
     return {
-        "process_noise": s.process_noise, "k1": s.k1, "k2": s.k2 if s.process_noise == "paper" else None,
+        "process_noise": s.process_noise,
+        "k1": s.k1,
+        "k2": s.k2 if s.process_noise == "paper" else None,
         "accel_std_cm_s2": s.accel_std_cm_s2 if s.process_noise != "paper" else None,
         "merged_pos_rms_cm": score(r),
         "merged_psi_rms_deg": r["errors"]["merged"]["rms"][3],
@@ -360,15 +406,21 @@ def _sweep_row(s: EstimationSettings, r: dict) -> dict:
 # ---- weights ----------------------------------------------------------------------------------
 
 
-def weight_fit(seq_fit: Sequence, seq_eval: Sequence, seq_flight: Sequence, paper: MergeWeights) -> dict:
+def weight_fit(
+    seq_fit: Sequence, seq_eval: Sequence, seq_flight: Sequence, paper: MergeWeights
+) -> dict:
     """LMS weights from static stage-2 frames; residuals on held-out poses and on the flight."""
+
     def paired(seq: Sequence) -> PairedSamples:
         rows = []
         for det, truth in zip(seq.detections, seq.truth):
             f = det.by_marker()
             if "large" in f and "small" in f:
-                rows.append(np.concatenate([f["large"].error.as_array(), f["small"].error.as_array(),
-                                            truth.as_array()]))
+                rows.append(
+                    np.concatenate(
+                        [f["large"].error.as_array(), f["small"].error.as_array(), truth.as_array()]
+                    )
+                )
         a = np.array(rows).reshape(-1, 12)
         return PairedSamples(a[:, :4], a[:, 4:8], a[:, 8:])
 
@@ -380,22 +432,28 @@ def weight_fit(seq_fit: Sequence, seq_eval: Sequence, seq_flight: Sequence, pape
     for key, seq in (("held_out", seq_eval), ("flight", seq_flight)):
         test = paired(seq)
         res = {
-            "lms": residual_rms(test, fit.lms), "least_squares": residual_rms(test, fit.least_squares),
-            "paper": residual_rms(test, fit.paper), "large_only": residual_rms(test, np.ones(4)),
+            "lms": residual_rms(test, fit.lms),
+            "least_squares": residual_rms(test, fit.least_squares),
+            "paper": residual_rms(test, fit.paper),
+            "large_only": residual_rms(test, np.ones(4)),
             "small_only": residual_rms(test, np.zeros(4)),
         }
         out[f"{key}_samples"] = len(test)
-        out[f"{key}_residual_rms"] = {k: dict(zip(("x", "y", "z", "psi"), map(float, v)))
-                                      for k, v in res.items()}
+        out[f"{key}_residual_rms"] = {
+            k: dict(zip(("x", "y", "z", "psi"), map(float, v))) for k, v in res.items()
+        }
     return out
 
 
-def static_poses_sequence(profile: Profile, source: str, seed: int, poses_n: int = 10,
-                          frames_each: int = 100) -> Sequence:
+def static_poses_sequence(
+    profile: Profile, source: str, seed: int, poses_n: int = 10, frames_each: int = 100
+) -> Sequence:
     """The paper's protocol: random static poses in the stage-2 range, 100 frames each."""
     rng = np.random.default_rng(seed)
     ceiling = profile.sim.ceiling_height_m
-    target = ceiling_target_pose(*profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg)
+    target = ceiling_target_pose(
+        *profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg
+    )
     gear = np.asarray(profile.gear.position_m)
     poses, times = [], []
     t = 0.0
@@ -415,8 +473,12 @@ def static_poses_sequence(profile: Profile, source: str, seed: int, poses_n: int
     if source == "render":
         dets, ms = rendered_detections(profile, poses, target, times_a, truth, dropped, seed)
     else:
-        dets = [records.FrameDetections(k, float(tt), simulated_measurements(e, float(tt), rng), truth=e)
-                for k, (tt, e) in enumerate(zip(times_a, truth))]
+        dets = [
+            records.FrameDetections(
+                k, float(tt), simulated_measurements(e, float(tt), rng), truth=e
+            )
+            for k, (tt, e) in enumerate(zip(times_a, truth))
+        ]
         ms = None
     return Sequence(times_a, truth, dets, dropped, [], source, ms)
 
@@ -447,53 +509,97 @@ def _fmt_row(label: str, st: dict) -> str:
 
 def print_report(res: dict) -> None:
     main = res["main"]
-    print(f"\nsource: {res['source']}; {main['frames']} frames over {DURATION_S:.0f} s "
-          f"(~{FRAME_RATE_HZ:.0f} Hz, jittered), stage frames {main['stage_frames']}")
+    print(
+        f"\nsource: {res['source']}; {main['frames']} frames over {DURATION_S:.0f} s "
+        f"(~{FRAME_RATE_HZ:.0f} Hz, jittered), stage frames {main['stage_frames']}"
+    )
     print(f"settings: {res['settings']}")
     print(f"dropped-frame bursts (frames): {res['burst_lengths']}")
-    print("\nerror vs truth            RMS x_cm   y_cm   z_cm psi_deg |  max x_cm   y_cm   z_cm psi_deg")
+    print(
+        "\nerror vs truth            RMS x_cm   y_cm   z_cm psi_deg |  max x_cm   y_cm   z_cm psi_deg"
+    )
     print(f"{'':20s}{'frames':>6s}")
-    for label in ("raw large", "raw small", "raw merged", "filtered large", "filtered small",
-                  "merged", "merged in gaps", "merged stale", "merged predicted"):
+    for label in (
+        "raw large",
+        "raw small",
+        "raw merged",
+        "filtered large",
+        "filtered small",
+        "merged",
+        "merged in gaps",
+        "merged stale",
+        "merged predicted",
+    ):
         print(_fmt_row(label, main["errors"][label]))
-    print("  (filtered rows: frames where that marker was measured; 'merged in gaps': frames with no")
-    print("   measurement at all, coasted; 'stale'/'predicted': the merged error 40 ms after capture,")
+    print(
+        "  (filtered rows: frames where that marker was measured; 'merged in gaps': frames with no"
+    )
+    print(
+        "   measurement at all, coasted; 'stale'/'predicted': the merged error 40 ms after capture,"
+    )
     print("   as is vs Estimator.predict(now), both against the truth at that later time)")
-    print(f"\nmissing output: raw merged {main['missing_raw_frames']} frames, filtered+merged "
-          f"{main['missing_output_frames']} frames (all beyond n_max in long gaps); in gaps up to "
-          f"n_max: {main['missing_output_in_gaps_up_to_n_max']}")
+    print(
+        f"\nmissing output: raw merged {main['missing_raw_frames']} frames, filtered+merged "
+        f"{main['missing_output_frames']} frames (all beyond n_max in long gaps); in gaps up to "
+        f"n_max: {main['missing_output_in_gaps_up_to_n_max']}"
+    )
     print("\nerror of the merged output during each dropped-frame burst (max over the burst):")
     print(f"{'burst frames':>14s}{'missing':>9s}{'max 3-D cm':>12s}{'max psi deg':>13s}")
     for g in sorted(main["gaps"], key=lambda g: (g["frames"], g["start_s"])):
         pos = f"{g['max_pos_err_cm']:12.2f}" if g["max_pos_err_cm"] is not None else f"{'-':>12s}"
         psi = f"{g['max_psi_err_deg']:13.2f}" if g["max_psi_err_deg"] is not None else f"{'-':>13s}"
         print(f"{g['frames']:14d}{g['missing_frames']:9d}{pos}{psi}   (t = {g['start_s']:.1f} s)")
-    print(f"gate rejections: {main['rejected_measurements']}; largest frame-to-frame step of the "
-          f"merged output: {', '.join(f'{v:.2f}' for v in main['max_step'])} (cm, cm, cm, deg)")
-    print("\nk1/k2 sweep (same measurements): merged 3-D position RMS, heading RMS, 3-D RMS in gaps")
-    print(f"{'model':20s}{'k1':>7s}{'k2/accel':>10s}{'pos cm':>9s}{'psi deg':>9s}{'gap cm':>9s}{'rejected':>10s}")
+    print(
+        f"gate rejections: {main['rejected_measurements']}; largest frame-to-frame step of the "
+        f"merged output: {', '.join(f'{v:.2f}' for v in main['max_step'])} (cm, cm, cm, deg)"
+    )
+    print(
+        "\nk1/k2 sweep (same measurements): merged 3-D position RMS, heading RMS, 3-D RMS in gaps"
+    )
+    print(
+        f"{'model':20s}{'k1':>7s}{'k2/accel':>10s}{'pos cm':>9s}{'psi deg':>9s}{'gap cm':>9s}{'rejected':>10s}"
+    )
     for row in res["sweep"]:
         q = row["k2"] if row["k2"] is not None else row["accel_std_cm_s2"]
-        print(f"{row['process_noise']:20s}{row['k1']:7.3f}{q:10.3f}{row['merged_pos_rms_cm']:9.3f}"
-              f"{row['merged_psi_rms_deg']:9.3f}{row['gap_pos_rms_cm']:9.3f}{row['rejected']:10d}")
+        print(
+            f"{row['process_noise']:20s}{row['k1']:7.3f}{q:10.3f}{row['merged_pos_rms_cm']:9.3f}"
+            f"{row['merged_psi_rms_deg']:9.3f}{row['gap_pos_rms_cm']:9.3f}{row['rejected']:10d}"
+        )
     w = res["weights"]
-    print(f"\nmerge weights fitted (LMS) on {w['samples']} stage-2 frames of 10 static poses x 100 frames;")
-    print(f"residual RMS of the merged raw error vs truth on {w['held_out_samples']} frames of 10 other "
-          f"poses and on the {w['flight_samples']} stage-2 frames of the flight above")
-    print(f"{'':20s}{'w_x':>7s}{'w_y':>7s}{'w_z':>7s}{'w_psi':>7s}   held-out x,y,z cm / psi deg"
-          f"       flight x,y,z cm / psi deg")
-    rows = (("lms", "LMS (fitted)"), ("least_squares", "least squares"), ("paper", "paper"),
-            ("large_only", "large marker only"), ("small_only", "small marker only"))
+    print(
+        f"\nmerge weights fitted (LMS) on {w['samples']} stage-2 frames of 10 static poses x 100 frames;"
+    )
+    print(
+        f"residual RMS of the merged raw error vs truth on {w['held_out_samples']} frames of 10 other "
+        f"poses and on the {w['flight_samples']} stage-2 frames of the flight above"
+    )
+    print(
+        f"{'':20s}{'w_x':>7s}{'w_y':>7s}{'w_z':>7s}{'w_psi':>7s}   held-out x,y,z cm / psi deg"
+        f"       flight x,y,z cm / psi deg"
+    )
+    rows = (
+        ("lms", "LMS (fitted)"),
+        ("least_squares", "least squares"),
+        ("paper", "paper"),
+        ("large_only", "large marker only"),
+        ("small_only", "small marker only"),
+    )
     for key, label in rows:
         ww = w["weights"].get(key)
         wcells = "".join(f"{ww[a]:7.3f}" for a in ("x", "y", "z", "psi")) if ww else " " * 28
         h = w["held_out_residual_rms"][key]
         f = w["flight_residual_rms"][key]
-        print(f"{label:20s}{wcells}   " + "".join(f"{h[a]:7.4f}" for a in ("x", "y", "z", "psi"))
-              + "   " + "".join(f"{f[a]:7.4f}" for a in ("x", "y", "z", "psi")))
+        print(
+            f"{label:20s}{wcells}   "
+            + "".join(f"{h[a]:7.4f}" for a in ("x", "y", "z", "psi"))
+            + "   "
+            + "".join(f"{f[a]:7.4f}" for a in ("x", "y", "z", "psi"))
+        )
     if res.get("perception_median_ms") is not None:
-        print(f"\nperception median {res['perception_median_ms']:.2f} ms/frame; "
-              f"Estimator.update median {res['update_median_us']:.0f} us/frame")
+        print(
+            f"\nperception median {res['perception_median_ms']:.2f} ms/frame; "
+            f"Estimator.update median {res['update_median_us']:.0f} us/frame"
+        )
     else:
         print(f"\nEstimator.update median {res['update_median_us']:.0f} us/frame")
 
@@ -504,35 +610,58 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--profile", type=Path, default=None)
     parser.add_argument("--json", type=Path, metavar="FILE")
     parser.add_argument("--quick", action="store_true", help="Smaller sweep.")
-    parser.add_argument("--csv", type=Path, metavar="FILE",
-                        help="Write the static-pose frames as a fit-weights CSV (docs/estimation.md).")
+    parser.add_argument(
+        "--csv",
+        type=Path,
+        metavar="FILE",
+        help="Write the static-pose frames as a fit-weights CSV (docs/estimation.md).",
+    )
     parser.add_argument("--seed", type=int, default=7)
-    parser.add_argument("--process-noise", choices=("paper", "white_acceleration"),
-                        help="Override the profile's model for the main table.")
+    parser.add_argument(
+        "--process-noise",
+        choices=("paper", "white_acceleration"),
+        help="Override the profile's model for the main table.",
+    )
     parser.add_argument("--k1", type=float, help="Override the profile's k1 for the main table.")
     parser.add_argument("--k2", type=float, help="Override the profile's k2 for the main table.")
-    parser.add_argument("--accel", type=float,
-                        help="Override accel_std_cm_s2 and yaw_accel_std_deg_s2 for the main table.")
+    parser.add_argument(
+        "--accel",
+        type=float,
+        help="Override accel_std_cm_s2 and yaw_accel_std_deg_s2 for the main table.",
+    )
     args = parser.parse_args(argv)
     profile = load_profile(args.profile)
     source = args.source
     if source == "auto":
         try:
-            import groundstation.vision.perception  # noqa: F401
+            import groundstation.vision.perception
             import groundstation.vision.render  # noqa: F401
+
             source = "render"
         except ImportError:
             source = "sim"
-            print("rendering/perception not available: using simulated measurements", file=sys.stderr)
+            print(
+                "rendering/perception not available: using simulated measurements", file=sys.stderr
+            )
     t0 = time.perf_counter()
     seq = build_sequence(profile, source, seed=args.seed)
     ceiling = profile.sim.ceiling_height_m
-    target = ceiling_target_pose(*profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg)
+    target = ceiling_target_pose(
+        *profile.sim.target_position_m, ceiling, profile.sim.target_yaw_deg
+    )
     gear = np.asarray(profile.gear.position_m)
     seq.truth_at = lambda t: true_error(drone_pose(t, ceiling), target, gear)
-    overrides = {k: v for k, v in (("process_noise", args.process_noise), ("k1", args.k1),
-                                    ("k2", args.k2), ("accel_std_cm_s2", args.accel),
-                                    ("yaw_accel_std_deg_s2", args.accel)) if v is not None}
+    overrides = {
+        k: v
+        for k, v in (
+            ("process_noise", args.process_noise),
+            ("k1", args.k1),
+            ("k2", args.k2),
+            ("accel_std_cm_s2", args.accel),
+            ("yaw_accel_std_deg_s2", args.accel),
+        )
+        if v is not None
+    }
     settings = profile.estimation.model_copy(update=overrides)
     main_result = run_estimator(seq, settings)
     sweep_rows = sweep(seq, settings, args.quick)

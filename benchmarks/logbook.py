@@ -29,13 +29,20 @@ def _sim_images(profile, n: int):
     from groundstation.vision.render import SyntheticCamera
     from groundstation.vision.target import NestedTarget
 
-    camera = SyntheticCamera(load_calibration(profile.calibration_path),
-                             NestedTarget.from_settings(profile.target),
-                             profile.camera.mount.camera_mount(), seed=1)
+    camera = SyntheticCamera(
+        load_calibration(profile.calibration_path),
+        NestedTarget.from_settings(profile.target),
+        profile.camera.mount.camera_mount(),
+        seed=1,
+    )
     target = ceiling_target_pose(0.0, 0.0, 2.0, 0.0)
     rng = np.random.default_rng(1)
-    return [camera.render(Pose.from_xyz_rpy(0.02, -0.01, 1.2 + 0.6 * i / n, 1.0, -1.0, 10.0),
-                          target, rng=rng) for i in range(n)]
+    return [
+        camera.render(
+            Pose.from_xyz_rpy(0.02, -0.01, 1.2 + 0.6 * i / n, 1.0, -1.0, 10.0), target, rng=rng
+        )
+        for i in range(n)
+    ]
 
 
 def main() -> int:
@@ -90,9 +97,14 @@ def main() -> int:
         mcap_s = time.perf_counter() - t
         assert sink is not None and sink.frames_written == len(frames)
 
-    rows = {name: {"n": len(v), "median_us": statistics.median(v) * 1e6,
-                   "p99_us": sorted(v)[math.ceil(0.99 * (len(v) - 1))] * 1e6}
-            for name, v in sorted(per_type.items())}
+    rows = {
+        name: {
+            "n": len(v),
+            "median_us": statistics.median(v) * 1e6,
+            "p99_us": sorted(v)[math.ceil(0.99 * (len(v) - 1))] * 1e6,
+        }
+        for name, v in sorted(per_type.items())
+    }
     loop_s = sum(sum(v) for name, v in per_type.items() if name != "Frame")
     figures = {
         "flight_s": args.seconds,
@@ -108,18 +120,28 @@ def main() -> int:
         "mcap_export_s": mcap_s,
         "per_type": rows,
     }
-    print(f"synthetic perch of {args.seconds:.0f} s: {figures['records']} records + "
-          f"{figures['frames']} frames (640x480 grey, simulator camera)")
+    print(
+        f"synthetic perch of {args.seconds:.0f} s: {figures['records']} records + "
+        f"{figures['frames']} frames (640x480 grey, simulator camera)"
+    )
     print(f"{'record type':<18}{'n':>7}{'median us':>12}{'p99 us':>10}")
     for name, row in rows.items():
         print(f"{name:<18}{row['n']:>7}{row['median_us']:>12.1f}{row['p99_us']:>10.1f}")
-    print(f"event-loop time writing records : {figures['write_on_loop_per_flight_s_ms']:.1f} ms "
-          "per second of flight")
-    print(f"PNG encoding (worker thread)    : {figures['png_encode_ms_per_frame']:.1f} ms per frame")
-    print(f"disk                            : {figures['disk_mb_per_flight_s']:.2f} MB per second "
-          f"of flight ({figures['jsonl_mb_per_flight_s']:.3f} MB/s of it JSONL)")
-    print(f"read back                       : {figures['read_records_per_s']:.0f} records/s, "
-          f"{figures['read_frames_per_s']:.0f} frames/s")
+    print(
+        f"event-loop time writing records : {figures['write_on_loop_per_flight_s_ms']:.1f} ms "
+        "per second of flight"
+    )
+    print(
+        f"PNG encoding (worker thread)    : {figures['png_encode_ms_per_frame']:.1f} ms per frame"
+    )
+    print(
+        f"disk                            : {figures['disk_mb_per_flight_s']:.2f} MB per second "
+        f"of flight ({figures['jsonl_mb_per_flight_s']:.3f} MB/s of it JSONL)"
+    )
+    print(
+        f"read back                       : {figures['read_records_per_s']:.0f} records/s, "
+        f"{figures['read_frames_per_s']:.0f} frames/s"
+    )
     print(f"plot / MCAP export              : {plot_s:.2f} s / {mcap_s:.2f} s")
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")

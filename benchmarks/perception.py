@@ -45,7 +45,14 @@ import numpy as np
 
 from groundstation import records
 from groundstation.estimation.merge import merge_pair
-from groundstation.frames import Pose, ceiling_target_pose, matrix_to_rpy, rot_z, rpy_to_matrix, true_error
+from groundstation.frames import (
+    Pose,
+    ceiling_target_pose,
+    matrix_to_rpy,
+    rot_z,
+    rpy_to_matrix,
+    true_error,
+)
 from groundstation.profile import PROFILES_DIR, load_profile
 from groundstation.vision.calibration import load_calibration
 from groundstation.vision.perception import Perception
@@ -68,7 +75,7 @@ OWN = [
 CEILING_Z_M = 2.5
 TARGET_YAW_DEG = 35.0
 FPS = 30.0
-NOISE = dict(noise_sigma=2.5)
+NOISE = {"noise_sigma": 2.5}
 
 
 @dataclass
@@ -89,24 +96,38 @@ class Scene:
             pitch += 0.5 * math.sin(2 * math.pi * 0.8 * t + phase[4])
             yaw += 0.3 * math.sin(2 * math.pi * 0.6 * t + phase[5])
         rotation = rpy_to_matrix(roll, pitch, yaw)
-        gear_w = self.target.position_m - rot_z(math.radians(yaw)) @ (np.array([ex, ey, ez]) / 100.0) + dx
+        gear_w = (
+            self.target.position_m
+            - rot_z(math.radians(yaw)) @ (np.array([ex, ey, ez]) / 100.0)
+            + dx
+        )
         return Pose(gear_w - rotation @ self.gear, rotation)
 
     def render(self, drone: Pose, rng: np.random.Generator) -> np.ndarray:
         return self.camera.render(
-            drone, self.target, rng=rng, noise_sigma=NOISE["noise_sigma"],
-            blur_sigma_px=float(rng.uniform(0.5, 0.9)), exposure_gain=float(rng.uniform(0.85, 1.15)),
+            drone,
+            self.target,
+            rng=rng,
+            noise_sigma=NOISE["noise_sigma"],
+            blur_sigma_px=float(rng.uniform(0.5, 0.9)),
+            exposure_gain=float(rng.uniform(0.85, 1.15)),
         )
 
 
 def make_scene(calibration_path: Path, supersample: int) -> Scene:
     profile = load_profile()
     camera = SyntheticCamera(
-        load_calibration(calibration_path), NestedTarget.from_settings(profile.target),
-        profile.camera.mount.camera_mount(), supersample=supersample,
+        load_calibration(calibration_path),
+        NestedTarget.from_settings(profile.target),
+        profile.camera.mount.camera_mount(),
+        supersample=supersample,
     )
-    return Scene(profile, camera, ceiling_target_pose(0.3, -0.2, CEILING_Z_M, TARGET_YAW_DEG),
-                 np.asarray(profile.gear.position_m, float))
+    return Scene(
+        profile,
+        camera,
+        ceiling_target_pose(0.3, -0.2, CEILING_Z_M, TARGET_YAW_DEG),
+        np.asarray(profile.gear.position_m, float),
+    )
 
 
 def wrap(a):
@@ -116,7 +137,9 @@ def wrap(a):
 # ---- accuracy ----------------------------------------------------------------------------
 
 
-def accuracy_row(scene: Scene, perception: Perception, label: str, pose, frames: int, seed: int) -> dict:
+def accuracy_row(
+    scene: Scene, perception: Perception, label: str, pose, frames: int, seed: int
+) -> dict:
     ex, ey, ez, psi, roll, pitch = pose
     rng = np.random.default_rng(seed)
     phase = rng.uniform(0, 2 * math.pi, 6)
@@ -124,9 +147,15 @@ def accuracy_row(scene: Scene, perception: Perception, label: str, pose, frames:
     in_view = [n for n, v in views.items() if v.fully_inside]
     rng_cm = math.sqrt(ex * ex + ey * ey + ez * ez)
     bound = max(0.3, 0.005 * rng_cm)
-    row = {"pose": label, "error_cm_deg": [ex, ey, ez, psi], "attitude_deg": [roll, pitch],
-           "range_cm": round(rng_cm, 2), "in_view": in_view, "frames": frames,
-           "bound_cm": round(bound, 3)}
+    row = {
+        "pose": label,
+        "error_cm_deg": [ex, ey, ez, psi],
+        "attitude_deg": [roll, pitch],
+        "range_cm": round(rng_cm, 2),
+        "in_view": in_view,
+        "frames": frames,
+        "bound_cm": round(bound, 3),
+    }
     if not in_view:
         row.update(out_of_fov=True, detected=0)
         return row
@@ -141,13 +170,18 @@ def accuracy_row(scene: Scene, perception: Perception, label: str, pose, frames:
         by = out.by_marker()
         for name, m in by.items():
             per_marker.setdefault(name, []).append(m.error.as_array() - truth.as_array())
-        stage, err = merge_pair(by["large"].error if "large" in by else None,
-                                by["small"].error if "small" in by else None, weights)
+        stage, err = merge_pair(
+            by["large"].error if "large" in by else None,
+            by["small"].error if "small" in by else None,
+            weights,
+        )
         stages.append(stage)
         if err is not None:
             merged.append(err.as_array() - truth.as_array())
     row["detected"] = len(merged)
-    row["stages"] = {str(s): stages.count(s) for s in sorted(set(stages), key=lambda s: (s is None, s))}
+    row["stages"] = {
+        str(s): stages.count(s) for s in sorted(set(stages), key=lambda s: (s is None, s))
+    }
     if merged:
         e = np.array(merged)
         e[:, 3] = wrap(e[:, 3])
@@ -158,14 +192,17 @@ def accuracy_row(scene: Scene, perception: Perception, label: str, pose, frames:
             max_abs=np.round(np.abs(e).max(axis=0), 3).tolist(),
             max_pos_cm=round(float(pos.max()), 3),
             max_psi_deg=round(float(np.abs(e[:, 3]).max()), 3),
-            goal_met=bool(pos.max() <= bound and np.abs(e[:, 3]).max() <= 1.5 and len(merged) == frames),
+            goal_met=bool(
+                pos.max() <= bound and np.abs(e[:, 3]).max() <= 1.5 and len(merged) == frames
+            ),
         )
     row["per_marker"] = {}
     for name, errs in per_marker.items():
         e = np.array(errs)
         e[:, 3] = wrap(e[:, 3])
         row["per_marker"][name] = {
-            "frames": len(e), "mean": np.round(e.mean(axis=0), 3).tolist(),
+            "frames": len(e),
+            "mean": np.round(e.mean(axis=0), 3).tolist(),
             "p2p": np.round(np.ptp(e, axis=0), 3).tolist(),
             "max_pos_cm": round(float(np.linalg.norm(e[:, :3], axis=1).max()), 3),
         }
@@ -184,10 +221,13 @@ def run_accuracy(frames: int, supersample: int, quick: bool) -> dict:
         plan = [(f"T1 ({x},{y},{z})", (x, y, z, 0, 0, 0)) for x, y, z in TABLE_I]
         if poses is None:
             plan += [(f"T2 psi {h}", (0, 0, 24, h, 0, 0)) for h in TABLE_II]
-            plan += [(f"own ({x},{y},{z}) psi {h} att ({r},{p})", (x, y, z, h, r, p)) for x, y, z, h, r, p in OWN]
+            plan += [
+                (f"own ({x},{y},{z}) psi {h} att ({r},{p})", (x, y, z, h, r, p))
+                for x, y, z, h, r, p in OWN
+            ]
         n = frames if poses is None else max(10, frames // 3)
         if quick:
-            plan = plan[:: 3]
+            plan = plan[::3]
         for i, (label, pose) in enumerate(plan):
             rows.append(accuracy_row(scene, perception, label, pose, n, seed=100 + i))
             print(f"  accuracy [{lens_name}] {label}: done", file=sys.stderr)
@@ -203,7 +243,9 @@ class Baseline:
 
     def __init__(self, scene: Scene):
         self.markers = scene.camera.target.markers
-        self.detectors = [cv2.aruco.ArucoDetector(aruco_dictionary(m.dictionary)) for m in self.markers]
+        self.detectors = [
+            cv2.aruco.ArucoDetector(aruco_dictionary(m.dictionary)) for m in self.markers
+        ]
         cal = scene.camera.calibration
         self.k, self.d, self.fisheye = cal.camera_matrix, cal.dist_coeffs, cal.is_fisheye
 
@@ -222,12 +264,16 @@ class Baseline:
         for name, c in self.detect(gray).items():
             m = next(mm for mm in self.markers if mm.name == name)
             if self.fisheye:
-                xy = cv2.fisheye.undistortPoints(c.reshape(-1, 1, 2).astype(np.float64), self.k, self.d)
-                ok, rv, tv = cv2.solvePnP(m.local_object_points_m(), xy, np.eye(3), None,
-                                          flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                xy = cv2.fisheye.undistortPoints(
+                    c.reshape(-1, 1, 2).astype(np.float64), self.k, self.d
+                )
+                ok, rv, tv = cv2.solvePnP(
+                    m.local_object_points_m(), xy, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                )
             else:
-                ok, rv, tv = cv2.solvePnP(m.local_object_points_m(), c, self.k, self.d,
-                                          flags=cv2.SOLVEPNP_IPPE_SQUARE)
+                ok, rv, tv = cv2.solvePnP(
+                    m.local_object_points_m(), c, self.k, self.d, flags=cv2.SOLVEPNP_IPPE_SQUARE
+                )
             if ok:
                 poses[name] = (rv, tv)
         return poses
@@ -287,13 +333,22 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
                     counts["baseline"][n] += 1
                 else:
                     misplaced["baseline"] += 1
-        rows.append({"distance_cm": d, **{k: {n: v / frames for n, v in c.items()} for k, c in counts.items()},
-                     "misplaced": misplaced, "detected_via": via})
+        rows.append(
+            {
+                "distance_cm": d,
+                **{k: {n: v / frames for n, v in c.items()} for k, c in counts.items()},
+                "misplaced": misplaced,
+                "detected_via": via,
+            }
+        )
     summary = {}
     for n in names:
         for key in keys:
             ok = [r["distance_cm"] for r in rows if r[key][n] >= 0.95]
-            summary[f"{n}_{key}"] = {"nearest_cm": min(ok) if ok else None, "farthest_cm": max(ok) if ok else None}
+            summary[f"{n}_{key}"] = {
+                "nearest_cm": min(ok) if ok else None,
+                "farthest_cm": max(ok) if ok else None,
+            }
     bands = []
     for lo, hi in RANGE_BANDS_CM:
         sel = [r for r in rows if lo <= r["distance_cm"] < hi]
@@ -303,11 +358,18 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
         for key in keys:
             band[key] = {n: round(float(np.mean([r[key][n] for r in sel])), 3) for n in names}
         # The issue's criterion: markers correctly identified per frame, ours vs the baseline.
-        band["detected_no_worse"] = all(band["detected"][n] >= band["baseline"][n] - 1e-9 for n in names)
+        band["detected_no_worse"] = all(
+            band["detected"][n] >= band["baseline"][n] - 1e-9 for n in names
+        )
         bands.append(band)
-    return {"frames_per_distance": frames, "rows": rows, "summary": summary, "bands": bands,
-            "misplaced": {k: sum(r["misplaced"][k] for r in rows) for k in ("ours", "baseline")},
-            "distance": "lens to target centre along the optical axis"}
+    return {
+        "frames_per_distance": frames,
+        "rows": rows,
+        "summary": summary,
+        "bands": bands,
+        "misplaced": {k: sum(r["misplaced"][k] for r in rows) for k in ("ours", "baseline")},
+        "distance": "lens to target centre along the optical axis",
+    }
 
 
 # ---- speed -------------------------------------------------------------------------------
@@ -363,7 +425,9 @@ def run_speed(repeats: int, quick: bool) -> dict:
                         for n in out.by_marker():
                             found["ours"][n] = found["ours"].get(n, 0) + 1
                         for det in perception.last_detections:
-                            found["ours_detected"][det.marker] = found["ours_detected"].get(det.marker, 0) + 1
+                            found["ours_detected"][det.marker] = (
+                                found["ours_detected"].get(det.marker, 0) + 1
+                            )
                 else:
                     t0 = time.perf_counter()
                     poses = baseline.detect_and_pose(img)
@@ -375,8 +439,12 @@ def run_speed(repeats: int, quick: bool) -> dict:
     ours_dp_ms, ours_full_ms, base_ms = (np.array(x) * 1000 for x in (ours_dp, ours_full, base))
     med = float(np.median(ours_dp_ms))
     return {
-        "frames": len(seq), "repeats": repeats, "pinned_cpu": pinned, "opencv_threads": cv2.getNumThreads(),
-        "median_ms": round(med, 4), "p99_ms": round(float(np.percentile(ours_dp_ms, 99)), 4),
+        "frames": len(seq),
+        "repeats": repeats,
+        "pinned_cpu": pinned,
+        "opencv_threads": cv2.getNumThreads(),
+        "median_ms": round(med, 4),
+        "p99_ms": round(float(np.percentile(ours_dp_ms, 99)), 4),
         "mean_ms": round(float(ours_dp_ms.mean()), 4),
         "process_median_ms": round(float(np.median(ours_full_ms)), 4),
         "process_p99_ms": round(float(np.percentile(ours_full_ms, 99)), 4),
@@ -385,7 +453,9 @@ def run_speed(repeats: int, quick: bool) -> dict:
         "baseline_mean_ms": round(float(base_ms.mean()), 4),
         "speedup_vs_baseline": round(float(np.median(base_ms)) / med, 2),
         "speedup_mean_vs_baseline": round(float(base_ms.mean() / ours_dp_ms.mean()), 2),
-        "speedup_process_vs_baseline": round(float(np.median(base_ms) / np.median(ours_full_ms)), 2),
+        "speedup_process_vs_baseline": round(
+            float(np.median(base_ms) / np.median(ours_full_ms)), 2
+        ),
         "frames_with_marker": found,
         "search_frames": perception.stats.searches,
         "via": dict(perception.stats.via),
@@ -402,10 +472,20 @@ def run_corners(frames: int, supersample: int) -> dict:
     lens_z = scene.profile.camera.mount.position_m[2]
     offset_cm = (scene.gear[2] - lens_z) * 100.0
     rows = []
-    for name, d in (("large", 50), ("large", 115), ("large", 150), ("small", 15), ("small", 25), ("small", 30)):
+    for name, d in (
+        ("large", 50),
+        ("large", 115),
+        ("large", 150),
+        ("small", 15),
+        ("small", 25),
+        ("small", 30),
+    ):
         for method in ("edges", "subpix"):
-            per = Perception(scene.profile, calibration=scene.camera.calibration,
-                             detection=DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0))
+            per = Perception(
+                scene.profile,
+                calibration=scene.camera.calibration,
+                detection=DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0),
+            )
             rng = np.random.default_rng(900 + d)
             phase = rng.uniform(0, 2 * math.pi, 6)
             errs, inward, dz, dlat = [], [], [], []
@@ -430,16 +510,31 @@ def run_corners(frames: int, supersample: int) -> dict:
                 rows.append({"marker": name, "distance_cm": d, "method": method, "frames": 0})
                 continue
             e, inw = np.array(errs), np.array(inward)
-            rows.append({
-                "marker": name, "distance_cm": d, "method": method, "frames": len(e),
-                "side_px": round(float(np.mean([scene.camera.marker_views(
-                    scene.drone(1.0, -1.0, d - offset_cm, 25.0), scene.target)[name].side_px])), 1),
-                "corner_rms_px": round(float(np.sqrt(np.mean(e**2))), 4),
-                "corner_inward_bias_px": round(float(inw.mean()), 4),
-                "depth_error_mean_mm": round(float(np.mean(dz)), 3),
-                "depth_error_std_mm": round(float(np.std(dz)), 3),
-                "lateral_error_rms_mm": round(float(np.sqrt(np.mean(np.square(dlat)))), 3),
-            })
+            rows.append(
+                {
+                    "marker": name,
+                    "distance_cm": d,
+                    "method": method,
+                    "frames": len(e),
+                    "side_px": round(
+                        float(
+                            np.mean(
+                                [
+                                    scene.camera.marker_views(
+                                        scene.drone(1.0, -1.0, d - offset_cm, 25.0), scene.target
+                                    )[name].side_px
+                                ]
+                            )
+                        ),
+                        1,
+                    ),
+                    "corner_rms_px": round(float(np.sqrt(np.mean(e**2))), 4),
+                    "corner_inward_bias_px": round(float(inw.mean()), 4),
+                    "depth_error_mean_mm": round(float(np.mean(dz)), 3),
+                    "depth_error_std_mm": round(float(np.std(dz)), 3),
+                    "lateral_error_rms_mm": round(float(np.sqrt(np.mean(np.square(dlat)))), 3),
+                }
+            )
         print(f"  corners {name} {d} cm: done", file=sys.stderr)
     # The physical limit the issue quotes: 0.1 px Gaussian corner noise, large marker, 115 cm.
     cal = scene.camera.calibration
@@ -454,8 +549,13 @@ def run_corners(frames: int, supersample: int) -> dict:
     rng = np.random.default_rng(1)
     depth = []
     for _ in range(2000):
-        pose = solve_marker_pose(clean + rng.normal(0, 0.1, clean.shape), mk.local_object_points_m(), lens,
-                                 np.array([0.0, 0.0, -1.0]), 5.0)
+        pose = solve_marker_pose(
+            clean + rng.normal(0, 0.1, clean.shape),
+            mk.local_object_points_m(),
+            lens,
+            np.array([0.0, 0.0, -1.0]),
+            5.0,
+        )
         depth.append((pose.tvec_m[2] - t[2]) * 1000)
     return {"rows": rows, "limit_0p1px_large_115cm_depth_std_mm": round(float(np.std(depth)), 3)}
 
@@ -470,95 +570,165 @@ def _fmt(v, w=6, d=2):
 def print_report(res: dict) -> None:
     if "accuracy" in res:
         for lens, rows in res["accuracy"].items():
-            print(f"\nAccuracy, {lens} lens model (merged error minus truth; mean / peak-to-peak; cm, deg)")
-            print(f"{'pose':44s} {'view':11s} {'det':>7s} {'mean x y z psi':>27s} {'p2p x y z psi':>27s} "
-                  f"{'max|dp|':>7s} {'bound':>5s} goal")
+            print(
+                f"\nAccuracy, {lens} lens model (merged error minus truth; mean / peak-to-peak; cm, deg)"
+            )
+            print(
+                f"{'pose':44s} {'view':11s} {'det':>7s} {'mean x y z psi':>27s} {'p2p x y z psi':>27s} "
+                f"{'max|dp|':>7s} {'bound':>5s} goal"
+            )
             for r in rows:
                 view = "+".join(r["in_view"]) or "none"
                 if r.get("out_of_fov"):
-                    print(f"{r['pose']:44s} {'OUT OF FOV':11s} {'-':>7s}   (no marker wholly inside the lens's field of view)")
+                    print(
+                        f"{r['pose']:44s} {'OUT OF FOV':11s} {'-':>7s}   (no marker wholly inside the lens's field of view)"
+                    )
                     continue
                 if "mean" not in r:
-                    print(f"{r['pose']:44s} {view:11s} {r['detected']:>3d}/{r['frames']:<3d} nothing detected")
+                    print(
+                        f"{r['pose']:44s} {view:11s} {r['detected']:>3d}/{r['frames']:<3d} nothing detected"
+                    )
                     continue
                 mean = " ".join(_fmt(v, 6, 2) for v in r["mean"])
                 p2p = " ".join(_fmt(v, 6, 2) for v in r["p2p"])
-                print(f"{r['pose']:44s} {view:11s} {r['detected']:>3d}/{r['frames']:<3d} {mean} {p2p} "
-                      f"{r['max_pos_cm']:7.3f} {r['bound_cm']:5.2f} {'yes' if r['goal_met'] else 'NO'}")
+                print(
+                    f"{r['pose']:44s} {view:11s} {r['detected']:>3d}/{r['frames']:<3d} {mean} {p2p} "
+                    f"{r['max_pos_cm']:7.3f} {r['bound_cm']:5.2f} {'yes' if r['goal_met'] else 'NO'}"
+                )
     if "range" in res:
         rg = res["range"]
-        print(f"\nDetection range ({rg['frames_per_distance']} frames per distance; {rg['distance']})")
+        print(
+            f"\nDetection range ({rg['frames_per_distance']} frames per distance; {rg['distance']})"
+        )
         s = rg["summary"]
         for n in ("large", "small"):
             if f"{n}_detected" not in s:
                 continue
-            span = {k: f"{s[f'{n}_{k}']['nearest_cm']}-{s[f'{n}_{k}']['farthest_cm']} cm" for k in ("detected", "accepted", "baseline")}
-            print(f"  {n:5s}: ours detected {span['detected']}, accepted {span['accepted']}; "
-                  f"baseline detected {span['baseline']} (>= 95 % of frames)")
-        print("  rate per band, large/small. detected = identified at the right place (corners within")
-        print("  max(1.5 px, 10 % of the side) of the truth), the criterion for ours and the baseline alike;")
-        print("  accepted = also passed the pose gate (min_pose_cell_px etc.): what the pipeline gets")
-        print(f"  {'band cm':>10s}  {'ours detected':>13s}  {'baseline':>13s}  {'ours accepted':>13s}  detected no worse")
+            span = {
+                k: f"{s[f'{n}_{k}']['nearest_cm']}-{s[f'{n}_{k}']['farthest_cm']} cm"
+                for k in ("detected", "accepted", "baseline")
+            }
+            print(
+                f"  {n:5s}: ours detected {span['detected']}, accepted {span['accepted']}; "
+                f"baseline detected {span['baseline']} (>= 95 % of frames)"
+            )
+        print(
+            "  rate per band, large/small. detected = identified at the right place (corners within"
+        )
+        print(
+            "  max(1.5 px, 10 % of the side) of the truth), the criterion for ours and the baseline alike;"
+        )
+        print(
+            "  accepted = also passed the pose gate (min_pose_cell_px etc.): what the pipeline gets"
+        )
+        print(
+            f"  {'band cm':>10s}  {'ours detected':>13s}  {'baseline':>13s}  {'ours accepted':>13s}  detected no worse"
+        )
         for b in rg["bands"]:
             o, dc, bl = b["accepted"], b["detected"], b["baseline"]
-            print(f"  {b['band_cm'][0]:>4d}-{b['band_cm'][1]:<5d}  {dc.get('large', 0):6.2f}/{dc.get('small', 0):<6.2f}  "
-                  f"{bl.get('large', 0):6.2f}/{bl.get('small', 0):<6.2f}  {o.get('large', 0):6.2f}/{o.get('small', 0):<6.2f}  "
-                  f"{'yes' if b['detected_no_worse'] else 'NO'}")
-        print(f"  misplaced detections (not counted above): ours {rg['misplaced']['ours']}, "
-              f"baseline {rg['misplaced']['baseline']}")
+            print(
+                f"  {b['band_cm'][0]:>4d}-{b['band_cm'][1]:<5d}  {dc.get('large', 0):6.2f}/{dc.get('small', 0):<6.2f}  "
+                f"{bl.get('large', 0):6.2f}/{bl.get('small', 0):<6.2f}  {o.get('large', 0):6.2f}/{o.get('small', 0):<6.2f}  "
+                f"{'yes' if b['detected_no_worse'] else 'NO'}"
+            )
+        print(
+            f"  misplaced detections (not counted above): ours {rg['misplaced']['ours']}, "
+            f"baseline {rg['misplaced']['baseline']}"
+        )
     if "speed" in res:
         sp = res["speed"]
-        print(f"\nSpeed per 640x480 frame, one core (cpu {sp['pinned_cpu']}, OpenCV threads {sp['opencv_threads']}), "
-              f"{sp['frames']} frames x {sp['repeats']}")
-        print(f"  ours detect+pose : median {sp['median_ms']:.3f} ms  p99 {sp['p99_ms']:.3f} ms  mean {sp['mean_ms']:.3f} ms")
-        print(f"  ours process()   : median {sp['process_median_ms']:.3f} ms  p99 {sp['process_p99_ms']:.3f} ms "
-              f"(adds error conversion and records)")
-        print(f"  naive baseline   : median {sp['baseline_median_ms']:.3f} ms  p99 {sp['baseline_p99_ms']:.3f} ms  "
-              f"mean {sp['baseline_mean_ms']:.3f} ms")
-        print(f"  speed-up (median): {sp['speedup_vs_baseline']:.1f}x detect+pose, "
-              f"{sp['speedup_process_vs_baseline']:.1f}x whole process(); mean {sp['speedup_mean_vs_baseline']:.1f}x")
+        print(
+            f"\nSpeed per 640x480 frame, one core (cpu {sp['pinned_cpu']}, OpenCV threads {sp['opencv_threads']}), "
+            f"{sp['frames']} frames x {sp['repeats']}"
+        )
+        print(
+            f"  ours detect+pose : median {sp['median_ms']:.3f} ms  p99 {sp['p99_ms']:.3f} ms  mean {sp['mean_ms']:.3f} ms"
+        )
+        print(
+            f"  ours process()   : median {sp['process_median_ms']:.3f} ms  p99 {sp['process_p99_ms']:.3f} ms "
+            f"(adds error conversion and records)"
+        )
+        print(
+            f"  naive baseline   : median {sp['baseline_median_ms']:.3f} ms  p99 {sp['baseline_p99_ms']:.3f} ms  "
+            f"mean {sp['baseline_mean_ms']:.3f} ms"
+        )
+        print(
+            f"  speed-up (median): {sp['speedup_vs_baseline']:.1f}x detect+pose, "
+            f"{sp['speedup_process_vs_baseline']:.1f}x whole process(); mean {sp['speedup_mean_vs_baseline']:.1f}x"
+        )
         fw = sp["frames_with_marker"]
-        print(f"  frames with a marker: ours detected {fw['ours_detected']}, accepted {fw['ours']}; "
-              f"baseline detected and posed {fw['baseline']}")
-        print(f"  paths of accepted measurements {sp['via']}; whole-frame searches {sp['search_frames']}")
-        print(f"  load average before {sp['loadavg_before']} after {sp['loadavg_after']} (2 cores shared)")
+        print(
+            f"  frames with a marker: ours detected {fw['ours_detected']}, accepted {fw['ours']}; "
+            f"baseline detected and posed {fw['baseline']}"
+        )
+        print(
+            f"  paths of accepted measurements {sp['via']}; whole-frame searches {sp['search_frames']}"
+        )
+        print(
+            f"  load average before {sp['loadavg_before']} after {sp['loadavg_after']} (2 cores shared)"
+        )
     if "corners" in res:
         co = res["corners"]
         print("\nCorner accuracy vs rendered truth, and the pose error it causes")
-        print(f"  {'marker':6s} {'dist':>5s} {'side':>6s} {'method':7s} {'rms px':>7s} {'inward px':>9s} "
-              f"{'depth mm mean/std':>18s} {'lateral mm rms':>14s}")
+        print(
+            f"  {'marker':6s} {'dist':>5s} {'side':>6s} {'method':7s} {'rms px':>7s} {'inward px':>9s} "
+            f"{'depth mm mean/std':>18s} {'lateral mm rms':>14s}"
+        )
         for r in co["rows"]:
             if not r["frames"]:
-                print(f"  {r['marker']:6s} {r['distance_cm']:5d} {'':6s} {r['method']:7s}  not detected")
+                print(
+                    f"  {r['marker']:6s} {r['distance_cm']:5d} {'':6s} {r['method']:7s}  not detected"
+                )
                 continue
-            print(f"  {r['marker']:6s} {r['distance_cm']:5d} {r['side_px']:6.1f} {r['method']:7s} {r['corner_rms_px']:7.3f} "
-                  f"{r['corner_inward_bias_px']:9.3f} {r['depth_error_mean_mm']:9.2f}/{r['depth_error_std_mm']:<8.2f} "
-                  f"{r['lateral_error_rms_mm']:14.2f}")
-        print(f"  limit: 0.1 px corner noise, large marker at 115 cm: depth std "
-              f"{co['limit_0p1px_large_115cm_depth_std_mm']:.2f} mm")
+            print(
+                f"  {r['marker']:6s} {r['distance_cm']:5d} {r['side_px']:6.1f} {r['method']:7s} {r['corner_rms_px']:7.3f} "
+                f"{r['corner_inward_bias_px']:9.3f} {r['depth_error_mean_mm']:9.2f}/{r['depth_error_std_mm']:<8.2f} "
+                f"{r['lateral_error_rms_mm']:14.2f}"
+            )
+        print(
+            f"  limit: 0.1 px corner noise, large marker at 115 cm: depth std "
+            f"{co['limit_0p1px_large_115cm_depth_std_mm']:.2f} mm"
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--json", type=Path, help="Also write every figure to this JSON file.")
-    parser.add_argument("--frames", type=int, default=100, help="Frames per accuracy pose (default 100).")
+    parser.add_argument(
+        "--frames", type=int, default=100, help="Frames per accuracy pose (default 100)."
+    )
     parser.add_argument("--range-frames", type=int, default=40, help="Frames per range distance.")
     parser.add_argument("--repeats", type=int, default=3, help="Passes over the speed sequence.")
-    parser.add_argument("--supersample", type=int, default=4, help="Renderer supersampling for accuracy.")
-    parser.add_argument("--only", choices=["accuracy", "range", "speed", "corners"], action="append")
-    parser.add_argument("--quick", action="store_true", help="A fraction of everything (smoke run).")
+    parser.add_argument(
+        "--supersample", type=int, default=4, help="Renderer supersampling for accuracy."
+    )
+    parser.add_argument(
+        "--only", choices=["accuracy", "range", "speed", "corners"], action="append"
+    )
+    parser.add_argument(
+        "--quick", action="store_true", help="A fraction of everything (smoke run)."
+    )
     args = parser.parse_args(argv)
     parts = args.only or ["speed", "accuracy", "range", "corners"]
-    res: dict = {"machine": {"python": platform.python_version(), "opencv": cv2.__version__,
-                             "cpus": os.cpu_count(), "loadavg_start": [round(x, 2) for x in os.getloadavg()]}}
+    res: dict = {
+        "machine": {
+            "python": platform.python_version(),
+            "opencv": cv2.__version__,
+            "cpus": os.cpu_count(),
+            "loadavg_start": [round(x, 2) for x in os.getloadavg()],
+        }
+    }
     started = time.time()
     if "speed" in parts:  # first, before the renders heat up the shared machine further
         res["speed"] = run_speed(args.repeats, args.quick)
     if "accuracy" in parts:
-        res["accuracy"] = run_accuracy(args.frames if not args.quick else 10, args.supersample, args.quick)
+        res["accuracy"] = run_accuracy(
+            args.frames if not args.quick else 10, args.supersample, args.quick
+        )
     if "range" in parts:
-        res["range"] = run_range(args.range_frames if not args.quick else 8,
-                                 2 if args.supersample > 1 else 1, args.quick)
+        res["range"] = run_range(
+            args.range_frames if not args.quick else 8, 2 if args.supersample > 1 else 1, args.quick
+        )
     if "corners" in parts:
         res["corners"] = run_corners(40 if not args.quick else 6, args.supersample)
     res["machine"]["wall_s"] = round(time.time() - started, 1)

@@ -23,25 +23,40 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from planner_kit import DelayedNoisyWorld, fly  # noqa: E402
+from planner_kit import DelayedNoisyWorld, fly
 
-from groundstation import records  # noqa: E402
-from groundstation.planner import Planner, PlannerSettings  # noqa: E402
+from groundstation import records
+from groundstation.planner import Planner, PlannerSettings
 
 CONDITIONS = {
-    "nominal": dict(
-        noise_cm=0.3, noise_deg=0.5, drop_rate=0.05, estimate_age_s=0.05, tau_s=0.25,
-        gust_mps=0.03, magnet_fail_p=0.05,
-    ),
-    "hard": dict(
-        noise_cm=0.8, noise_deg=1.5, drop_rate=0.20, estimate_age_s=0.15, tau_s=0.4,
-        gust_mps=0.05, magnet_fail_p=0.20,
-    ),
+    "nominal": {
+        "noise_cm": 0.3,
+        "noise_deg": 0.5,
+        "drop_rate": 0.05,
+        "estimate_age_s": 0.05,
+        "tau_s": 0.25,
+        "gust_mps": 0.03,
+        "magnet_fail_p": 0.05,
+    },
+    "hard": {
+        "noise_cm": 0.8,
+        "noise_deg": 1.5,
+        "drop_rate": 0.20,
+        "estimate_age_s": 0.15,
+        "tau_s": 0.4,
+        "gust_mps": 0.05,
+        "magnet_fail_p": 0.20,
+    },
     # Beyond what the drone can hold (~4 cm of wander): shows every run still ends safely.
-    "extreme": dict(
-        noise_cm=0.8, noise_deg=1.5, drop_rate=0.20, estimate_age_s=0.15, tau_s=0.4,
-        gust_mps=0.10, magnet_fail_p=0.20,
-    ),
+    "extreme": {
+        "noise_cm": 0.8,
+        "noise_deg": 1.5,
+        "drop_rate": 0.20,
+        "estimate_age_s": 0.15,
+        "tau_s": 0.4,
+        "gust_mps": 0.10,
+        "magnet_fail_p": 0.20,
+    },
 }
 #: Share of --runs flown per condition (the extreme runs last until the perch time limit).
 RUN_SHARE = {"nominal": 1.0, "hard": 1.0, "extreme": 0.25}
@@ -78,7 +93,7 @@ def one_run(seed: int, cond: dict) -> dict:
 
 def pct(values: list[float], q: float) -> float:
     s = sorted(values)
-    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))] if s else None
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else None
 
 
 def main() -> int:
@@ -118,8 +133,13 @@ def main() -> int:
             ),
         }
         results[name] = row
+
         def f(v, spec):
-            return format(v, spec) if v is not None else format("-", spec.rstrip("f").split(".")[0] + "s")
+            return (
+                format(v, spec)
+                if v is not None
+                else format("-", spec.rstrip("f").split(".")[0] + "s")
+            )
 
         print(
             f"{name:10s} {row['runs']:5d} {row['perched']:8d} {row['landed']:7d} "
@@ -128,7 +148,9 @@ def main() -> int:
             f"{f(row['time_p95_s'], '6.1f')} {row['runs_with_retries']:6d} {wall_s:7.1f}"
         )
         for r in row["failures"]:
-            print(f"    seed {r['seed']}: {r['outcome']} after {r['attempts']} attempt(s): {r['reason']}")
+            print(
+                f"    seed {r['seed']}: {r['outcome']} after {r['attempts']} attempt(s): {r['reason']}"
+            )
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
     return 0

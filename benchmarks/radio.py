@@ -85,10 +85,14 @@ async def stream(radio: Radio, duration_s: float) -> None:
     t0 = clock.now()
     while (t := clock.now() - t0) < duration_s:
         a = 2 * math.pi * t / CIRCLE_PERIOD_S
-        radio.set_setpoint(PositionSetpoint(
-            HOVER_M[0] + CIRCLE_RADIUS_M * math.cos(a), HOVER_M[1] + CIRCLE_RADIUS_M * math.sin(a),
-            HOVER_M[2], 0.0,
-        ))
+        radio.set_setpoint(
+            PositionSetpoint(
+                HOVER_M[0] + CIRCLE_RADIUS_M * math.cos(a),
+                HOVER_M[1] + CIRCLE_RADIUS_M * math.sin(a),
+                HOVER_M[2],
+                0.0,
+            )
+        )
         await clock.sleep(0.05)
 
 
@@ -122,14 +126,27 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
             from groundstation.vision.perception import Perception
 
             camera = await stack.enter_async_context(SimCamera.from_profile(world, profile))
-            task = asyncio.create_task(perceive(
-                camera, Perception.from_profile(profile), radio, stop, perception_ms, with_markers
-            ))
+            task = asyncio.create_task(
+                perceive(
+                    camera,
+                    Perception.from_profile(profile),
+                    radio,
+                    stop,
+                    perception_ms,
+                    with_markers,
+                )
+            )
         if condition == "stress":
             hog = threading.Thread(
-                target=stress, daemon=True,
-                args=(SimCamera.from_profile(world, profile), Perception.from_profile(profile),
-                      world, hog_stop, hog_frames),
+                target=stress,
+                daemon=True,
+                args=(
+                    SimCamera.from_profile(world, profile),
+                    Perception.from_profile(profile),
+                    world,
+                    hog_stop,
+                    hog_frames,
+                ),
             )
             hog.start()
         canary_stop, canary_ms = threading.Event(), []
@@ -141,8 +158,12 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
             load_avg = os.getloadavg()[0]
             radio.sender.reset_statistics()
             perception_ms.clear()
-            marks = (radio.stats.pose_records, hog_frames[0], with_markers[0],
-                     camera.frames_captured if camera else 0)
+            marks = (
+                radio.stats.pose_records,
+                hog_frames[0],
+                with_markers[0],
+                camera.frames_captured if camera else 0,
+            )
             sim_before, wall_before = world.time_s, time.monotonic()
             steps_before, busy_before = world.stats.steps, world.stats.busy_wall_s
             t_start = clock.now()
@@ -217,8 +238,10 @@ async def bench(args: argparse.Namespace) -> list[dict]:
 
 
 def print_table(results: list[dict], args: argparse.Namespace) -> None:
-    print(f"radio benchmark: {args.duration_s:.0f} s per condition, clock x{args.time_scale:g}, "
-          f"setpoints requested at {results[0]['requested_rate_hz']:.0f} Hz")
+    print(
+        f"radio benchmark: {args.duration_s:.0f} s per condition, clock x{args.time_scale:g}, "
+        f"setpoints requested at {results[0]['requested_rate_hz']:.0f} Hz"
+    )
     rows = [
         ("setpoint rate (Hz)", "setpoint_rate_hz", "{:.1f}"),
         ("interval p50 (ms)", "interval_p50_ms", "{:.1f}"),
@@ -257,8 +280,12 @@ def main(argv: list[str] | None = None) -> int:
     results = asyncio.run(bench(args))
     print_table(results, args)
     if args.json:
-        args.json.write_text(json.dumps({"benchmark": "radio", "time_scale": args.time_scale,
-                                         "results": results}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps(
+                {"benchmark": "radio", "time_scale": args.time_scale, "results": results}, indent=2
+            )
+            + "\n"
+        )
     return 0
 
 

@@ -56,7 +56,10 @@ def time_renders(cameras: dict[str, SyntheticCamera], frames: int) -> list[dict]
     target = ceiling_target_pose(0.0, 0.0, CEILING_Z_M, 30.0)
     for range_m in (0.02, 0.1, 0.3, 0.6, 1.2):
         drone = Pose.from_xyz_rpy(0.03, -0.02, CEILING_Z_M - 0.02 - range_m, 4.0, -3.0, 25.0)
-        for label, kwargs in (("plain", {}), ("blur+motion", {"blur_sigma_px": 0.8, "motion_blur_px": (6.0, 2.0)})):
+        for label, kwargs in (
+            ("plain", {}),
+            ("blur+motion", {"blur_sigma_px": 0.8, "motion_blur_px": (6.0, 2.0)}),
+        ):
             times: dict[str, list[float]] = {name: [] for name in cameras}
             for cam in cameras.values():
                 cam.render(drone, target, rng=rng, **kwargs)  # build the texture level once
@@ -65,16 +68,31 @@ def time_renders(cameras: dict[str, SyntheticCamera], frames: int) -> list[dict]
                     t0 = time.perf_counter()
                     cam.render(drone, target, rng=rng, **kwargs)
                     times[name].append(time.perf_counter() - t0)
-            rows.append({
-                "range_m": range_m, "effects": label,
-                **{name: {"median_ms": float(np.median(t) * 1e3), "p99_ms": float(np.percentile(t, 99) * 1e3)}
-                   for name, t in times.items()},
-            })
+            rows.append(
+                {
+                    "range_m": range_m,
+                    "effects": label,
+                    **{
+                        name: {
+                            "median_ms": float(np.median(t) * 1e3),
+                            "p99_ms": float(np.percentile(t, 99) * 1e3),
+                        }
+                        for name, t in times.items()
+                    },
+                }
+            )
     return rows
 
 
-def edge_offsets_px(camera: SyntheticCamera, img: np.ndarray, r: np.ndarray, t: np.ndarray,
-                    a: np.ndarray, b: np.ndarray, half_window_px: float) -> np.ndarray:
+def edge_offsets_px(
+    camera: SyntheticCamera,
+    img: np.ndarray,
+    r: np.ndarray,
+    t: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    half_window_px: float,
+) -> np.ndarray:
     """Signed offset (px, + = outward) of the rendered edge a->b from the lens model, per row.
 
     ``a -> b`` runs clockwise round the marker (TL -> TR ...), so the paper is on its left
@@ -101,7 +119,7 @@ def edge_offsets_px(camera: SyntheticCamera, img: np.ndarray, r: np.ndarray, t: 
     out = []
     for line in lines:
         edge = float(np.interp(line, px[order, axis], px[order, across]))
-        lo, hi = int(math.floor(edge - half_window_px)), int(math.ceil(edge + half_window_px))
+        lo, hi = math.floor(edge - half_window_px), math.ceil(edge + half_window_px)
         if lo < 0 or hi >= img.shape[across]:
             continue
         prof = img[int(line), lo : hi + 1] if axis == 1 else img[lo : hi + 1, int(line)]
@@ -124,10 +142,17 @@ def edge_accuracy(camera: SyntheticCamera, poses: int) -> dict:
         means, aligned_flags, points = [], [], []
         for i in range(poses):
             aligned = i % 2 == 1  # target yaw 0 and a level drone: edges along the pixel grid
-            target = ceiling_target_pose(0.0, 0.0, CEILING_Z_M, 0.0 if aligned else float(rng.uniform(-180, 180)))
+            target = ceiling_target_pose(
+                0.0, 0.0, CEILING_Z_M, 0.0 if aligned else float(rng.uniform(-180, 180))
+            )
             tilt = (0.0, 0.0) if aligned else (float(rng.uniform(-8, 8)), float(rng.uniform(-8, 8)))
-            drone = Pose.from_xyz_rpy(float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.1, 0.1)),
-                                      CEILING_Z_M - 0.02 - float(rng.uniform(near_m, far_m)), *tilt, 0.0)
+            drone = Pose.from_xyz_rpy(
+                float(rng.uniform(-0.1, 0.1)),
+                float(rng.uniform(-0.1, 0.1)),
+                CEILING_Z_M - 0.02 - float(rng.uniform(near_m, far_m)),
+                *tilt,
+                0.0,
+            )
             view = camera.marker_views(drone, target, margin_px=6)[name]
             if not view.fully_inside:
                 continue
@@ -145,10 +170,15 @@ def edge_accuracy(camera: SyntheticCamera, poses: int) -> dict:
         flags = np.array(aligned_flags, bool)
         allp = np.concatenate(points)
         result[name] = {
-            "edges": len(means), "rows": int(allp.size),
+            "edges": len(means),
+            "rows": int(allp.size),
             "worst_edge_mean_px": float(np.abs(means_a).max()),
-            "worst_aligned_edge_mean_px": float(np.abs(means_a[flags]).max()) if flags.any() else None,
-            "worst_oblique_edge_mean_px": float(np.abs(means_a[~flags]).max()) if (~flags).any() else None,
+            "worst_aligned_edge_mean_px": float(np.abs(means_a[flags]).max())
+            if flags.any()
+            else None,
+            "worst_oblique_edge_mean_px": float(np.abs(means_a[~flags]).max())
+            if (~flags).any()
+            else None,
             "mean_px": float(allp.mean()),
             "rms_px": float(np.sqrt(np.mean(allp**2))),
             "max_px": float(np.abs(allp).max()),
@@ -161,8 +191,12 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path, metavar="FILE", help="Also write the figures as JSON.")
-    parser.add_argument("--frames", type=int, default=100, help="Timed frames per row (default 100).")
-    parser.add_argument("--poses", type=int, default=60, help="Random poses per marker for the edge check.")
+    parser.add_argument(
+        "--frames", type=int, default=100, help="Timed frames per row (default 100)."
+    )
+    parser.add_argument(
+        "--poses", type=int, default=60, help="Random poses per marker for the edge check."
+    )
     args = parser.parse_args(argv)
     cv2.setNumThreads(1)
     target = NestedTarget.default()
@@ -173,32 +207,55 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         SyntheticCamera(cal.scaled(1.0), target)  # ray table of a fresh calibration
         setup_s = time.perf_counter() - t0
-        speed = time_renders({k: cameras[k] for k in ("default", "1 texel/px (before)")}, args.frames)
+        speed = time_renders(
+            {k: cameras[k] for k in ("default", "1 texel/px (before)")}, args.frames
+        )
         edges = {label: edge_accuracy(cam, args.poses) for label, cam in cameras.items()}
-        report["lenses"][name] = {"lens": cal.describe(), "setup_s": setup_s, "speed": speed, "edges": edges}
+        report["lenses"][name] = {
+            "lens": cal.describe(),
+            "setup_s": setup_s,
+            "speed": speed,
+            "edges": edges,
+        }
         print(f"\n{name}: {cal.describe()}")
         print(f"  camera setup (ray table): {setup_s * 1e3:.0f} ms")
-        print(f"  ms per frame, interleaved: {'range':>7} {'effects':<12} {'default med/p99':>16} {'before med/p99':>16}")
+        print(
+            f"  ms per frame, interleaved: {'range':>7} {'effects':<12} {'default med/p99':>16} {'before med/p99':>16}"
+        )
         for row in speed:
             d, b = row["default"], row["1 texel/px (before)"]
-            print(f"  {'':26s}{row['range_m']:>6.2f}m {row['effects']:<12} {d['median_ms']:>7.2f}/{d['p99_ms']:<7.2f}  "
-                  f"{b['median_ms']:>7.2f}/{b['p99_ms']:<7.2f}")
-        print(f"  edge vs lens model (px; worst per-edge mean: all / pixel-aligned / oblique; mean, rms, worst row)")
+            print(
+                f"  {'':26s}{row['range_m']:>6.2f}m {row['effects']:<12} {d['median_ms']:>7.2f}/{d['p99_ms']:<7.2f}  "
+                f"{b['median_ms']:>7.2f}/{b['p99_ms']:<7.2f}"
+            )
+        print(
+            "  edge vs lens model (px; worst per-edge mean: all / pixel-aligned / oblique; mean, rms, worst row)"
+        )
         for label, per_marker in edges.items():
             for marker, a in per_marker.items():
-                print(f"    {label:20s} {marker:5s} {a['edges']:3d} edges: worst {a['worst_edge_mean_px']:.3f} / "
-                      f"{a['worst_aligned_edge_mean_px']:.3f} / {a['worst_oblique_edge_mean_px']:.3f}  "
-                      f"mean {a['mean_px']:+.4f}  rms {a['rms_px']:.3f}  max {a['max_px']:.3f}")
+                print(
+                    f"    {label:20s} {marker:5s} {a['edges']:3d} edges: worst {a['worst_edge_mean_px']:.3f} / "
+                    f"{a['worst_aligned_edge_mean_px']:.3f} / {a['worst_oblique_edge_mean_px']:.3f}  "
+                    f"mean {a['mean_px']:+.4f}  rms {a['rms_px']:.3f}  max {a['max_px']:.3f}"
+                )
     for variant in ("default", "1 texel/px (before)"):
-        medians = [r[variant]["median_ms"] for lens in report["lenses"].values() for r in lens["speed"]]
+        medians = [
+            r[variant]["median_ms"] for lens in report["lenses"].values() for r in lens["speed"]
+        ]
         report[f"{variant} median_ms_overall"] = float(np.median(medians))
         report[f"{variant} worst_median_ms"] = float(max(medians))
-        print(f"\n{variant}: median of medians {np.median(medians):.2f} ms/frame, worst row {max(medians):.2f} ms")
+        print(
+            f"\n{variant}: median of medians {np.median(medians):.2f} ms/frame, worst row {max(medians):.2f} ms"
+        )
     report["worst_edge_mean_px_default"] = max(
-        a["worst_edge_mean_px"] for lens in report["lenses"].values() for a in lens["edges"]["default"].values()
+        a["worst_edge_mean_px"]
+        for lens in report["lenses"].values()
+        for a in lens["edges"]["default"].values()
     )
-    print(f"default renderer, worst per-edge mean over both lenses and markers: "
-          f"{report['worst_edge_mean_px_default']:.3f} px")
+    print(
+        f"default renderer, worst per-edge mean over both lenses and markers: "
+        f"{report['worst_edge_mean_px_default']:.3f} px"
+    )
     if args.json:
         args.json.write_text(json.dumps(report, indent=2) + "\n")
     return 0

@@ -35,8 +35,15 @@ def ceiling(sim_s: float) -> dict:
         world.send_crtp(P.Port.COMMANDER_GENERIC, 0, P.encode_position(0.0, 0.0, 1.0, 0.0))
         world.advance(step)
     wall = time.perf_counter() - t0
-    return {"mode": "ceiling", "scale": None, "rtf": sim_s / wall, "lag_skips": 0,
-            "log_hz_sim": None, "setpoint_hz_sim": None, "cpu_share": 1.0}
+    return {
+        "mode": "ceiling",
+        "scale": None,
+        "rtf": sim_s / wall,
+        "lag_skips": 0,
+        "log_hz_sim": None,
+        "setpoint_hz_sim": None,
+        "cpu_share": 1.0,
+    }
 
 
 def scaled(scale: float, wall_s: float, cache_dir: str) -> dict:
@@ -56,8 +63,14 @@ def scaled(scale: float, wall_s: float, cache_dir: str) -> dict:
         with SyncCrazyflie(uri, cf=Crazyflie(rw_cache=cache_dir)) as scf:
             cf = scf.cf
             conf = LogConfig("rtf", 10)
-            for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw",
-                         "pm.vbat", "supervisor.info"):
+            for name in (
+                "stateEstimate.x",
+                "stateEstimate.y",
+                "stateEstimate.z",
+                "stateEstimate.yaw",
+                "pm.vbat",
+                "supervisor.info",
+            ):
                 conf.add_variable(name)
             conf.data_received_cb.add_callback(lambda *_: logs.__setitem__(0, logs[0] + 1))
             cf.log.add_config(conf)
@@ -75,7 +88,12 @@ def scaled(scale: float, wall_s: float, cache_dir: str) -> dict:
             sender.start()
             time.sleep(0.5)  # settle
             logs0, sp0 = logs[0], world.firmware.packets_by_port.get(P.Port.COMMANDER_GENERIC, 0)
-            lag0, sim0, wall0, cpu0 = world.stats.lag_skips, world.time_s, time.monotonic(), time.process_time()
+            lag0, sim0, wall0, cpu0 = (
+                world.stats.lag_skips,
+                world.time_s,
+                time.monotonic(),
+                time.process_time(),
+            )
             time.sleep(wall_s)
             sim1, wall1, cpu1 = world.time_s, time.monotonic(), time.process_time()
             logs1, sp1 = logs[0], world.firmware.packets_by_port.get(P.Port.COMMANDER_GENERIC, 0)
@@ -113,11 +131,15 @@ def main(argv: list[str] | None = None) -> int:
             results.append(scaled(scale, args.wall_s, cache))
     print(f"{'mode':>14} {'RTF':>7} {'lag skips':>9} {'log Hz':>7} {'setpoint Hz':>11} {'CPU':>6}")
     for r in results:
-        fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
-        print(f"{r['mode']:>14} {fmt(r['rtf'], '7.2f')} {r['lag_skips']:>9d} {fmt(r['log_hz_sim'], '7.1f')}"
-              f" {fmt(r['setpoint_hz_sim'], '11.1f')} {fmt(r['cpu_share'], '6.0%')}")
+        fmt = lambda v, f: "-" if v is None else format(v, f)
+        print(
+            f"{r['mode']:>14} {fmt(r['rtf'], '7.2f')} {r['lag_skips']:>9d} {fmt(r['log_hz_sim'], '7.1f')}"
+            f" {fmt(r['setpoint_hz_sim'], '11.1f')} {fmt(r['cpu_share'], '6.0%')}"
+        )
     if args.json:
-        args.json.write_text(json.dumps({"benchmark": "sim_realtime", "results": results}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps({"benchmark": "sim_realtime", "results": results}, indent=2) + "\n"
+        )
     return 0
 
 

@@ -30,15 +30,21 @@ from groundstation.records import DroneState, PositionSetpoint
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--uri", default="sim://square", help="cflib URI (radio://..., usb://0, sim://name)")
+    p.add_argument(
+        "--uri", default="sim://square", help="cflib URI (radio://..., usb://0, sim://name)"
+    )
     p.add_argument("--profile", type=Path, help="profile TOML (default: profiles/default.toml)")
     p.add_argument("--side-m", type=float, default=0.5, help="side of the square (m)")
     p.add_argument("--height-m", type=float, default=0.5, help="flight height above take-off (m)")
     p.add_argument("--tolerance-m", type=float, default=0.05, help="corner reached within (m)")
     p.add_argument("--corner-timeout-s", type=float, default=8.0, help="give up on a corner after")
-    p.add_argument("--time-scale", type=float, default=None,
-                   help="simulated seconds per wall second (sim:// only; default: the profile's "
-                   "sim.time_scale)")
+    p.add_argument(
+        "--time-scale",
+        type=float,
+        default=None,
+        help="simulated seconds per wall second (sim:// only; default: the profile's "
+        "sim.time_scale)",
+    )
     return p.parse_args(argv)
 
 
@@ -70,7 +76,7 @@ async def fly(args: argparse.Namespace) -> int:
         scale = profile.sim.time_scale if args.time_scale is None else args.time_scale
         clock = ScaledClock(scale) if scale != 1.0 else MonotonicClock()
         world = SimWorld.from_profile(profile, clock=clock)
-        register_world(world, args.uri[len("sim://"):].strip("/") or None)
+        register_world(world, args.uri[len("sim://") :].strip("/") or None)
     else:
         clock = MonotonicClock()
 
@@ -84,8 +90,10 @@ async def fly(args: argparse.Namespace) -> int:
                 start = radio.state
                 battery_start = radio.battery_state
                 z = start.z_m + args.height_m
-                print(f"connected to {args.uri}: start ({start.x_m:.2f}, {start.y_m:.2f}, "
-                      f"{start.z_m:.2f}) m, battery {battery_start.voltage_v:.2f} V")
+                print(
+                    f"connected to {args.uri}: start ({start.x_m:.2f}, {start.y_m:.2f}, "
+                    f"{start.z_m:.2f}) m, battery {battery_start.voltage_v:.2f} V"
+                )
                 await radio.takeoff(z, duration_s=max(1.0, args.height_m / 0.3))
                 x0, y0, yaw = start.x_m, start.y_m, start.yaw_deg
                 side = args.side_m
@@ -119,24 +127,36 @@ async def fly(args: argparse.Namespace) -> int:
 def report(states, corners, link, landed, battery_start, battery_end, supervisor, args) -> None:
     span_s = states[-1].time_s - states[0].time_s if len(states) > 1 else 0.0
     rate_hz = (len(states) - 1) / span_s if span_s > 0 else 0.0
-    print(f"\ntelemetry read back: {len(states)} state estimates over {span_s:.1f} s "
-          f"({rate_hz:.0f} Hz)")
+    print(
+        f"\ntelemetry read back: {len(states)} state estimates over {span_s:.1f} s "
+        f"({rate_hz:.0f} Hz)"
+    )
     print(f"{'corner':>6} {'target x,y,z (m)':>22} {'error after 0.5 s (cm)':>20}")
     for i, (target, dist) in enumerate(corners, start=1):
-        print(f"{i:>6} {target.x_m:>7.2f}{target.y_m:>7.2f}{target.z_m:>7.2f}   {dist * 100:>14.1f}")
+        print(
+            f"{i:>6} {target.x_m:>7.2f}{target.y_m:>7.2f}{target.z_m:>7.2f}   {dist * 100:>14.1f}"
+        )
     heights = [s.z_m for s in states]
-    print(f"max height {max(heights):.2f} m; landed at ({landed.x_m:.2f}, {landed.y_m:.2f}, "
-          f"{landed.z_m:.2f}) m")
-    print(f"battery {battery_start.voltage_v:.2f} V -> {battery_end.voltage_v:.2f} V "
-          f"({battery_end.power_state})")
+    print(
+        f"max height {max(heights):.2f} m; landed at ({landed.x_m:.2f}, {landed.y_m:.2f}, "
+        f"{landed.z_m:.2f}) m"
+    )
+    print(
+        f"battery {battery_start.voltage_v:.2f} V -> {battery_end.voltage_v:.2f} V "
+        f"({battery_end.power_state})"
+    )
     latency = f"{link.latency_ms:.1f} ms" if link.latency_ms is not None else "n/a"
     rssi = f"{link.uplink_rssi_dbm:.0f} dBm" if link.uplink_rssi_dbm is not None else "n/a"
-    print(f"link: quality {link.link_quality_pct:.0f} %, uplink RSSI {rssi}, latency {latency}, "
-          f"setpoints sent {link.setpoint_rate_hz:.0f} Hz")
+    print(
+        f"link: quality {link.link_quality_pct:.0f} %, uplink RSSI {rssi}, latency {latency}, "
+        f"setpoints sent {link.setpoint_rate_hz:.0f} Hz"
+    )
     yaw_spread = statistics.pstdev(s.yaw_deg for s in states) if states else 0.0
-    print(f"yaw held within {yaw_spread:.1f} deg (std); supervisor after landing: "
-          f"armed={supervisor.armed} flying={supervisor.flying} locked={supervisor.locked} "
-          f"crashed={supervisor.crashed}")
+    print(
+        f"yaw held within {yaw_spread:.1f} deg (std); supervisor after landing: "
+        f"armed={supervisor.armed} flying={supervisor.flying} locked={supervisor.locked} "
+        f"crashed={supervisor.crashed}"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import AsyncIterator
 from pathlib import Path
+from typing import Self
 
 from groundstation.clock import Clock
 from groundstation.pipeline import Pipeline
@@ -32,11 +33,11 @@ class GroundStation:
         log_runs: bool | None = None,
     ):
         self.profile = profile if isinstance(profile, Profile) else load_profile(profile)
-        self._kwargs = dict(uri=uri, seed=seed, clock=clock, log_runs=log_runs)
+        self._kwargs = {"uri": uri, "seed": seed, "clock": clock, "log_runs": log_runs}
         self.pipeline: Pipeline | None = None
         self._task: asyncio.Task | None = None
 
-    async def __aenter__(self) -> "GroundStation":
+    async def __aenter__(self) -> Self:
         uri = self._kwargs["uri"]
         self.pipeline = Pipeline(
             self.profile, simulate=bool(uri and uri.startswith("sim://")), **self._kwargs

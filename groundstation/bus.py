@@ -17,7 +17,7 @@ from __future__ import annotations
 import asyncio
 from collections import OrderedDict, deque
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Any, Self
 
 
 class Subscription:
@@ -25,7 +25,7 @@ class Subscription:
 
     def __init__(
         self,
-        bus: "TelemetryBus",
+        bus: TelemetryBus,
         types: tuple[type, ...] | None,
         max_events: int,
         coalesce: bool = True,
@@ -95,7 +95,7 @@ class Subscription:
         self._wakeup.set()
         self._bus._remove(self)
 
-    def __enter__(self) -> "Subscription":
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -120,7 +120,7 @@ class PoseError:
         return np.array([self.x_cm, self.y_cm, self.z_cm, self.psi_deg])
 
     @classmethod
-    def from_array(cls, values: np.ndarray) -> "PoseError":
+    def from_array(cls, values: np.ndarray) -> PoseError:
         v = np.asarray(values, dtype=float).reshape(4)
         return cls(float(v[0]), float(v[1]), float(v[2]), wrap_deg(float(v[3])))
 
@@ -142,13 +142,13 @@ class CameraMount:
     @classmethod
     def from_tilt(
         cls, tilt_rpy_deg: tuple[float, float, float], position_b_m: tuple[float, float, float]
-    ) -> "CameraMount":
+    ) -> CameraMount:
         """The default up-looking mount, tilted by roll/pitch/yaw about the body axes."""
         r = rpy_to_matrix(*tilt_rpy_deg) @ R_BC_DEFAULT
         return cls(r, np.asarray(position_b_m, dtype=float).reshape(3))
 
     @classmethod
-    def default(cls) -> "CameraMount":
+    def default(cls) -> CameraMount:
         return cls(R_BC_DEFAULT.copy(), np.zeros(3))
 
 
@@ -205,7 +205,7 @@ class Pose:
     @classmethod
     def from_xyz_rpy(
         cls, x_m: float, y_m: float, z_m: float, roll_deg: float, pitch_deg: float, yaw_deg: float
-    ) -> "Pose":
+    ) -> Pose:
         return cls(np.array([x_m, y_m, z_m], float), rpy_to_matrix(roll_deg, pitch_deg, yaw_deg))
 
 
@@ -234,7 +234,7 @@ def target_in_camera(
 
 def true_error(drone: Pose, target: Pose, gear_b_m: np.ndarray) -> PoseError:
     """Ground-truth error straight from world poses (simulator truth, tests)."""
-    roll, pitch, yaw = matrix_to_rpy(drone.rotation)
+    _roll, _pitch, yaw = matrix_to_rpy(drone.rotation)
     r_wl = rot_z(math.radians(yaw))
     p_g = drone.position_m + drone.rotation @ np.asarray(gear_b_m, float).reshape(3)
     e_l = r_wl.T @ (target.position_m - p_g)

@@ -29,7 +29,9 @@ class ProgressPrinter:
     """Consumes the bus; prints at most once per clock second besides phase changes."""
 
     def __init__(self, bus: TelemetryBus, clock: Clock, out: TextIO | None = None):
-        self._sub = bus.subscribe(PhaseChange, PlannerTick, EstimateRecord, BatteryState, LinkState, Event)
+        self._sub = bus.subscribe(
+            PhaseChange, PlannerTick, EstimateRecord, BatteryState, LinkState, Event
+        )
         self._clock = clock
         self._out = out or sys.stdout
         self._t0 = clock.now()
@@ -85,7 +87,9 @@ def format_summary(summary: RunSummary) -> str:
     fe = "--" if summary.final_error_cm is None else f"{summary.final_error_cm:.2f} cm"
     ttp = "--" if summary.time_to_perch_s is None else f"{summary.time_to_perch_s:.1f} s"
     lines = [
-        f"outcome          {summary.outcome}  ({summary.reason})" if summary.reason else f"outcome          {summary.outcome}",
+        f"outcome          {summary.outcome}  ({summary.reason})"
+        if summary.reason
+        else f"outcome          {summary.outcome}",
         f"final error      {fe}",
         f"time to perch    {ttp}",
         f"attempts         {summary.attempts}",

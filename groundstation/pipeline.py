@@ -210,17 +210,23 @@ class Pipeline:
         if self.radio is not None and self.state != "disconnected":
             try:
                 await self.radio.emergency_stop()
-            except Exception as exc:  # the link may be gone: the watchdog stops the motors
-                self._event("error", f"emergency stop not sent ({exc}): firmware watchdog cuts the motors")
+            except Exception as exc:  # noqa: BLE001 - the link may be gone: the watchdog stops the motors
+                self._event(
+                    "error", f"emergency stop not sent ({exc}): firmware watchdog cuts the motors"
+                )
         self._event("error", f"emergency stop: {reason}")
         self._done.set()
-        self._actions.put_nowait(OperatorActions.ESTOP)  # wakes a control loop waiting for the operator
+        self._actions.put_nowait(
+            OperatorActions.ESTOP
+        )  # wakes a control loop waiting for the operator
 
     # ---- building blocks ---------------------------------------------------------------
 
     def _event(self, level: str, text: str, **data) -> None:
         self.bus.publish(Event(self.clock.now(), level, text, data))
-        getattr(log, "warning" if level == "warning" else "error" if level == "error" else "info")(text)
+        getattr(log, "warning" if level == "warning" else "error" if level == "error" else "info")(
+            text
+        )
 
     def _build(self) -> None:
         from groundstation.estimation.estimator import Estimator
@@ -232,7 +238,9 @@ class Pipeline:
         self.perception = Perception(p)
         self.perception.warm_up()  # compile the vision hot loops before the link is up
         names = tuple(m.name for m in p.target.markers)
-        self.estimator = Estimator(p.estimation, marker_names=names if len(names) == 2 else (names[0], ""))
+        self.estimator = Estimator(
+            p.estimation, marker_names=names if len(names) == 2 else (names[0], "")
+        )
         self.planner = Planner(p.planner)
         if self.simulate:
             from groundstation.sim.camera import SimCamera
@@ -397,11 +405,10 @@ class Pipeline:
         elif isinstance(command, StopMotors):
             if not isinstance(self._last_command, StopMotors):
                 await radio.stop_motors()
-        elif isinstance(command, Land):
-            if not isinstance(self._last_command, Land):
-                radio.set_setpoint(None)
-                # The planner's landing phase watches the descent; the loop keeps ticking.
-                await radio.land(height_m=command.height_m, duration_s=command.duration_s, wait=False)
+        elif isinstance(command, Land) and not isinstance(self._last_command, Land):
+            radio.set_setpoint(None)
+            # The planner's landing phase watches the descent; the loop keeps ticking.
+            await radio.land(height_m=command.height_m, duration_s=command.duration_s, wait=False)
         self._last_command = command
 
     async def _vision_task(self) -> None:
@@ -509,7 +516,10 @@ class Pipeline:
         summary = self._summary(outcome)
         if error is not None and not isinstance(error, asyncio.CancelledError):
             summary.error = f"{type(error).__name__}: {error}"
-        self._event("info" if outcome == "perched" else "warning", f"run ended: {outcome} ({summary.reason})")
+        self._event(
+            "info" if outcome == "perched" else "warning",
+            f"run ended: {outcome} ({summary.reason})",
+        )
         if self.writer is not None:
             self.writer.close(summary.as_dict())
             summary.log_dir = str(self.writer.path)
@@ -520,7 +530,11 @@ class Pipeline:
         """The run stopped mid-flight (exception, Ctrl+C): hold, then land where it is; if the
         drone is already attached, stop the motors instead."""
         radio = self.radio
-        if self.planner is not None and self.planner.phase is not None and self.planner.phase.value == "perched":
+        if (
+            self.planner is not None
+            and self.planner.phase is not None
+            and self.planner.phase.value == "perched"
+        ):
             await _quietly(radio.stop_motors(), "stop motors")
             return "perched"
         state = radio.state
@@ -552,7 +566,9 @@ class Pipeline:
         now = self.clock.now()
         return RunSummary(
             outcome=outcome,
-            reason=self._reason or self._exit_reason or (self.planner.reason if self.planner else ""),
+            reason=self._reason
+            or self._exit_reason
+            or (self.planner.reason if self.planner else ""),
             final_error_cm=final_error,
             time_to_perch_s=(self._perched_time_s - self._start_time_s)
             if (self._perched_time_s and self._start_time_s is not None)
@@ -574,7 +590,6 @@ class Pipeline:
             phases=st.phases,
             interrupted=self.interrupted,
         )
-
 
     def _setpoint_rate_hz(self) -> float:
         """Setpoints the sender thread actually sent per clock second while streaming."""
@@ -603,7 +618,6 @@ async def _quietly(awaitable, what: str) -> bool:
         return True
     except asyncio.CancelledError:
         raise
-    except Exception as exc:  # cleanup must go on
+    except Exception as exc:  # noqa: BLE001 - cleanup must go on
         log.warning("%s failed during safe exit: %s", what, exc)
         return False
-

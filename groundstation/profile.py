@@ -112,7 +112,9 @@ def _format_errors(exc: ValidationError, model: type[BaseModel]) -> list[str]:
             owner = _model_at(model, loc)
             known = sorted(owner.model_fields) if owner else []
             close = difflib.get_close_matches(str(loc[-1]), known, n=1, cutoff=0.5)
-            hint = f"; did you mean {'.'.join(map(str, loc[:-1] + (close[0],)))!r}?" if close else ""
+            hint = (
+                f"; did you mean {'.'.join(map(str, loc[:-1] + (close[0],)))!r}?" if close else ""
+            )
             if known and not close:
                 hint = f"; known keys here: {', '.join(known)}"
             problems.append(f"{dotted}: unknown key{hint}")

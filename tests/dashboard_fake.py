@@ -60,7 +60,9 @@ class FakePipeline:
         self.requests.append(action)
         t = self.clock.now()
         if action not in self.available_actions():
-            self.bus.publish(Event(t, "warning", f"action {action!r} not available while {self.state}"))
+            self.bus.publish(
+                Event(t, "warning", f"action {action!r} not available while {self.state}")
+            )
             return False
         self.bus.publish(Event(t, "info", f"operator: {action}"))
         if action == "connect":
@@ -114,31 +116,68 @@ class FakePipeline:
         if state == "perching":
             self.set_phase("alignment", "stable estimate")
 
-    def publish_tick(self, phase: str, time_in_phase_s: float, error: PoseError | None, attempt: int = 1) -> None:
+    def publish_tick(
+        self, phase: str, time_in_phase_s: float, error: PoseError | None, attempt: int = 1
+    ) -> None:
         t = self.clock.now()
         self.bus.publish(PlannerTick(t, phase, time_in_phase_s, attempt, None, error, 0.03))
 
     def publish_estimate(
-        self, error: PoseError | None, stage: int | None, statuses: dict[str, TrackStatus], index: int = 1
+        self,
+        error: PoseError | None,
+        stage: int | None,
+        statuses: dict[str, TrackStatus],
+        index: int = 1,
     ) -> None:
         t = self.clock.now()
         tracks = {
-            name: TrackState(name, st, None, None if st is TrackStatus.LOST else error, 2 if st is TrackStatus.COASTING else 0)
+            name: TrackState(
+                name,
+                st,
+                None,
+                None if st is TrackStatus.LOST else error,
+                2 if st is TrackStatus.COASTING else 0,
+            )
             for name, st in statuses.items()
         }
         self.bus.publish(EstimateRecord(index, t, stage, tracks, error))
 
-    def publish_frames(self, n: int, rate_hz: float, detected: bool = True, start_index: int = 1) -> None:
+    def publish_frames(
+        self, n: int, rate_hz: float, detected: bool = True, start_index: int = 1
+    ) -> None:
         """n processed frames at rate_hz ending now (clock advanced accordingly)."""
         for i in range(n):
             self.clock.advance(1.0 / rate_hz)
-            self.bus.publish(FrameDetections(start_index + i, self.clock.now(), (object(),) if detected else ()))
+            self.bus.publish(
+                FrameDetections(start_index + i, self.clock.now(), (object(),) if detected else ())
+            )
 
-    def publish_link(self, connected: bool = True, quality_pct: float = 100.0, latency_ms: float = 10.0,
-                     rate_hz: float = 50.0, rssi_dbm: float = -50.0, packet_age_s: float = 0.01) -> None:
-        self.bus.publish(LinkState(self.clock.now(), connected, quality_pct, rssi_dbm, latency_ms, rate_hz, packet_age_s))
+    def publish_link(
+        self,
+        connected: bool = True,
+        quality_pct: float = 100.0,
+        latency_ms: float = 10.0,
+        rate_hz: float = 50.0,
+        rssi_dbm: float = -50.0,
+        packet_age_s: float = 0.01,
+    ) -> None:
+        self.bus.publish(
+            LinkState(
+                self.clock.now(),
+                connected,
+                quality_pct,
+                rssi_dbm,
+                latency_ms,
+                rate_hz,
+                packet_age_s,
+            )
+        )
 
-    def publish_power(self, voltage_v: float = 3.9, low: bool = False, locked: bool = False) -> None:
+    def publish_power(
+        self, voltage_v: float = 3.9, low: bool = False, locked: bool = False
+    ) -> None:
         t = self.clock.now()
         self.bus.publish(BatteryState(t, voltage_v, "low_power" if low else "battery", low))
-        self.bus.publish(SupervisorState(t, True, True, False, True, self.motors_on, False, locked, False))
+        self.bus.publish(
+            SupervisorState(t, True, True, False, True, self.motors_on, False, locked, False)
+        )

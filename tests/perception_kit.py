@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -21,17 +21,19 @@ CEILING_Z_M = 2.0
 TARGET_YAW_DEG = 20.0
 
 
-@lru_cache(maxsize=None)
+@cache
 def profile():
     return load_profile()
 
 
-@lru_cache(maxsize=None)
+@cache
 def camera(calibration_path=FISHEYE, supersample: int = 1) -> SyntheticCamera:
     p = profile()
     return SyntheticCamera(
-        load_calibration(calibration_path), NestedTarget.from_settings(p.target),
-        p.camera.mount.camera_mount(), supersample=supersample,
+        load_calibration(calibration_path),
+        NestedTarget.from_settings(p.target),
+        p.camera.mount.camera_mount(),
+        supersample=supersample,
     )
 
 
@@ -39,14 +41,22 @@ def target_pose() -> Pose:
     return ceiling_target_pose(0.1, -0.2, CEILING_Z_M, TARGET_YAW_DEG)
 
 
-def drone_at(ex_cm: float, ey_cm: float, ez_cm: float, psi_deg: float,
-             roll_deg: float = 0.0, pitch_deg: float = 0.0) -> Pose:
+def drone_at(
+    ex_cm: float,
+    ey_cm: float,
+    ez_cm: float,
+    psi_deg: float,
+    roll_deg: float = 0.0,
+    pitch_deg: float = 0.0,
+) -> Pose:
     """The drone pose whose true error (gear -> target, level frame) is the one given."""
     target = target_pose()
     yaw = TARGET_YAW_DEG - psi_deg  # e_psi is the target's heading relative to the drone's
     rotation = rpy_to_matrix(roll_deg, pitch_deg, yaw)
     gear = np.asarray(profile().gear.position_m, float)
-    gear_w = target.position_m - rot_z(math.radians(yaw)) @ (np.array([ex_cm, ey_cm, ez_cm]) / 100.0)
+    gear_w = target.position_m - rot_z(math.radians(yaw)) @ (
+        np.array([ex_cm, ey_cm, ez_cm]) / 100.0
+    )
     return Pose(gear_w - rotation @ gear, rotation)
 
 
@@ -54,14 +64,26 @@ def truth(drone: Pose):
     return true_error(drone, target_pose(), np.asarray(profile().gear.position_m, float))
 
 
-def frame(drone: Pose, index: int = 0, *, calibration_path=FISHEYE, supersample: int = 1,
-          seed: int = 0, noise_sigma: float = 2.0, blur_sigma_px: float = 0.6) -> records.Frame:
+def frame(
+    drone: Pose,
+    index: int = 0,
+    *,
+    calibration_path=FISHEYE,
+    supersample: int = 1,
+    seed: int = 0,
+    noise_sigma: float = 2.0,
+    blur_sigma_px: float = 0.6,
+) -> records.Frame:
     image = camera(calibration_path, supersample).render(
-        drone, target_pose(), rng=np.random.default_rng(seed), noise_sigma=noise_sigma,
+        drone,
+        target_pose(),
+        rng=np.random.default_rng(seed),
+        noise_sigma=noise_sigma,
         blur_sigma_px=blur_sigma_px,
     )
-    return records.Frame(image=image, capture_time_s=index / 30.0, index=index, source="test",
-                         truth=truth(drone))
+    return records.Frame(
+        image=image, capture_time_s=index / 30.0, index=index, source="test", truth=truth(drone)
+    )
 
 
 def heading_diff_deg(a: float, b: float) -> float:

@@ -156,7 +156,9 @@ class World:
                 self.yaw_deg,
             )
         battery = records.BatteryState(
-            self.now_s, self.battery_v, "low_power" if self.battery_low else "battery",
+            self.now_s,
+            self.battery_v,
+            "low_power" if self.battery_low else "battery",
             self.battery_low,
         )
         supervisor = records.SupervisorState(

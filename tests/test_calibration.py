@@ -24,7 +24,10 @@ def _lenses():
         "plumb_bob": CameraCalibration(K, np.array([-0.28, 0.07, 1e-3, -6e-4, -0.006]), 640, 480),
         "rational": load_calibration(SHIPPED_RATIONAL),
         "thin_prism": CameraCalibration(
-            K, np.array([-0.25, 0.05, 8e-4, -4e-4, 0.0, 0.01, 0.0, 0.0, 1e-3, -5e-4, 6e-4, 2e-4]), 640, 480
+            K,
+            np.array([-0.25, 0.05, 8e-4, -4e-4, 0.0, 0.01, 0.0, 0.0, 1e-3, -5e-4, 6e-4, 2e-4]),
+            640,
+            480,
         ),
         "fisheye": load_calibration(SHIPPED),
     }
@@ -42,9 +45,13 @@ def test_projection_matches_opencv(name):
     pts = _points_in_view(np.random.default_rng(1))
     ours = cal.project_points(pts)
     if cal.is_fisheye:
-        ref, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cal.camera_matrix, cal.dist_coeffs)
+        ref, _ = cv2.fisheye.projectPoints(
+            pts.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), cal.camera_matrix, cal.dist_coeffs
+        )
     else:
-        ref, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), cal.camera_matrix, cal.dist_coeffs)
+        ref, _ = cv2.projectPoints(
+            pts, np.zeros(3), np.zeros(3), cal.camera_matrix, cal.dist_coeffs
+        )
     ok = np.isfinite(ours[:, 0])
     assert ok.mean() > 0.8
     np.testing.assert_allclose(ours[ok], ref.reshape(-1, 2)[ok], atol=1e-6)
@@ -67,7 +74,9 @@ def test_undistort_agrees_with_opencv_where_opencv_converges():
     cal = _lenses()["plumb_bob"]
     px = np.array([[320.0, 240.0], [400.0, 300.0], [250.0, 180.0], [500.0, 260.0]])
     ref = cv2.undistortPoints(
-        px.reshape(-1, 1, 2), cal.camera_matrix, cal.dist_coeffs,
+        px.reshape(-1, 1, 2),
+        cal.camera_matrix,
+        cal.dist_coeffs,
         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12),
     ).reshape(-1, 2)
     np.testing.assert_allclose(cal.undistort_points(px), ref, atol=1e-7)
@@ -121,7 +130,9 @@ def test_scaled_calibration_projects_to_scaled_pixels():
     half = cal.scaled(0.5)
     assert half.size == (320, 240)
     pts = _points_in_view(np.random.default_rng(3), 50)
-    np.testing.assert_allclose(half.project_points(pts), (cal.project_points(pts) + 0.5) * 0.5 - 0.5, atol=1e-9)
+    np.testing.assert_allclose(
+        half.project_points(pts), (cal.project_points(pts) + 0.5) * 0.5 - 0.5, atol=1e-9
+    )
     with pytest.raises(CalibrationError, match="whole pixels"):
         cal.scaled(0.33)
 
@@ -131,11 +142,15 @@ def test_pixel_grid_is_the_undistorted_pixel_centres():
     grid, valid = cal.pixel_grid_normalized()
     assert grid.shape == (480, 640, 2) and valid.all()
     for u, v in [(0, 0), (639, 479), (320, 17)]:
-        np.testing.assert_allclose(grid[v, u], cal.undistort_points(np.array([[u, v]]))[0], atol=1e-6)
+        np.testing.assert_allclose(
+            grid[v, u], cal.undistort_points(np.array([[u, v]]))[0], atol=1e-6
+        )
     grid2, _ = cal.pixel_grid_normalized(2)
     assert grid2.shape == (960, 1280, 2)
     # Sub-pixel centres of pixel (0, 0) straddle it: u = -0.25 and +0.25.
-    np.testing.assert_allclose(grid2[0, 0], cal.undistort_points(np.array([[-0.25, -0.25]]))[0], atol=1e-6)
+    np.testing.assert_allclose(
+        grid2[0, 0], cal.undistort_points(np.array([[-0.25, -0.25]]))[0], atol=1e-6
+    )
 
 
 @pytest.mark.parametrize("name", ["plumb_bob", "thin_prism", "fisheye"])
@@ -247,12 +262,25 @@ def _broken(tmp_path: Path, text: str) -> Path:
         (lambda t: t.replace("distortion_coefficients:", "distortion:"), "distortion_coefficients"),
         (lambda t: t.replace("image_width: 640\n", ""), "image_width"),
         (lambda t: t.replace("image_height: 480\n", ""), "image_height"),
-        (lambda t: t.replace("rows: 3\n  cols: 3\n  data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0, 1]",
-                             "rows: 2\n  cols: 2\n  data: [310.5, 0, 0, 311]"), "camera_matrix"),
-        (lambda t: t.replace("distortion_model: plumb_bob", "distortion_model: kannala"), "distortion_model"),
+        (
+            lambda t: t.replace(
+                "rows: 3\n  cols: 3\n  data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0, 1]",
+                "rows: 2\n  cols: 2\n  data: [310.5, 0, 0, 311]",
+            ),
+            "camera_matrix",
+        ),
+        (
+            lambda t: t.replace("distortion_model: plumb_bob", "distortion_model: kannala"),
+            "distortion_model",
+        ),
         (lambda t: t.replace("image_width: 640", "image_width: wide"), "image_width"),
-        (lambda t: t.replace("data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0, 1]",
-                             "data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0]"), "camera_matrix"),
+        (
+            lambda t: t.replace(
+                "data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0, 1]",
+                "data: [310.5, 0, 318.2, 0, 311.0, 241.7, 0, 0]",
+            ),
+            "camera_matrix",
+        ),
     ],
 )
 def test_bad_files_name_the_file_and_key(tmp_path, edit, key):
@@ -280,13 +308,21 @@ def test_bad_values_and_unreadable_files(tmp_path):
 
 
 def test_fisheye_wider_than_180_degrees():
-    cal = CameraCalibration(np.array([[150.0, 0, 319.5], [0, 150.0, 239.5], [0, 0, 1]]), np.zeros(4), 640, 480, "fisheye")
+    cal = CameraCalibration(
+        np.array([[150.0, 0, 319.5], [0, 150.0, 239.5], [0, 0, 1]]),
+        np.zeros(4),
+        640,
+        480,
+        "fisheye",
+    )
     # Equidistant: the angle off axis is the distorted radius over f.
     assert cal.horizontal_fov_deg == pytest.approx(np.degrees(2 * 320.0 / 150.0), abs=1e-6)
     behind = np.array([[1.0, 0.0, -0.2]])  # 101 deg off axis: imaged by this lens
     px = cal.project_points(behind)
     assert np.isfinite(px).all()
-    np.testing.assert_allclose(cal.pixel_rays(px)[0], behind[0] / np.linalg.norm(behind[0]), atol=1e-9)
+    np.testing.assert_allclose(
+        cal.pixel_rays(px)[0], behind[0] / np.linalg.norm(behind[0]), atol=1e-9
+    )
     assert np.isnan(cal.undistort_points(px)).all()  # but it has no normalised coordinates
     _, valid = cal.pixel_grid_normalized()
     assert 0.3 < valid.mean() < 0.9 and valid[240, 320] and not valid[0, 0]

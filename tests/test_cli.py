@@ -21,8 +21,10 @@ def test_every_command_is_registered_and_has_help(capsys):
 
 
 def test_help_does_not_import_heavy_modules():
-    code = "import sys; from groundstation.cli import build_parser; build_parser(); " \
-           "print(sorted(m for m in ('cv2', 'cflib', 'textual', 'matplotlib') if m in sys.modules))"
+    code = (
+        "import sys; from groundstation.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('cv2', 'cflib', 'textual', 'matplotlib') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
 
@@ -34,8 +36,22 @@ def _args(*argv):
 def test_fly_flags_and_set_override_reach_the_profile(tmp_path):
     sim = tmp_path / "sim.toml"
     sim.write_text("[sim]\nradio_latency_ms = 150.0\n")
-    p = build_profile(_args("--sim", "--seed", "7", "--radio-loss", "0.05", "--sim-profile", str(sim),
-                            "--set", "planner.search_time_s=5", "--start", "0.1,0.2,0.0", "--no-log"))
+    p = build_profile(
+        _args(
+            "--sim",
+            "--seed",
+            "7",
+            "--radio-loss",
+            "0.05",
+            "--sim-profile",
+            str(sim),
+            "--set",
+            "planner.search_time_s=5",
+            "--start",
+            "0.1,0.2,0.0",
+            "--no-log",
+        )
+    )
     assert p.sim.seed == 7 and p.sim.radio_loss_rate == 0.05 and p.sim.radio_latency_ms == 150.0
     assert p.planner.search_time_s == 5 and p.sim.start_position_m == (0.1, 0.2, 0.0)
     assert p.logbook.enabled is False

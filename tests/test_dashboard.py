@@ -7,10 +7,10 @@ import logging
 import sys
 
 import pytest
+from dashboard_fake import FakePipeline
 from textual.widgets import Static
 from textual.widgets._footer import FooterKey
 
-from dashboard_fake import FakePipeline
 from groundstation.dashboard.app import DashboardApp
 from groundstation.dashboard.run import run_dashboard
 from groundstation.dashboard.view import Level
@@ -158,17 +158,28 @@ async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
         fake.set_phase("pose_estimation", "target found", attempt=2)
         err = PoseError(3.0, -1.5, 42.0, 7.5)
         fake.publish_tick("pose_estimation", 1.25, err, attempt=2)
-        fake.publish_estimate(err, 2, {"large": TrackStatus.MEASURED, "small": TrackStatus.COASTING})
+        fake.publish_estimate(
+            err, 2, {"large": TrackStatus.MEASURED, "small": TrackStatus.COASTING}
+        )
         fake.clock.advance(0.04)
         await settle(pilot, app)
         strip = app.query_one(PhaseStrip)
         assert strip.current == "pose_estimation"
         assert strip.done == {"approach", "search"}
-        assert "1.2 s in phase" in strip.info and "attempt 2" in strip.info and "target found" in strip.info
+        assert (
+            "1.2 s in phase" in strip.info
+            and "attempt 2" in strip.info
+            and "target found" in strip.info
+        )
         assert "3 pose est." in rendered(app, strip)  # the strip is on screen
         figures = text_of(app, "#err-figures")
         rows = {line.split()[0]: line.split()[1:3] for line in figures.splitlines()[:4]}
-        assert rows == {"e_x": ["+3.0", "cm"], "e_y": ["-1.5", "cm"], "e_z": ["+42.0", "cm"], "e_psi": ["+7.5", "deg"]}
+        assert rows == {
+            "e_x": ["+3.0", "cm"],
+            "e_y": ["-1.5", "cm"],
+            "e_z": ["+42.0", "cm"],
+            "e_psi": ["+7.5", "deg"],
+        }
         assert "2 (both merged)" in figures
         assert "large:measured" in figures and "small:coasting(2)" in figures
         assert "40 ms" in figures
@@ -179,8 +190,12 @@ async def test_widgets_show_phase_error_stage_and_tracks_from_bus_records():
         # More estimates extend the sparkline history; a lost target blanks the figures.
         for k in range(5):
             fake.clock.advance(0.1)
-            fake.publish_estimate(PoseError(3.0 - k * 0.5, -1.5, 40.0 - k, 7.5), 2,
-                                  {"large": TrackStatus.MEASURED, "small": TrackStatus.MEASURED}, index=2 + k)
+            fake.publish_estimate(
+                PoseError(3.0 - k * 0.5, -1.5, 40.0 - k, 7.5),
+                2,
+                {"large": TrackStatus.MEASURED, "small": TrackStatus.MEASURED},
+                index=2 + k,
+            )
             await settle(pilot, app)
         assert len(app.view.history_series()["x_cm"]) == 6
         spark = text_of(app, "#err-figures").splitlines()[0].split("cm", 1)[1].strip()
@@ -288,7 +303,9 @@ async def test_read_only_figures_repaint_slowly_but_a_threshold_crossing_at_once
     from groundstation.commands.fly import apply_overrides
     from groundstation.profile import load_profile
 
-    profile = apply_overrides(load_profile(None), {"dashboard.slow_refresh_hz": 0.01})  # every 100 s
+    profile = apply_overrides(
+        load_profile(None), {"dashboard.slow_refresh_hz": 0.01}
+    )  # every 100 s
     fake = FakePipeline(profile)
     fake.go_to("perching")
     app = DashboardApp(fake)

@@ -25,7 +25,8 @@ WALL_TIMEOUT_S = 120.0
 
 def sim_pipeline(seed: int = 0, **overrides) -> Pipeline:
     profile = apply_overrides(
-        load_profile(None), {"sim.time_scale": 2.0, "logbook.enabled": False, "sim.seed": seed, **overrides}
+        load_profile(None),
+        {"sim.time_scale": 2.0, "logbook.enabled": False, "sim.seed": seed, **overrides},
     )
     return Pipeline(profile, simulate=True, seed=seed)
 
@@ -46,8 +47,14 @@ async def wait_for(pilot, condition, what: str, timeout_s: float = WALL_TIMEOUT_
 async def take_off(pilot, app: DashboardApp, pipeline: Pipeline) -> None:
     """Connect, arm and start from the keys, each once the footer enables it."""
     for key, state in (("c", "connected"), ("a", "armed"), ("s", "perching")):
-        await wait_for(pilot, lambda k=key: app.check_action(
-            {"c": "connect", "a": "arm", "s": "start"}[k], ()) is True, f"key {key} enabled", 30)
+        await wait_for(
+            pilot,
+            lambda k=key: (
+                app.check_action({"c": "connect", "a": "arm", "s": "start"}[k], ()) is True
+            ),
+            f"key {key} enabled",
+            30,
+        )
         await pilot.press(key)
         await wait_for(pilot, lambda s=state: pipeline.state == s, f"state {state}", 30)
 
@@ -64,7 +71,7 @@ async def test_a_whole_perch_from_the_keys_reaches_perched_on_the_widgets():
             figures = text_of(app, "#err-figures").splitlines()
             if figures and figures[0].split()[1] != "--":
                 seen["error_shown"] = True
-            if any(line.startswith("stage  1") or line.startswith("stage  2") for line in figures):
+            if any(line.startswith(("stage  1", "stage  2")) for line in figures):
                 seen["stage_shown"] = True
             tip = app.view.time_in_phase_s(pipeline.clock.now())
             seen["time_in_phase"] = max(seen["time_in_phase"], tip or 0.0)

@@ -123,13 +123,13 @@ def test_topdown_plot_places_the_gear_opposite_the_error():
     rows = 11
     # Target 4 cm ahead of the gear: the gear is drawn below the target.
     grid = topdown_grid(PoseError(4.0, 0.0, 10.0, 0.0), rows=rows, span_cm=5.0, ring_cm=2.0)
-    (tr, tc), = _find(grid, "target")
-    (gr, gc), = _find(grid, "gear")
+    ((tr, tc),) = _find(grid, "target")
+    ((gr, gc),) = _find(grid, "gear")
     assert (tr, tc) == (5, 10)
     assert gc == tc and gr == tr + 4
     # Target to the left (y_L > 0): the gear is to the right of it.
     grid = topdown_grid(PoseError(0.0, 2.5, 0.0, 0.0), rows=rows, span_cm=5.0, ring_cm=2.0)
-    (gr, gc), = _find(grid, "gear")
+    ((gr, gc),) = _find(grid, "gear")
     assert gr == tr and gc == tc + 5
     assert _find(grid, "ring")
 

@@ -7,8 +7,8 @@ import dataclasses
 import cv2
 import numpy as np
 import pytest
-
 from perception_kit import camera, drone_at, frame, profile, target_pose
+
 from groundstation import records
 from groundstation.vision.calibration import load_calibration
 from groundstation.vision.code_read import CodeReader
@@ -27,10 +27,14 @@ def target():
 
 @pytest.fixture(scope="module")
 def detector(target):
-    return MarkerDetector(target.markers, DetectionSettings(), Lens(load_calibration(profile().calibration_path)))
+    return MarkerDetector(
+        target.markers, DetectionSettings(), Lens(load_calibration(profile().calibration_path))
+    )
 
 
-def _sheet(markers: list[tuple[str, int, int, tuple[int, int]]], size=(480, 640), bits=None) -> np.ndarray:
+def _sheet(
+    markers: list[tuple[str, int, int, tuple[int, int]]], size=(480, 640), bits=None
+) -> np.ndarray:
     """A grey frame with white-margined markers (dictionary, id, side px, top-left) pasted in."""
     img = np.full(size, 150, np.uint8)
     for dictionary, marker_id, side, (x, y) in markers:
@@ -58,13 +62,15 @@ def test_search_finds_both_markers_with_subpixel_corners(detector, target):
 
 def test_only_configured_codes_are_accepted(detector):
     """Other ids, the right id in the wrong dictionary, and a look-alike dictionary are ignored."""
-    img = _sheet([
-        ("DICT_4X4_1000", 996, 90, (40, 40)),        # neighbour id of the large marker
-        ("DICT_ARUCO_ORIGINAL", 997, 90, (250, 40)),  # large's id, small's dictionary
-        ("DICT_4X4_1000", 5, 90, (460, 40)),         # small's id, large's dictionary
-        ("DICT_4X4_50", 5, 90, (40, 250)),           # a look-alike 4x4 dictionary
-        ("DICT_ARUCO_ORIGINAL", 6, 90, (250, 250)),  # neighbour id of the small marker
-    ])
+    img = _sheet(
+        [
+            ("DICT_4X4_1000", 996, 90, (40, 40)),  # neighbour id of the large marker
+            ("DICT_ARUCO_ORIGINAL", 997, 90, (250, 40)),  # large's id, small's dictionary
+            ("DICT_4X4_1000", 5, 90, (460, 40)),  # small's id, large's dictionary
+            ("DICT_4X4_50", 5, 90, (40, 250)),  # a look-alike 4x4 dictionary
+            ("DICT_ARUCO_ORIGINAL", 6, 90, (250, 250)),  # neighbour id of the small marker
+        ]
+    )
     # Each of them is a perfectly readable marker to the full dictionaries.
     for name in ("DICT_4X4_1000", "DICT_ARUCO_ORIGINAL"):
         _, ids, _ = cv2.aruco.ArucoDetector(aruco_dictionary(name)).detectMarkers(img)
@@ -119,8 +125,12 @@ def test_strongly_curved_marker_near_the_border_is_detected(lens):
     large = views["large"]
     assert large.fully_inside
     corners = large.corners_px
-    assert corners[:, 0].max() > 620 or corners[:, 0].min() < 20 or corners[:, 1].min() < 20 \
-        or corners[:, 1].max() > 460, corners
+    assert (
+        corners[:, 0].max() > 620
+        or corners[:, 0].min() < 20
+        or corners[:, 1].min() < 20
+        or corners[:, 1].max() > 460
+    ), corners
     # The true side between two corners bows away from the straight chord by pixels.
     r_ct, t_ct = cam.target_in_camera(drone, target_pose())
     m = cam.target.large
@@ -136,8 +146,10 @@ def test_strongly_curved_marker_near_the_border_is_detected(lens):
 
 def test_tracking_keeps_up_with_a_moving_drone_without_searching():
     perception = Perception(profile())
-    frames = [frame(drone_at(0.4 * k, -0.3 * k, 45.0 - 0.5 * k, 10.0 + 2.0 * k), index=k, seed=k)
-              for k in range(12)]
+    frames = [
+        frame(drone_at(0.4 * k, -0.3 * k, 45.0 - 0.5 * k, 10.0 + 2.0 * k), index=k, seed=k)
+        for k in range(12)
+    ]
     for f in frames:
         out = perception.process(f)
         assert abs(out.by_marker()["large"].error.x_cm - f.truth.x_cm) < 0.3
@@ -158,7 +170,9 @@ def test_nested_marker_is_tracked_from_the_large_one():
     """Once the large marker is found, the small one is read where the large one puts it."""
     perception = Perception(profile())
     for k in range(4):
-        out = perception.process(frame(drone_at(1.0, 1.0, 22.0 + 0.5 * k, 5.0 * k), index=k, seed=k))
+        out = perception.process(
+            frame(drone_at(1.0, 1.0, 22.0 + 0.5 * k, 5.0 * k), index=k, seed=k)
+        )
         assert set(out.by_marker()) == {"large", "small"}
     assert perception.stats.via.get("window", 0) == 0
     assert perception.stats.via.get("nested", 0) + perception.stats.via.get("track", 0) >= 6
@@ -188,12 +202,26 @@ def _flipped_small_target(row: int, col: int) -> NestedTarget:
     real = NestedTarget.from_settings(profile().target)
     cells = real.small.cells_white.copy()
     cells[row, col] = not cells[row, col]
-    return NestedTarget([real.large, dataclasses.replace(real.small, cells_white=cells)], real.quiet_zone_m)
+    return NestedTarget(
+        [real.large, dataclasses.replace(real.small, cells_white=cells)], real.quiet_zone_m
+    )
 
 
 def _frames_at(cam, drone, n):
-    return [records.Frame(cam.render(drone, target_pose(), rng=np.random.default_rng(k), noise_sigma=2.0,
-                                     blur_sigma_px=0.6), k / 30.0, k) for k in range(n)]
+    return [
+        records.Frame(
+            cam.render(
+                drone,
+                target_pose(),
+                rng=np.random.default_rng(k),
+                noise_sigma=2.0,
+                blur_sigma_px=0.6,
+            ),
+            k / 30.0,
+            k,
+        )
+        for k in range(n)
+    ]
 
 
 def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
@@ -241,15 +269,17 @@ def test_code_reader_solves_blurred_cells_a_threshold_misreads():
     scale = 8  # supersampled drawing, then area-averaged to pixels
     cell_px = 1.5
     margin = 3.5  # (n + 2 margin) cells of 1.5 px: a whole number of pixels
-    size = int(round((n + 2 * margin) * cell_px * scale))
+    size = round((n + 2 * margin) * cell_px * scale)
     big = np.full((size, size), 230.0)
     off = margin * cell_px * scale
     step = cell_px * scale
     for r in range(n):
         for c in range(n):
             if not small.cells_white[r, c]:
-                big[int(round(off + r * step)) : int(round(off + (r + 1) * step)),
-                    int(round(off + c * step)) : int(round(off + (c + 1) * step))] = 20.0
+                big[
+                    round(off + r * step) : round(off + (r + 1) * step),
+                    round(off + c * step) : round(off + (c + 1) * step),
+                ] = 20.0
     img = cv2.resize(big, (size // scale, size // scale), interpolation=cv2.INTER_AREA)
     img = cv2.GaussianBlur(img, (0, 0), 0.9)
     img = np.clip(img + np.random.default_rng(0).normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
@@ -257,8 +287,11 @@ def test_code_reader_solves_blurred_cells_a_threshold_misreads():
     side = n * cell_px
     corners = np.array([[o, o], [o + side, o], [o + side, o + side], [o, o + side]])
     centres = o + (np.arange(n) + 0.5) * cell_px
-    sampled = cv2.remap(img.astype(np.float32), *np.meshgrid(centres.astype(np.float32), centres.astype(np.float32)),
-                        cv2.INTER_LINEAR)
+    sampled = cv2.remap(
+        img.astype(np.float32),
+        *np.meshgrid(centres.astype(np.float32), centres.astype(np.float32)),
+        cv2.INTER_LINEAR,
+    )
     assert not np.array_equal(sampled > 125, small.cells_white)  # a plain threshold fails here
     read = reader.read(img, corners)
     assert read is not None and abs(read.dark - 20) < 15 and abs(read.light - 230) < 15

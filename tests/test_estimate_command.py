@@ -7,8 +7,8 @@ import json
 import cv2
 import numpy as np
 import pytest
-
 from perception_kit import STANDARD, drone_at, frame, heading_diff_deg
+
 from groundstation.cli import main
 
 
@@ -19,8 +19,12 @@ def images(tmp_path_factory):
     far = frame(drone_at(-5.0, 4.0, 80.0, -150.0))
     tilted = frame(drone_at(1.0, -2.0, 50.0, 100.0, roll_deg=8.0, pitch_deg=-5.0))
     paths = {
-        "near": d / "near.png", "far": d / "far.png", "tilted": d / "tilted.png",
-        "empty": d / "empty.png", "small": d / "small.png", "broken": d / "broken.png",
+        "near": d / "near.png",
+        "far": d / "far.png",
+        "tilted": d / "tilted.png",
+        "empty": d / "empty.png",
+        "small": d / "small.png",
+        "broken": d / "broken.png",
     }
     cv2.imwrite(str(paths["near"]), level.image)
     cv2.imwrite(str(paths["far"]), far.image)
@@ -75,8 +79,9 @@ def test_attitude_option_levels_the_error(images, capsys):
 def test_bad_images_are_reported_per_image_without_stopping_the_run(images, capsys):
     paths, _ = images
     missing = paths["near"].parent / "missing.png"
-    status, results = _run(capsys, paths["empty"], paths["small"], paths["broken"], missing,
-                           paths["near"])
+    status, results = _run(
+        capsys, paths["empty"], paths["small"], paths["broken"], missing, paths["near"]
+    )
     assert status == 0
     empty, small, broken, gone, good = results
     for r in (empty, small, broken, gone):

@@ -16,9 +16,15 @@ DT_S = 1.0 / 30.0
 
 def measurement(marker: str, error: PoseError, t_s: float) -> records.MarkerMeasurement:
     return records.MarkerMeasurement(
-        marker=marker, dictionary="DICT_4X4_1000" if marker == "large" else "DICT_ARUCO_ORIGINAL",
-        id=997 if marker == "large" else 5, corners_px=np.zeros((4, 2)), rvec=np.zeros(3),
-        tvec_m=np.zeros(3), reprojection_error_px=0.1, error=error, vision_tilt_deg=0.0,
+        marker=marker,
+        dictionary="DICT_4X4_1000" if marker == "large" else "DICT_ARUCO_ORIGINAL",
+        id=997 if marker == "large" else 5,
+        corners_px=np.zeros((4, 2)),
+        rvec=np.zeros(3),
+        tvec_m=np.zeros(3),
+        reprojection_error_px=0.1,
+        error=error,
+        vision_tilt_deg=0.0,
         capture_time_s=t_s,
     )
 
@@ -34,7 +40,9 @@ def frame(k: int, large: bool, small: bool, small_bias_cm: float = 1.0) -> recor
     if large:
         ms.append(measurement("large", e, t))
     if small:
-        ms.append(measurement("small", PoseError(e.x_cm + small_bias_cm, e.y_cm, e.z_cm, e.psi_deg), t))
+        ms.append(
+            measurement("small", PoseError(e.x_cm + small_bias_cm, e.y_cm, e.z_cm, e.psi_deg), t)
+        )
     return records.FrameDetections(frame_index=k, capture_time_s=t, measurements=tuple(ms), truth=e)
 
 
@@ -78,7 +86,9 @@ def test_stages_follow_valid_tracks_including_coasting():
 
 def test_merged_error_has_no_step_at_stage_changes():
     est = Estimator(EstimationSettings(n_max=2, merge_slew_frames=5))
-    pattern = [(True, False)] * 30 + [(True, True)] * 30 + [(False, True)] * 30 + [(True, True)] * 30
+    pattern = (
+        [(True, False)] * 30 + [(True, True)] * 30 + [(False, True)] * 30 + [(True, True)] * 30
+    )
     xs = []
     for k, (a, b) in enumerate(pattern):
         rec = est.update(frame(k, a, b, small_bias_cm=3.0))

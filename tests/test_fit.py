@@ -34,10 +34,14 @@ KNOWN_W = SIGMA_SMALL**2 / (SIGMA_LARGE**2 + SIGMA_SMALL**2)
 
 def synthetic(n: int = 3000, seed: int = 0, near_180: bool = False) -> PairedSamples:
     rng = np.random.default_rng(seed)
-    truth = np.column_stack([
-        rng.uniform(-20, 20, n), rng.uniform(-20, 20, n), rng.uniform(5, 40, n),
-        rng.uniform(170, 190, n) if near_180 else rng.uniform(-180, 180, n),
-    ])
+    truth = np.column_stack(
+        [
+            rng.uniform(-20, 20, n),
+            rng.uniform(-20, 20, n),
+            rng.uniform(5, 40, n),
+            rng.uniform(170, 190, n) if near_180 else rng.uniform(-180, 180, n),
+        ]
+    )
     truth[:, 3] = wrap_deg_array(truth[:, 3])
     large = truth + rng.normal(size=(n, 4)) * SIGMA_LARGE
     small = truth + rng.normal(size=(n, 4)) * SIGMA_SMALL
@@ -74,8 +78,11 @@ def test_too_few_samples_is_a_clear_error():
 
 
 def write_csv(path: Path, s: PairedSamples, truth_prefix: str = "truth", gaps: bool = True) -> None:
-    cols = ["t_s"] + [f"{p}_{a}" for p in ("large", "small", truth_prefix)
-                      for a in ("x_cm", "y_cm", "z_cm", "psi_deg")]
+    cols = ["t_s"] + [
+        f"{p}_{a}"
+        for p in ("large", "small", truth_prefix)
+        for a in ("x_cm", "y_cm", "z_cm", "psi_deg")
+    ]
     with path.open("w", newline="") as f:
         f.write("# paired raw marker errors and motion-capture truth\n")
         w = csv.writer(f)
@@ -123,14 +130,25 @@ def write_run(run: Path, s: PairedSamples, wrapped: bool = False) -> None:
     with (run / "estimates.jsonl").open("w") as f:
         for i in range(len(s)):
             rec = {
-                "frame_index": i, "capture_time_s": i / 30.0, "stage": 2,
+                "frame_index": i,
+                "capture_time_s": i / 30.0,
+                "stage": 2,
                 "tracks": {
-                    "large": {"marker": "large", "status": "measured",
-                              "raw": dict(zip(keys, map(float, s.large[i]))), "filtered": None},
-                    "small": {"marker": "small", "status": "measured",
-                              "raw": dict(zip(keys, map(float, s.small[i]))), "filtered": None},
+                    "large": {
+                        "marker": "large",
+                        "status": "measured",
+                        "raw": dict(zip(keys, map(float, s.large[i]))),
+                        "filtered": None,
+                    },
+                    "small": {
+                        "marker": "small",
+                        "status": "measured",
+                        "raw": dict(zip(keys, map(float, s.small[i]))),
+                        "filtered": None,
+                    },
                 },
-                "merged": None, "truth": dict(zip(keys, map(float, s.truth[i]))),
+                "merged": None,
+                "truth": dict(zip(keys, map(float, s.truth[i]))),
             }
             if wrapped:
                 rec = {"kind": "estimate", "t": i / 30.0, "data": rec}
@@ -185,8 +203,20 @@ def test_cli_prints_without_writing_and_writes_when_asked(tmp_path, capsys):
     assert profile.read_text() == before
 
     figures = tmp_path / "fit.json"
-    assert main(["fit-weights", str(tmp_path / "data.csv"), "--out", str(profile), "--write",
-                 "--json", str(figures)]) == 0
+    assert (
+        main(
+            [
+                "fit-weights",
+                str(tmp_path / "data.csv"),
+                "--out",
+                str(profile),
+                "--write",
+                "--json",
+                str(figures),
+            ]
+        )
+        == 0
+    )
     loaded = load_profile(profile)
     w = loaded.estimation.weights
     assert [w.x, w.y, w.z, w.psi] == pytest.approx(KNOWN_W, abs=0.04)
@@ -230,17 +260,31 @@ def test_fit_from_a_run_written_by_the_logbook(tmp_path):
     s = synthetic(n=400, seed=10)
     profile = load_profile()
     est = Estimator(profile.estimation)
-    writer = RunWriter(tmp_path / "logs", profile, meta={"simulated": True},
-                       record_frames=False, record_video=False, run_name="fit-run")
+    writer = RunWriter(
+        tmp_path / "logs",
+        profile,
+        meta={"simulated": True},
+        record_frames=False,
+        record_video=False,
+        run_name="fit-run",
+    )
     writer.open()
     try:
         for i in range(len(s)):
             t = i / 30.0
             ms = tuple(
                 records.MarkerMeasurement(
-                    marker=name, dictionary="d", id=0, corners_px=np.zeros((4, 2)),
-                    rvec=np.zeros(3), tvec_m=np.zeros(3), reprojection_error_px=0.1,
-                    error=PoseError.from_array(arr[i]), vision_tilt_deg=0.0, capture_time_s=t)
+                    marker=name,
+                    dictionary="d",
+                    id=0,
+                    corners_px=np.zeros((4, 2)),
+                    rvec=np.zeros(3),
+                    tvec_m=np.zeros(3),
+                    reprojection_error_px=0.1,
+                    error=PoseError.from_array(arr[i]),
+                    vision_tilt_deg=0.0,
+                    capture_time_s=t,
+                )
                 for name, arr in (("large", s.large), ("small", s.small))
             )
             det = records.FrameDetections(i, t, ms, truth=PoseError.from_array(s.truth[i]))

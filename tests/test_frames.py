@@ -66,7 +66,9 @@ def test_camera_pose_gives_known_error(xyz_cm, yaw):
     e = _camera_error(drone, target)
     assert (e.x_cm, e.y_cm, e.z_cm) == pytest.approx(xyz_cm, abs=1e-9)
     assert f.wrap_deg(e.psi_deg - yaw) == pytest.approx(0, abs=1e-9)
-    np.testing.assert_allclose(e.as_array(), f.true_error(drone, target, GEAR).as_array(), atol=1e-9)
+    np.testing.assert_allclose(
+        e.as_array(), f.true_error(drone, target, GEAR).as_array(), atol=1e-9
+    )
 
 
 def test_error_is_in_the_level_frame_of_a_yawed_drone():

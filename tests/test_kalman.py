@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -17,13 +18,17 @@ DT_S = 1.0 / 30.0
 
 def constant_velocity(t_s: float) -> PoseError:
     """x +20 cm/s, y -6 cm/s, z -10 cm/s, heading +30 deg/s."""
-    return PoseError(10.0 + 20.0 * t_s, 4.0 - 6.0 * t_s, 60.0 - 10.0 * t_s, wrap_deg(20.0 + 30.0 * t_s))
+    return PoseError(
+        10.0 + 20.0 * t_s, 4.0 - 6.0 * t_s, 60.0 - 10.0 * t_s, wrap_deg(20.0 + 30.0 * t_s)
+    )
 
 
 def noisy(e: PoseError, rng: np.random.Generator, sigma: float = 0.2) -> PoseError:
     return PoseError(
-        e.x_cm + rng.normal(0, sigma), e.y_cm + rng.normal(0, sigma),
-        e.z_cm + rng.normal(0, sigma), wrap_deg(e.psi_deg + rng.normal(0, sigma)),
+        e.x_cm + rng.normal(0, sigma),
+        e.y_cm + rng.normal(0, sigma),
+        e.z_cm + rng.normal(0, sigma),
+        wrap_deg(e.psi_deg + rng.normal(0, sigma)),
     )
 
 
@@ -44,7 +49,9 @@ def test_matrices_follow_the_paper():
     assert np.count_nonzero(f) == 12
     s = EstimationSettings(process_noise="paper", k2=0.3)
     assert np.allclose(process_noise(s, 0.04), 0.3 * np.eye(8))
-    wna = process_noise(EstimationSettings(process_noise="white_acceleration", accel_std_cm_s2=10.0), 0.1)
+    wna = process_noise(
+        EstimationSettings(process_noise="white_acceleration", accel_std_cm_s2=10.0), 0.1
+    )
     assert wna[3, 3] == pytest.approx(100.0 * 0.01)  # sigma^2 dt^2 on x_dot
     assert np.allclose(wna, wna.T) and np.all(np.linalg.eigvalsh(wna) > -1e-12)
 
@@ -58,11 +65,19 @@ def test_constant_velocity_is_recovered_exactly_without_noise():
     assert state.filtered.x_cm == pytest.approx(truth.x_cm, abs=0.01)
 
 
-@pytest.mark.parametrize("settings", [
-    EstimationSettings(process_noise="paper", k1=0.05, k2=0.01),
-    EstimationSettings(process_noise="white_acceleration", k1=0.05, accel_std_cm_s2=20.0,
-                       yaw_accel_std_deg_s2=20.0),
-], ids=["paper", "white_acceleration"])
+@pytest.mark.parametrize(
+    "settings",
+    [
+        EstimationSettings(process_noise="paper", k1=0.05, k2=0.01),
+        EstimationSettings(
+            process_noise="white_acceleration",
+            k1=0.05,
+            accel_std_cm_s2=20.0,
+            yaw_accel_std_deg_s2=20.0,
+        ),
+    ],
+    ids=["paper", "white_acceleration"],
+)
 def test_constant_velocity_is_recovered_through_noise(settings):
     track = MarkerTrack("large", settings)
     rng = np.random.default_rng(1)
@@ -153,7 +168,7 @@ def test_heading_wraps_through_180_without_a_spin():
         headings.append(state.filtered.psi_deg)
         assert -180.0 < state.filtered.psi_deg <= 180.0
         assert abs(wrap_deg(state.filtered.psi_deg - psi)) < 1.0
-    steps = np.abs([wrap_deg(b - a) for a, b in zip(headings, headings[1:])])
+    steps = np.abs([wrap_deg(b - a) for a, b in itertools.pairwise(headings)])
     assert steps.max() < 3.0  # no 360 deg jump and no spin the other way
     assert track.rejected == 0
     assert track.velocity[3] == pytest.approx(40.0, abs=1.0)

@@ -65,8 +65,12 @@ def profile():
 
 
 def write_run(directory: Path, profile, records, *, close=True, record_frames=True, **meta):
-    writer = RunWriter(directory, profile, meta={"uri": "sim://", "simulated": True, "seed": 7, **meta},
-                       record_frames=record_frames)
+    writer = RunWriter(
+        directory,
+        profile,
+        meta={"uri": "sim://", "simulated": True, "seed": 7, **meta},
+        record_frames=record_frames,
+    )
     writer.open()
     for record in records:
         writer.write(record)
@@ -98,7 +102,12 @@ def test_synthetic_run_reads_back_equal(tmp_path, profile):
     got_frames = list(run.frames())
     assert len(got_frames) == len(frames)
     for a, b in zip(got_frames, frames):
-        assert (a.index, a.capture_time_s, a.source, a.truth) == (b.index, b.capture_time_s, b.source, b.truth)
+        assert (a.index, a.capture_time_s, a.source, a.truth) == (
+            b.index,
+            b.capture_time_s,
+            b.source,
+            b.truth,
+        )
         assert a.image.dtype == b.image.dtype and np.array_equal(a.image, b.image)
     assert run.truncated == {} and run.problems == []
 
@@ -225,7 +234,9 @@ KILLED_WRITER = textwrap.dedent(
 def test_a_killed_process_leaves_a_readable_log(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-c", KILLED_WRITER, str(tmp_path)],
-        stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True,
+        stdout=subprocess.PIPE,
+        stdin=subprocess.PIPE,
+        text=True,
     )
     try:
         assert proc.stdout.readline().strip() == "written"
@@ -329,8 +340,13 @@ def test_write_never_raises_on_io_trouble(tmp_path, profile):
 
 @pytest.mark.parametrize(
     "command",
-    [PositionSetpoint(1.0, 2.0, 3.0, 45.0), AttitudeSetpoint(0.0, 1.0, 2.0, 52000), StopMotors(),
-     Land(0.0, 3.0), None],
+    [
+        PositionSetpoint(1.0, 2.0, 3.0, 45.0),
+        AttitudeSetpoint(0.0, 1.0, 2.0, 52000),
+        StopMotors(),
+        Land(0.0, 3.0),
+        None,
+    ],
     ids=lambda c: type(c).__name__,
 )
 def test_every_command_round_trips_with_its_type(command):
@@ -357,11 +373,21 @@ def test_non_finite_numbers_and_forward_compatible_lines():
 def test_estimates_line_shape_is_the_documented_one(tmp_path, profile):
     """fit-weights and scripts read estimates.jsonl directly: this shape is a contract."""
     writer = write_run(tmp_path, profile, synthetic_run(duration_s=7.0))
-    lines = [json.loads(line) for line in (writer.path / "estimates.jsonl").read_text().splitlines()]
+    lines = [
+        json.loads(line) for line in (writer.path / "estimates.jsonl").read_text().splitlines()
+    ]
     error_keys = {"x_cm", "y_cm", "z_cm", "psi_deg"}
     line = next(d for d in lines if d["stage"] == 2)
-    assert set(line) == {"type", "frame_index", "capture_time_s", "stage", "tracks", "merged",
-                         "predicted_to_s", "truth"}
+    assert set(line) == {
+        "type",
+        "frame_index",
+        "capture_time_s",
+        "stage",
+        "tracks",
+        "merged",
+        "predicted_to_s",
+        "truth",
+    }
     assert line["type"] == "EstimateRecord"
     assert set(line["merged"]) == error_keys and set(line["truth"]) == error_keys
     assert set(line["tracks"]) == {"large", "small"}
@@ -378,8 +404,11 @@ def test_fit_weights_reads_a_logged_run(tmp_path, profile):
     writer = write_run(tmp_path, profile, records)
     samples, counts = fit.read_inputs([writer.path.parent])
     both = sum(
-        1 for r in records if type(r) is EstimateRecord
-        and all(t.raw is not None for t in r.tracks.values()) and r.truth is not None
+        1
+        for r in records
+        if type(r) is EstimateRecord
+        and all(t.raw is not None for t in r.tracks.values())
+        and r.truth is not None
     )
     assert len(samples) == both > 0 and counts == [(writer.path, both)]
 

@@ -14,18 +14,18 @@ import tomli_w
 
 pytest.importorskip("groundstation.vision.perception")
 
-from groundstation.cli import main  # noqa: E402
-from groundstation.estimation.estimator import Estimator  # noqa: E402
-from groundstation.frames import CameraMount, Pose, ceiling_target_pose, true_error  # noqa: E402
-from groundstation.logbook.reader import open_run  # noqa: E402
-from groundstation.logbook.replay import replay_run  # noqa: E402
-from groundstation.logbook.writer import RunWriter  # noqa: E402
-from groundstation.profile import load_profile  # noqa: E402
-from groundstation.records import Frame  # noqa: E402
-from groundstation.vision.calibration import load_calibration  # noqa: E402
-from groundstation.vision.perception import Perception  # noqa: E402
-from groundstation.vision.render import SyntheticCamera  # noqa: E402
-from groundstation.vision.target import NestedTarget  # noqa: E402
+from groundstation.cli import main
+from groundstation.estimation.estimator import Estimator
+from groundstation.frames import CameraMount, Pose, ceiling_target_pose, true_error
+from groundstation.logbook.reader import open_run
+from groundstation.logbook.replay import replay_run
+from groundstation.logbook.writer import RunWriter
+from groundstation.profile import load_profile
+from groundstation.records import Frame
+from groundstation.vision.calibration import load_calibration
+from groundstation.vision.perception import Perception
+from groundstation.vision.render import SyntheticCamera
+from groundstation.vision.target import NestedTarget
 
 N_FRAMES = 48
 SKIPPED_LIVE = {5, 12, 19}  # frames the live pipeline had no time for
@@ -35,7 +35,9 @@ NOT_RECORDED = 30  # a processed frame the logger dropped
 def _frames(profile):
     """An ascent from 0.75 m to 0.25 m below the target, drifting, with a view lost mid-way."""
     cal = load_calibration(profile.calibration_path)
-    mount = CameraMount.from_tilt(profile.camera.mount.tilt_rpy_deg, profile.camera.mount.position_m)
+    mount = CameraMount.from_tilt(
+        profile.camera.mount.tilt_rpy_deg, profile.camera.mount.position_m
+    )
     camera = SyntheticCamera(cal, NestedTarget.from_settings(profile.target), mount, seed=4)
     target = ceiling_target_pose(0.0, 0.0, 2.0, 10.0)
     gear = np.asarray(profile.gear.position_m)
@@ -45,12 +47,24 @@ def _frames(profile):
         k = (i - 1) / (N_FRAMES - 1)
         roll, pitch = float(rng.normal(0, 3)), float(rng.normal(0, 3))
         off_m = 0.9 if 22 <= i <= 25 else 0.0  # target out of view: tracks coast
-        drone = Pose.from_xyz_rpy(0.08 * (1 - k) + off_m, -0.05 * (1 - k), 1.25 + 0.5 * k,
-                                  roll, pitch, 30.0 * (1 - k))
+        drone = Pose.from_xyz_rpy(
+            0.08 * (1 - k) + off_m, -0.05 * (1 - k), 1.25 + 0.5 * k, roll, pitch, 30.0 * (1 - k)
+        )
         image = camera.render(drone, target, rng=rng)
         t = 100.0 + i / 30.0
-        out.append((Frame(image=image, capture_time_s=t, index=i, source="test",
-                          truth=true_error(drone, target, gear)), roll, pitch))
+        out.append(
+            (
+                Frame(
+                    image=image,
+                    capture_time_s=t,
+                    index=i,
+                    source="test",
+                    truth=true_error(drone, target, gear),
+                ),
+                roll,
+                pitch,
+            )
+        )
     return out
 
 
@@ -60,8 +74,9 @@ def _record(directory: Path, not_recorded: int | None) -> Path:
     profile.logbook.frame_queue_max_frames = 10_000
     names = tuple(m.name for m in profile.target.markers)
     perception, estimator = Perception(profile), Estimator(profile.estimation, marker_names=names)
-    writer = RunWriter(directory, profile, meta={"simulated": True}, record_frames=True,
-                       run_name="dry")
+    writer = RunWriter(
+        directory, profile, meta={"simulated": True}, record_frames=True, run_name="dry"
+    )
     writer.open()
     for frame, roll, pitch in _frames(profile):
         if frame.index != not_recorded:
@@ -135,8 +150,22 @@ def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path,
 
     assert main(["replay", str(recorded), "--check"]) == 0
     assert "IDENTICAL" in capsys.readouterr().out
-    assert main(["replay", str(recorded), "--profile", str(other), "--check",
-                 "--out", str(tmp_path / "replayed.jsonl")]) == 1
+    assert (
+        main(
+            [
+                "replay",
+                str(recorded),
+                "--profile",
+                str(other),
+                "--check",
+                "--out",
+                str(tmp_path / "replayed.jsonl"),
+            ]
+        )
+        == 1
+    )
     out = capsys.readouterr().out
     assert "estimates differ" in out and "merged (n=" in out
-    assert len((tmp_path / "replayed.jsonl").read_text().splitlines()) == N_FRAMES - len(SKIPPED_LIVE)
+    assert len((tmp_path / "replayed.jsonl").read_text().splitlines()) == N_FRAMES - len(
+        SKIPPED_LIVE
+    )

@@ -23,8 +23,13 @@ from groundstation.records import DroneState, EstimateRecord, FrameDetections, P
 def _write(directory: Path, records, name: str, *, close: bool = True, simulated: bool = True):
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 100_000
-    writer = RunWriter(directory, profile, meta={"simulated": simulated, "uri": "sim://", "seed": 3},
-                       record_frames=True, run_name=name)
+    writer = RunWriter(
+        directory,
+        profile,
+        meta={"simulated": simulated, "uri": "sim://", "seed": 3},
+        record_frames=True,
+        run_name=name,
+    )
     writer.open()
     for r in records:
         writer.write(r)
@@ -36,7 +41,11 @@ def _write(directory: Path, records, name: str, *, close: bool = True, simulated
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory) -> Path:
     directory = tmp_path_factory.mktemp("logs")
-    _write(directory, synthetic_run(with_frames=True, image_shape=(60, 80, 3)), "2026-01-01_120000_full")
+    _write(
+        directory,
+        synthetic_run(with_frames=True, image_shape=(60, 80, 3)),
+        "2026-01-01_120000_full",
+    )
     _write(directory, synthetic_run(duration_s=2.0), "2026-01-02_120000_killed", close=False)
     return directory
 
@@ -94,16 +103,27 @@ def test_plot_writes_every_figure_with_content(logs, tmp_path, capsys):
     out = tmp_path / "plots"
     assert main(["plot", "2026-01-01_120000_full", "--logs-dir", str(logs), "--out", str(out)]) == 0
     written = sorted(p.name for p in out.glob("*.png"))
-    assert written == sorted(["errors_large.png", "errors_small.png", "merged.png", "stage.png",
-                              "trajectory.png", "phases.png"])
+    assert written == sorted(
+        [
+            "errors_large.png",
+            "errors_small.png",
+            "merged.png",
+            "stage.png",
+            "trajectory.png",
+            "phases.png",
+        ]
+    )
     assert capsys.readouterr().out.count(".png") == 6
     for path in out.glob("*.png"):
         _assert_real_figure(path)
 
 
 def test_plot_of_a_run_without_estimates_draws_only_the_timeline(tmp_path):
-    records = [r for r in synthetic_run(duration_s=3.0, simulated=False)
-               if isinstance(r, (PhaseChange, DroneState))]
+    records = [
+        r
+        for r in synthetic_run(duration_s=3.0, simulated=False)
+        if isinstance(r, (PhaseChange, DroneState))
+    ]
     run = open_run(_write(tmp_path, records, "bare", simulated=False))
     written = plot_run(run, tmp_path / "plots")
     assert [p.name for p in written] == ["phases.png"]
@@ -120,8 +140,13 @@ def test_plot_with_one_marker_profile_data(tmp_path):
             r = replace(r, tracks={"large": r.tracks["large"]})
         records.append(r)
     written = plot_run(open_run(_write(tmp_path, records, "one")), tmp_path / "plots")
-    assert [p.name for p in written] == ["errors_large.png", "merged.png", "stage.png",
-                                         "trajectory.png", "phases.png"]
+    assert [p.name for p in written] == [
+        "errors_large.png",
+        "merged.png",
+        "stage.png",
+        "trajectory.png",
+        "phases.png",
+    ]
 
 
 # ---- MCAP and MP4 export ----------------------------------------------------------------
@@ -134,22 +159,32 @@ def test_mcap_export_has_the_expected_channels_and_counts(logs, tmp_path):
     target = tmp_path / "run.mcap"
     counts = export_mcap(run, target)
     expected = {
-        "/detections": run.count("detections"), "/estimates": run.count("estimates"),
-        "/planner": run.count("planner"), "/phases": run.count("phases"),
-        "/events": run.count("events"), "/truth": run.count("truth"),
-        IMAGE_TOPIC: run.count("frames"), ANNOTATION_TOPIC: run.count("detections"),
-        "/telemetry/drone_state": 200, "/telemetry/battery_state": 200,
-        "/telemetry/supervisor_state": 200, "/telemetry/link_state": 200,
+        "/detections": run.count("detections"),
+        "/estimates": run.count("estimates"),
+        "/planner": run.count("planner"),
+        "/phases": run.count("phases"),
+        "/events": run.count("events"),
+        "/truth": run.count("truth"),
+        IMAGE_TOPIC: run.count("frames"),
+        ANNOTATION_TOPIC: run.count("detections"),
+        "/telemetry/drone_state": 200,
+        "/telemetry/battery_state": 200,
+        "/telemetry/supervisor_state": 200,
+        "/telemetry/link_state": 200,
     }
     assert counts == expected
     with open(target, "rb") as fh:
         reader = make_reader(fh)
         summary = reader.get_summary()
-        by_topic = {summary.channels[c].topic: n
-                    for c, n in summary.statistics.channel_message_counts.items()}
+        by_topic = {
+            summary.channels[c].topic: n
+            for c, n in summary.statistics.channel_message_counts.items()
+        }
         assert by_topic == expected
-        schemas = {summary.channels[c].topic: summary.schemas[summary.channels[c].schema_id]
-                   for c in summary.channels}
+        schemas = {
+            summary.channels[c].topic: summary.schemas[summary.channels[c].schema_id]
+            for c in summary.channels
+        }
         assert schemas[IMAGE_TOPIC].name == "foxglove.CompressedImage"
         assert schemas[ANNOTATION_TOPIC].name == "foxglove.ImageAnnotations"
         assert all(s.encoding == "jsonschema" for s in schemas.values())
@@ -190,8 +225,21 @@ def test_mcap_annotations_carry_the_marker_corners(logs, tmp_path):
 
 def test_export_command_writes_mcap_and_mp4(logs, tmp_path, capsys):
     mcap_path, mp4_path = tmp_path / "x.mcap", tmp_path / "x.mp4"
-    assert main(["export", "2026-01-01", "--logs-dir", str(logs), "--mcap", str(mcap_path),
-                 "--mp4", str(mp4_path)]) == 0
+    assert (
+        main(
+            [
+                "export",
+                "2026-01-01",
+                "--logs-dir",
+                str(logs),
+                "--mcap",
+                str(mcap_path),
+                "--mp4",
+                str(mp4_path),
+            ]
+        )
+        == 0
+    )
     assert "12 topics" in capsys.readouterr().out
     cap = cv2.VideoCapture(str(mp4_path))
     n = 0
@@ -202,7 +250,9 @@ def test_export_command_writes_mcap_and_mp4(logs, tmp_path, capsys):
     assert main(["export", "2026-01-01", "--logs-dir", str(logs)]) == 2
 
 
-@pytest.mark.parametrize("target_yaw_deg, drone_yaw_deg", [(0.0, 0.0), (40.0, -70.0), (-120.0, 175.0)])
+@pytest.mark.parametrize(
+    "target_yaw_deg, drone_yaw_deg", [(0.0, 0.0), (40.0, -70.0), (-120.0, 175.0)]
+)
 def test_trajectory_uses_the_target_axes(target_yaw_deg, drone_yaw_deg):
     """The trajectory figure's gear position equals the gear in the target frame T (height up)."""
     from groundstation.frames import Pose, ceiling_target_pose, true_error

@@ -37,13 +37,18 @@ def test_stage_2_applies_w_per_axis():
 
 
 def test_stage_2_blends_heading_on_the_circle():
-    stage, e = merge_pair(PoseError(0, 0, 0, 178.0), PoseError(0, 0, 0, -178.0), MergeWeights(psi=0.5))
+    stage, e = merge_pair(
+        PoseError(0, 0, 0, 178.0), PoseError(0, 0, 0, -178.0), MergeWeights(psi=0.5)
+    )
     assert stage == 2
     assert abs(e.psi_deg) == pytest.approx(180.0)  # not 0, which is the opposite direction
 
 
 def _track(t: np.ndarray, offset: float) -> list[PoseError]:
-    return [PoseError(5 + 2 * x + offset, -3 + x, 40 - 5 * x + offset, wrap_deg(175 + 10 * x + offset)) for x in t]
+    return [
+        PoseError(5 + 2 * x + offset, -3 + x, 40 - 5 * x + offset, wrap_deg(175 + 10 * x + offset))
+        for x in t
+    ]
 
 
 def test_stream_through_all_three_stages_without_steps():
@@ -52,7 +57,13 @@ def test_stream_through_all_three_stages_without_steps():
     t = np.arange(5 * n) / 30.0
     large = _track(t, 0.0)
     small = _track(t, 2.0)
-    present = [(True, False)] * n + [(True, True)] * n + [(False, True)] * n + [(True, True)] * n + [(True, False)] * n
+    present = (
+        [(True, False)] * n
+        + [(True, True)] * n
+        + [(False, True)] * n
+        + [(True, True)] * n
+        + [(True, False)] * n
+    )
     merger = StagedMerger(W, slew_frames=5)
     out = []
     stages = []
@@ -62,7 +73,12 @@ def test_stream_through_all_three_stages_without_steps():
         stage, e = merger.update(a, b)
         stages.append(stage)
         out.append(e.as_array())
-    assert stages[0] == 1 and stages[n + 10] == 2 and stages[2 * n + 10] == 3 and stages[4 * n + 10] == 1
+    assert (
+        stages[0] == 1
+        and stages[n + 10] == 2
+        and stages[2 * n + 10] == 3
+        and stages[4 * n + 10] == 1
+    )
     out = np.array(out)
     d = np.diff(out, axis=0)
     d[:, 3] = [wrap_deg(v) for v in d[:, 3]]

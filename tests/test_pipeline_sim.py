@@ -34,7 +34,9 @@ def _profile(**extra):
     return apply_overrides(load_profile(), overrides)
 
 
-async def _fly(pipeline: Pipeline, *, when_phase: str | None = None, then=None, timeout_s: float = 120.0):
+async def _fly(
+    pipeline: Pipeline, *, when_phase: str | None = None, then=None, timeout_s: float = 120.0
+):
     """Run a pipeline; once ``when_phase`` is entered, call ``then(pipeline)``."""
     phases: list[str] = []
     events: list[Event] = []
@@ -88,7 +90,9 @@ async def test_whole_perch_ends_perched_with_motors_off():
 
 async def test_emergency_stop_mid_climb_stops_the_motors():
     pipeline = Pipeline(_profile(), simulate=True, seed=12)
-    summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=lambda p: p.request("estop"))
+    summary, _phases, _ = await _fly(
+        pipeline, when_phase="ascend", then=lambda p: p.request("estop")
+    )
     assert summary.outcome in ("aborted", "crashed")  # the drone falls once its motors stop
     assert summary.exit_status in (2, 3)
     assert _motors_off(pipeline.world)
@@ -162,14 +166,15 @@ async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors(
 async def test_lost_target_holds_then_searches_then_lands():
     pipeline = Pipeline(
         _profile(**{"planner.search_max_attempts": 2, "planner.search_time_s": 1.5}),
-        simulate=True, seed=17,
+        simulate=True,
+        seed=17,
     )
 
     def blind(p: Pipeline):
         p.source.set_faults(drop_rate=1.0)
 
     summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=blind)
-    after = phases[phases.index("ascend") + 1:]
+    after = phases[phases.index("ascend") + 1 :]
     assert "search" in after and after[-1] == "landed", phases
     assert summary.outcome == "landed"
     world = pipeline.world

@@ -8,7 +8,7 @@ link and supervisor flags and check the phase, the reason and the command of eac
 from __future__ import annotations
 
 import dataclasses
-
+import itertools
 
 import numpy as np
 import pytest
@@ -107,7 +107,7 @@ def test_approach_timeout_lands():
 
 
 def test_search_climbs_a_step_per_window_then_lands_after_max_attempts():
-    s = dict(search_time_s=2.0, search_climb_step_m=0.15, search_max_attempts=3)
+    s = {"search_time_s": 2.0, "search_climb_step_m": 0.15, "search_max_attempts": 3}
     world, planner = drive_to(Phase.SEARCH, World(visible=False), **s)
     t0 = world.now_s
     heights, events = [], []
@@ -125,13 +125,13 @@ def test_search_climbs_a_step_per_window_then_lands_after_max_attempts():
 
 
 def test_search_climb_is_bounded_by_the_ceiling_clearance():
-    s = dict(
-        approach_position_m=(0.0, 0.0, 1.6),
-        ceiling_height_m=2.0,
-        min_ceiling_clearance_m=0.25,
-        search_time_s=1.0,
-        search_max_attempts=4,
-    )
+    s = {
+        "approach_position_m": (0.0, 0.0, 1.6),
+        "ceiling_height_m": 2.0,
+        "min_ceiling_clearance_m": 0.25,
+        "search_time_s": 1.0,
+        "search_max_attempts": 4,
+    }
     world, planner = drive_to(Phase.SEARCH, World(visible=False), **s)
     planner.drain_events()
     ticks = run_until(world, planner, in_phase(Phase.LANDING), max_s=30.0)
@@ -417,9 +417,7 @@ def test_push_is_level_at_perch_thrust_for_perch_push_s():
     assert "cm below the surface" in planner.reason
     ticks = run_until(world, planner, in_phase(Phase.COMPLETION), max_s=2.0)
     pushes = [t.command for t in ticks[:-1]]
-    assert all(
-        c == records.AttitudeSetpoint(0.0, 0.0, 0.0, s.perch_thrust) for c in pushes
-    )
+    assert all(c == records.AttitudeSetpoint(0.0, 0.0, 0.0, s.perch_thrust) for c in pushes)
     assert len(pushes) * DT_S == pytest.approx(s.perch_push_s, abs=DT_S)
     assert world.attached
 
@@ -675,7 +673,7 @@ def test_every_phase_change_is_an_event_with_a_reason():
     changes = phase_changes(planner)
     assert [c.phase for c in changes] == [p.value for p in PAPER_PHASES] + ["perched"]
     assert all(c.reason for c in changes)
-    assert all(a.phase == b.previous for a, b in zip(changes, changes[1:]))
+    assert all(a.phase == b.previous for a, b in itertools.pairwise(changes))
 
 
 # ---- settings -------------------------------------------------------------------------------
@@ -700,8 +698,9 @@ def test_profile_carries_the_planner_section():
 
     p = load_profile()
     assert p.planner.retry_descend_m == pytest.approx(0.10)
-    assert p.planner.ceiling_height_m - p.planner.min_ceiling_clearance_m >= (
-        p.planner.approach_position_m[2]
+    assert (
+        p.planner.ceiling_height_m - p.planner.min_ceiling_clearance_m
+        >= (p.planner.approach_position_m[2])
     )
 
 

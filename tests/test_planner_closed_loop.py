@@ -42,9 +42,7 @@ START_CASES = [
 @pytest.mark.parametrize("start, yaw, target_yaw", START_CASES)
 def test_whole_perch_with_setpoint_lag_reaches_perched(start, yaw, target_yaw):
     s = PlannerSettings()
-    world = World(
-        pos_m=np.array(start, float), yaw_deg=yaw, target_yaw_deg=target_yaw, tau_s=0.25
-    )
+    world = World(pos_m=np.array(start, float), yaw_deg=yaw, target_yaw_deg=target_yaw, tau_s=0.25)
     planner = Planner(s)
     fly(world, planner, 120.0)
     changes = [e for e in planner.drain_events() if isinstance(e, records.PhaseChange)]
@@ -69,7 +67,11 @@ def test_failed_attachment_retries_and_perches():
     assert planner.outcome == "perched" and planner.attempt == 2 and world.contacts == 2
     i = phases.index("completion")
     assert phases[i + 1 : i + 6] == [
-        "pose_estimation", "alignment", "ascend", "perch_execution", "completion"
+        "pose_estimation",
+        "alignment",
+        "ascend",
+        "perch_execution",
+        "completion",
     ]
 
 
@@ -97,8 +99,14 @@ def test_whole_perch_on_a_delayed_noisy_estimate(seed):
 
 def _wind_world() -> DelayedNoisyWorld:
     return DelayedNoisyWorld(
-        seed=3, noise_cm=0.2, noise_deg=0.3, drop_rate=0.0, estimate_age_s=0.05, tau_s=0.3,
-        wind_drift_mps=(0.05, 0.0), pos_m=np.array([0.2, 0.1, 0.0]),
+        seed=3,
+        noise_cm=0.2,
+        noise_deg=0.3,
+        drop_rate=0.0,
+        estimate_age_s=0.05,
+        tau_s=0.3,
+        wind_drift_mps=(0.05, 0.0),
+        pos_m=np.array([0.2, 0.1, 0.0]),
     )
 
 
@@ -131,8 +139,13 @@ def test_low_passed_target_keeps_noisy_far_estimates_from_resetting_the_gates(se
 
     def perch(tau_s: float):
         world = DelayedNoisyWorld(
-            seed=seed, noise_cm=1.2, noise_deg=0.5, drop_rate=0.3, estimate_age_s=0.1,
-            tau_s=0.3, pos_m=np.array([0.2, -0.1, 0.0]),
+            seed=seed,
+            noise_cm=1.2,
+            noise_deg=0.5,
+            drop_rate=0.3,
+            estimate_age_s=0.1,
+            tau_s=0.3,
+            pos_m=np.array([0.2, -0.1, 0.0]),
         )
         planner = Planner(PlannerSettings(target_filter_tau_s=tau_s))
         fly(world, planner, 120.0)
@@ -141,7 +154,7 @@ def test_low_passed_target_keeps_noisy_far_estimates_from_resetting_the_gates(se
         return planner, world, alignments
 
     filtered, world, filtered_alignments = perch(0.3)
-    raw, raw_world, raw_alignments = perch(0.0)
+    _raw, raw_world, raw_alignments = perch(0.0)
     assert filtered.outcome == "perched", filtered.reason
     assert world.horizontal_miss_m() <= 0.02
     assert filtered_alignments < raw_alignments

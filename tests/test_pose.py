@@ -8,8 +8,8 @@ import math
 import cv2
 import numpy as np
 import pytest
-
 from perception_kit import FISHEYE, STANDARD, drone_at, frame, heading_diff_deg, profile, truth
+
 from groundstation import records
 from groundstation.frames import CameraMount, rot_x
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
@@ -128,8 +128,12 @@ def test_ambiguity_is_resolved_by_the_expected_facing():
     wrong_without = wrong_with = 0
     for _ in range(60):
         corners = clean + rng.normal(0.0, 0.15, clean.shape)
-        wrong_without += mirrored(solve_marker_pose(corners, marker.local_object_points_m(), lens, None, 5.0))
-        wrong_with += mirrored(solve_marker_pose(corners, marker.local_object_points_m(), lens, down, 5.0))
+        wrong_without += mirrored(
+            solve_marker_pose(corners, marker.local_object_points_m(), lens, None, 5.0)
+        )
+        wrong_with += mirrored(
+            solve_marker_pose(corners, marker.local_object_points_m(), lens, down, 5.0)
+        )
     assert wrong_without > 5
     assert wrong_with == 0
 
@@ -155,11 +159,15 @@ def test_gate_rejects_inconsistent_corners_and_markers_facing_away():
 # ---- the fast lens mappings agree with the calibration's reference model -----------------
 
 
-@pytest.mark.parametrize("coeffs", [
-    None,
-    [-0.3, 0.1, 0.001, -0.002, -0.02],
-    [0.2, 0.05, 0.001, -0.002, 0.01, 0.3, 0.05, 0.001, 0.001, -0.0005, 0.0008, 0.0002],
-], ids=["files", "plumb_bob_tangential", "thin_prism"])
+@pytest.mark.parametrize(
+    "coeffs",
+    [
+        None,
+        [-0.3, 0.1, 0.001, -0.002, -0.02],
+        [0.2, 0.05, 0.001, -0.002, 0.01, 0.3, 0.05, 0.001, 0.001, -0.0005, 0.0008, 0.0002],
+    ],
+    ids=["files", "plumb_bob_tangential", "thin_prism"],
+)
 def test_lens_matches_calibration_and_opencv(coeffs):
     if coeffs is None:
         cals = [load_calibration(FISHEYE), load_calibration(STANDARD)]
@@ -194,20 +202,29 @@ def test_compiled_ippe_gives_opencvs_two_poses():
     obj = np.array([[-half, half, 0], [half, half, 0], [half, -half, 0], [-half, -half, 0]], float)
     checked = 0
     for trial in range(400):
-        r = rpy_to_matrix(*rng.uniform([-60, -60, -180], [60, 60, 180])) @ np.diag([1.0, -1.0, -1.0])
+        r = rpy_to_matrix(*rng.uniform([-60, -60, -180], [60, 60, 180])) @ np.diag(
+            [1.0, -1.0, -1.0]
+        )
         t = rng.uniform([-0.5, -0.4, 0.1], [0.5, 0.4, 2.0])
         p = obj @ r.T + t
         if (p[:, 2] < 0.02).any():
             continue
         xy = p[:, :2] / p[:, 2:3] + rng.normal(0.0, 1e-3 if trial % 2 else 0.0, (4, 2))
         n, rots, ts = _ippe_square(obj, np.ascontiguousarray(xy))
-        m, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, xy.reshape(4, 1, 2), np.eye(3), None,
-                                                 flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        m, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            obj, xy.reshape(4, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
         assert n == m == 2
         theirs = [(cv2.Rodrigues(rv)[0], tv.ravel()) for rv, tv in zip(rvecs, tvecs)]
         for i in range(2):
-            assert min(np.abs(rots[i] - rr).max() + np.abs(ts[i] - tt).max() for rr, tt in theirs) < 1e-7
-            assert np.allclose(rots[i] @ rots[i].T, np.eye(3), atol=1e-9) and np.linalg.det(rots[i]) > 0
+            assert (
+                min(np.abs(rots[i] - rr).max() + np.abs(ts[i] - tt).max() for rr, tt in theirs)
+                < 1e-7
+            )
+            assert (
+                np.allclose(rots[i] @ rots[i].T, np.eye(3), atol=1e-9)
+                and np.linalg.det(rots[i]) > 0
+            )
         checked += 1
     assert checked > 300
     assert _ippe_square(obj[[0, 1, 3, 2]], np.zeros((4, 2)))[0] == -1  # not the square layout

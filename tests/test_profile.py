@@ -82,7 +82,9 @@ def test_relative_paths_resolve_against_the_profile(tmp_path):
 
 def test_shipped_schema_is_current():
     shipped = json.loads((PROFILES_DIR / "profile.schema.json").read_text())
-    assert shipped == profile_schema(), "run: groundstation profile schema --out profiles/profile.schema.json"
+    assert shipped == profile_schema(), (
+        "run: groundstation profile schema --out profiles/profile.schema.json"
+    )
 
 
 def test_profile_check_command(tmp_path, capsys):

@@ -85,7 +85,10 @@ def hovering(rig_factory):
 
 
 def near(state, x, y, z, tol_m):
-    return state is not None and np.hypot(np.hypot(state.x_m - x, state.y_m - y), state.z_m - z) < tol_m
+    return (
+        state is not None
+        and np.hypot(np.hypot(state.x_m - x, state.y_m - y), state.z_m - z) < tol_m
+    )
 
 
 # ---- connect, telemetry, TOC cache ---------------------------------------------------------
@@ -162,7 +165,8 @@ async def test_takeoff_stream_position_setpoints_and_land(rig):
         radio.set_setpoint(PositionSetpoint(0.4, -0.3, 0.7, 30.0))
         await rig.until(
             lambda: near(radio.state, 0.4, -0.3, 0.7, 0.03) and abs(radio.state.yaw_deg - 30) < 3,
-            8.0, "reach the setpoint",
+            8.0,
+            "reach the setpoint",
         )
         truth = rig.truth()
         assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.05
@@ -365,8 +369,13 @@ async def test_a_ground_station_stall_is_not_taken_for_a_lost_link(rig_factory):
     # Dropping 5 % loss each way (no radio retries), as the dry runs fly. A stall of the ground
     # station longer than link_timeout_s stops every thread, cflib's receiver included; the
     # link itself never went quiet, so the radio must not report it lost.
-    rig = rig_factory(StallingClock(SCALE), start_flying=True, start_position_m=(0.0, 0.0, 0.6),
-                      radio_loss_mode="drop", radio_latency_ms=30.0)
+    rig = rig_factory(
+        StallingClock(SCALE),
+        start_flying=True,
+        start_position_m=(0.0, 0.0, 0.6),
+        radio_loss_mode="drop",
+        radio_latency_ms=30.0,
+    )
     async with rig.radio() as radio:
         rig.world.link.set_loss_rate(0.05)  # after connecting: cflib does not retry every request
         radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
@@ -485,13 +494,15 @@ def test_fly_square_example_flies_and_exits_zero(capsys):
     spec = importlib.util.spec_from_file_location("fly_square", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    status = module.main(["--uri", "sim://fly-square-test", "--time-scale", str(SCALE),
-                          "--side-m", "0.4"])
+    status = module.main(
+        ["--uri", "sim://fly-square-test", "--time-scale", str(SCALE), "--side-m", "0.4"]
+    )
     out = capsys.readouterr().out
     assert status == 0
     assert "telemetry read back" in out
-    errors_cm = [float(line.split()[-1]) for line in out.splitlines()
-                 if re.match(r"^\s+[1-4]\s", line)]
+    errors_cm = [
+        float(line.split()[-1]) for line in out.splitlines() if re.match(r"^\s+[1-4]\s", line)
+    ]
     assert len(errors_cm) == 4 and max(errors_cm) < 5.0
     assert "locked=False crashed=False" in out
 

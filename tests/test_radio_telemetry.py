@@ -35,9 +35,15 @@ def test_pose_block_fits_one_log_packet():
 
 @pytest.mark.parametrize(
     "code, vbat, name, low",
-    [(0, 3.9, "battery", False), (1, 4.1, "charging", False), (2, 4.2, "charged", False),
-     (3, 3.4, "low_power", True), (4, 3.0, "shutdown", True), (0, 3.1, "battery", True),
-     (9, 3.8, "unknown(9)", False)],
+    [
+        (0, 3.9, "battery", False),
+        (1, 4.1, "charging", False),
+        (2, 4.2, "charged", False),
+        (3, 3.4, "low_power", True),
+        (4, 3.0, "shutdown", True),
+        (0, 3.1, "battery", True),
+        (9, 3.8, "unknown(9)", False),
+    ],
 )
 def test_battery_states(code, vbat, name, low):
     b = telemetry.decode_battery({"pm.vbat": vbat, "pm.state": code}, 1.0, low_battery_v=3.3)
@@ -53,7 +59,8 @@ def test_supervisor_bits():
     assert locked.locked and locked.crashed and not locked.flying
 
 
-@pytest.mark.parametrize("rate_hz, ms", [(50, 20), (100, 10), (10, 100), (30, 30), (1000, 10),
-                                         (0.1, 2540)])
+@pytest.mark.parametrize(
+    "rate_hz, ms", [(50, 20), (100, 10), (10, 100), (30, 30), (1000, 10), (0.1, 2540)]
+)
 def test_log_periods_are_10ms_multiples(rate_hz, ms):
     assert telemetry.period_ms(rate_hz) == ms

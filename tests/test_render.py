@@ -28,7 +28,9 @@ POSES = [
 @pytest.fixture(scope="module", params=LENSES)
 def camera(request):
     cal = load_calibration(CAL_DIR / request.param)
-    return SyntheticCamera(cal, NestedTarget.default(), CameraMount.from_tilt((0, 0, 0), (0, 0, 0.02)))
+    return SyntheticCamera(
+        cal, NestedTarget.default(), CameraMount.from_tilt((0, 0, 0), (0, 0, 0.02))
+    )
 
 
 def _detector(dictionary):
@@ -57,7 +59,9 @@ def _edge_positions_px(camera, img, r, t, a_t, b_t, fractions):
         d = (pc[1] - pc[0]) / np.linalg.norm(pc[1] - pc[0])
         ts = np.arange(-3.0, 3.0001, 0.02)
         pts = (e[None] + ts[:, None] * d[None]).astype(np.float32)
-        prof = cv2.remap(img, pts[:, None, 0].copy(), pts[:, None, 1].copy(), cv2.INTER_LINEAR).ravel()
+        prof = cv2.remap(
+            img, pts[:, None, 0].copy(), pts[:, None, 1].copy(), cv2.INTER_LINEAR
+        ).ravel()
         f = (prof - camera.black_level) / (camera.white_level - camera.black_level)
         out.append(3.0 - np.trapezoid(f, ts))
     return np.array(out)
@@ -70,7 +74,9 @@ def test_rendered_marker_corners_are_where_the_lens_model_projects_them(camera, 
     truth = camera.marker_corners_px(drone, CEILING)
     r, t = camera.target_in_camera(drone, CEILING)
     large = camera.target.large
-    np.testing.assert_allclose(truth["large"], camera.calibration.project_points(large.object_points_m @ r.T + t))
+    np.testing.assert_allclose(
+        truth["large"], camera.calibration.project_points(large.object_points_m @ r.T + t)
+    )
     corners, ids, _ = _detector(large.aruco_dictionary()).detectMarkers(img)
     assert ids is not None and large.id in ids.ravel()
     found = corners[list(ids.ravel()).index(large.id)].reshape(4, 2)
@@ -88,7 +94,9 @@ def test_edges_are_unbiased_against_the_lens_model(camera):
             img = camera.render_ideal(r, t)
             pts = camera.target.large.object_points_m
             for i in range(4):
-                e = _edge_positions_px(camera, img, r, t, pts[i], pts[(i + 1) % 4], np.linspace(0.15, 0.85, 12))
+                e = _edge_positions_px(
+                    camera, img, r, t, pts[i], pts[(i + 1) % 4], np.linspace(0.15, 0.85, 12)
+                )
                 edge_means.append(e.mean())
                 points.append(e)
     points = np.concatenate(points)
@@ -158,12 +166,14 @@ def test_marker_outside_the_field_of_view_is_reported(camera):
 
 def test_noise_exposure_blur_and_background(camera):
     drone = Pose.from_xyz_rpy(*POSES[0])
-    CEILING = ALIGNED  # noqa: N806 - edges along the image axes for the motion-blur check
+    CEILING = ALIGNED
     r, t = camera.target_in_camera(drone, CEILING)
     ideal = camera.render_ideal(r, t)
     flat = np.abs(cv2.Laplacian(ideal, cv2.CV_32F)) < 1e-3
     flat = cv2.erode(flat.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    noisy = camera.render(drone, CEILING, noise_sigma=4.0, rng=np.random.default_rng(0)).astype(float)
+    noisy = camera.render(drone, CEILING, noise_sigma=4.0, rng=np.random.default_rng(0)).astype(
+        float
+    )
     resid = (noisy - ideal)[flat & (ideal > 30) & (ideal < 220)]
     assert resid.std() == pytest.approx(4.0, rel=0.1)
     assert abs(resid.mean()) < 0.2
@@ -176,16 +186,19 @@ def test_noise_exposure_blur_and_background(camera):
     assert np.abs(np.diff(soft, axis=1)).max() < 0.6 * np.abs(np.diff(sharp, axis=1)).max()
     # Motion blur along x smears vertical edges (x gradients) but not horizontal ones.
     moving = camera.render(drone, CEILING, noise_sigma=0.0, motion_blur_px=(8.0, 0.0)).astype(float)
-    gx = lambda im: (np.diff(im, axis=1) ** 2).sum()  # noqa: E731
-    gy = lambda im: (np.diff(im, axis=0) ** 2).sum()  # noqa: E731
+    gx = lambda im: (np.diff(im, axis=1) ** 2).sum()
+    gy = lambda im: (np.diff(im, axis=0) ** 2).sum()
     assert gx(moving) < 0.4 * gx(sharp) and gy(moving) > 0.7 * gy(sharp)
     ramp = np.tile(np.linspace(0, 250, 640, dtype=np.float32), (480, 1))
     far = Pose.from_xyz_rpy(2.0, 0.0, 0.8, 0.0, 0.0, 0.0)
     np.testing.assert_array_equal(
-        camera.render(far, CEILING, noise_sigma=0.0, background=ramp), np.rint(ramp).astype(np.uint8)
+        camera.render(far, CEILING, noise_sigma=0.0, background=ramp),
+        np.rint(ramp).astype(np.uint8),
     )
     with_bg = camera.render(drone, CEILING, noise_sigma=0.0, background=ramp)
-    outside = ~cv2.dilate((np.abs(ideal - camera.ceiling_level) > 1e-3).astype(np.uint8), np.ones((3, 3))).astype(bool)
+    outside = ~cv2.dilate(
+        (np.abs(ideal - camera.ceiling_level) > 1e-3).astype(np.uint8), np.ones((3, 3))
+    ).astype(bool)
     np.testing.assert_array_equal(with_bg[outside], np.rint(ramp[outside]).astype(np.uint8))
 
 
@@ -194,7 +207,9 @@ def test_motion_blur_kernel_is_a_centred_normalised_line():
     assert k.sum() == pytest.approx(1.0)
     ys, xs = np.mgrid[: k.shape[0], : k.shape[1]]
     c = (k.shape[0] - 1) / 2
-    assert (k * xs).sum() == pytest.approx(c, abs=1e-6) and (k * ys).sum() == pytest.approx(c, abs=1e-6)
+    assert (k * xs).sum() == pytest.approx(c, abs=1e-6) and (k * ys).sum() == pytest.approx(
+        c, abs=1e-6
+    )
     spread_x = math.sqrt((k * (xs - c) ** 2).sum())
     assert spread_x == pytest.approx(6.0 / math.sqrt(12), rel=0.15)
 

@@ -77,7 +77,9 @@ async def test_drop_and_freeze_on_demand():
     assert cam.frames_dropped == 3 and cam.frames_missed == 3
     # Two frames repeat the image before them with fresh timestamps.
     images = [after_drop[-1]] + frozen
-    repeats = [i for i in range(1, len(images)) if np.array_equal(images[i].image, images[i - 1].image)]
+    repeats = [
+        i for i in range(1, len(images)) if np.array_equal(images[i].image, images[i - 1].image)
+    ]
     assert len(repeats) == 2 and repeats[1] == repeats[0] + 1
     assert cam.frames_frozen == 2 and cam.frozen_indices == [images[i].index for i in repeats]
     assert all(images[i].capture_time_s > images[i - 1].capture_time_s for i in repeats)
@@ -87,8 +89,13 @@ async def test_drop_and_freeze_on_demand():
 
 
 def test_drop_and_freeze_rates_and_bursts():
-    _, cam = make(camera_drop_rate=0.2, camera_drop_burst_rate=0.02, camera_drop_burst_frames=6,
-                  camera_freeze_rate=0.05, camera_freeze_frames=3)
+    _, cam = make(
+        camera_drop_rate=0.2,
+        camera_drop_burst_rate=0.02,
+        camera_drop_burst_frames=6,
+        camera_freeze_rate=0.05,
+        camera_freeze_frames=3,
+    )
     fates = [cam._fate() for _ in range(5000)]
     drops = np.array([f == "drop" for f in fates])
     # Independent 20 % plus bursts of ~6 started with 2 % per frame.

@@ -79,7 +79,9 @@ def start_log(cf: Crazyflie, names: list[str], period_ms: int = 10) -> list[tupl
 
 
 def test_connect_downloads_tocs_and_streams_the_state_estimate(make_world, toc_cache):
-    world, uri = make_world(start_position_m=(0.1, -0.2, 0.8), start_yaw_deg=25.0, start_flying=True)
+    world, uri = make_world(
+        start_position_m=(0.1, -0.2, 0.8), start_yaw_deg=25.0, start_flying=True
+    )
     with connect(uri, toc_cache) as scf:
         cf = scf.cf
         assert cf.platform.get_protocol_version() == P.PROTOCOL_VERSION
@@ -90,15 +92,17 @@ def test_connect_downloads_tocs_and_streams_the_state_estimate(make_world, toc_c
         assert cf.param.toc.get_element_by_complete_name("commander.enHighLevel") is not None
         assert float(cf.param.get_value("posCtlPid.xyVelMax")) == pytest.approx(1.0)
         assert cf.param.toc.get_element_by_complete_name("ring.effect").is_persistent()
-        samples = start_log(cf, ["stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw"])
+        samples = start_log(
+            cf, ["stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw"]
+        )
         assert wait_until(lambda: len(samples) >= 30)
-        ts, last = samples[-1]
+        _ts, last = samples[-1]
         assert last["stateEstimate.x"] == pytest.approx(0.1, abs=0.02)
         assert last["stateEstimate.y"] == pytest.approx(-0.2, abs=0.02)
         assert last["stateEstimate.z"] == pytest.approx(0.8, abs=0.02)
         assert last["stateEstimate.yaw"] == pytest.approx(25.0, abs=1.0)
         stamps = [t for t, _ in samples]
-        assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))  # firmware ms, 100 Hz
+        assert all(b - a == 10 for a, b in itertools.pairwise(stamps))  # firmware ms, 100 Hz
         assert cf.supervisor.is_armed and cf.supervisor.is_flying and not cf.supervisor.is_locked
     assert world.firmware.bad_packets == 0
 
@@ -168,7 +172,7 @@ def test_emergency_stop_through_cflib_locks(make_world, toc_cache):
 
 
 def test_arming_request_is_answered(make_world, toc_cache):
-    world, uri = make_world()
+    _world, uri = make_world()
     replies: list[bytes] = []
     with connect(uri, toc_cache) as scf:
         scf.cf.add_port_callback(P.Port.SUPERVISOR, lambda pk: replies.append(bytes(pk.data)))
@@ -179,7 +183,7 @@ def test_arming_request_is_answered(make_world, toc_cache):
 
 
 def test_link_statistics_are_reported(make_world, toc_cache):
-    world, uri = make_world(radio_rssi_dbm=-48.0)
+    _world, uri = make_world(radio_rssi_dbm=-48.0)
     quality: list[float] = []
     rssi: list[float] = []
     with connect(uri, toc_cache) as scf:
@@ -203,14 +207,14 @@ def test_added_latency_shows_in_cflib_ping(make_world, toc_cache):
 
 
 def test_air_loss_with_retries_costs_link_quality_not_packets(make_world, toc_cache):
-    world, uri = make_world(radio_loss_rate=0.2, radio_loss_mode="retry")
+    _world, uri = make_world(radio_loss_rate=0.2, radio_loss_mode="retry")
     quality: list[float] = []
     with connect(uri, toc_cache) as scf:
         scf.cf.link_statistics.link_quality_updated.add_callback(quality.append)
         samples = start_log(scf.cf, ["stateEstimate.z"])
         assert wait_until(lambda: len(samples) >= 50 and len(quality) >= 5, 5.0)
         stamps = [t for t, _ in samples]
-    assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))  # every log packet arrived
+    assert all(b - a == 10 for a, b in itertools.pairwise(stamps))  # every log packet arrived
     assert 60.0 < quality[-1] < 95.0
 
 
@@ -251,16 +255,18 @@ def test_short_outage_is_silence_without_an_error(make_world, toc_cache):
     with SyncCrazyflie(uri, cf=cf):
         arrivals: list[float] = []
         samples = start_log(cf, ["stateEstimate.z"])
-        cf.log.log_blocks[-1].data_received_cb.add_callback(lambda *_: arrivals.append(time.monotonic()))
+        cf.log.log_blocks[-1].data_received_cb.add_callback(
+            lambda *_: arrivals.append(time.monotonic())
+        )
         assert wait_until(lambda: len(arrivals) >= 10, 3.0)
         world.link.start_outage(0.12)
         n = len(arrivals)
         assert wait_until(lambda: len(arrivals) >= n + 30, 3.0)
-        assert max(b - a for a, b in zip(arrivals, arrivals[1:])) >= 0.1  # nothing came through
+        assert max(b - a for a, b in itertools.pairwise(arrivals)) >= 0.1  # nothing came through
         assert not lost.is_set()
         # Safelink retries hold packets through the outage instead of losing them.
         stamps = [t for t, _ in samples]
-        assert all(b - a == 10 for a, b in zip(stamps, stamps[1:]))
+        assert all(b - a == 10 for a, b in itertools.pairwise(stamps))
 
 
 def test_permanent_loss_then_restore(make_world, toc_cache):

@@ -41,8 +41,11 @@ def test_runtime_latency_change_applies_to_new_packets():
 
 def test_jitter_never_reorders():
     clock = ManualClock(0.0)
-    link = SimLink(clock, SimSettings(radio_latency_ms=5, radio_latency_jitter_ms=20, radio_loss_rate=0.3),
-                   np.random.default_rng(1))
+    link = SimLink(
+        clock,
+        SimSettings(radio_latency_ms=5, radio_latency_jitter_ms=20, radio_loss_rate=0.3),
+        np.random.default_rng(1),
+    )
     link.attach()
     for i in range(200):
         link.send_up(0x3C, bytes([i]))
@@ -53,13 +56,15 @@ def test_jitter_never_reorders():
 
 
 def test_loss_rate_is_close_to_the_setting_and_seeded():
-    link, clock = make_link(radio_loss_rate=0.2)
+    link, _clock = make_link(radio_loss_rate=0.2)
     delivered = sum(link.send_up(0x3C, b"\x00")[0] for _ in range(5000))
     assert delivered / 5000 == pytest.approx(0.8, abs=0.03)
     assert link.stats().quality_pct == pytest.approx(80.0, abs=12.0)
     a, _ = make_link(radio_loss_rate=0.5)
     b, _ = make_link(radio_loss_rate=0.5)
-    assert [a.send_up(0x3C, b"")[0] for _ in range(100)] == [b.send_up(0x3C, b"")[0] for _ in range(100)]
+    assert [a.send_up(0x3C, b"")[0] for _ in range(100)] == [
+        b.send_up(0x3C, b"")[0] for _ in range(100)
+    ]
 
 
 def test_outage_silences_both_ways_for_its_length():
@@ -97,8 +102,16 @@ def test_outages_from_settings_are_relative_to_world_start():
 
 def test_null_packets_carry_rssi_when_idle():
     clock = ManualClock(0.0)
-    link = SimLink(clock, SimSettings(radio_null_packet_hz=50, radio_latency_ms=0, radio_latency_jitter_ms=0,
-                                      radio_rssi_dbm=-52), np.random.default_rng(0))
+    link = SimLink(
+        clock,
+        SimSettings(
+            radio_null_packet_hz=50,
+            radio_latency_ms=0,
+            radio_latency_jitter_ms=0,
+            radio_rssi_dbm=-52,
+        ),
+        np.random.default_rng(0),
+    )
     link.attach()
     for _ in range(10):
         clock.advance(0.01)
@@ -112,7 +125,7 @@ def test_null_packets_carry_rssi_when_idle():
 
 
 def test_nothing_flows_while_detached():
-    link, clock = make_link()
+    link, _clock = make_link()
     link.detach()
     assert not link.send_up(0x3C, b"a")[0]
     assert not link.send_down(0x5E, b"b")
@@ -129,19 +142,27 @@ def test_bad_fault_values_are_rejected():
 
 
 def test_retry_mode_turns_loss_into_delay_and_busy_radio():
-    link, clock = make_link(radio_loss_mode="retry", radio_loss_rate=0.5, radio_latency_ms=0.0,
-                            radio_retry_interval_ms=1.0)
+    link, clock = make_link(
+        radio_loss_mode="retry",
+        radio_loss_rate=0.5,
+        radio_latency_ms=0.0,
+        radio_retry_interval_ms=1.0,
+    )
     results = [link.send_up(0x3C, i.to_bytes(2, "little")) for i in range(400)]
     assert all(ok for ok, _ in results)  # nothing is ever lost
     busy = [done - clock.now() for _, done in results]
-    assert max(busy) >= 0.002 and np.mean(busy) == pytest.approx(0.001, abs=0.0004)  # p/(1-p) retries
+    assert max(busy) >= 0.002 and np.mean(busy) == pytest.approx(
+        0.001, abs=0.0004
+    )  # p/(1-p) retries
     assert link.stats().quality_pct < 70.0
     clock.advance(1.0)
     assert [int.from_bytes(d, "little") for _, d in link.pop_up(clock.now())] == list(range(400))
 
 
 def test_retry_mode_waits_out_a_short_outage_and_gives_up_on_a_long_one():
-    link, clock = make_link(radio_loss_mode="retry", radio_latency_ms=0.0, radio_link_error_after_s=0.2)
+    link, clock = make_link(
+        radio_loss_mode="retry", radio_latency_ms=0.0, radio_link_error_after_s=0.2
+    )
     link.start_outage(0.1)
     ok, done = link.send_up(0x3C, b"a")
     assert ok and done == pytest.approx(100.1)

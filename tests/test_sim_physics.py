@@ -31,7 +31,9 @@ def make_world(**settings) -> SimWorld:
 
 
 def position(world: SimWorld, x: float, y: float, z: float, yaw_deg: float = 0.0) -> None:
-    world.send_crtp(P.Port.COMMANDER_GENERIC, P.GENERIC_CH_SETPOINT, P.encode_position(x, y, z, yaw_deg))
+    world.send_crtp(
+        P.Port.COMMANDER_GENERIC, P.GENERIC_CH_SETPOINT, P.encode_position(x, y, z, yaw_deg)
+    )
 
 
 def rpyt(world: SimWorld, thrust: int, roll: float = 0.0, pitch_legacy: float = 0.0) -> None:
@@ -47,7 +49,7 @@ def notify_stop(world: SimWorld) -> None:
 
 
 def stream(world: SimWorld, seconds: float, send) -> None:
-    for _ in range(int(round(seconds / STEP_S))):
+    for _ in range(round(seconds / STEP_S)):
         send()
         world.advance(STEP_S)
 
@@ -146,7 +148,9 @@ def test_high_level_land_is_ignored_after_streaming_until_notify_stop():
 
 def test_high_level_takeoff_go_to_land():
     world = make_world()
-    world.send_crtp(P.Port.SETPOINT_HL, 0, struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0))
+    world.send_crtp(
+        P.Port.SETPOINT_HL, 0, struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0)
+    )
     world.advance(3.0)
     assert abs(world.drone.body.z - 0.8) < 0.03
     go = struct.pack("<BBBBfffff", P.HL_GO_TO_2, 0, 0, 0, 0.4, -0.3, 1.0, math.radians(-60), 2.0)
@@ -205,6 +209,7 @@ def test_ceiling_effect_grows_near_the_surface():
 
 def test_ceiling_effect_pulls_the_drone_up_in_the_last_centimetres():
     """A thrust a little below hover sinks a drone in open air but lifts it under the ceiling."""
+
     def climb(start_z: float) -> float:
         world = make_world(start_position_m=(0.3, 0.0, start_z), start_flying=True)
         rpyt(world, 0)
@@ -307,7 +312,9 @@ def test_hard_fall_after_the_stream_stops_ends_locked_and_tumbled():
 
 def test_gentle_landing_does_not_crash():
     world = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True)
-    world.send_crtp(P.Port.SETPOINT_HL, 0, struct.pack("<BBff?f", P.HL_LAND_2, 0, 0.0, 0.0, True, 3.0))
+    world.send_crtp(
+        P.Port.SETPOINT_HL, 0, struct.pack("<BBff?f", P.HL_LAND_2, 0, 0.0, 0.0, True, 3.0)
+    )
     world.advance(5.0)
     assert world.drone.body.z == 0.0 and not world.crashed
 
@@ -324,15 +331,18 @@ def test_battery_drains_and_sags_under_thrust():
 
 
 def test_low_battery_reports_low_power():
-    world = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True, battery_start_fraction=0.12)
+    world = make_world(
+        start_position_m=(0.0, 0.0, 1.0), start_flying=True, battery_start_fraction=0.12
+    )
     stream(world, 8.0, lambda: position(world, 0.0, 0.0, 1.0))
     assert world.battery.state == 3
     assert state(world) == State.FLYING  # low power warns; it does not stop the motors
 
 
 def trajectory(seed: int, gust: float) -> np.ndarray:
-    world = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True, seed=seed,
-                       wind_gust_std_mps=gust)
+    world = make_world(
+        start_position_m=(0.0, 0.0, 1.0), start_flying=True, seed=seed, wind_gust_std_mps=gust
+    )
     out = []
     for _ in range(100):
         position(world, 0.0, 0.0, 1.0)
@@ -352,8 +362,12 @@ def test_wind_gusts_are_seeded_and_push_the_drone():
 
 def test_flow_estimate_drifts_the_real_drone_mocap_does_not():
     def drift(estimator: str) -> float:
-        world = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True, estimator=estimator,
-                           estimate_drift_m_per_sqrt_s=0.05 if estimator == "flow" else None)
+        world = make_world(
+            start_position_m=(0.0, 0.0, 1.0),
+            start_flying=True,
+            estimator=estimator,
+            estimate_drift_m_per_sqrt_s=0.05 if estimator == "flow" else None,
+        )
         stream(world, 20.0, lambda: position(world, 0.0, 0.0, 1.0))
         b = world.drone.body
         return math.hypot(b.x, b.y)

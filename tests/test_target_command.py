@@ -103,7 +103,9 @@ def test_pdf_page_size_is_exact(tmp_path, page):
 def test_landscape_and_bad_requests(tmp_path, capsys):
     path = tmp_path / "wide.pdf"
     assert main(["target", "--out", str(path), "--page", "A3", "--landscape"]) == 0
-    box = [float(v) for v in re.search(rb"/MediaBox \[([^\]]+)\]", path.read_bytes()).group(1).split()]
+    box = [
+        float(v) for v in re.search(rb"/MediaBox \[([^\]]+)\]", path.read_bytes()).group(1).split()
+    ]
     assert box[2] > box[3]
     assert main(["target", "--out", str(tmp_path / "t.png"), "--page", "A5"]) == 1
     assert "does not fit on A5" in capsys.readouterr().err
@@ -113,8 +115,10 @@ def test_landscape_and_bad_requests(tmp_path, capsys):
     assert "unknown page size 'B7'" in capsys.readouterr().err
     assert not (tmp_path / "t.png").exists()
     bad = tmp_path / "bad.toml"
-    bad.write_text('[[target.markers]]\nname = "large"\ndictionary = "DICT_4X4_1000"\nid = 0\n'
-                   'side_length_m = 0.15\n[[target.markers]]\nname = "small"\n'
-                   'dictionary = "DICT_ARUCO_ORIGINAL"\nid = 5\nside_length_m = 0.025\n')
+    bad.write_text(
+        '[[target.markers]]\nname = "large"\ndictionary = "DICT_4X4_1000"\nid = 0\n'
+        'side_length_m = 0.15\n[[target.markers]]\nname = "small"\n'
+        'dictionary = "DICT_ARUCO_ORIGINAL"\nid = 5\nside_length_m = 0.025\n'
+    )
     assert main(["target", "--out", str(tmp_path / "t.png"), "--profile", str(bad)]) == 1
     assert "black cells" in capsys.readouterr().err

@@ -3,6 +3,7 @@ lock-step replay, and errors that name the device or file."""
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -72,7 +73,7 @@ async def test_file_realtime_replay_is_paced_on_the_clock(tmp_path):
     # for it on the clock (capture time never in the future of when it was delivered).
     assert clock.now() - start >= 0.9 - 1e-6
     times = [f.capture_time_s for f in frames]
-    assert all(b > a for a, b in zip(times, times[1:]))
+    assert all(b > a for a, b in itertools.pairwise(times))
 
 
 async def test_slow_consumer_only_sees_the_newest_frame(tmp_path):
@@ -115,8 +116,9 @@ async def test_folder_reads_a_logbook_frames_index_from_the_parent(tmp_path):
     for i in (1, 2, 3):
         rel = f"frames/{i:07d}.png"
         cv2.imwrite(str(run / rel), _image(i))
-        lines.append(json.dumps({"type": "Frame", "index": i, "capture_time_s": 5.0 + i / 10,
-                                 "file": rel}))
+        lines.append(
+            json.dumps({"type": "Frame", "index": i, "capture_time_s": 5.0 + i / 10, "file": rel})
+        )
     (run / "frames.jsonl").write_text("\n".join(lines) + "\n")
     for path in (run, run / "frames"):
         frames = await _drain(FolderSource(path, realtime=False, clock=ScaledClock(1.0)))
@@ -196,8 +198,9 @@ async def test_device_source_reads_through_opencv_and_stamps_the_clock(tmp_path)
     path = tmp_path / "cam.avi"
     _write_video(path, 5, 30.0)
     clock = ScaledClock(1.0)
-    source = DeviceSource(str(path), clock=clock, latency_s=0.05, backend=cv2.CAP_ANY,
-                          max_failures=2)
+    source = DeviceSource(
+        str(path), clock=clock, latency_s=0.05, backend=cv2.CAP_ANY, max_failures=2
+    )
     before = clock.now()
     async with source:
         frame = await source.next_frame(0)

@@ -47,13 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = _EPILOG
     parser.add_argument("images", nargs="+", type=Path, metavar="IMAGE", help="Image files.")
-    parser.add_argument("--profile", type=Path, help="TOML profile (default: profiles/default.toml).")
     parser.add_argument(
-        "--calibration", type=Path, metavar="FILE.yaml",
+        "--profile", type=Path, help="TOML profile (default: profiles/default.toml)."
+    )
+    parser.add_argument(
+        "--calibration",
+        type=Path,
+        metavar="FILE.yaml",
         help="Camera calibration (OpenCV FileStorage or ROS YAML); overrides the profile's.",
     )
     parser.add_argument(
-        "--attitude-deg", type=_attitude, default=(0.0, 0.0), metavar="ROLL,PITCH",
+        "--attitude-deg",
+        type=_attitude,
+        default=(0.0, 0.0),
+        metavar="ROLL,PITCH",
         help="The drone's roll and pitch when the image was taken (default: level).",
     )
     parser.add_argument("--json", action="store_true", help="One JSON object per image.")
@@ -95,13 +102,19 @@ def run(args: argparse.Namespace) -> int:
     processed = 0
     for index, path in enumerate(args.images):
         result: dict[str, Any] = {
-            "image": str(path), "markers": [], "stage": None, "error": None,
-            "attitude_deg": [roll, pitch], "problem": None, "rejected": [],
+            "image": str(path),
+            "markers": [],
+            "stage": None,
+            "error": None,
+            "attitude_deg": [roll, pitch],
+            "problem": None,
+            "rejected": [],
         }
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
         if image is None:
             result["problem"] = (
-                "cannot read image: file not found" if not path.exists()
+                "cannot read image: file not found"
+                if not path.exists()
                 else "cannot read image: not an image file OpenCV can decode"
             )
         else:
@@ -109,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
             try:
                 detections = perception.process(
                     records.Frame(image=image, capture_time_s=0.0, index=index, source=str(path)),
-                    roll, pitch,
+                    roll,
+                    pitch,
                 )
             except CalibrationError as exc:
                 result["problem"] = str(exc)
@@ -117,17 +131,19 @@ def run(args: argparse.Namespace) -> int:
                 processed += 1
                 by_name = detections.by_marker()
                 for m in detections.measurements:
-                    result["markers"].append({
-                        "marker": m.marker,
-                        "dictionary": m.dictionary,
-                        "id": m.id,
-                        "corners_px": _floats(m.corners_px, 3),
-                        "rvec": _floats(m.rvec, 6),
-                        "tvec_m": _floats(m.tvec_m, 6),
-                        "reprojection_error_px": round(float(m.reprojection_error_px), 4),
-                        "vision_tilt_deg": round(float(m.vision_tilt_deg), 3),
-                        "error": _error_dict(m.error),
-                    })
+                    result["markers"].append(
+                        {
+                            "marker": m.marker,
+                            "dictionary": m.dictionary,
+                            "id": m.id,
+                            "corners_px": _floats(m.corners_px, 3),
+                            "rvec": _floats(m.rvec, 6),
+                            "tvec_m": _floats(m.tvec_m, 6),
+                            "reprojection_error_px": round(float(m.reprojection_error_px), 4),
+                            "vision_tilt_deg": round(float(m.vision_tilt_deg), 3),
+                            "error": _error_dict(m.error),
+                        }
+                    )
                 stage, merged = merge_pair(
                     by_name[large].error if large in by_name else None,
                     by_name[small].error if small and small in by_name else None,

@@ -13,12 +13,21 @@ HELP = "Export a run to MCAP (opens in Foxglove) and/or an MP4 with the detectio
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'.")
+    parser.add_argument(
+        "run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'."
+    )
     parser.add_argument("--mcap", type=Path, metavar="FILE", help="Write an MCAP file here.")
-    parser.add_argument("--no-images", action="store_true",
-                        help="Leave the camera frames out of the MCAP (much smaller).")
-    parser.add_argument("--mp4", type=Path, metavar="FILE",
-                        help="Write the recorded frames with the detections drawn as MP4.")
+    parser.add_argument(
+        "--no-images",
+        action="store_true",
+        help="Leave the camera frames out of the MCAP (much smaller).",
+    )
+    parser.add_argument(
+        "--mp4",
+        type=Path,
+        metavar="FILE",
+        help="Write the recorded frames with the detections drawn as MP4.",
+    )
     add_logs_dir_argument(parser)
 
 
@@ -37,7 +46,9 @@ def _export_mp4(log, path: Path) -> int:
             canvas = draw_detections(frame.image, detections.get(frame.index))
             if writer is None:
                 h, w = canvas.shape[:2]
-                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
+                writer = cv2.VideoWriter(
+                    str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h)
+                )
                 if not writer.isOpened():
                     raise OSError(f"{path}: OpenCV cannot open an mp4v writer")
             writer.write(canvas)
@@ -68,7 +79,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"  {topic:<32} {n}")
     if args.mp4 is not None:
         if not log.has_frames:
-            print(f"{log.path}: no recorded frames (logbook.record_frames was off)", file=sys.stderr)
+            print(
+                f"{log.path}: no recorded frames (logbook.record_frames was off)", file=sys.stderr
+            )
             return 2
         try:
             n = _export_mp4(log, args.mp4)

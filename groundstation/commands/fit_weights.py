@@ -18,17 +18,35 @@ HELP = "Fit the stage-2 merge weights (LMS) from flight logs or a CSV with groun
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "inputs", nargs="+", type=Path, metavar="LOG_OR_CSV",
+        "inputs",
+        nargs="+",
+        type=Path,
+        metavar="LOG_OR_CSV",
         help="CSV files, estimates.jsonl files, or run folders holding <run>/estimates.jsonl.",
     )
-    parser.add_argument("--out", type=Path, required=True,
-                        help="Profile TOML to update (created if missing, with --write).")
-    parser.add_argument("--write", action="store_true",
-                        help="Write the LMS weights into --out (otherwise only print them).")
-    parser.add_argument("--markers", default="large,small", metavar="LARGE,SMALL",
-                        help="Profile names of the large and small marker (default large,small).")
-    parser.add_argument("--step", type=float, default=0.1,
-                        help="LMS initial step (normalised by the input power; decays as 1/k).")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="Profile TOML to update (created if missing, with --write).",
+    )
+    parser.add_argument(
+        "--write",
+        action="store_true",
+        help="Write the LMS weights into --out (otherwise only print them).",
+    )
+    parser.add_argument(
+        "--markers",
+        default="large,small",
+        metavar="LARGE,SMALL",
+        help="Profile names of the large and small marker (default large,small).",
+    )
+    parser.add_argument(
+        "--step",
+        type=float,
+        default=0.1,
+        help="LMS initial step (normalised by the input power; decays as 1/k).",
+    )
     parser.add_argument("--epochs", type=int, default=10, help="LMS passes over the data.")
     parser.add_argument("--json", type=Path, metavar="FILE", help="Also write the figures as JSON.")
 
@@ -53,8 +71,9 @@ def _edited_text(text: str, weights: dict[str, float]) -> str:
         end += 1
     # Keep trailing blank/comment lines that belong before the next table.
     keep_from = end
-    while keep_from > start + 1 and (not lines[keep_from - 1].strip()
-                                     or lines[keep_from - 1].lstrip().startswith("#")):
+    while keep_from > start + 1 and (
+        not lines[keep_from - 1].strip() or lines[keep_from - 1].lstrip().startswith("#")
+    ):
         keep_from -= 1
     return "".join(lines[: start + 1]) + body + "".join(lines[keep_from:])
 
@@ -77,7 +96,7 @@ def write_weights(path: Path, weights: dict[str, float]) -> None:
     data = tomllib.loads(text) if text else {"name": path.stem}
     estimation = data.setdefault("estimation", {})
     if not isinstance(estimation, dict):
-        raise ValueError(f"{path}: 'estimation' is not a table")
+        raise ValueError(f"{path}: 'estimation' is not a table")  # noqa: TRY004 - bad file
     estimation["weights"] = {k: float(v) for k, v in weights.items()}
     new_text = _edited_text(text, weights) if text else tomli_w.dumps(data)
     try:

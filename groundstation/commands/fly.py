@@ -26,21 +26,34 @@ SIM_FLAGS = {
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     target = parser.add_mutually_exclusive_group(required=True)
     target.add_argument("--sim", action="store_true", help="dry run against the simulator")
-    target.add_argument("--uri", help="cflib URI of a real Crazyflie, e.g. radio://0/80/2M/E7E7E7E7E7")
-    parser.add_argument("--profile", type=Path, help="profile TOML (default: profiles/default.toml)")
-    parser.add_argument("--sim-profile", type=Path, help="TOML whose [sim] table overrides the profile's")
+    target.add_argument(
+        "--uri", help="cflib URI of a real Crazyflie, e.g. radio://0/80/2M/E7E7E7E7E7"
+    )
+    parser.add_argument(
+        "--profile", type=Path, help="profile TOML (default: profiles/default.toml)"
+    )
+    parser.add_argument(
+        "--sim-profile", type=Path, help="TOML whose [sim] table overrides the profile's"
+    )
     parser.add_argument("--headless", action="store_true", help="no dashboard: progress lines only")
     parser.add_argument("--seed", type=int, help="simulator seed (start pose, noise, faults)")
-    parser.add_argument("--time-scale", type=float, help="simulated seconds per wall second (dry runs)")
+    parser.add_argument(
+        "--time-scale", type=float, help="simulated seconds per wall second (dry runs)"
+    )
     parser.add_argument("--summary-json", type=Path, help="write the run summary here")
     parser.add_argument("--no-log", action="store_true", help="do not write a flight log")
     parser.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="override any profile key, e.g. --set planner.search_time_s=5 (TOML value syntax)",
     )
     sim = parser.add_argument_group("simulator conditions")
     for flag, (key, metavar, text) in SIM_FLAGS.items():
-        sim.add_argument("--" + flag.replace("_", "-"), dest=flag, metavar=metavar, help=f"{text} ({key})")
+        sim.add_argument(
+            "--" + flag.replace("_", "-"), dest=flag, metavar=metavar, help=f"{text} ({key})"
+        )
 
 
 def _parse_value(text: str):
@@ -131,10 +144,9 @@ def run(args: argparse.Namespace) -> int:
 
 async def _fly(profile, args, use_dashboard: bool):
     import asyncio
+    import signal
 
     from groundstation.pipeline import Pipeline
-
-    import signal
 
     pipeline = Pipeline(profile, uri=None if args.sim else args.uri, simulate=bool(args.sim))
     loop = asyncio.get_running_loop()

@@ -13,9 +13,16 @@ HELP = "Write PNG figures of a run: raw vs filtered errors, stage, trajectory, p
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'.")
-    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
-                        help="Where to write the PNGs (default: RUN/plots/).")
+    parser.add_argument(
+        "run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'."
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="Where to write the PNGs (default: RUN/plots/).",
+    )
     add_logs_dir_argument(parser)
 
 

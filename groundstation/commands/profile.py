@@ -40,11 +40,15 @@ def run(args: argparse.Namespace) -> int:
             continue
         problems = []
         if not profile.calibration_path.is_file():
-            problems.append(f"camera.calibration = {str(profile.camera.calibration)!r}: "
-                            f"file not found ({profile.calibration_path})")
+            problems.append(
+                f"camera.calibration = {str(profile.camera.calibration)!r}: "
+                f"file not found ({profile.calibration_path})"
+            )
         if problems:
-            print(f"{path}: invalid profile\n" + "\n".join(f"  - {p}" for p in problems),
-                  file=sys.stderr)
+            print(
+                f"{path}: invalid profile\n" + "\n".join(f"  - {p}" for p in problems),
+                file=sys.stderr,
+            )
             status = 1
         else:
             print(f"{path}: ok (profile {profile.name!r})")

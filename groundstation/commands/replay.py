@@ -9,23 +9,45 @@ from pathlib import Path
 from groundstation.commands.logs import add_logs_dir_argument, open_run_arg
 
 NAME = "replay"
-HELP = ("Re-run detection, filtering and merging on a run's recorded frames (or a video/frame "
-        "folder) and report how the estimates differ from the log.")
+HELP = (
+    "Re-run detection, filtering and merging on a run's recorded frames (or a video/frame "
+    "folder) and report how the estimates differ from the log."
+)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'.")
-    parser.add_argument("--profile", type=Path, metavar="P",
-                        help="Replay with this profile instead of the run's own copy.")
-    parser.add_argument("--frames", type=Path, metavar="PATH",
-                        help="A video file or image folder instead of the run's recorded frames.")
-    parser.add_argument("--all-frames", action="store_true",
-                        help="Process every frame, also those the live pipeline skipped.")
-    parser.add_argument("--out", type=Path, metavar="FILE",
-                        help="Write the replayed estimates here (estimates.jsonl line shape).")
+    parser.add_argument(
+        "run", metavar="RUN", help="Run folder, its name, a unique prefix, or 'latest'."
+    )
+    parser.add_argument(
+        "--profile",
+        type=Path,
+        metavar="P",
+        help="Replay with this profile instead of the run's own copy.",
+    )
+    parser.add_argument(
+        "--frames",
+        type=Path,
+        metavar="PATH",
+        help="A video file or image folder instead of the run's recorded frames.",
+    )
+    parser.add_argument(
+        "--all-frames",
+        action="store_true",
+        help="Process every frame, also those the live pipeline skipped.",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        metavar="FILE",
+        help="Write the replayed estimates here (estimates.jsonl line shape).",
+    )
     parser.add_argument("--json", type=Path, metavar="FILE", help="Write the report as JSON.")
-    parser.add_argument("--check", action="store_true",
-                        help="Exit 1 unless the replay reproduces the recorded estimates exactly.")
+    parser.add_argument(
+        "--check",
+        action="store_true",
+        help="Exit 1 unless the replay reproduces the recorded estimates exactly.",
+    )
     add_logs_dir_argument(parser)
 
 

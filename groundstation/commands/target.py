@@ -11,12 +11,23 @@ HELP = "Write the printable perching target (PNG or PDF by extension) at true ph
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", type=Path, default=Path("target.png"),
-                        help="Output file, .png or .pdf (default target.png).")
-    parser.add_argument("--profile", type=Path, help="Profile whose [target] to print (default: shipped).")
-    parser.add_argument("--dpi", type=float, default=300.0, help="PNG resolution in dots per inch (default 300).")
-    parser.add_argument("--page", default="A4",
-                        help="Paper size: A5, A4, A3, A2, letter, legal, tabloid (default A4).")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("target.png"),
+        help="Output file, .png or .pdf (default target.png).",
+    )
+    parser.add_argument(
+        "--profile", type=Path, help="Profile whose [target] to print (default: shipped)."
+    )
+    parser.add_argument(
+        "--dpi", type=float, default=300.0, help="PNG resolution in dots per inch (default 300)."
+    )
+    parser.add_argument(
+        "--page",
+        default="A4",
+        help="Paper size: A5, A4, A3, A2, letter, legal, tabloid (default A4).",
+    )
     parser.add_argument("--landscape", action="store_true", help="Turn the page sideways.")
 
 
@@ -28,7 +39,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         profile = load_profile(args.profile)
         target = NestedTarget.from_settings(profile.target)
-        sheet = write_target(args.out, target, page=args.page, dpi=args.dpi, landscape=args.landscape)
+        sheet = write_target(
+            args.out, target, page=args.page, dpi=args.dpi, landscape=args.landscape
+        )
     except (ProfileError, TargetError, PrintError) as exc:
         print(f"groundstation target: {exc}", file=sys.stderr)
         return 1

@@ -14,7 +14,7 @@ import asyncio
 import gc
 import logging
 import time
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 from textual.app import App, ComposeResult
 from textual.binding import Binding
@@ -97,7 +97,7 @@ class DashboardApp(App[RunSummary | None]):
     #middle LinkHealthPanel { width: 46; }
     EventLog { min-height: 5; }
     """
-    BINDINGS = [
+    BINDINGS: ClassVar[list[Binding]] = [
         Binding("c", "connect", "connect"),
         Binding("a", "arm", "arm"),
         Binding("s", "start", "start perch"),
@@ -193,7 +193,9 @@ class DashboardApp(App[RunSummary | None]):
         except Exception as exc:  # shown to the operator, re-raised by run_dashboard
             self.pipeline_error = exc
             log.exception("pipeline failed", exc_info=exc)
-            self.view.note(self.clock.now(), "error", f"pipeline failed: {type(exc).__name__}: {exc}")
+            self.view.note(
+                self.clock.now(), "error", f"pipeline failed: {type(exc).__name__}: {exc}"
+            )
         finally:
             self.refresh_view()
         if self.summary is not None:
@@ -284,7 +286,11 @@ class DashboardApp(App[RunSummary | None]):
         """Single key, no confirmation, every state: the pipeline stops the motors at once."""
         ok = self._request("estop")
         if not ok:
-            self.view.note(self.clock.now(), "error", f"E-STOP refused by the pipeline while {self.pipeline.state}")
+            self.view.note(
+                self.clock.now(),
+                "error",
+                f"E-STOP refused by the pipeline while {self.pipeline.state}",
+            )
 
     async def action_quit(self) -> None:
         """Quit; while flying, land first and leave when the run has ended."""
@@ -295,14 +301,18 @@ class DashboardApp(App[RunSummary | None]):
         state = self.pipeline.state
         if self._quit_requested:
             if state in FLYING_STATES:
-                self.view.note(self.clock.now(), "warning", "still landing before quit; E for emergency stop")
+                self.view.note(
+                    self.clock.now(), "warning", "still landing before quit; E for emergency stop"
+                )
                 return
             self._pipeline_task.cancel()  # not flying and the run did not end: stop it (safe exit runs)
             self.exit(self.summary)
             return
         self._quit_requested = True
         if state in FLYING_STATES:
-            self.view.note(self.clock.now(), "warning", "quit: landing first, the dashboard closes when down")
+            self.view.note(
+                self.clock.now(), "warning", "quit: landing first, the dashboard closes when down"
+            )
         if not self._request("quit") and state not in FLYING_STATES:
             self._pipeline_task.cancel()
             self.exit(self.summary)

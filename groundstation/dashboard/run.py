@@ -30,7 +30,7 @@ class _EventLogHandler(logging.Handler):
             loop = getattr(self.app, "_loop", None)
             if loop is not None and not loop.is_closed():
                 loop.call_soon_threadsafe(self.app.view.note, self.app.clock.now(), level, text)
-        except Exception:  # a log line must never break the flight
+        except Exception:  # noqa: BLE001 - a log line must never break the flight
             self.handleError(record)
 
 
@@ -56,7 +56,9 @@ def _logs_into(app: DashboardApp) -> Iterator[None]:
             root.addHandler(h)
 
 
-async def run_dashboard(pipeline: PipelineLike, *, autostart: bool = False, **run_options) -> RunSummary:
+async def run_dashboard(
+    pipeline: PipelineLike, *, autostart: bool = False, **run_options
+) -> RunSummary:
     """Run the pipeline under the dashboard and return its summary.
 
     The pipeline runs in the same event loop as the app (a task the app starts on mount). When

@@ -16,7 +16,9 @@ import time
 from pathlib import Path
 
 
-async def capture(out: Path, *, phase: str, after_s: float, seed: int, size: tuple[int, int]) -> str:
+async def capture(
+    out: Path, *, phase: str, after_s: float, seed: int, size: tuple[int, int]
+) -> str:
     from groundstation.commands.fly import apply_overrides
     from groundstation.dashboard.app import DashboardApp
     from groundstation.pipeline import Pipeline
@@ -26,7 +28,11 @@ async def capture(out: Path, *, phase: str, after_s: float, seed: int, size: tup
     pipeline = Pipeline(profile, simulate=True, seed=seed)
     app = DashboardApp(pipeline)
     async with app.run_test(size=size) as pilot:
-        for key, action, state in (("c", "connect", "connected"), ("a", "arm", "armed"), ("s", "start", "perching")):
+        for key, action, state in (
+            ("c", "connect", "connected"),
+            ("a", "arm", "armed"),
+            ("s", "start", "perching"),
+        ):
             while app.check_action(action, ()) is not True:
                 await pilot.pause(0.05)
             await pilot.press(key)
@@ -57,7 +63,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--size", default="120x36", help="terminal COLSxROWS")
     args = parser.parse_args(argv)
     cols, rows = (int(v) for v in args.size.lower().split("x"))
-    print(asyncio.run(capture(args.out, phase=args.phase, after_s=args.after, seed=args.seed, size=(cols, rows))))
+    print(
+        asyncio.run(
+            capture(
+                args.out, phase=args.phase, after_s=args.after, seed=args.seed, size=(cols, rows)
+            )
+        )
+    )
     return 0
 
 

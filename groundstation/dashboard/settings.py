@@ -19,7 +19,9 @@ class DashboardSettings(StrictModel):
     warn_uplink_rssi_dbm: float = Field(
         -85.0, le=0, description="Uplink RSSI (dBm) below this warns (weak signal)."
     )
-    warn_latency_ms: float = Field(60.0, gt=0, description="Round-trip radio latency (ms) above this warns.")
+    warn_latency_ms: float = Field(
+        60.0, gt=0, description="Round-trip radio latency (ms) above this warns."
+    )
     warn_packet_age_s: float = Field(
         0.5, gt=0, description="Time since the last packet from the drone (s) above this warns."
     )

@@ -177,7 +177,9 @@ class TelemetryView:
             self.phase_since_s = record.time_s
             arrow = f"{record.previous} -> " if record.previous else ""
             reason = f": {record.reason}" if record.reason else ""
-            self.pending_log.append(LogLine(record.time_s, "phase", f"{arrow}{record.phase}{reason}"))
+            self.pending_log.append(
+                LogLine(record.time_s, "phase", f"{arrow}{record.phase}{reason}")
+            )
         elif isinstance(record, EstimateRecord):
             self.estimate = record
         elif isinstance(record, FrameDetections):
@@ -208,7 +210,11 @@ class TelemetryView:
         """Once per refresh: extend the error history with a fresh estimate, trim windows."""
         self.frames.trim(now_s)
         est = self.estimate
-        if est is not None and est.merged is not None and est.capture_time_s != self._last_sampled_capture_s:
+        if (
+            est is not None
+            and est.merged is not None
+            and est.capture_time_s != self._last_sampled_capture_s
+        ):
             self._last_sampled_capture_s = est.capture_time_s
             self.history.append((est.capture_time_s, est.merged))
         while self.history and self.history[0][0] < now_s - self.settings.history_s:
@@ -249,7 +255,12 @@ class TelemetryView:
         }
 
     def flying(self) -> bool:
-        return self.phase is not None and self.phase not in ("landed", "perched", "aborted", "crashed")
+        return self.phase is not None and self.phase not in (
+            "landed",
+            "perched",
+            "aborted",
+            "crashed",
+        )
 
     def link_health(self, now_s: float) -> list[Reading]:
         """Every link-health figure with its level against the profile's thresholds."""
@@ -267,11 +278,18 @@ class TelemetryView:
                 out.append(Reading(key, label, "--", Level.IDLE))
         else:
             if not link.connected:
-                out.append(Reading("link", "link", f"LOST ({link.link_quality_pct:.0f}%)", Level.ERROR))
+                out.append(
+                    Reading("link", "link", f"LOST ({link.link_quality_pct:.0f}%)", Level.ERROR)
+                )
             else:
                 q = link.link_quality_pct
                 out.append(
-                    Reading("link", "link", f"{q:.0f}%", Level.WARN if q < s.warn_link_quality_pct else Level.OK)
+                    Reading(
+                        "link",
+                        "link",
+                        f"{q:.0f}%",
+                        Level.WARN if q < s.warn_link_quality_pct else Level.OK,
+                    )
                 )
             r = link.uplink_rssi_dbm
             out.append(
@@ -279,7 +297,11 @@ class TelemetryView:
                     "rssi",
                     "uplink RSSI",
                     "--" if r is None else f"{r:.0f} dBm",
-                    Level.IDLE if r is None else Level.WARN if r < s.warn_uplink_rssi_dbm else Level.OK,
+                    Level.IDLE
+                    if r is None
+                    else Level.WARN
+                    if r < s.warn_uplink_rssi_dbm
+                    else Level.OK,
                 )
             )
             lat = link.latency_ms
@@ -288,7 +310,11 @@ class TelemetryView:
                     "latency",
                     "latency",
                     "--" if lat is None else f"{lat:.0f} ms",
-                    Level.IDLE if lat is None else Level.WARN if lat > s.warn_latency_ms else Level.OK,
+                    Level.IDLE
+                    if lat is None
+                    else Level.WARN
+                    if lat > s.warn_latency_ms
+                    else Level.OK,
                 )
             )
             age = link.last_packet_age_s
@@ -303,18 +329,32 @@ class TelemetryView:
             rate = link.setpoint_rate_hz
             target = s.warn_setpoint_rate_fraction * self.planner_rate_hz
             streaming = self.flying() and self.phase not in ("landing",)
-            level = Level.WARN if streaming and rate < target else Level.OK if rate > 0 else Level.IDLE
+            level = (
+                Level.WARN if streaming and rate < target else Level.OK if rate > 0 else Level.IDLE
+            )
             out.append(
-                Reading("setpoint_rate", "setpoint rate", f"{rate:.1f}/{self.planner_rate_hz:.0f} Hz", level)
+                Reading(
+                    "setpoint_rate",
+                    "setpoint rate",
+                    f"{rate:.1f}/{self.planner_rate_hz:.0f} Hz",
+                    level,
+                )
             )
         b = self.battery
         if b is None:
             out.append(Reading("battery", "battery", "--", Level.IDLE))
         else:
-            bad = b.low or b.voltage_v < s.warn_battery_v or b.power_state in ("low_power", "shutdown")
+            bad = (
+                b.low
+                or b.voltage_v < s.warn_battery_v
+                or b.power_state in ("low_power", "shutdown")
+            )
             out.append(
                 Reading(
-                    "battery", "battery", f"{b.voltage_v:.2f} V {b.power_state}", Level.WARN if bad else Level.OK
+                    "battery",
+                    "battery",
+                    f"{b.voltage_v:.2f} V {b.power_state}",
+                    Level.WARN if bad else Level.OK,
                 )
             )
         sup = self.supervisor
@@ -335,7 +375,12 @@ class TelemetryView:
             ]
             fault = sup.crashed or sup.tumbled or sup.locked
             out.append(
-                Reading("supervisor", "supervisor", " ".join(flags) or "idle", Level.ERROR if fault else Level.OK)
+                Reading(
+                    "supervisor",
+                    "supervisor",
+                    " ".join(flags) or "idle",
+                    Level.ERROR if fault else Level.OK,
+                )
             )
         cam = self.frames.camera_rate_hz()
         out.append(
@@ -369,7 +414,13 @@ class TelemetryView:
             out.append(Reading("frame_age", "frame age", "--", Level.IDLE))
         else:
             fa = max(0.0, now_s - self.last_frame_time_s)
-            level = Level.IDLE if not self.camera_expected else Level.WARN if fa > s.warn_frame_age_s else Level.OK
+            level = (
+                Level.IDLE
+                if not self.camera_expected
+                else Level.WARN
+                if fa > s.warn_frame_age_s
+                else Level.OK
+            )
             out.append(Reading("frame_age", "frame age", f"{fa * 1000:.0f} ms", level))
         return out
 
@@ -403,7 +454,7 @@ def topdown_grid(
     "target", "gear", "edge" (gear off the plot, clamped to the border).
     """
     rows = max(3, rows | 1)  # odd: the target sits on a cell
-    cols = int(round((rows - 1) * CELL_ASPECT)) + 1
+    cols = round((rows - 1) * CELL_ASPECT) + 1
     cr, cc = rows // 2, cols // 2
     per_row_cm = span_cm / cr
     grid = [[(" ", "") for _ in range(cols)] for _ in range(rows)]
@@ -416,16 +467,16 @@ def topdown_grid(
         steps = max(16, int(ring_rows * 12))
         for k in range(steps):
             a = 2 * math.pi * k / steps
-            r = cr - int(round(ring_rows * math.cos(a)))
-            c = cc + int(round(ring_rows * CELL_ASPECT * math.sin(a)))
+            r = cr - round(ring_rows * math.cos(a))
+            c = cc + round(ring_rows * CELL_ASPECT * math.sin(a))
             if 0 <= r < rows and 0 <= c < cols:
                 grid[r][c] = ("∘", "ring")
     grid[cr][cc] = ("+", "target")
     if error is not None:
         up = -error.x_cm / per_row_cm
         right = error.y_cm / per_row_cm * CELL_ASPECT
-        r = cr - int(round(up))
-        c = cc + int(round(right))
+        r = cr - round(up)
+        c = cc + round(right)
         inside = 0 <= r < rows and 0 <= c < cols
         r = min(rows - 1, max(0, r))
         c = min(cols - 1, max(0, c))
@@ -456,5 +507,5 @@ def sparkline(values: list[float], width: int, full_scale_min: float = 0.0) -> s
         bars = SPARK_BARS[0] * len(values)
     else:
         last = len(SPARK_BARS) - 1
-        bars = "".join(SPARK_BARS[min(last, int(round(v / top * last)))] for v in values)
+        bars = "".join(SPARK_BARS[min(last, round(v / top * last))] for v in values)
     return bars.rjust(width)

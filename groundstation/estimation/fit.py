@@ -28,16 +28,16 @@ from groundstation.frames import wrap_deg_array
 
 __all__ = [
     "AXES",
-    "PairedSamples",
-    "FitResult",
     "FitInputError",
-    "lms_weights",
-    "least_squares_weights",
-    "residual_rms",
+    "FitResult",
+    "PairedSamples",
     "fit_weights",
+    "least_squares_weights",
+    "lms_weights",
     "read_csv",
     "read_estimates_jsonl",
     "read_inputs",
+    "residual_rms",
 ]
 
 #: Axis names in PoseError order, and the CSV column suffixes that carry them.
@@ -68,7 +68,7 @@ class PairedSamples:
         return int(self.large.shape[0])
 
     @classmethod
-    def concatenate(cls, parts: Iterable["PairedSamples"]) -> "PairedSamples":
+    def concatenate(cls, parts: Iterable[PairedSamples]) -> PairedSamples:
         parts = list(parts)
         if not parts:
             return cls(np.zeros((0, 4)), np.zeros((0, 4)), np.zeros((0, 4)))
@@ -154,21 +154,31 @@ class FitResult:
             "samples": self.samples,
             "weights": {
                 k: dict(zip(AXES, map(float, v)))
-                for k, v in (("lms", self.lms), ("least_squares", self.least_squares),
-                             ("paper", self.paper))
+                for k, v in (
+                    ("lms", self.lms),
+                    ("least_squares", self.least_squares),
+                    ("paper", self.paper),
+                )
             },
             "residual_rms": {k: dict(zip(AXES, map(float, v))) for k, v in self.residual.items()},
         }
 
     def table(self) -> str:
         rows = [f"{'':22s}" + "".join(f"{a:>10s}" for a in ("x_cm", "y_cm", "z_cm", "psi_deg"))]
-        for label, w in (("weight LMS", self.lms), ("weight least squares", self.least_squares),
-                         ("weight paper", self.paper)):
+        for label, w in (
+            ("weight LMS", self.lms),
+            ("weight least squares", self.least_squares),
+            ("weight paper", self.paper),
+        ):
             rows.append(f"{label:22s}" + "".join(f"{v:10.3f}" for v in w))
         rows.append("residual RMS vs truth")
-        for key, label in (("lms", "  LMS weights"), ("least_squares", "  least squares"),
-                           ("paper", "  paper weights"), ("large_only", "  large marker only"),
-                           ("small_only", "  small marker only")):
+        for key, label in (
+            ("lms", "  LMS weights"),
+            ("least_squares", "  least squares"),
+            ("paper", "  paper weights"),
+            ("large_only", "  large marker only"),
+            ("small_only", "  small marker only"),
+        ):
             rows.append(f"{label:22s}" + "".join(f"{v:10.3f}" for v in self.residual[key]))
         return "\n".join(rows)
 
@@ -220,9 +230,7 @@ def read_csv(path: Path, markers: tuple[str, str] = ("large", "small")) -> Paire
     reader = csv.DictReader(lines)
     header = [h.strip() for h in (reader.fieldnames or [])]
     reader.fieldnames = header
-    truth_prefix = next(
-        (p for p in _TRUTH_PREFIXES if all(c in header for c in _columns(p))), None
-    )
+    truth_prefix = next((p for p in _TRUTH_PREFIXES if all(c in header for c in _columns(p))), None)
     needed = _columns(markers[0]) + _columns(markers[1])
     missing = [c for c in needed if c not in header]
     if truth_prefix is None:
@@ -334,7 +342,7 @@ def _record_to_dict(rec: Any) -> Any:
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, dict):
             return {k: conv(x) for k, x in v.items()}
-        if hasattr(v, "value") and isinstance(getattr(v, "value"), str):
+        if hasattr(v, "value") and isinstance(v.value, str):
             return v.value
         return v
 
@@ -401,7 +409,9 @@ def read_inputs(
             elif p.suffix.lower() in (".jsonl", ".json", ".ndjson"):
                 s = read_estimates_jsonl(p, markers)
             else:
-                raise FitInputError(f"{p}: unknown input type (expected .csv, .jsonl or a run folder)")
+                raise FitInputError(
+                    f"{p}: unknown input type (expected .csv, .jsonl or a run folder)"
+                )
             parts.append(s)
             counts.append((p, len(s)))
         else:

@@ -21,7 +21,7 @@ from groundstation.estimation.settings import EstimationSettings
 from groundstation.frames import PoseError, wrap_deg
 from groundstation.records import TrackState, TrackStatus
 
-__all__ = ["MarkerTrack", "transition_matrix", "process_noise", "MEASUREMENT_MATRIX"]
+__all__ = ["MEASUREMENT_MATRIX", "MarkerTrack", "process_noise", "transition_matrix"]
 
 #: Indices of the measured components in the state: psi, x, y, z.
 _POS = np.array([0, 2, 4, 6])
@@ -117,9 +117,7 @@ class MarkerTrack:
     def _start(self, z: PoseError, t_s: float) -> None:
         s = self.settings
         kf = self._kf
-        kf.x = np.array(
-            [[z.psi_deg], [0.0], [z.x_cm], [0.0], [z.y_cm], [0.0], [z.z_cm], [0.0]]
-        )
+        kf.x = np.array([[z.psi_deg], [0.0], [z.x_cm], [0.0], [z.y_cm], [0.0], [z.z_cm], [0.0]])
         p = np.zeros(8)
         p[_POS] = s.k1
         p[_VEL] = s.initial_velocity_std_cm_s**2

@@ -14,7 +14,7 @@ import numpy as np
 from groundstation.estimation.settings import MergeWeights
 from groundstation.frames import PoseError, blend_angles_deg, wrap_deg
 
-__all__ = ["merge_pair", "stage_of", "StagedMerger"]
+__all__ = ["StagedMerger", "merge_pair", "stage_of"]
 
 
 def stage_of(large: PoseError | None, small: PoseError | None) -> int | None:
@@ -52,8 +52,9 @@ def merge_pair(
     return None, None
 
 
-def _as_stage(stage: int, large: PoseError | None, small: PoseError | None,
-              weights: MergeWeights) -> PoseError | None:
+def _as_stage(
+    stage: int, large: PoseError | None, small: PoseError | None, weights: MergeWeights
+) -> PoseError | None:
     """The merged error as ``stage`` would give it, or None if that stage's markers are absent."""
     if stage == 1:
         return large

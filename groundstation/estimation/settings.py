@@ -26,7 +26,9 @@ class MergeWeights(StrictModel):
 class EstimationSettings(StrictModel):
     k1: float = Field(0.2, gt=0, description="Measurement noise R = k1 * I4 (cm^2 and deg^2).")
     k2: float = Field(
-        1.0, gt=0, description="Process noise Q = k2 * I8 per frame (paper form, process_noise='paper')."
+        1.0,
+        gt=0,
+        description="Process noise Q = k2 * I8 per frame (paper form, process_noise='paper').",
     )
     process_noise: Literal["paper", "white_acceleration"] = Field(
         "white_acceleration",
@@ -34,32 +36,46 @@ class EstimationSettings(StrictModel):
         "acceleration of accel_std_cm_s2 (yaw_accel_std_deg_s2 for heading) over the real dt.",
     )
     accel_std_cm_s2: float = Field(
-        200.0, gt=0, description="Std of the random acceleration for process_noise='white_acceleration'."
+        200.0,
+        gt=0,
+        description="Std of the random acceleration for process_noise='white_acceleration'.",
     )
     yaw_accel_std_deg_s2: float = Field(
         200.0, gt=0, description="Std of the random yaw acceleration for 'white_acceleration'."
     )
     initial_velocity_std_cm_s: float = Field(
-        50.0, gt=0, description="Prior std of velocity (cm/s, deg/s for heading) when a track starts."
+        50.0,
+        gt=0,
+        description="Prior std of velocity (cm/s, deg/s for heading) when a track starts.",
     )
     alpha: float = Field(0.85, gt=0, le=1, description="Velocity decay per missed frame.")
     n_max: int = Field(8, ge=0, le=100, description="Missed frames coasted before a track is lost.")
     max_coast_s: float = Field(
-        0.5, gt=0, description="A track is also lost once this long has passed without a measurement."
+        0.5,
+        gt=0,
+        description="A track is also lost once this long has passed without a measurement.",
     )
     max_predict_s: float = Field(
-        0.3, gt=0, description="predict(now) refuses to extrapolate further than this past the last frame."
+        0.3,
+        gt=0,
+        description="predict(now) refuses to extrapolate further than this past the last frame.",
     )
     gate_chi2: float = Field(18.47, gt=0, description="Innovation gate (chi-square, 4 dof).")
     gate_after_updates: int = Field(
-        3, ge=0, description="A new track accepts this many measurements before the gate applies "
+        3,
+        ge=0,
+        description="A new track accepts this many measurements before the gate applies "
         "(its velocity, from two noisy points, is not yet worth defending).",
     )
     reinit_after_rejections: int = Field(
-        3, ge=1, description="Consecutive gate rejections that re-initialise the track on the next one."
+        3,
+        ge=1,
+        description="Consecutive gate rejections that re-initialise the track on the next one.",
     )
     merge_slew_frames: int = Field(
-        5, ge=0, le=100,
+        5,
+        ge=0,
+        le=100,
         description="Frames over which the step caused by a stage change fades out (0: switch hard).",
     )
     weights: MergeWeights = Field(default_factory=MergeWeights)

@@ -25,12 +25,12 @@ from groundstation import records
 from groundstation.frames import PoseError
 
 __all__ = [
-    "CodecError",
     "RECORD_TYPES",
-    "encode",
-    "encode_value",
+    "CodecError",
     "decode",
     "decode_as",
+    "encode",
+    "encode_value",
     "json_safe",
 ]
 
@@ -42,7 +42,11 @@ class CodecError(ValueError):
 def _record_types() -> dict[str, type]:
     found: dict[str, type] = {"PoseError": PoseError}
     for name, obj in vars(records).items():
-        if isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == records.__name__:
+        if (
+            isinstance(obj, type)
+            and dataclasses.is_dataclass(obj)
+            and obj.__module__ == records.__name__
+        ):
             found[name] = obj
     return found
 

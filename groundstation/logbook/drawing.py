@@ -31,14 +31,22 @@ def draw_detections(image: np.ndarray, detections: FrameDetections | None) -> np
         cv2.polylines(canvas, [pts], True, colour, 2, cv2.LINE_AA)
         cv2.circle(canvas, tuple(int(v) for v in pts[0, 0]), 4, colour, -1, cv2.LINE_AA)
         e = m.error
-        label = f"{m.marker}: x {e.x_cm:+.1f} y {e.y_cm:+.1f} z {e.z_cm:+.1f} cm  psi {e.psi_deg:+.1f}"
+        label = (
+            f"{m.marker}: x {e.x_cm:+.1f} y {e.y_cm:+.1f} z {e.z_cm:+.1f} cm  psi {e.psi_deg:+.1f}"
+        )
         _label(canvas, label, (8, 42 + 22 * n), colour)
-    _label(canvas, f"frame {detections.frame_index}  t {detections.capture_time_s:.3f} s",
-           (8, 20), (255, 255, 255))
+    _label(
+        canvas,
+        f"frame {detections.frame_index}  t {detections.capture_time_s:.3f} s",
+        (8, 20),
+        (255, 255, 255),
+    )
     return canvas
 
 
-def _label(canvas: np.ndarray, text: str, origin: tuple[int, int], colour: tuple[int, int, int]) -> None:
+def _label(
+    canvas: np.ndarray, text: str, origin: tuple[int, int], colour: tuple[int, int, int]
+) -> None:
     """Text on a dark box at a fixed place: readable on any background, after video coding."""
     import cv2
 

@@ -31,7 +31,7 @@ from groundstation.logbook import layout
 from groundstation.logbook.codec import RECORD_TYPES, json_safe
 from groundstation.logbook.reader import RunLog
 
-__all__ = ["export_mcap", "json_schema_for", "topic_for", "IMAGE_TOPIC", "ANNOTATION_TOPIC"]
+__all__ = ["ANNOTATION_TOPIC", "IMAGE_TOPIC", "export_mcap", "json_schema_for", "topic_for"]
 
 IMAGE_TOPIC = "/camera/image"
 ANNOTATION_TOPIC = "/camera/annotations"
@@ -71,8 +71,11 @@ def _object_schema(cls: type, top: bool = False) -> dict[str, Any]:
         props["type"] = {"const": cls.__name__}
     for f in dataclasses.fields(cls):
         props[f.name] = _type_schema(hints[f.name])
-    required = [f.name for f in dataclasses.fields(cls)
-                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    required = [
+        f.name
+        for f in dataclasses.fields(cls)
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
     doc = (cls.__doc__ or "").strip().splitlines()
     out: dict[str, Any] = {"type": "object", "properties": props, "required": required}
     if doc:
@@ -118,14 +121,19 @@ def _type_schema(hint: Any) -> dict[str, Any]:
 
 _TIME_SCHEMA = {
     "type": "object",
-    "properties": {"sec": {"type": "integer", "minimum": 0},
-                   "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}},
+    "properties": {
+        "sec": {"type": "integer", "minimum": 0},
+        "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+    },
 }
 _COLOR_SCHEMA = {
     "type": "object",
     "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
 }
-_POINT2_SCHEMA = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}}}
+_POINT2_SCHEMA = {
+    "type": "object",
+    "properties": {"x": {"type": "number"}, "y": {"type": "number"}},
+}
 
 #: foxglove.CompressedImage, JSON encoding (bytes as base64).
 COMPRESSED_IMAGE_SCHEMA = {
@@ -197,16 +205,31 @@ def _annotations(data: dict[str, Any], stamp: dict[str, int]) -> dict[str, Any]:
         pts = [{"x": float(c[0]), "y": float(c[1])} for c in corners]
         if not pts:
             continue
-        points.append({"timestamp": stamp, "type": 2, "points": pts, "outline_color": _colour(m["marker"]),
-                       "outline_colors": [], "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
-                       "thickness": 2.0})
+        points.append(
+            {
+                "timestamp": stamp,
+                "type": 2,
+                "points": pts,
+                "outline_color": _colour(m["marker"]),
+                "outline_colors": [],
+                "fill_color": {"r": 0, "g": 0, "b": 0, "a": 0},
+                "thickness": 2.0,
+            }
+        )
         e = m.get("error") or {}
         label = m["marker"]
         if e:
             label += f" z={e.get('z_cm', float('nan')):.1f}cm"
-        texts.append({"timestamp": stamp, "position": pts[0], "text": label, "font_size": 12.0,
-                      "text_color": _colour(m["marker"]),
-                      "background_color": {"r": 0, "g": 0, "b": 0, "a": 0.5}})
+        texts.append(
+            {
+                "timestamp": stamp,
+                "position": pts[0],
+                "text": label,
+                "font_size": 12.0,
+                "text_color": _colour(m["marker"]),
+                "background_color": {"r": 0, "g": 0, "b": 0, "a": 0.5},
+            }
+        )
     return {"circles": [], "points": points, "texts": texts}
 
 
@@ -233,7 +256,7 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
     t0 = float(run.meta.get("clock_start_s", min(firsts) if firsts else 0.0))
 
     def log_ns(t: float) -> int:
-        return max(0, int(round((start_unix_s + (t - t0)) * 1e9)))
+        return max(0, round((start_unix_s + (t - t0)) * 1e9))
 
     counts: Counter[str] = Counter()
     out_path = Path(out_path)
@@ -245,8 +268,9 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
 
         def channel(topic: str, schema_name: str, schema: dict[str, Any]) -> int:
             if topic not in channels:
-                sid = writer.register_schema(schema_name, SchemaEncoding.JSONSchema,
-                                             json.dumps(schema).encode())
+                sid = writer.register_schema(
+                    schema_name, SchemaEncoding.JSONSchema, json.dumps(schema).encode()
+                )
                 channels[topic] = writer.register_channel(topic, MessageEncoding.JSON, sid)
             return channels[topic]
 
@@ -254,38 +278,60 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
             cid = channel(topic, schema_name, schema)
             ns = log_ns(t)
             payload = json.dumps(json_safe(msg), separators=(",", ":"), allow_nan=False).encode()
-            writer.add_message(cid, log_time=ns, data=payload, publish_time=ns, sequence=counts[topic])
+            writer.add_message(
+                cid, log_time=ns, data=payload, publish_time=ns, sequence=counts[topic]
+            )
             counts[topic] += 1
 
         iterators = [_timed_lines(run, s) for s in sources]
         if images and run.has_frames:
             iterators.append(_timed_lines(run, "frames"))
-        for t, _, stream, data in heapq.merge(*iterators, key=lambda item: (item[0], item[2], item[1])):
+        for t, _, stream, data in heapq.merge(
+            *iterators, key=lambda item: (item[0], item[2], item[1])
+        ):
             type_name = str(data.get("type", stream))
             if stream == "frames":
                 path = run.path / str(data["file"])
                 if path.suffix != ".png" or not path.is_file():
                     continue
                 stamp = _time_msg(log_ns(t))
-                emit(IMAGE_TOPIC, "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA, t, {
-                    "timestamp": stamp, "frame_id": "camera",
-                    "data": base64.b64encode(path.read_bytes()).decode("ascii"), "format": "png",
-                })
+                emit(
+                    IMAGE_TOPIC,
+                    "foxglove.CompressedImage",
+                    COMPRESSED_IMAGE_SCHEMA,
+                    t,
+                    {
+                        "timestamp": stamp,
+                        "frame_id": "camera",
+                        "data": base64.b64encode(path.read_bytes()).decode("ascii"),
+                        "format": "png",
+                    },
+                )
                 continue
             cls = RECORD_TYPES.get(type_name)
             schema = json_schema_for(cls) if cls is not None else {"type": "object"}
             emit(topic_for(stream, type_name), f"groundstation.{type_name}", schema, t, data)
             if stream == "detections":
-                emit(ANNOTATION_TOPIC, "foxglove.ImageAnnotations", IMAGE_ANNOTATIONS_SCHEMA, t,
-                     _annotations(data, _time_msg(log_ns(t))))
-        writer.add_metadata("meta", {k: json.dumps(v) if not isinstance(v, str) else v
-                                     for k, v in run.meta.items()})
+                emit(
+                    ANNOTATION_TOPIC,
+                    "foxglove.ImageAnnotations",
+                    IMAGE_ANNOTATIONS_SCHEMA,
+                    t,
+                    _annotations(data, _time_msg(log_ns(t))),
+                )
+        writer.add_metadata(
+            "meta", {k: json.dumps(v) if not isinstance(v, str) else v for k, v in run.meta.items()}
+        )
         if run.summary is not None:
-            writer.add_metadata("summary", {k: json.dumps(v) if not isinstance(v, str) else v
-                                            for k, v in run.summary.items()})
+            writer.add_metadata(
+                "summary",
+                {k: json.dumps(v) if not isinstance(v, str) else v for k, v in run.summary.items()},
+            )
         now_ns = log_ns(t0)
-        for name, media in ((layout.PROFILE_FILE, "application/toml"),
-                            (run.meta.get("calibration_file"), "application/yaml")):
+        for name, media in (
+            (layout.PROFILE_FILE, "application/toml"),
+            (run.meta.get("calibration_file"), "application/yaml"),
+        ):
             if name and (run.path / name).is_file():
                 writer.add_attachment(now_ns, now_ns, name, media, (run.path / name).read_bytes())
         writer.finish()

@@ -23,7 +23,7 @@ from groundstation.logbook.series import (
 )
 from groundstation.records import DroneState, Event, PhaseChange
 
-__all__ = ["PlotError", "plot_run", "FIGURES"]
+__all__ = ["FIGURES", "PlotError", "plot_run"]
 
 RAW_COLOUR = "tab:blue"  # the paper's blue raw ArUco output
 FILTERED_COLOUR = "tab:red"  # the paper's red Kalman estimate
@@ -73,8 +73,9 @@ def _load(run: RunLog) -> _RunData:
     t0 = float(run.meta.get("clock_start_s", min(starts)))
     sim = " (simulated)" if run.simulated else ""
     outcome = (run.summary or {}).get("outcome", "incomplete")
-    return _RunData(t0, max(ends), estimates, states, truth, phases, events,
-                    f"{run.name}{sim}: {outcome}")
+    return _RunData(
+        t0, max(ends), estimates, states, truth, phases, events, f"{run.name}{sim}: {outcome}"
+    )
 
 
 def _spans(mask: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
@@ -156,8 +157,10 @@ def _merged_figure(data: _RunData, out: Path) -> Path:
         ok = np.isfinite(d).all(axis=1)
         if ok.any():
             rms = np.sqrt(np.mean(d[ok] ** 2, axis=0))
-            title += (f"  (RMS vs truth: x {rms[0]:.2f} cm, y {rms[1]:.2f} cm, "
-                      f"z {rms[2]:.2f} cm, psi {rms[3]:.2f} deg)")
+            title += (
+                f"  (RMS vs truth: x {rms[0]:.2f} cm, y {rms[1]:.2f} cm, "
+                f"z {rms[2]:.2f} cm, psi {rms[3]:.2f} deg)"
+            )
     fig.suptitle(f"{title}\n{data.title}")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
@@ -185,8 +188,9 @@ def _stage_figure(data: _RunData, out: Path) -> Path:
         for code, label in ((2, "measured"), (1, "coasting"), (0, "lost")):
             mask = status == code if code else (status <= 0)
             for a, b in _spans(mask, t):
-                ax_markers.barh(row, b - a, left=a, height=0.7, color=status_colours[code],
-                                label=label)
+                ax_markers.barh(
+                    row, b - a, left=a, height=0.7, color=status_colours[code], label=label
+                )
     from matplotlib.patches import Patch
 
     handles, labels = ax_markers.get_legend_handles_labels()
@@ -204,7 +208,9 @@ def _stage_figure(data: _RunData, out: Path) -> Path:
     ax_z.grid(True, alpha=0.3)
     ax_z.legend(loc="upper right", fontsize=8)
     counts = {s: int((est.stage == s).sum()) for s in STAGE_NAMES}
-    share = ", ".join(f"{STAGE_NAMES[s]} {100 * c / max(1, len(t)):.0f}%" for s, c in counts.items())
+    share = ", ".join(
+        f"{STAGE_NAMES[s]} {100 * c / max(1, len(t)):.0f}%" for s, c in counts.items()
+    )
     fig.suptitle(f"estimation stage over time ({share})\n{data.title}")
     path = out / "stage.png"
     fig.savefig(path)
@@ -264,7 +270,9 @@ def _trajectory_figure(data: _RunData, out: Path) -> Path:
         ax.axhline(0, color="0.6", lw=0.5) if ax is ax_top else None
         ax.axvline(0, color="0.6", lw=0.5)
     ax_top.legend(loc="upper right", fontsize=8, title="o start, X end", title_fontsize=8)
-    fig.suptitle(f"gear trajectory relative to the target (target square 15 cm, 2.5 cm)\n{data.title}")
+    fig.suptitle(
+        f"gear trajectory relative to the target (target square 15 cm, 2.5 cm)\n{data.title}"
+    )
     path = out / "trajectory.png"
     fig.savefig(path)
     return path
@@ -305,17 +313,35 @@ def _phases_figure(data: _RunData, out: Path) -> Path:
         if event.level in level_colour:
             x = event.time_s - data.t0_s
             ax_gantt.axvline(x, color=level_colour[event.level], lw=1, ls=":")
-            ax_gantt.annotate(event.text[:40], (x, 1.0), xycoords=("data", "axes fraction"),
-                              rotation=90, va="top", ha="right", fontsize=7,
-                              color=level_colour[event.level])
+            ax_gantt.annotate(
+                event.text[:40],
+                (x, 1.0),
+                xycoords=("data", "axes fraction"),
+                rotation=90,
+                va="top",
+                ha="right",
+                fontsize=7,
+                color=level_colour[event.level],
+            )
     attempts = max((p.attempt for p in data.phases), default=0)
     ax_gantt.set_title(f"phase timeline ({len(spans)} phase changes, {attempts} attempt(s))")
     if len(data.states.time_s):
-        ax_z.plot(data.states.time_s - data.t0_s, data.states.position_m[:, 2],
-                  color="tab:blue", lw=1.2, label="state estimate z")
+        ax_z.plot(
+            data.states.time_s - data.t0_s,
+            data.states.position_m[:, 2],
+            color="tab:blue",
+            lw=1.2,
+            label="state estimate z",
+        )
     if len(data.truth.time_s):
-        ax_z.plot(data.truth.time_s - data.t0_s, data.truth.position_m[:, 2],
-                  color=TRUTH_COLOUR, ls="--", lw=1.0, label="truth z")
+        ax_z.plot(
+            data.truth.time_s - data.t0_s,
+            data.truth.position_m[:, 2],
+            color=TRUTH_COLOUR,
+            ls="--",
+            lw=1.0,
+            label="truth z",
+        )
     ax_z.set_ylabel("altitude [m]")
     ax_z.grid(True, alpha=0.3)
     if ax_z.lines:
@@ -323,12 +349,22 @@ def _phases_figure(data: _RunData, out: Path) -> Path:
     est = data.estimates
     if len(est):
         t = est.time_s - data.t0_s
-        ax_err.plot(t, np.hypot(est.merged[:, 0], est.merged[:, 1]), color=FILTERED_COLOUR,
-                    lw=1.2, label="horizontal error, merged estimate")
+        ax_err.plot(
+            t,
+            np.hypot(est.merged[:, 0], est.merged[:, 1]),
+            color=FILTERED_COLOUR,
+            lw=1.2,
+            label="horizontal error, merged estimate",
+        )
     if len(data.truth.time_s):
-        ax_err.plot(data.truth.time_s - data.t0_s,
-                    np.hypot(data.truth.error[:, 0], data.truth.error[:, 1]),
-                    color=TRUTH_COLOUR, ls="--", lw=1.0, label="horizontal error, truth")
+        ax_err.plot(
+            data.truth.time_s - data.t0_s,
+            np.hypot(data.truth.error[:, 0], data.truth.error[:, 1]),
+            color=TRUTH_COLOUR,
+            ls="--",
+            lw=1.0,
+            label="horizontal error, truth",
+        )
     ax_err.set_ylabel("horizontal\nerror [cm]")
     ax_err.set_xlabel("time since start [s]")
     ax_err.grid(True, alpha=0.3)
@@ -356,7 +392,9 @@ def plot_run(run: RunLog, out_dir: Path) -> list[Path]:
             written.append(_marker_figure(data, name, out_dir))
         written.append(_merged_figure(data, out_dir))
         written.append(_stage_figure(data, out_dir))
-    has_track = np.isfinite(data.estimates.merged).all(axis=1).any() if len(data.estimates) else False
+    has_track = (
+        np.isfinite(data.estimates.merged).all(axis=1).any() if len(data.estimates) else False
+    )
     if has_track or data.truth.error.size:
         written.append(_trajectory_figure(data, out_dir))
     written.append(_phases_figure(data, out_dir))

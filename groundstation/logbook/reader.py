@@ -57,7 +57,7 @@ class RunLog:
         self._problems: dict[tuple[str, int], LineProblem] = {}
         self.meta: dict[str, Any] = self._read_json(layout.META_FILE) or {}
         self.summary: dict[str, Any] | None = self._read_json(layout.SUMMARY_FILE)
-        self.profile: "Profile | None" = None
+        self.profile: Profile | None = None
         self.profile_error: str | None = None
         self._load_profile()
         #: stream -> the partial last line that was skipped (a killed process).
@@ -162,7 +162,9 @@ class RunLog:
 
     def _resolve_kind(self, kind: str | type) -> tuple[str, str | None]:
         if isinstance(kind, type):
-            return layout.STREAM_OF.get(kind, "frames" if kind is Frame else layout.OTHER_STREAM), kind.__name__
+            return layout.STREAM_OF.get(
+                kind, "frames" if kind is Frame else layout.OTHER_STREAM
+            ), kind.__name__
         if kind in layout.ALL_STREAMS:
             return kind, None
         for cls, stream in layout.STREAM_OF.items():
@@ -266,7 +268,9 @@ def _partial_last_line(path: Path, stream: str) -> LineProblem | None:
         newlines = 0
         while chunk := fh.read(1 << 20):
             newlines += chunk.count(b"\n")
-    return LineProblem(stream, newlines + 1, "truncated last line (process stopped mid-write)", len(partial))
+    return LineProblem(
+        stream, newlines + 1, "truncated last line (process stopped mid-write)", len(partial)
+    )
 
 
 # ---- finding runs --------------------------------------------------------------------------
@@ -307,7 +311,9 @@ def list_runs(directory: Path | str) -> list[RunInfo]:
                 start_time=meta.get("start_time"),
                 profile_name=meta.get("profile_name"),
                 simulated=meta.get("simulated"),
-                outcome=str(summary.get("outcome", "closed")) if summary is not None else "incomplete",
+                outcome=str(summary.get("outcome", "closed"))
+                if summary is not None
+                else "incomplete",
                 duration_s=(summary or {}).get("duration_s"),
                 frames_recorded=logbook.get("frames_recorded"),
             )

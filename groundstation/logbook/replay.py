@@ -30,8 +30,14 @@ from groundstation.records import DroneState, EstimateRecord, Frame, FrameDetect
 if TYPE_CHECKING:
     from groundstation.profile import Profile
 
-__all__ = ["ReplayError", "ReplayReport", "AxisStats", "replay_run", "compare_estimates",
-           "iter_frame_source"]
+__all__ = [
+    "AxisStats",
+    "ReplayError",
+    "ReplayReport",
+    "compare_estimates",
+    "iter_frame_source",
+    "replay_run",
+]
 
 
 class ReplayError(RuntimeError):
@@ -59,7 +65,7 @@ def _axis_stats(a: np.ndarray, b: np.ndarray) -> dict[str, AxisStats]:
         out[axis] = AxisStats(
             float(np.sqrt(np.mean(col**2))) if len(col) else 0.0,
             float(col.max()) if len(col) else 0.0,
-            int(len(col)),
+            len(col),
         )
     return out
 
@@ -110,7 +116,9 @@ class ReplayReport:
             "detection_agreement": self.detection_agreement,
             "merged": {k: v.as_dict() for k, v in self.merged.items()},
             "markers": {
-                name: {kind: {k: v.as_dict() for k, v in axes.items()} for kind, axes in kinds.items()}
+                name: {
+                    kind: {k: v.as_dict() for k, v in axes.items()} for kind, axes in kinds.items()
+                }
                 for name, kinds in self.markers.items()
             },
         }
@@ -119,26 +127,30 @@ class ReplayReport:
         lines = [
             f"replay of {self.run} with profile {self.profile_name!r}: "
             + ("IDENTICAL to the recorded estimates" if self.identical else "estimates differ"),
-            f"  frames replayed {self.frames_replayed}, compared {self.frames_compared}, "
-            f"stood in by recorded detections {self.frames_stood_in}, "
-            f"not in log {self.frames_not_in_log}",
-            f"  attitude per frame: "
+            (
+                f"  frames replayed {self.frames_replayed}, compared {self.frames_compared}, "
+                f"stood in by recorded detections {self.frames_stood_in}, "
+                f"not in log {self.frames_not_in_log}"
+            ),
+            "  attitude per frame: "
             + ", ".join(f"{k} {v}" for k, v in sorted(self.attitude.items())),
-            f"  stage agreement {100 * self.stage_agreement:.2f}%, merged validity mismatches "
-            f"{self.validity_mismatches}, same markers detected {100 * self.detection_agreement:.2f}%",
+            (
+                f"  stage agreement {100 * self.stage_agreement:.2f}%, merged validity mismatches "
+                f"{self.validity_mismatches}, same markers detected {100 * self.detection_agreement:.2f}%"
+            ),
         ]
         if self.stage_confusion:
-            lines.append("  stage changes (recorded->replayed): "
-                         + ", ".join(f"{k}: {v}" for k, v in sorted(self.stage_confusion.items())))
+            lines.append(
+                "  stage changes (recorded->replayed): "
+                + ", ".join(f"{k}: {v}" for k, v in sorted(self.stage_confusion.items()))
+            )
         header = f"  {'difference (replayed - recorded)':<34}" + "".join(
             f"{a + ' rms/max':>20}" for a in AXES
         )
         lines.append(header)
 
         def row(label: str, stats: dict[str, AxisStats]) -> str:
-            cells = "".join(
-                f"{f'{stats[a].rms:.4g}/{stats[a].max_abs:.4g}':>20}" for a in AXES
-            )
+            cells = "".join(f"{f'{stats[a].rms:.4g}/{stats[a].max_abs:.4g}':>20}" for a in AXES)
             n = next(iter(stats.values())).n if stats else 0
             return f"  {label + f' (n={n})':<34}{cells}"
 
@@ -224,7 +236,7 @@ class _TelemetryAttitude:
 # ---- replay ------------------------------------------------------------------------------
 
 
-def _build_stages(profile: "Profile") -> tuple[Any, Any]:
+def _build_stages(profile: Profile) -> tuple[Any, Any]:
     """Perception and Estimator built exactly as the pipeline builds them."""
     try:
         from groundstation.estimation.estimator import Estimator
@@ -233,13 +245,15 @@ def _build_stages(profile: "Profile") -> tuple[Any, Any]:
         raise ReplayError(f"replay needs the vision and estimation stages: {exc}") from exc
 
     names = tuple(m.name for m in profile.target.markers)
-    estimator = Estimator(profile.estimation, marker_names=names if len(names) == 2 else (names[0], ""))
+    estimator = Estimator(
+        profile.estimation, marker_names=names if len(names) == 2 else (names[0], "")
+    )
     return Perception(profile), estimator
 
 
 def replay_run(
     run: RunLog,
-    profile: "Profile | None" = None,
+    profile: Profile | None = None,
     *,
     frames: Iterable[Frame] | None = None,
     all_frames: bool = False,
@@ -251,12 +265,15 @@ def replay_run(
     """
     profile = profile or run.profile
     if profile is None:
-        raise ReplayError(f"{run.path}: the run's profile does not load ({run.profile_error}); "
-                          "pass --profile")
+        raise ReplayError(
+            f"{run.path}: the run's profile does not load ({run.profile_error}); pass --profile"
+        )
     if frames is None:
         if not run.has_frames:
-            raise ReplayError(f"{run.path}: no recorded frames (logbook.record_frames was off); "
-                              "give a video file or frame folder")
+            raise ReplayError(
+                f"{run.path}: no recorded frames (logbook.record_frames was off); "
+                "give a video file or frame folder"
+            )
         frames = run.frames()
     recorded_dets = {d.frame_index: d for d in run.records(FrameDetections)}
     telemetry = _TelemetryAttitude(r for r in run.records("telemetry") if isinstance(r, DroneState))
@@ -298,8 +315,13 @@ def replay_run(
         step(recorded_dets[pending[p]])
         report.frames_stood_in += 1
         p += 1
-    compare_estimates(run.records(EstimateRecord), out_est, report,
-                      recorded_detections=recorded_dets, replayed_detections=out_dets)
+    compare_estimates(
+        run.records(EstimateRecord),
+        out_est,
+        report,
+        recorded_detections=recorded_dets,
+        replayed_detections=out_dets,
+    )
     return out_dets, out_est, report
 
 
@@ -338,8 +360,10 @@ def compare_estimates(
         }
     if recorded_detections:
         same = [
-            {m.marker for m in d.measurements} == {m.marker for m in recorded_detections[d.frame_index].measurements}
-            for d in replayed_detections if d.frame_index in recorded_detections
+            {m.marker for m in d.measurements}
+            == {m.marker for m in recorded_detections[d.frame_index].measurements}
+            for d in replayed_detections
+            if d.frame_index in recorded_detections
         ]
         report.detection_agreement = float(np.mean(same)) if same else 1.0
     return report

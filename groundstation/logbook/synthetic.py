@@ -156,17 +156,39 @@ def synthetic_run(
             stage, merged = None, None
         if with_frames:
             image = rng.integers(0, 256, image_shape, dtype=np.uint8)
-            add(t, Frame(image=image, capture_time_s=t, index=i, source="synthetic",
-                         truth=truth if simulated else None))
-        add(t + 0.004, FrameDetections(
-            frame_index=i, capture_time_s=t, measurements=tuple(measurements),
-            processing_time_s=0.004, truth=truth if simulated else None,
-            roll_deg=roll, pitch_deg=pitch,
-        ))
-        add(t + 0.005, EstimateRecord(
-            frame_index=i, capture_time_s=t, stage=stage, tracks=tracks, merged=merged,
-            truth=truth if simulated else None,
-        ))
+            add(
+                t,
+                Frame(
+                    image=image,
+                    capture_time_s=t,
+                    index=i,
+                    source="synthetic",
+                    truth=truth if simulated else None,
+                ),
+            )
+        add(
+            t + 0.004,
+            FrameDetections(
+                frame_index=i,
+                capture_time_s=t,
+                measurements=tuple(measurements),
+                processing_time_s=0.004,
+                truth=truth if simulated else None,
+                roll_deg=roll,
+                pitch_deg=pitch,
+            ),
+        )
+        add(
+            t + 0.005,
+            EstimateRecord(
+                frame_index=i,
+                capture_time_s=t,
+                stage=stage,
+                tracks=tracks,
+                merged=merged,
+                truth=truth if simulated else None,
+            ),
+        )
 
     # Planner ticks with setpoints.
     for k in range(int(duration_s * planner_rate_hz)):
@@ -180,11 +202,18 @@ def synthetic_run(
             command = AttitudeSetpoint(0.0, 0.0, 0.0, 52000)
         else:
             command = PositionSetpoint(0.2 * rel / 10, -0.1 * rel / 10, 1.2 + 0.05 * rel, 0.0)
-        add(t, PlannerTick(
-            time_s=t, phase=phase, time_in_phase_s=rel - start, attempt=1, command=command,
-            error=_truth_at(rel) if rel >= 3.0 else None,
-            estimate_age_s=0.02 if rel >= 3.0 else None,
-        ))
+        add(
+            t,
+            PlannerTick(
+                time_s=t,
+                phase=phase,
+                time_in_phase_s=rel - start,
+                attempt=1,
+                command=command,
+                error=_truth_at(rel) if rel >= 3.0 else None,
+                estimate_age_s=0.02 if rel >= 3.0 else None,
+            ),
+        )
 
     # Telemetry and truth.
     for k in range(int(duration_s * telemetry_rate_hz)):
@@ -192,8 +221,21 @@ def synthetic_run(
         t = t0_s + rel
         e = _truth_at(rel)
         x, y, z = -e.x_cm / 100.0, -e.y_cm / 100.0, 1.965 - e.z_cm / 100.0
-        add(t, DroneState(t, x, y, z, 0.0, 0.0, 0.05, float(rng.normal(0, 1)),
-                          float(rng.normal(0, 1)), e.psi_deg))
+        add(
+            t,
+            DroneState(
+                t,
+                x,
+                y,
+                z,
+                0.0,
+                0.0,
+                0.05,
+                float(rng.normal(0, 1)),
+                float(rng.normal(0, 1)),
+                e.psi_deg,
+            ),
+        )
         add(t, BatteryState(t, 4.1 - 0.03 * rel, "battery", False))
         add(t, SupervisorState(t, True, True, False, True, rel > 0.5, False, False, False))
         add(t, LinkState(t, True, 98.0 - rng.random(), -60.0, 12.0, 50.0, 0.01))

@@ -24,7 +24,7 @@ from collections import Counter
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TextIO
+from typing import TYPE_CHECKING, Any, Self, TextIO
 
 from groundstation.logbook import layout
 from groundstation.logbook.codec import encode, encode_value
@@ -93,7 +93,7 @@ class RunWriter:
     def __init__(
         self,
         directory: Path,
-        profile: "Profile",
+        profile: Profile,
         *,
         meta: dict[str, Any],
         record_frames: bool,
@@ -115,7 +115,7 @@ class RunWriter:
         self.first_error: str | None = None
         self._streams: dict[str, TextIO] = {}
         self._sink: _FrameSink | None = None
-        self._subscription: "Subscription | None" = None
+        self._subscription: Subscription | None = None
         self._closed = False
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -156,7 +156,9 @@ class RunWriter:
             "versions": _versions(),
             **self.meta_in,
         }
-        _atomic_write_text(path / layout.META_FILE, json.dumps(self.meta, indent=2, default=str) + "\n")
+        _atomic_write_text(
+            path / layout.META_FILE, json.dumps(self.meta, indent=2, default=str) + "\n"
+        )
         for stream in layout.CORE_STREAMS:
             self._open_stream(stream)
         if self.meta.get("simulated"):
@@ -197,11 +199,12 @@ class RunWriter:
 
     def _open_stream(self, stream: str) -> TextIO:
         assert self.path is not None
-        fh = open(self.path / layout.stream_file(stream), "a", encoding="utf-8", buffering=1)
+        # Open for the whole run (closed in close()), so no context manager.
+        fh = open(self.path / layout.stream_file(stream), "a", encoding="utf-8", buffering=1)  # noqa: SIM115
         self._streams[stream] = fh
         return fh
 
-    def subscribe(self, bus: "TelemetryBus") -> "Subscription":
+    def subscribe(self, bus: TelemetryBus) -> Subscription:
         """A subscription that queues every record (no coalescing), bounded by the profile.
 
         Subscribe before the first publish; ``close`` writes whatever it still holds."""
@@ -210,7 +213,7 @@ class RunWriter:
         )
         return self._subscription
 
-    async def run(self, subscription: "Subscription") -> None:
+    async def run(self, subscription: Subscription) -> None:
         """Write every record of ``subscription`` until it is closed (or this task cancelled).
 
         On cancellation the records already queued are still written, so the log ends with the
@@ -311,12 +314,14 @@ class RunWriter:
             pass  # not every filesystem fsyncs directories
         return self.path
 
-    def __enter__(self) -> "RunWriter":
+    def __enter__(self) -> Self:
         if self.path is None:
             self.open()
         return self
 
-    def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: object) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object
+    ) -> None:
         if not self._closed and self.path is not None:
             self.close({"outcome": "error", "reason": repr(exc)} if exc is not None else {})
 
@@ -352,7 +357,10 @@ class _FrameSink:
     def start(self) -> None:
         if self.record_frames:
             (self.path / layout.FRAMES_DIR).mkdir(exist_ok=True)
-            self._index = open(self.path / layout.FRAMES_INDEX, "a", encoding="utf-8", buffering=1)
+            # Open for the whole run (closed when the thread ends), so no context manager.
+            self._index = open(  # noqa: SIM115
+                self.path / layout.FRAMES_INDEX, "a", encoding="utf-8", buffering=1
+            )
         self._thread.start()
 
     def offer(self, item: Frame | FrameDetections) -> bool:
@@ -390,7 +398,7 @@ class _FrameSink:
                             self._pending.pop(next(iter(self._pending)))
                 else:
                     self._preview(item)
-            except Exception as exc:  # keep the thread alive: one bad frame is one lost frame
+            except Exception as exc:  # noqa: BLE001 - keep the thread alive: one bad frame is one lost frame
                 self.errors += 1
                 if self.first_error is None:
                     self.first_error = f"frame: {exc!r}"
@@ -404,8 +412,12 @@ class _FrameSink:
             ok, buf = cv2.imencode(
                 ".png",
                 image,
-                [cv2.IMWRITE_PNG_COMPRESSION, self.png_level,
-                 cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE],
+                [
+                    cv2.IMWRITE_PNG_COMPRESSION,
+                    self.png_level,
+                    cv2.IMWRITE_PNG_STRATEGY,
+                    cv2.IMWRITE_PNG_STRATEGY_RLE,
+                ],
             )
             if not ok:
                 raise ValueError(f"PNG encoding failed for frame {frame.index}")

@@ -41,7 +41,7 @@ class EstimateView:
     measured: bool
 
     @classmethod
-    def none(cls) -> "EstimateView":
+    def none(cls) -> EstimateView:
         return cls(None, None, None, False, False, False)
 
 

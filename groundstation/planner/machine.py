@@ -32,7 +32,7 @@ from groundstation.planner.phases import (
 from groundstation.planner.ramp import at_goal, step_toward, step_yaw_toward
 from groundstation.planner.settings import PlannerSettings
 
-__all__ = ["Planner", "PlannerError", "PlannerInputs", "Phase"]
+__all__ = ["Phase", "Planner", "PlannerError", "PlannerInputs"]
 
 #: Phases flown with position setpoints (the streamed setpoint follows a goal).
 POSITION_PHASES = frozenset(
@@ -329,7 +329,7 @@ class Planner:
 
     @staticmethod
     def _push_command(thrust: float) -> records.AttitudeSetpoint:
-        return records.AttitudeSetpoint(0.0, 0.0, 0.0, int(round(thrust)))
+        return records.AttitudeSetpoint(0.0, 0.0, 0.0, round(thrust))
 
     def _observe(self, inputs: PlannerInputs) -> EstimateView:
         s = self.settings
@@ -348,14 +348,14 @@ class Planner:
                 self._event("info", f"estimates fresh again ({view.age_s:.2f} s old)")
         else:
             self._stable.clear()
-            if view.error is not None and view.age_s is not None and not self._stale_warned:
-                if view.age_s > s.max_estimate_age_s:
-                    self._stale_warned = True
-                    self._event(
-                        "warning",
-                        f"estimate {view.age_s:.2f} s old > {s.max_estimate_age_s} s: not used",
-                        age_s=view.age_s,
-                    )
+            stale = view.age_s is not None and view.age_s > s.max_estimate_age_s
+            if view.error is not None and stale and not self._stale_warned:
+                self._stale_warned = True
+                self._event(
+                    "warning",
+                    f"estimate {view.age_s:.2f} s old > {s.max_estimate_age_s} s: not used",
+                    age_s=view.age_s,
+                )
         return view
 
     def _update_target(self, e: PoseError) -> None:
@@ -373,7 +373,11 @@ class Planner:
         s = self.settings
         point = np.array([d.x_m, d.y_m]) + error_to_world_offset_m(e, d.yaw_deg)[:2]
         gap_s = self._now_s - self._target_time_s
-        if self._target_xy_m is None or s.target_filter_tau_s <= 0 or gap_s > s.target_filter_reset_s:
+        if (
+            self._target_xy_m is None
+            or s.target_filter_tau_s <= 0
+            or gap_s > s.target_filter_reset_s
+        ):
             self._target_xy_m = point
         else:
             a = 1.0 - math.exp(-max(0.0, gap_s) / s.target_filter_tau_s)
@@ -417,7 +421,9 @@ class Planner:
         phase = self.phase
         sup = inputs.supervisor
         if sup is not None and (sup.crashed or sup.tumbled):
-            self._enter(Phase.CRASHED, "supervisor reports " + ("crash" if sup.crashed else "tumble"))
+            self._enter(
+                Phase.CRASHED, "supervisor reports " + ("crash" if sup.crashed else "tumble")
+            )
             return True
         if not inputs.link_ok and self._link_lost_reason is None:
             self._link_lost_reason = "link lost"
@@ -475,7 +481,9 @@ class Planner:
             and self._perch_clock_s is not None
             and self._now_s - self._perch_clock_s >= s.perch_time_limit_s
         ):
-            self._enter(Phase.LANDING, f"perch time limit {s.perch_time_limit_s:.0f} s passed: land")
+            self._enter(
+                Phase.LANDING, f"perch time limit {s.perch_time_limit_s:.0f} s passed: land"
+            )
             return True
         return False
 

@@ -66,13 +66,18 @@ class PlannerSettings(StrictModel):
     )
 
     target_filter_tau_s: float = Field(
-        0.3, ge=0, le=5.0, description="Time constant of the low-pass on the target position in "
+        0.3,
+        ge=0,
+        le=5.0,
+        description="Time constant of the low-pass on the target position in "
         "W (drone + R_WL e per measured frame) that the phase 4/5 goals and horizontal gates act "
         "on. The target is fixed, so this averages camera noise without lagging the loop; "
         "0: act on each tick's error directly.",
     )
     target_filter_reset_s: float = Field(
-        1.0, gt=0, description="A gap this long between measured frames restarts the low-pass "
+        1.0,
+        gt=0,
+        description="A gap this long between measured frames restarts the low-pass "
         "at the next frame.",
     )
 
@@ -98,7 +103,9 @@ class PlannerSettings(StrictModel):
     align_gate_cm: float = Field(
         2.0, gt=0, description="Horizontal error at which alignment is done."
     )
-    align_gate_deg: float = Field(5.0, gt=0, description="Heading error at which alignment is done.")
+    align_gate_deg: float = Field(
+        5.0, gt=0, description="Heading error at which alignment is done."
+    )
     align_hold_s: float = Field(
         0.3, ge=0, description="Both errors must stay inside the gates this long."
     )
@@ -110,7 +117,10 @@ class PlannerSettings(StrictModel):
     )
 
     align_integral_gain_per_s: float = Field(
-        0.3, ge=0, le=2.0, description="Integral action on the horizontal error (phases 4, 5): "
+        0.3,
+        ge=0,
+        le=2.0,
+        description="Integral action on the horizontal error (phases 4, 5): "
         "removes the steady offset of the position controller in wind. Keep below "
         "1 / (4 * position time constant) to stay overdamped; 0 disables it.",
     )
@@ -140,12 +150,16 @@ class PlannerSettings(StrictModel):
         0.10, gt=0, description="The climbing setpoint is never more than this above the drone."
     )
     lost_push_distance_cm: float = Field(
-        10.0, ge=0, description="Target lost in ascend for lost_target_hold_s with the last "
+        10.0,
+        ge=0,
+        description="Target lost in ascend for lost_target_hold_s with the last "
         "sighting this close to the surface (and within perch_gate_cm, the drone not come "
         "down since): push instead of searching. 0: always search.",
     )
     ascend_setpoint_margin_cm: float = Field(
-        2.0, ge=0, description="Position control never aims the gear closer than this to the "
+        2.0,
+        ge=0,
+        description="Position control never aims the gear closer than this to the "
         "surface; the push does the last centimetres.",
     )
 
@@ -160,7 +174,9 @@ class PlannerSettings(StrictModel):
         0.05, gt=0, description="Horizontal speed required to start the push (it drifts on)."
     )
     perch_contact_distance_cm: float = Field(
-        1.0, ge=0, description="Closer than this the gear is touching: push whatever the "
+        1.0,
+        ge=0,
+        description="Closer than this the gear is touching: push whatever the "
         "horizontal gates say (the attachment check decides).",
     )
     perch_thrust: int = Field(
@@ -223,7 +239,7 @@ class PlannerSettings(StrictModel):
     )
 
     @model_validator(mode="after")
-    def _consistent(self) -> "PlannerSettings":
+    def _consistent(self) -> PlannerSettings:
         problems = []
         top_m = self.ceiling_height_m - self.min_ceiling_clearance_m
         if self.approach_position_m is not None and self.approach_position_m[2] > top_m + 1e-9:

@@ -28,7 +28,7 @@ from collections import deque
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, Self, TypeVar
 
 from groundstation.clock import Clock, MonotonicClock
 from groundstation.radio import telemetry
@@ -96,7 +96,9 @@ def _init_drivers(uri: str | None) -> None:
             try:
                 from groundstation.sim.driver import install_sim_driver
             except ImportError as exc:
-                raise ConnectionFailed(uri, f"the simulator driver is not available ({exc})") from exc
+                raise ConnectionFailed(
+                    uri, f"the simulator driver is not available ({exc})"
+                ) from exc
             install_sim_driver()
             _sim_driver_ready = True
 
@@ -235,7 +237,7 @@ class Radio:
 
     # ---- lifecycle ----------------------------------------------------------------------
 
-    async def __aenter__(self) -> "Radio":
+    async def __aenter__(self) -> Self:
         await self.connect()
         return self
 
@@ -391,10 +393,18 @@ class Radio:
         cf = self._cf
         blocks = (
             ("pose", telemetry.POSE_VARIABLES, self.settings.telemetry_rate_hz, self._on_pose_log),
-            ("velocity", telemetry.VELOCITY_VARIABLES, self.settings.telemetry_rate_hz,
-             self._on_velocity_log),
-            ("status", telemetry.STATUS_VARIABLES, self.settings.status_rate_hz,
-             self._on_status_log),
+            (
+                "velocity",
+                telemetry.VELOCITY_VARIABLES,
+                self.settings.telemetry_rate_hz,
+                self._on_velocity_log,
+            ),
+            (
+                "status",
+                telemetry.STATUS_VARIABLES,
+                self.settings.status_rate_hz,
+                self._on_status_log,
+            ),
         )
         loop = asyncio.get_running_loop()
         state_version, supervisor_version = self._state.version, self._supervisor.version
@@ -435,8 +445,9 @@ class Radio:
                 await self._supervisor.next(supervisor_version)
         except TimeoutError:
             raise LogConfigError(
-                self.uri, "log blocks did not start or send data within "
-                f"{self.settings.command_timeout_s:.1f} s"
+                self.uri,
+                "log blocks did not start or send data within "
+                f"{self.settings.command_timeout_s:.1f} s",
             ) from None
         except RuntimeError as exc:
             raise LogConfigError(self.uri, str(exc)) from exc
@@ -446,8 +457,8 @@ class Radio:
         if not self._connected:
             self._close_streams()  # e.g. after a failed reconnect: readers must not hang
             return
-        action: ExitAction = self.on_exit if perched is None else (
-            "stop_motors" if perched else "land"
+        action: ExitAction = (
+            self.on_exit if perched is None else ("stop_motors" if perched else "land")
         )
         error: BaseException | None = None
         try:
@@ -545,7 +556,7 @@ class Radio:
 
         try:
             await asyncio.to_thread(close)
-        except Exception as exc:  # the link may already be gone; nothing more to do
+        except Exception as exc:  # noqa: BLE001 - the link may already be gone; nothing more to do
             logger.debug("%s: close_link: %s", self.uri, exc)
 
     # ---- telemetry ------------------------------------------------------------------------
@@ -629,8 +640,10 @@ class Radio:
         """
         self._require_connected("set a setpoint")
         if cmd is not None and not isinstance(cmd, (PositionSetpoint, AttitudeSetpoint)):
-            raise TypeError(f"set_setpoint takes a PositionSetpoint, AttitudeSetpoint or None, "
-                            f"not {type(cmd).__name__}")
+            raise TypeError(
+                f"set_setpoint takes a PositionSetpoint, AttitudeSetpoint or None, "
+                f"not {type(cmd).__name__}"
+            )
         assert self._sender is not None
         if cmd is not None:
             self._streamed = True
@@ -657,17 +670,21 @@ class Radio:
         if not sup.armed:
             if not sup.can_arm:
                 raise ArmRejected(
-                    self.uri, "the supervisor cannot arm (pre-flight checks not passed: level "
-                    "surface, sensors calibrated, battery)"
+                    self.uri,
+                    "the supervisor cannot arm (pre-flight checks not passed: level "
+                    "surface, sensors calibrated, battery)",
                 )
             await self._run_job("arm", lambda cf: cf.supervisor.send_arming_request(True))
             try:
-                await self._wait_for("arm", lambda: bool(
-                    self._supervisor.value and self._supervisor.value.armed
-                ), self.settings.command_timeout_s)
+                await self._wait_for(
+                    "arm",
+                    lambda: bool(self._supervisor.value and self._supervisor.value.armed),
+                    self.settings.command_timeout_s,
+                )
             except CommandTimeout as exc:
-                raise ArmRejected(self.uri, f"not armed {exc.timeout_s:.1f} s after the "
-                                  "request") from exc
+                raise ArmRejected(
+                    self.uri, f"not armed {exc.timeout_s:.1f} s after the request"
+                ) from exc
         if not self.is_flying():
             # The legacy RPYT commander starts thrust-locked until it sees a zero thrust;
             # notify-stop right after so the zero setpoint does not hold priority.
@@ -727,8 +744,7 @@ class Radio:
             tol = self.settings.takeoff_tolerance_m
             await self._wait_for(
                 f"takeoff to {height_m:.2f} m",
-                lambda: self._state.value is not None
-                and self._state.value.z_m >= height_m - tol,
+                lambda: self._state.value is not None and self._state.value.z_m >= height_m - tol,
                 duration_s + self.settings.command_timeout_s,
                 detail=self._height_detail,
             )
@@ -758,7 +774,9 @@ class Radio:
             return state is not None and state.z_m <= limit_m and abs(state.vz_mps) < 0.2
 
         await self._wait_for(
-            f"land to {height_m:.2f} m", landed, duration_s + self.settings.command_timeout_s,
+            f"land to {height_m:.2f} m",
+            landed,
+            duration_s + self.settings.command_timeout_s,
             detail=self._height_detail,
         )
         await self._run_job("high-level stop", lambda cf: cf.high_level_commander.stop())
@@ -768,15 +786,17 @@ class Radio:
         """Cut the motors now (supervisor emergency stop; the firmware then needs a restart)."""
         self._require_connected("emergency stop")
         await self._run_job(
-            "emergency stop", lambda cf: cf.supervisor.send_emergency_stop(),
-            clear_setpoint=True, urgent=True,
+            "emergency stop",
+            lambda cf: cf.supervisor.send_emergency_stop(),
+            clear_setpoint=True,
+            urgent=True,
         )
         self._streamed = False
         self._airborne = False
         self._motors_stopped = True
         self._event("warning", "emergency stop sent")
 
-    async def set_param(self, name: str, value: float | int) -> None:
+    async def set_param(self, name: str, value: float) -> None:
         """Write a firmware parameter and wait for the drone to confirm it."""
         self._require_link(f"set {name}")
         cf = self._cf
@@ -805,8 +825,12 @@ class Radio:
                 async with asyncio.timeout(timeout_wall_s):
                     await confirmed
             except TimeoutError:
-                raise ParamError(self.uri, name, f"write of {value!r} not confirmed within "
-                                 f"{self.settings.command_timeout_s:.1f} s") from None
+                raise ParamError(
+                    self.uri,
+                    name,
+                    f"write of {value!r} not confirmed within "
+                    f"{self.settings.command_timeout_s:.1f} s",
+                ) from None
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
 
@@ -856,7 +880,11 @@ class Radio:
         return f"z={state.z_m:.2f} m" if state is not None else "no state estimate"
 
     async def _run_job(
-        self, name: str, job: Callable[[Any], Any], *, clear_setpoint: bool = False,
+        self,
+        name: str,
+        job: Callable[[Any], Any],
+        *,
+        clear_setpoint: bool = False,
         urgent: bool = False,
     ) -> Any:
         """Run ``job(crazyflie)`` on the sender thread; CommandTimeout if it does not get sent."""
@@ -867,13 +895,17 @@ class Radio:
             async with asyncio.timeout(self._wall(self.settings.command_timeout_s)):
                 return await asyncio.wrap_future(future)
         except TimeoutError:
-            raise CommandTimeout(self.uri, name, self.settings.command_timeout_s,
-                                 "the radio did not take the packet") from None
+            raise CommandTimeout(
+                self.uri, name, self.settings.command_timeout_s, "the radio did not take the packet"
+            ) from None
         except RuntimeError as exc:
             raise NotConnected(self.uri, name) from exc
 
     async def _wait_for(
-        self, name: str, predicate: Callable[[], bool], timeout_s: float,
+        self,
+        name: str,
+        predicate: Callable[[], bool],
+        timeout_s: float,
         detail: Callable[[], str] | None = None,
     ) -> None:
         """Wait (clock time) until ``predicate()``; LinkLost if the link goes meanwhile."""
@@ -897,8 +929,12 @@ class Radio:
             async with asyncio.timeout(self._wall(self.settings.command_timeout_s)):
                 item = await self._supervisor.next(seen)
         except TimeoutError:
-            raise CommandTimeout(self.uri, "read supervisor", self.settings.command_timeout_s,
-                                 "no supervisor.info log data") from None
+            raise CommandTimeout(
+                self.uri,
+                "read supervisor",
+                self.settings.command_timeout_s,
+                "no supervisor.info log data",
+            ) from None
         if item is None:
             raise NotConnected(self.uri, "read the supervisor")
         return item[0]
@@ -921,7 +957,9 @@ class Radio:
             # cflib's send_setpoint takes the right-handed pitch and negates it on the wire
             # for the firmware's legacy stabilizer; records.AttitudeSetpoint is right-handed.
             commander.send_setpoint(
-                setpoint.roll_deg, setpoint.pitch_deg, setpoint.yaw_rate_dps,
+                setpoint.roll_deg,
+                setpoint.pitch_deg,
+                setpoint.yaw_rate_dps,
                 int(max(0, min(0xFFFF, setpoint.thrust))),
             )
 
@@ -1010,7 +1048,9 @@ class Radio:
             self._event("error", "the Crazyflie reports the locked state: restart it")
         if battery.low and (self._battery_low_reported is False):
             self._battery_low_reported = True
-            self._event("warning", f"battery low: {battery.voltage_v:.2f} V ({battery.power_state})")
+            self._event(
+                "warning", f"battery low: {battery.voltage_v:.2f} V ({battery.power_state})"
+            )
 
     _battery_low_reported = False
 
@@ -1094,10 +1134,17 @@ class Radio:
                     self.bus.publish(link_state)
 
     def _event(self, level: str, text: str) -> None:
-        event = Event(time_s=self.clock.now(), level=level, text=f"radio: {text}",
-                      data={"uri": self.uri})
+        event = Event(
+            time_s=self.clock.now(), level=level, text=f"radio: {text}", data={"uri": self.uri}
+        )
         self.events.append(event)
-        log = logger.error if level == "error" else logger.warning if level == "warning" else logger.info
+        log = (
+            logger.error
+            if level == "error"
+            else logger.warning
+            if level == "warning"
+            else logger.info
+        )
         log("%s", event.text)
         if self.bus is not None:
             self.bus.publish(event)

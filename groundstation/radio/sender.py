@@ -150,7 +150,7 @@ class SetpointSender:
                 continue
             try:
                 result = job()
-            except BaseException as exc:  # handed to the awaiting coroutine
+            except BaseException as exc:  # noqa: BLE001 - handed to the awaiting coroutine
                 future.set_exception(exc)
             else:
                 future.set_result(result)
@@ -173,7 +173,7 @@ class SetpointSender:
             if now_s >= next_s:
                 try:
                     self._send(setpoint)
-                except Exception as exc:  # keep streaming; the link monitor reports the link
+                except Exception as exc:  # noqa: BLE001 - keep streaming; the link monitor reports the link
                     self.send_errors += 1
                     self.last_error = exc
                     logger.debug("setpoint send failed: %s", exc)

@@ -17,12 +17,16 @@ from groundstation.strict import StrictModel
 class RadioSettings(StrictModel):
     uri: str = Field("radio://0/80/2M/E7E7E7E7E7", description="cflib URI; sim:// for dry runs.")
     setpoint_rate_hz: float = Field(
-        50.0, ge=10, le=200,
+        50.0,
+        ge=10,
+        le=200,
         description="Rate the sender thread streams the newest setpoint at (firmware watchdog: "
         "level-out after 0.5 s, motor cut-off after 2 s without setpoints).",
     )
     telemetry_rate_hz: float = Field(
-        50.0, ge=1, le=100,
+        50.0,
+        ge=1,
+        le=100,
         description="State-estimate log block rate; cflib periods are 10 ms multiples.",
     )
     status_rate_hz: float = Field(
@@ -38,19 +42,24 @@ class RadioSettings(StrictModel):
         2.0, gt=0, description="Extra time a command may take beyond its own duration."
     )
     connect_timeout_s: float = Field(
-        20.0, gt=0,
+        20.0,
+        gt=0,
         description="Wall seconds allowed for link set-up and TOC download (cflib's timers are "
         "wall-clock).",
     )
     notify_remain_valid_ms: int = Field(
-        100, ge=0, le=1500,
+        100,
+        ge=0,
+        le=1500,
         description="How long the last streamed setpoint stays valid after notify-setpoint-stop "
         "(firmware: the watchdog is set back by 2000 ms minus this), so the high-level commander "
         "takes over before the 2 s cut-off can trigger; 0 (cflib's default) makes the old "
         "setpoint look 2 s old at once.",
     )
     low_battery_v: float = Field(
-        3.3, gt=2.5, lt=4.3,
+        3.3,
+        gt=2.5,
+        lt=4.3,
         description="Battery voltage below which BatteryState.low is set (the firmware's "
         "pm.state low-power also sets it).",
     )
@@ -58,7 +67,8 @@ class RadioSettings(StrictModel):
         0.10, gt=0, description="Height error accepted as 'takeoff/land reached'."
     )
     landed_height_m: float = Field(
-        0.05, gt=0,
+        0.05,
+        gt=0,
         description="Height above the land target under which a drone counts as landed when "
         "the supervisor does not say so.",
     )

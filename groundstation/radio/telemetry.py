@@ -73,7 +73,7 @@ BIT_CRASHED = 7
 
 def period_ms(rate_hz: float) -> int:
     """A log period cflib accepts: a multiple of 10 ms in [10, 2540]."""
-    ms = int(round(1000.0 / rate_hz / 10.0)) * 10
+    ms = round(1000.0 / rate_hz / 10.0) * 10
     return max(10, min(2540, ms))
 
 

@@ -49,7 +49,7 @@ class SimCamera(FrameSource):
     ):
         super().__init__(clock or world.clock)
         s = world.settings
-        pick = lambda value, default: default if value is None else value  # noqa: E731
+        pick = lambda value, default: default if value is None else value
         if frame_rate_hz <= 0:
             raise ValueError(f"frame_rate_hz must be > 0, got {frame_rate_hz}")
         self.world = world
@@ -80,11 +80,11 @@ class SimCamera(FrameSource):
         self.frozen_indices: list[int] = []
 
     @classmethod
-    def from_profile(cls, world, profile, **overrides) -> "SimCamera":
+    def from_profile(cls, world, profile, **overrides) -> SimCamera:
         from groundstation.vision.calibration import load_calibration
         from groundstation.vision.target import NestedTarget
 
-        kwargs = dict(frame_rate_hz=profile.camera.frame_rate_hz)
+        kwargs = {"frame_rate_hz": profile.camera.frame_rate_hz}
         kwargs.update(overrides)
         return cls(
             world,
@@ -117,8 +117,11 @@ class SimCamera(FrameSource):
         latency_ms: float | None = None,
         noise_sigma: float | None = None,
     ) -> None:
-        for name, value in (("drop_rate", drop_rate), ("drop_burst_rate", drop_burst_rate),
-                            ("freeze_rate", freeze_rate)):
+        for name, value in (
+            ("drop_rate", drop_rate),
+            ("drop_burst_rate", drop_burst_rate),
+            ("freeze_rate", freeze_rate),
+        ):
             if value is not None and not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value}")
         with self._lock:
@@ -144,7 +147,10 @@ class SimCamera(FrameSource):
 
         if self._renderer is None:
             self._renderer = SyntheticCamera(
-                self.calibration, self.target, self.mount, noise_seed=int(self._rng.integers(1 << 31))
+                self.calibration,
+                self.target,
+                self.mount,
+                noise_seed=int(self._rng.integers(1 << 31)),
             )
         self._next_capture_s = self.clock.now()
 

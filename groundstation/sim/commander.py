@@ -42,7 +42,7 @@ class RpytModes:
 class Commander:
     """Holds the current setpoint and its priority (commander.c)."""
 
-    def __init__(self, hl: "HighLevelPlanner"):
+    def __init__(self, hl: HighLevelPlanner):
         self.hl = hl
         self.priority = PRIORITY_DISABLE
         self.setpoint = null_target(0.0)
@@ -79,7 +79,11 @@ class Commander:
         if pk.thrust == 0:
             self.thrust_locked = False
         raw = pk.thrust
-        thrust = 0.0 if (self.thrust_locked or raw < self.min_thrust) else float(min(raw, self.max_thrust))
+        thrust = (
+            0.0
+            if (self.thrust_locked or raw < self.min_thrust)
+            else float(min(raw, self.max_thrust))
+        )
         t = ControlTarget(thrust=thrust, source="rpyt")
         _set_attitude(t, self.rpyt_modes, pk.roll_deg, -pk.pitch_legacy_deg)
         t.mode_yaw = Mode.VELOCITY
@@ -95,32 +99,60 @@ class Commander:
         if kind == P.GENERIC_POSITION:
             x, y, z, yaw = P.unpack("<ffff", body, "position setpoint")
             return ControlTarget(
-                mode_x=Mode.ABS, mode_y=Mode.ABS, mode_z=Mode.ABS, mode_yaw=Mode.ABS,
-                x=x, y=y, z=z, yaw_deg=yaw, source="position",
+                mode_x=Mode.ABS,
+                mode_y=Mode.ABS,
+                mode_z=Mode.ABS,
+                mode_yaw=Mode.ABS,
+                x=x,
+                y=y,
+                z=z,
+                yaw_deg=yaw,
+                source="position",
             )
         if kind in (P.GENERIC_VELOCITY_WORLD, P.GENERIC_VELOCITY_WORLD_LEGACY):
             vx, vy, vz, rate = P.unpack("<ffff", body, "velocity setpoint")
             if kind == P.GENERIC_VELOCITY_WORLD_LEGACY:
                 rate = -rate
             return ControlTarget(
-                mode_x=Mode.VELOCITY, mode_y=Mode.VELOCITY, mode_z=Mode.VELOCITY,
-                mode_yaw=Mode.VELOCITY, vx=vx, vy=vy, vz=vz, yaw_rate_dps=rate, source="velocity",
+                mode_x=Mode.VELOCITY,
+                mode_y=Mode.VELOCITY,
+                mode_z=Mode.VELOCITY,
+                mode_yaw=Mode.VELOCITY,
+                vx=vx,
+                vy=vy,
+                vz=vz,
+                yaw_rate_dps=rate,
+                source="velocity",
             )
         if kind in (P.GENERIC_ZDISTANCE, P.GENERIC_ZDISTANCE_LEGACY):
             roll, pitch, rate, z = P.unpack("<ffff", body, "z-distance setpoint")
             if kind == P.GENERIC_ZDISTANCE_LEGACY:
                 rate = -rate
             return ControlTarget(
-                mode_roll=Mode.ABS, mode_pitch=Mode.ABS, mode_z=Mode.ABS, mode_yaw=Mode.VELOCITY,
-                roll_deg=roll, pitch_deg=-pitch, z=z, yaw_rate_dps=rate, source="zdistance",
+                mode_roll=Mode.ABS,
+                mode_pitch=Mode.ABS,
+                mode_z=Mode.ABS,
+                mode_yaw=Mode.VELOCITY,
+                roll_deg=roll,
+                pitch_deg=-pitch,
+                z=z,
+                yaw_rate_dps=rate,
+                source="zdistance",
             )
         if kind in (P.GENERIC_HOVER, P.GENERIC_HOVER_LEGACY):
             vx, vy, rate, z = P.unpack("<ffff", body, "hover setpoint")
             if kind == P.GENERIC_HOVER_LEGACY:
                 rate = -rate
             t = ControlTarget(
-                mode_x=Mode.VELOCITY, mode_y=Mode.VELOCITY, mode_z=Mode.ABS,
-                mode_yaw=Mode.VELOCITY, vx=vx, vy=vy, z=z, yaw_rate_dps=rate, source="hover",
+                mode_x=Mode.VELOCITY,
+                mode_y=Mode.VELOCITY,
+                mode_z=Mode.ABS,
+                mode_yaw=Mode.VELOCITY,
+                vx=vx,
+                vy=vy,
+                z=z,
+                yaw_rate_dps=rate,
+                source="hover",
             )
             t.source = "hover-body"  # velocity in the body frame: rotated at control time
             return t
@@ -131,11 +163,21 @@ class Commander:
             qx, qy, qz, qw = decompress_quaternion(v[9])
             yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
             return ControlTarget(
-                mode_x=Mode.ABS, mode_y=Mode.ABS, mode_z=Mode.ABS, mode_yaw=Mode.ABS,
-                x=v[0] / 1000, y=v[1] / 1000, z=v[2] / 1000,
-                vx=v[3] / 1000, vy=v[4] / 1000, vz=v[5] / 1000,
-                ax=v[6] / 1000, ay=v[7] / 1000, az=v[8] / 1000,
-                yaw_deg=yaw, source="full-state",
+                mode_x=Mode.ABS,
+                mode_y=Mode.ABS,
+                mode_z=Mode.ABS,
+                mode_yaw=Mode.ABS,
+                x=v[0] / 1000,
+                y=v[1] / 1000,
+                z=v[2] / 1000,
+                vx=v[3] / 1000,
+                vy=v[4] / 1000,
+                vz=v[5] / 1000,
+                ax=v[6] / 1000,
+                ay=v[7] / 1000,
+                az=v[8] / 1000,
+                yaw_deg=yaw,
+                source="full-state",
             )
         if kind == P.GENERIC_MANUAL:
             roll, pitch, rate, thrust, is_rate = P.unpack("<fffHB", body, "manual setpoint")
@@ -178,7 +220,15 @@ class _Segment:
     yaw1_deg: float
     linear: bool = False
 
-    def eval(self, t_s: float) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float], float, bool]:
+    def eval(
+        self, t_s: float
+    ) -> tuple[
+        tuple[float, float, float],
+        tuple[float, float, float],
+        tuple[float, float, float],
+        float,
+        bool,
+    ]:
         T = max(self.duration_s, 1e-3)
         tau = min(max((t_s - self.t0_s) / T, 0.0), 1.0)
         if self.linear:
@@ -247,8 +297,12 @@ class HighLevelPlanner:
                 self.stop()
             return 0
         if cmd in (P.HL_TAKEOFF_2, P.HL_LAND_2):
-            mask, height, yaw_rad, use_current, duration = P.unpack("<Bff?f", body, "HL takeoff/land")
-            return self._takeoff_or_land(cmd == P.HL_TAKEOFF_2, mask, height, yaw_rad, use_current, duration, now_s)
+            mask, height, yaw_rad, use_current, duration = P.unpack(
+                "<Bff?f", body, "HL takeoff/land"
+            )
+            return self._takeoff_or_land(
+                cmd == P.HL_TAKEOFF_2, mask, height, yaw_rad, use_current, duration, now_s
+            )
         if cmd in (P.HL_TAKEOFF_WITH_VELOCITY, P.HL_LAND_WITH_VELOCITY):
             mask, height, relative, yaw_rad, use_current, velocity = P.unpack(
                 "<Bf?f?f", body, "HL takeoff/land with velocity"
@@ -260,13 +314,17 @@ class HighLevelPlanner:
             if velocity <= 0:
                 velocity = self.takeoff_velocity_mps if takeoff else self.landing_velocity_mps
             duration = abs(height - z_now) / velocity
-            return self._takeoff_or_land(takeoff, mask, height, yaw_rad, use_current, duration, now_s)
+            return self._takeoff_or_land(
+                takeoff, mask, height, yaw_rad, use_current, duration, now_s
+            )
         if cmd in (P.HL_GO_TO, P.HL_GO_TO_2):
             if cmd == P.HL_GO_TO:
                 mask, relative, x, y, z, yaw_rad, duration = P.unpack("<BBfffff", body, "HL go to")
                 linear = False
             else:
-                mask, relative, linear, x, y, z, yaw_rad, duration = P.unpack("<BBBfffff", body, "HL go to 2")
+                mask, relative, linear, x, y, z, yaw_rad, duration = P.unpack(
+                    "<BBBfffff", body, "HL go to 2"
+                )
             if not self.in_group(mask):
                 return 0
             goal, yaw_goal = (x, y, z), math.degrees(yaw_rad)
@@ -276,7 +334,12 @@ class HighLevelPlanner:
                 yaw_goal = cur_yaw + yaw_goal
             self._plan(now_s, goal, yaw_goal, duration, PlannerState.FLYING, bool(linear))
             return 0
-        if cmd in (P.HL_START_TRAJECTORY, P.HL_START_TRAJECTORY_2, P.HL_DEFINE_TRAJECTORY, P.HL_SPIRAL):
+        if cmd in (
+            P.HL_START_TRAJECTORY,
+            P.HL_START_TRAJECTORY_2,
+            P.HL_DEFINE_TRAJECTORY,
+            P.HL_SPIRAL,
+        ):
             return P.ENOEXEC  # uploaded trajectories are not simulated
         return P.ENOEXEC
 
@@ -317,9 +380,21 @@ class HighLevelPlanner:
             self.state = PlannerState.IDLE
         self.pos, self.yaw_deg = pos, yaw
         return ControlTarget(
-            mode_x=Mode.ABS, mode_y=Mode.ABS, mode_z=Mode.ABS, mode_yaw=Mode.ABS,
-            x=pos[0], y=pos[1], z=pos[2], vx=vel[0], vy=vel[1], vz=vel[2],
-            ax=acc[0], ay=acc[1], az=acc[2], yaw_deg=yaw, source="hl",
+            mode_x=Mode.ABS,
+            mode_y=Mode.ABS,
+            mode_z=Mode.ABS,
+            mode_yaw=Mode.ABS,
+            x=pos[0],
+            y=pos[1],
+            z=pos[2],
+            vx=vel[0],
+            vy=vel[1],
+            vz=vel[2],
+            ax=acc[0],
+            ay=acc[1],
+            az=acc[2],
+            yaw_deg=yaw,
+            source="hl",
         )
 
 

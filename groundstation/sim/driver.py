@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 STATS_PERIOD_CLOCK_S = 0.05
 SEND_TIMEOUT_WALL_S = 2.0  # the Crazyradio driver's out-queue put timeout
 _active_lock = threading.Lock()
-_active: dict[int, "SimDriver"] = {}  # id(world) -> the driver currently attached
+_active: dict[int, SimDriver] = {}  # id(world) -> the driver currently attached
 
 
 class SimDriver(CRTPDriver):
@@ -158,7 +158,10 @@ class SimDriver(CRTPDriver):
         while not self._closed.wait(period_wall):
             now = clock.now()
             down_since = link.down_since(now)
-            if down_since is not None and now - down_since >= world.settings.radio_link_error_after_s:
+            if (
+                down_since is not None
+                and now - down_since >= world.settings.radio_link_error_after_s
+            ):
                 self.link_error = "Too many packets lost"
                 self._closed.set()
                 self._report_link_error(self.link_error)
@@ -181,7 +184,6 @@ class SimDriver(CRTPDriver):
                     self._stats_cb(report)
                 except Exception:
                     log.exception("link statistics callback failed")
-
 
     def _report_link_error(self, message: str) -> None:
         """Tell cflib the link is gone (it will close us from inside the callback)."""

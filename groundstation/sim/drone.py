@@ -77,7 +77,7 @@ class ControlTarget:
             and self.thrust <= 0.0
         )
 
-    def copy(self) -> "ControlTarget":
+    def copy(self) -> ControlTarget:
         return dataclasses.replace(self)
 
 
@@ -191,7 +191,11 @@ class Controller:
             vz_des = _clamp(vz_des, self.velocity_max_z_mps)
             err = vz_des - est.vz
             self.z_integral_m = _clamp(self.z_integral_m + err * dt, 0.5)
-            az = err / s.velocity_time_constant_z_s + s.z_integral_gain_per_s2 * self.z_integral_m + t.az
+            az = (
+                err / s.velocity_time_constant_z_s
+                + s.z_integral_gain_per_s2 * self.z_integral_m
+                + t.az
+            )
             tilt = math.cos(math.radians(est.roll_deg)) * math.cos(math.radians(est.pitch_deg))
             force = s.mass_kg * (G_MPS2 + az) / max(tilt, 0.5)
             thrust = force / newton_per_thrust(s)
@@ -208,7 +212,7 @@ def newton_per_thrust(s: SimSettings) -> float:
 
 
 def _clamp(value: float, limit: float) -> float:
-    return -limit if value < -limit else limit if value > limit else value
+    return -limit if value < -limit else min(value, limit)
 
 
 def ceiling_effect_factor(distance_m: float, s: SimSettings) -> float:
@@ -250,12 +254,18 @@ class Battery:
     def step(self, thrust_force_n: float, hover_force_n: float, dt: float, now_s: float) -> None:
         ratio = max(thrust_force_n, 0.0) / hover_force_n
         self.current_a = self.s.idle_current_a + self.s.hover_current_a * ratio**1.5
-        self.charge = max(0.0, self.charge - self.current_a * dt / 3.6 / self.s.battery_capacity_mah)
-        self.voltage_v = self.open_circuit_v() - self.current_a * self.s.battery_internal_resistance_ohm
+        self.charge = max(
+            0.0, self.charge - self.current_a * dt / 3.6 / self.s.battery_capacity_mah
+        )
+        self.voltage_v = (
+            self.open_circuit_v() - self.current_a * self.s.battery_internal_resistance_ohm
+        )
         # The firmware wants a voltage to stay low for a while: sag spikes under load are not
         # "low" (pm: 5 s), and a critical battery shuts the system down after 5 s as well.
         if self.voltage_v < self.critical_voltage_v:
-            self._critical_since_s = now_s if self._critical_since_s is None else self._critical_since_s
+            self._critical_since_s = (
+                now_s if self._critical_since_s is None else self._critical_since_s
+            )
         else:
             self._critical_since_s = None
         if self.voltage_v < self.low_voltage_v:
@@ -269,7 +279,7 @@ class Battery:
 
     @property
     def level_pct(self) -> int:
-        return int(round(100 * self.charge))
+        return round(100 * self.charge)
 
 
 @dataclass(slots=True)
@@ -342,7 +352,14 @@ class DroneModel:
     def _body_z(self) -> tuple[float, float, float]:
         b = self.body
         r, p, y = math.radians(b.roll_deg), math.radians(b.pitch_deg), math.radians(b.yaw_deg)
-        cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+        cr, sr, cp, sp, cy, sy = (
+            math.cos(r),
+            math.sin(r),
+            math.cos(p),
+            math.sin(p),
+            math.cos(y),
+            math.sin(y),
+        )
         return (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)
 
     def gear_world(self) -> tuple[float, float, float]:
@@ -383,7 +400,9 @@ class DroneModel:
 
     # ---- the step ------------------------------------------------------------------------
 
-    def step(self, cmd: ControlOutput, wind: tuple[float, float, float], dt: float) -> ContactEvents:
+    def step(
+        self, cmd: ControlOutput, wind: tuple[float, float, float], dt: float
+    ) -> ContactEvents:
         s, b = self.s, self.body
         events = ContactEvents()
         if b.crashed:

@@ -232,7 +232,9 @@ class SimLink:
                 latency += self._rng.random() * self.jitter_ms / 1000.0
             outage_end = max((e for s, e in self._outages if s <= now < e), default=None)
             if self.settings.radio_loss_mode == "drop":
-                if outage_end is not None or (self.loss_rate > 0.0 and self._rng.random() < self.loss_rate):
+                if outage_end is not None or (
+                    self.loss_rate > 0.0 and self._rng.random() < self.loss_rate
+                ):
                     self._window.append(False)
                     return None, now
                 self._window.append(True)

@@ -17,8 +17,8 @@ import logging
 import math
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from groundstation.frames import rpy_to_matrix
 from groundstation.sim import protocol as P
@@ -33,9 +33,9 @@ from groundstation.sim.commander import (
 from groundstation.sim.drone import (
     G_MPS2,
     Battery,
+    Controller,
     ControlOutput,
     ControlTarget,
-    Controller,
     DroneModel,
     Estimate,
     Mode,
@@ -104,7 +104,11 @@ def _coerce(type_id: int, value: float) -> float | int:
         return float(value)
     info = struct.calcsize(code)
     signed = code.islower()
-    lo, hi = (-(1 << (8 * info - 1)), (1 << (8 * info - 1)) - 1) if signed else (0, (1 << (8 * info)) - 1)
+    lo, hi = (
+        (-(1 << (8 * info - 1)), (1 << (8 * info - 1)) - 1)
+        if signed
+        else (0, (1 << (8 * info)) - 1)
+    )
     if isinstance(value, float) and not math.isfinite(value):
         return 0
     return int(min(max(int(value), lo), hi))
@@ -173,7 +177,7 @@ class SimFirmware:
         return self.estimator.estimate
 
     def now_ms(self, now_s: float) -> int:
-        return int(round((now_s - self.boot_time_s) * 1000.0))
+        return round((now_s - self.boot_time_s) * 1000.0)
 
     def send(self, port: int, channel: int, data: bytes) -> bool:
         return self._send(P.make_header(port, channel), bytes(data)[: P.MAX_DATA_SIZE])
@@ -195,11 +199,18 @@ class SimFirmware:
     # ---- TOC contents ------------------------------------------------------------------------
 
     def _build_log_toc(self) -> list[LogVar]:
-        e = lambda: self.estimator.estimate  # noqa: E731
-        b = lambda: self.drone.body  # noqa: E731
-        t = lambda: self.target  # noqa: E731
-        F, U8, U16, U32, I8, I16 = P.LOG_FLOAT, P.LOG_UINT8, P.LOG_UINT16, P.LOG_UINT32, P.LOG_INT8, P.LOG_INT16
-        legacy = lambda deg: -deg  # noqa: E731  (firmware logs pitch with the legacy sign)
+        e = lambda: self.estimator.estimate
+        b = lambda: self.drone.body
+        t = lambda: self.target
+        F, U8, U16, U32, I8, I16 = (
+            P.LOG_FLOAT,
+            P.LOG_UINT8,
+            P.LOG_UINT16,
+            P.LOG_UINT32,
+            P.LOG_INT8,
+            P.LOG_INT16,
+        )
+        legacy = lambda deg: -deg
 
         def quat(i: int) -> Callable[[], float]:
             return lambda: _quaternion(e().roll_deg, e().pitch_deg, e().yaw_deg)[i]
@@ -207,7 +218,7 @@ class SimFirmware:
         def motor(i: int) -> Callable[[], float]:
             return lambda: max(0.0, min(65535.0, self.drone.body.thrust_cmd))
 
-        sup_info = lambda: self.supervisor_info()  # noqa: E731
+        sup_info = lambda: self.supervisor_info()
         v: list[LogVar] = [
             LogVar("stateEstimate", "x", F, lambda: e().x),
             LogVar("stateEstimate", "y", F, lambda: e().y),
@@ -296,35 +307,104 @@ class SimFirmware:
             ParamVar("commander", "enHighLevel", U8, 0),
             ParamVar("stabilizer", "estimator", U8, 2),
             ParamVar("stabilizer", "controller", U8, 1),
-            ParamVar("stabilizer", "stop", U8, 0, on_set=setter(lambda v: setattr(sup, "param_emergency_stop", bool(v)))),
+            ParamVar(
+                "stabilizer",
+                "stop",
+                U8,
+                0,
+                on_set=setter(lambda v: setattr(sup, "param_emergency_stop", bool(v))),
+            ),
             ParamVar("flightmode", "althold", U8, 0, core=False),
             ParamVar("flightmode", "poshold", U8, 0, core=False),
             ParamVar("flightmode", "posSet", U8, 0, core=False),
             ParamVar("flightmode", "yawMode", U8, 2, core=False),
-            ParamVar("flightmode", "stabModeRoll", U8, 1, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "roll", int(v))),
-            ParamVar("flightmode", "stabModePitch", U8, 1, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "pitch", int(v))),
-            ParamVar("flightmode", "stabModeYaw", U8, 0, core=False, on_set=lambda v: setattr(cmd.rpyt_modes, "yaw", int(v))),
+            ParamVar(
+                "flightmode",
+                "stabModeRoll",
+                U8,
+                1,
+                core=False,
+                on_set=lambda v: setattr(cmd.rpyt_modes, "roll", int(v)),
+            ),
+            ParamVar(
+                "flightmode",
+                "stabModePitch",
+                U8,
+                1,
+                core=False,
+                on_set=lambda v: setattr(cmd.rpyt_modes, "pitch", int(v)),
+            ),
+            ParamVar(
+                "flightmode",
+                "stabModeYaw",
+                U8,
+                0,
+                core=False,
+                on_set=lambda v: setattr(cmd.rpyt_modes, "yaw", int(v)),
+            ),
             ParamVar("posCtlPid", "xKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
             ParamVar("posCtlPid", "yKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
             ParamVar("posCtlPid", "zKp", F, 1.0 / s.position_time_constant_z_s, on_set=set_kp_z),
             ParamVar("posCtlPid", "vxKp", F, 25.0),
             ParamVar("posCtlPid", "vyKp", F, 25.0),
             ParamVar("posCtlPid", "vzKp", F, 25.0),
-            ParamVar("posCtlPid", "xyVelMax", F, s.velocity_max_xy_mps, on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v))),
-            ParamVar("posCtlPid", "zVelMax", F, s.velocity_max_z_mps, on_set=lambda v: setattr(ctl, "velocity_max_z_mps", max(0.01, v))),
+            ParamVar(
+                "posCtlPid",
+                "xyVelMax",
+                F,
+                s.velocity_max_xy_mps,
+                on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v)),
+            ),
+            ParamVar(
+                "posCtlPid",
+                "zVelMax",
+                F,
+                s.velocity_max_z_mps,
+                on_set=lambda v: setattr(ctl, "velocity_max_z_mps", max(0.01, v)),
+            ),
             ParamVar("posCtlPid", "thrustBase", U16, int(s.hover_thrust)),
             ParamVar("posCtlPid", "thrustMin", U16, 20000),
-            ParamVar("pm", "lowVoltage", F, s.low_voltage_v, on_set=lambda v: setattr(bat, "low_voltage_v", v)),
-            ParamVar("pm", "criticalLowVoltage", F, s.critical_voltage_v, on_set=lambda v: setattr(bat, "critical_voltage_v", v)),
-            ParamVar("supervisor", "tmblChckEn", U8, 1, on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v))),
+            ParamVar(
+                "pm",
+                "lowVoltage",
+                F,
+                s.low_voltage_v,
+                on_set=lambda v: setattr(bat, "low_voltage_v", v),
+            ),
+            ParamVar(
+                "pm",
+                "criticalLowVoltage",
+                F,
+                s.critical_voltage_v,
+                on_set=lambda v: setattr(bat, "critical_voltage_v", v),
+            ),
+            ParamVar(
+                "supervisor",
+                "tmblChckEn",
+                U8,
+                1,
+                on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v)),
+            ),
             ParamVar("supervisor", "infdmp", U8, 0),
             ParamVar("kalman", "resetEstimation", U8, 0, on_set=reset_estimation),
             ParamVar("kalman", "initialX", F, 0.0),
             ParamVar("kalman", "initialY", F, 0.0),
             ParamVar("kalman", "initialZ", F, 0.0),
             ParamVar("kalman", "initialYaw", F, 0.0),
-            ParamVar("hlCommander", "vtoff", F, 0.5, on_set=lambda v: setattr(self.hl, "takeoff_velocity_mps", v)),
-            ParamVar("hlCommander", "vland", F, 0.5, on_set=lambda v: setattr(self.hl, "landing_velocity_mps", v)),
+            ParamVar(
+                "hlCommander",
+                "vtoff",
+                F,
+                0.5,
+                on_set=lambda v: setattr(self.hl, "takeoff_velocity_mps", v),
+            ),
+            ParamVar(
+                "hlCommander",
+                "vland",
+                F,
+                0.5,
+                on_set=lambda v: setattr(self.hl, "landing_velocity_mps", v),
+            ),
             ParamVar("deck", "bcFlow2", U8, 1 if s.estimator == "flow" else 0, readonly=True),
             ParamVar("deck", "bcLighthouse4", U8, 0, readonly=True),
             ParamVar("firmware", "revision0", U32, 0x51A0F1E0, readonly=True),
@@ -347,7 +427,9 @@ class SimFirmware:
         except (P.ProtocolError, struct.error, IndexError) as exc:
             # The real firmware ignores malformed packets; count them so tests can see them.
             self.bad_packets += 1
-            log.debug("sim firmware: dropped malformed packet on port %d ch %d: %s", port, channel, exc)
+            log.debug(
+                "sim firmware: dropped malformed packet on port %d ch %d: %s", port, channel, exc
+            )
 
     def _handlers(self) -> dict[int, Callable[[int, bytes, float], None]]:
         return {
@@ -387,7 +469,9 @@ class SimFirmware:
 
     # -- TOC (shared by log and param) --
 
-    def _on_toc(self, port: int, data: bytes, items: list[tuple[int, str, str]], crc: int, extra: bytes) -> None:
+    def _on_toc(
+        self, port: int, data: bytes, items: list[tuple[int, str, str]], crc: int, extra: bytes
+    ) -> None:
         cmd = data[0]
         n = len(items)
         self.toc_requests[(int(port), cmd)] = self.toc_requests.get((int(port), cmd), 0) + 1
@@ -399,12 +483,20 @@ class SimFirmware:
             (index,) = P.unpack("<H", data[1:], "TOC item request")
             if index < n:
                 type_byte, group, name = items[index]
-                self.send(port, P.TOC_CHANNEL, struct.pack("<BHB", cmd, index, type_byte) + P.pack_toc_name(group, name))
+                self.send(
+                    port,
+                    P.TOC_CHANNEL,
+                    struct.pack("<BHB", cmd, index, type_byte) + P.pack_toc_name(group, name),
+                )
         elif cmd == P.TOC_ELEMENT_V1:
             index = data[1]
             if index < n:
                 type_byte, group, name = items[index]
-                self.send(port, P.TOC_CHANNEL, struct.pack("<BBB", cmd, index, type_byte) + P.pack_toc_name(group, name))
+                self.send(
+                    port,
+                    P.TOC_CHANNEL,
+                    struct.pack("<BBB", cmd, index, type_byte) + P.pack_toc_name(group, name),
+                )
 
     # -- logging --
 
@@ -419,13 +511,20 @@ class SimFirmware:
         if ch != P.LOG_CH_SETTINGS:
             return
         cmd = data[0]
-        reply = lambda block_id, err: self.send(P.Port.LOGGING, P.LOG_CH_SETTINGS, bytes([cmd, block_id, err]))  # noqa: E731
+        reply = lambda block_id, err: self.send(
+            P.Port.LOGGING, P.LOG_CH_SETTINGS, bytes([cmd, block_id, err])
+        )
         if cmd == P.LOG_RESET:
             self.log_blocks.clear()
             reply(0, 0)
             return
         block_id = data[1]
-        if cmd in (P.LOG_CREATE_BLOCK, P.LOG_CREATE_BLOCK_V2, P.LOG_APPEND_BLOCK, P.LOG_APPEND_BLOCK_V2):
+        if cmd in (
+            P.LOG_CREATE_BLOCK,
+            P.LOG_CREATE_BLOCK_V2,
+            P.LOG_APPEND_BLOCK,
+            P.LOG_APPEND_BLOCK_V2,
+        ):
             v2 = cmd in (P.LOG_CREATE_BLOCK_V2, P.LOG_APPEND_BLOCK_V2)
             create = cmd in (P.LOG_CREATE_BLOCK, P.LOG_CREATE_BLOCK_V2)
             reply(block_id, self._create_or_append(block_id, data[2:], v2, create))
@@ -515,7 +614,9 @@ class SimFirmware:
             if index >= len(self.param_toc):
                 return
             p = self.param_toc[index]
-            (value,) = P.unpack("<" + P.PARAM_TYPES[p.type_id], data[2:], f"param write {p.full_name}")
+            (value,) = P.unpack(
+                "<" + P.PARAM_TYPES[p.type_id], data[2:], f"param write {p.full_name}"
+            )
             self._set_param(p, value)
             self.send(P.Port.PARAM, ch, struct.pack("<H", index) + p.pack())
         elif ch == P.PARAM_CH_MISC and data:
@@ -538,12 +639,12 @@ class SimFirmware:
             err = P.ENOENT
             if index is not None:
                 p = self.param_toc[index]
-                if p.readonly:
-                    err = P.EINVAL
-                elif type_id != p.type_id:
+                if p.readonly or type_id != p.type_id:
                     err = P.EINVAL
                 else:
-                    (value,) = P.unpack("<" + P.PARAM_TYPES[type_id], data[offset + 1:], "param set by name")
+                    (value,) = P.unpack(
+                        "<" + P.PARAM_TYPES[type_id], data[offset + 1 :], "param set by name"
+                    )
                     self._set_param(p, value)
                     err = 0
             self.send(P.Port.PARAM, P.PARAM_CH_MISC, bytes(data[:offset]) + bytes([err]))
@@ -577,7 +678,9 @@ class SimFirmware:
                 self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([P.ENOENT]))
                 return
             code = "<" + P.PARAM_TYPES[p.type_id]
-            body = bytes([1 if p.stored is not None else 0]) + struct.pack(code, _coerce(p.type_id, p.default))
+            body = bytes([1 if p.stored is not None else 0]) + struct.pack(
+                code, _coerce(p.type_id, p.default)
+            )
             if p.stored is not None:
                 body += struct.pack(code, _coerce(p.type_id, p.stored))
             self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + body)
@@ -601,10 +704,9 @@ class SimFirmware:
     def _on_generic(self, ch: int, data: bytes, now_s: float) -> None:
         if ch == P.GENERIC_CH_SETPOINT:
             self.commander.set_setpoint(self.commander.decode_generic(data), PRIORITY_CRTP, now_s)
-        elif ch == P.GENERIC_CH_META and data:
-            if data[0] == P.META_NOTIFY_SETPOINT_STOP:
-                (remain_ms,) = P.unpack("<I", data[1:], "notify setpoint stop")
-                self.commander.notify_setpoints_stop(remain_ms, now_s, self.est)
+        elif ch == P.GENERIC_CH_META and data and data[0] == P.META_NOTIFY_SETPOINT_STOP:
+            (remain_ms,) = P.unpack("<I", data[1:], "notify setpoint stop")
+            self.commander.notify_setpoints_stop(remain_ms, now_s, self.est)
 
     def _on_hl(self, ch: int, data: bytes, now_s: float) -> None:
         result = self.hl.handle(data, now_s)
@@ -619,14 +721,22 @@ class SimFirmware:
             if cmd == P.SUP_INFO_GET_BITFIELD:
                 self.send(P.Port.SUPERVISOR, ch, struct.pack("<BH", cmd | P.SUP_RESPONSE, bits))
             elif 0x01 <= cmd <= 0x0B:
-                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, (bits >> (cmd - 1)) & 1]))
+                self.send(
+                    P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, (bits >> (cmd - 1)) & 1])
+                )
         elif ch == P.SUPERVISOR_CH_COMMAND:
             if cmd == P.SUP_CMD_ARM and len(data) >= 2:
                 ok = sup.request_arming(bool(data[1]))
-                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, int(ok), int(sup.armed)]))
+                self.send(
+                    P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, int(ok), int(sup.armed)])
+                )
             elif cmd == P.SUP_CMD_RECOVER:
                 ok = sup.request_crash_recovery()
-                self.send(P.Port.SUPERVISOR, ch, bytes([cmd | P.SUP_RESPONSE, int(ok), int(not sup.is_crashed)]))
+                self.send(
+                    P.Port.SUPERVISOR,
+                    ch,
+                    bytes([cmd | P.SUP_RESPONSE, int(ok), int(not sup.is_crashed)]),
+                )
             elif cmd == P.SUP_CMD_EMERGENCY_STOP:
                 sup.request_emergency_stop()
             elif cmd == P.SUP_CMD_EMERGENCY_STOP_WATCHDOG:
@@ -699,9 +809,18 @@ def _toc_crc(entries: list[tuple[str, int]]) -> int:
     return zlib.crc32(text.encode("ascii")) & 0xFFFFFFFF
 
 
-def _quaternion(roll_deg: float, pitch_deg: float, yaw_deg: float) -> tuple[float, float, float, float]:
+def _quaternion(
+    roll_deg: float, pitch_deg: float, yaw_deg: float
+) -> tuple[float, float, float, float]:
     r, p, y = (math.radians(a) / 2 for a in (roll_deg, pitch_deg, yaw_deg))
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     qw = cr * cp * cy + sr * sp * sy
     qx = sr * cp * cy - cr * sp * sy
     qy = cr * sp * cy + sr * cp * sy

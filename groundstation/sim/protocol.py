@@ -125,9 +125,17 @@ PARAM_EXTENDED_PERSISTENT = 1
 
 #: Param type nibble (param.h): id -> struct code. 0x08 is the "unsigned" bit.
 PARAM_TYPES: dict[int, str] = {
-    0x00: "b", 0x01: "h", 0x02: "i", 0x03: "q",
-    0x08: "B", 0x09: "H", 0x0A: "I", 0x0B: "Q",
-    0x05: "e", 0x06: "f", 0x07: "d",
+    0x00: "b",
+    0x01: "h",
+    0x02: "i",
+    0x03: "q",
+    0x08: "B",
+    0x09: "H",
+    0x0A: "I",
+    0x0B: "Q",
+    0x05: "e",
+    0x06: "f",
+    0x07: "d",
 }
 PARAM_INT8, PARAM_INT16, PARAM_INT32 = 0x00, 0x01, 0x02
 PARAM_UINT8, PARAM_UINT16, PARAM_UINT32 = 0x08, 0x09, 0x0A
@@ -232,7 +240,9 @@ def decode_rpyt(data: bytes) -> RpytPacket:
     return RpytPacket(roll, pitch, yaw_rate, thrust)
 
 
-def encode_rpyt(roll_deg: float, pitch_legacy_deg: float, yaw_rate_dps: float, thrust: int) -> bytes:
+def encode_rpyt(
+    roll_deg: float, pitch_legacy_deg: float, yaw_rate_dps: float, thrust: int
+) -> bytes:
     return struct.pack("<fffH", roll_deg, pitch_legacy_deg, yaw_rate_dps, thrust)
 
 

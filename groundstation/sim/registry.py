@@ -17,7 +17,7 @@ SCHEME = "sim://"
 DEFAULT_NAME = "default"
 
 _lock = threading.Lock()
-_worlds: dict[str, "SimWorld"] = {}
+_worlds: dict[str, SimWorld] = {}
 _counter = itertools.count(1)
 
 
@@ -28,11 +28,11 @@ class UnknownWorldError(LookupError):
 def _name_of(uri: str) -> str:
     if not uri.startswith(SCHEME):
         raise ValueError(f"not a simulator URI: {uri!r} (expected sim://<name>)")
-    name = uri[len(SCHEME):].split("?", 1)[0].strip("/")
+    name = uri[len(SCHEME) :].split("?", 1)[0].strip("/")
     return name
 
 
-def register_world(world: "SimWorld", name: str | None = None) -> str:
+def register_world(world: SimWorld, name: str | None = None) -> str:
     """Make ``world`` reachable as ``sim://<name>`` and return that URI.
 
     Without a name the world keeps its own (``world.name``) or gets ``world<N>``. Registering
@@ -51,7 +51,7 @@ def register_world(world: "SimWorld", name: str | None = None) -> str:
     return SCHEME + name
 
 
-def unregister_world(world_or_name: "SimWorld | str") -> None:
+def unregister_world(world_or_name: SimWorld | str) -> None:
     with _lock:
         if isinstance(world_or_name, str):
             _worlds.pop(world_or_name, None)
@@ -60,7 +60,7 @@ def unregister_world(world_or_name: "SimWorld | str") -> None:
             del _worlds[key]
 
 
-def get_world(uri: str, create_default: bool = True) -> "SimWorld":
+def get_world(uri: str, create_default: bool = True) -> SimWorld:
     """The world behind ``uri``; bare ``sim://`` gets (or creates) the default world."""
     name = _name_of(uri)
     with _lock:

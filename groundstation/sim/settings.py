@@ -32,7 +32,9 @@ class SimSettings(StrictModel):
 
     # ---- room -----------------------------------------------------------------------------
     ceiling_height_m: float = Field(2.0, gt=0.5, description="Ceiling (and target) height in W.")
-    target_position_m: tuple[float, float] = Field((0.0, 0.0), description="Target centre x, y in W.")
+    target_position_m: tuple[float, float] = Field(
+        (0.0, 0.0), description="Target centre x, y in W."
+    )
     target_yaw_deg: float = Field(0.0, description="Heading of the target's x axis in W.")
     start_position_m: tuple[float, float, float] = Field(
         (0.0, 0.0, 0.0), description="Drone body origin at boot; z = 0 sits on the floor."
@@ -54,14 +56,18 @@ class SimSettings(StrictModel):
         "linearly to force.",
     )
     thrust_max: int = Field(60000, gt=10000, le=65535, description="Firmware MAX_THRUST clamp.")
-    thrust_min_rpyt: int = Field(1000, ge=0, description="RPYT thrust below this is zero (MIN_THRUST).")
+    thrust_min_rpyt: int = Field(
+        1000, ge=0, description="RPYT thrust below this is zero (MIN_THRUST)."
+    )
     motor_time_constant_s: float = Field(0.03, gt=0, description="Rotor thrust lag.")
     attitude_time_constant_s: float = Field(
         0.06, gt=0, description="Closed-loop roll/pitch response of the attitude controller."
     )
     yaw_time_constant_s: float = Field(0.35, gt=0, description="Closed-loop yaw angle response.")
     yaw_rate_max_dps: float = Field(200.0, gt=0, description="Yaw rate limit of the yaw loop.")
-    tilt_limit_deg: float = Field(20.0, gt=1, le=45, description="Roll/pitch limit (rLimit/pLimit).")
+    tilt_limit_deg: float = Field(
+        20.0, gt=1, le=45, description="Roll/pitch limit (rLimit/pLimit)."
+    )
     linear_drag_per_s: float = Field(
         0.35, ge=0, description="Air drag as deceleration per unit airspeed (1/s)."
     )
@@ -74,14 +80,20 @@ class SimSettings(StrictModel):
     rotor_radius_m: float = Field(0.0235, gt=0, description="Propeller radius (45 mm props).")
 
     # ---- position controller (firmware posCtlPid-like) --------------------------------------
-    position_time_constant_xy_s: float = Field(0.5, gt=0, description="1 / xKp of the position loop.")
-    position_time_constant_z_s: float = Field(0.5, gt=0, description="1 / zKp of the position loop.")
+    position_time_constant_xy_s: float = Field(
+        0.5, gt=0, description="1 / xKp of the position loop."
+    )
+    position_time_constant_z_s: float = Field(
+        0.5, gt=0, description="1 / zKp of the position loop."
+    )
     velocity_time_constant_xy_s: float = Field(0.18, gt=0, description="Velocity loop response xy.")
     velocity_time_constant_z_s: float = Field(0.12, gt=0, description="Velocity loop response z.")
     velocity_max_xy_mps: float = Field(1.0, gt=0, description="posCtlPid.xyVelMax.")
     velocity_max_z_mps: float = Field(1.0, gt=0, description="posCtlPid.zVelMax.")
     z_integral_gain_per_s2: float = Field(
-        1.5, ge=0, description="Integral gain of the z velocity loop (rejects the ceiling effect slowly)."
+        1.5,
+        ge=0,
+        description="Integral gain of the z velocity loop (rejects the ceiling effect slowly).",
     )
 
     # ---- ceiling, magnet, floor -------------------------------------------------------------
@@ -92,8 +104,10 @@ class SimSettings(StrictModel):
     )
     ceiling_effect_max_factor: float = Field(1.5, ge=1.0, description="Cap on T/T_free.")
     magnet_capture_radius_m: float = Field(
-        0.025, ge=0, description="Gear-to-target-centre horizontal distance that still captures "
-        "(the paper's 50 mm round magnet)."
+        0.025,
+        ge=0,
+        description="Gear-to-target-centre horizontal distance that still captures "
+        "(the paper's 50 mm round magnet).",
     )
     magnet_force_n: float = Field(
         1.0, ge=0, description="Holding force of the magnet (the drone weighs ~0.41 N)."
@@ -111,15 +125,25 @@ class SimSettings(StrictModel):
     # ---- battery --------------------------------------------------------------------------
     battery_capacity_mah: float = Field(250.0, gt=0)
     battery_start_fraction: float = Field(1.0, ge=0, le=1, description="State of charge at boot.")
-    battery_internal_resistance_ohm: float = Field(0.12, ge=0, description="Voltage sag per ampere.")
+    battery_internal_resistance_ohm: float = Field(
+        0.12, ge=0, description="Voltage sag per ampere."
+    )
     hover_current_a: float = Field(3.2, ge=0, description="Motor current at hover thrust.")
     idle_current_a: float = Field(0.12, ge=0, description="Electronics + idle current.")
-    low_voltage_v: float = Field(3.2, gt=0, description="pm.lowVoltage: below this (for 5 s) -> low power.")
-    critical_voltage_v: float = Field(3.0, gt=0, description="pm.criticalLowVoltage -> shutdown state.")
+    low_voltage_v: float = Field(
+        3.2, gt=0, description="pm.lowVoltage: below this (for 5 s) -> low power."
+    )
+    critical_voltage_v: float = Field(
+        3.0, gt=0, description="pm.criticalLowVoltage -> shutdown state."
+    )
 
     # ---- wind -----------------------------------------------------------------------------
-    wind_mean_mps: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="Steady wind in W.")
-    wind_gust_std_mps: float = Field(0.0, ge=0, description="Gust strength (Ornstein-Uhlenbeck std).")
+    wind_mean_mps: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="Steady wind in W."
+    )
+    wind_gust_std_mps: float = Field(
+        0.0, ge=0, description="Gust strength (Ornstein-Uhlenbeck std)."
+    )
     wind_gust_time_constant_s: float = Field(1.5, gt=0, description="Gust correlation time.")
 
     # ---- onboard state estimate -------------------------------------------------------------
@@ -139,7 +163,9 @@ class SimSettings(StrictModel):
     estimate_yaw_drift_deg_per_sqrt_s: float | None = Field(None, ge=0)
 
     # ---- radio link -----------------------------------------------------------------------
-    radio_loss_rate: float = Field(0.0, ge=0, le=1, description="Probability a packet is lost, each way.")
+    radio_loss_rate: float = Field(
+        0.0, ge=0, le=1, description="Probability a packet is lost, each way."
+    )
     radio_loss_mode: Literal["retry", "drop"] = Field(
         "retry",
         description="'retry': the radio re-sends until acked, like a Crazyradio PA with "
@@ -159,7 +185,9 @@ class SimSettings(StrictModel):
     radio_permanent_loss_at_s: float | None = Field(
         None, ge=0, description="Lose the link for good this long after the world starts."
     )
-    radio_rssi_dbm: float = Field(-45.0, le=0, description="Uplink RSSI (the firmware reports |dBm|).")
+    radio_rssi_dbm: float = Field(
+        -45.0, le=0, description="Uplink RSSI (the firmware reports |dBm|)."
+    )
     radio_link_error_after_s: float = Field(
         0.2,
         gt=0,
@@ -178,7 +206,9 @@ class SimSettings(StrictModel):
         0.008, ge=0, description="Exposure time; image motion over it becomes motion blur."
     )
     camera_exposure_gain: float = Field(1.0, gt=0)
-    camera_drop_rate: float = Field(0.0, ge=0, le=1, description="Independent frame drop probability.")
+    camera_drop_rate: float = Field(
+        0.0, ge=0, le=1, description="Independent frame drop probability."
+    )
     camera_drop_burst_rate: float = Field(
         0.0, ge=0, le=1, description="Per-frame probability that a burst of drops starts."
     )
@@ -189,7 +219,7 @@ class SimSettings(StrictModel):
     camera_freeze_frames: int = Field(5, ge=1, description="Mean length of a freeze.")
 
     @model_validator(mode="after")
-    def _voltages_ordered(self) -> "SimSettings":
+    def _voltages_ordered(self) -> SimSettings:
         if self.critical_voltage_v >= self.low_voltage_v:
             raise ValueError(
                 f"critical_voltage_v ({self.critical_voltage_v}) must be below "
@@ -201,8 +231,8 @@ class SimSettings(StrictModel):
     def estimate_noise(self) -> dict[str, float]:
         """The effective estimate noise/drift after applying the estimator preset."""
         preset = {
-            "mocap": dict(pos=0.0008, vel=0.004, att=0.1, drift=0.0, yaw_drift=0.0),
-            "flow": dict(pos=0.004, vel=0.02, att=0.3, drift=0.01, yaw_drift=0.2),
+            "mocap": {"pos": 0.0008, "vel": 0.004, "att": 0.1, "drift": 0.0, "yaw_drift": 0.0},
+            "flow": {"pos": 0.004, "vel": 0.02, "att": 0.3, "drift": 0.01, "yaw_drift": 0.2},
         }[self.estimator]
 
         def pick(value: float | None, key: str) -> float:

@@ -192,7 +192,8 @@ class Supervisor:
             wdt_timeout=setpoint_age_s > WDT_TIMEOUT_S,
             emergency_stop=estop,
             is_crashed=self.is_crashed,
-            landing_timeout=self._landing_s is not None and now_s - self._landing_s > LANDING_TIMEOUT_S,
+            landing_timeout=self._landing_s is not None
+            and now_s - self._landing_s > LANDING_TIMEOUT_S,
         )
         self.is_tumbled = c.is_tumbled
         new = next_state(self.state, c)

@@ -46,11 +46,13 @@ class SimGeometry:
     mount: CameraMount
 
     @classmethod
-    def default(cls) -> "SimGeometry":
-        return cls(np.array([0.0, 0.0, 0.035]), CameraMount.from_tilt((0.0, 0.0, 0.0), (0.0, 0.0, 0.02)))
+    def default(cls) -> SimGeometry:
+        return cls(
+            np.array([0.0, 0.0, 0.035]), CameraMount.from_tilt((0.0, 0.0, 0.0), (0.0, 0.0, 0.02))
+        )
 
     @classmethod
-    def from_profile(cls, profile) -> "SimGeometry":
+    def from_profile(cls, profile) -> SimGeometry:
         mount = CameraMount.from_tilt(
             tuple(profile.camera.mount.tilt_rpy_deg), tuple(profile.camera.mount.position_m)
         )
@@ -131,7 +133,7 @@ class SimWorld:
         self._boot(first=True)
 
     @classmethod
-    def from_profile(cls, profile, clock: Clock | None = None, seed: int | None = None) -> "SimWorld":
+    def from_profile(cls, profile, clock: Clock | None = None, seed: int | None = None) -> SimWorld:
         return cls(profile.sim, SimGeometry.from_profile(profile), clock=clock, seed=seed)
 
     # ---- boot / reboot --------------------------------------------------------------------
@@ -185,7 +187,9 @@ class SimWorld:
         with self._lock:
             self.firmware.handle(make_header(port, channel), bytes(data), self.time_s)
 
-    def set_wind(self, mean_mps: tuple[float, float, float] | None = None, gust_std_mps: float | None = None) -> None:
+    def set_wind(
+        self, mean_mps: tuple[float, float, float] | None = None, gust_std_mps: float | None = None
+    ) -> None:
         with self._lock:
             if mean_mps is not None:
                 self.wind.mean = list(mean_mps)
@@ -230,7 +234,7 @@ class SimWorld:
         if self._thread is not None:
             raise RuntimeError("SimWorld.advance() while the world thread runs; stop() it first")
         dt = self.settings.physics_step_s
-        n = int(round(duration_s / dt))
+        n = round(duration_s / dt)
         t0 = time.perf_counter()
         with self._lock:
             if not self._booted:
@@ -258,7 +262,9 @@ class SimWorld:
         self.stats.started_wall_s = time.monotonic()
         self.stats.started_sim_s = self.time_s
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"sim-world-{self.name or ''}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"sim-world-{self.name or ''}", daemon=True
+        )
         self._thread.start()
 
     def stop(self) -> None:

@@ -28,7 +28,9 @@ from groundstation.video.source import FrameSource, FrameSourceError
 VIDEO_SUFFIXES = frozenset(
     {".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mjpeg", ".mjpg", ".h264", ".mpg", ".ts"}
 )
-IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".npy"})
+IMAGE_SUFFIXES = frozenset(
+    {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".npy"}
+)
 #: Sidecar files a folder replay reads capture times from (first found wins).
 SIDECAR_CSV = "timestamps.csv"  # header "file,capture_time_s"
 SIDECAR_JSONL = "frames.jsonl"  # the logbook's frame index (one JSON object per frame)
@@ -87,7 +89,9 @@ class DeviceSource(FrameSource):
         cv2 = _cv2()
         device = self.device
         if isinstance(device, str) and device.startswith("/dev/") and not Path(device).exists():
-            raise FrameSourceError(f"{self._describe()}: no such device (is the receiver plugged in?)")
+            raise FrameSourceError(
+                f"{self._describe()}: no such device (is the receiver plugged in?)"
+            )
         backend = self.backend
         if isinstance(device, str) and device.startswith("/dev/"):
             # OpenCV's V4L2 backend opens by index only: /dev/video2 (or a by-id symlink to it)
@@ -263,12 +267,13 @@ class FolderSource(_ReplaySource):
         listed = self._from_sidecar()
         if listed is None:
             self.files = sorted(
-                p for p in self.path.iterdir()
-                if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
+                p for p in self.path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES
             )
             self.recorded_times_s = None
         if not self.files:
-            raise FrameSourceError(f"image folder {self.path}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+            raise FrameSourceError(
+                f"image folder {self.path}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})"
+            )
         self._i = 0
 
     def _from_sidecar(self) -> list[Path] | None:
@@ -278,8 +283,11 @@ class FolderSource(_ReplaySource):
             base = self.path
         else:
             jsonl = next(
-                (p for p in (self.path / SIDECAR_JSONL, self.path.parent / SIDECAR_JSONL)
-                 if p.is_file()),
+                (
+                    p
+                    for p in (self.path / SIDECAR_JSONL, self.path.parent / SIDECAR_JSONL)
+                    if p.is_file()
+                ),
                 None,
             )
             if jsonl is None:
@@ -305,7 +313,9 @@ class FolderSource(_ReplaySource):
         rows: list[tuple[str, float]] = []
         with open(path, newline="", encoding="utf-8") as fh:
             reader = csv.DictReader(fh)
-            if reader.fieldnames is None or not {"file", "capture_time_s"} <= set(reader.fieldnames):
+            if reader.fieldnames is None or not {"file", "capture_time_s"} <= set(
+                reader.fieldnames
+            ):
                 raise FrameSourceError(f"{path}: needs a header 'file,capture_time_s'")
             for n, row in enumerate(reader, start=2):
                 try:
@@ -365,8 +375,10 @@ def open_source(spec: str, clock: Clock | None = None, **options: object) -> Fra
     """
     text = str(spec).strip()
     if not text:
-        raise FrameSourceError("camera source is empty: give a device index, /dev/video path, "
-                               "video file or image folder")
+        raise FrameSourceError(
+            "camera source is empty: give a device index, /dev/video path, "
+            "video file or image folder"
+        )
     if text == "sim":
         raise FrameSourceError(
             "camera source 'sim' is the simulated camera: it is created by the simulator "

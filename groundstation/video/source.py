@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import threading
 from abc import ABC, abstractmethod
+from typing import Self
 
 import numpy as np
 
@@ -128,7 +129,9 @@ class FrameSource(ABC):
 
     def _make_frame(self, image: np.ndarray, capture_time_s: float) -> Frame:
         """Hook for sources that attach more to a frame (the simulator attaches truth)."""
-        return Frame(image=image, capture_time_s=capture_time_s, index=self._index, source=self.name)
+        return Frame(
+            image=image, capture_time_s=capture_time_s, index=self._index, source=self.name
+        )
 
     def start(self) -> None:
         if self._thread is not None:
@@ -148,7 +151,7 @@ class FrameSource(ABC):
                 self._index += 1
                 self.frames_captured += 1
                 self.slot.put(self._make_frame(image, t))
-        except BaseException as exc:  # surfaced to the consumer, never lost
+        except BaseException as exc:  # noqa: BLE001 - surfaced to the consumer, never lost
             self.error = exc
         finally:
             self.slot.close()
@@ -161,7 +164,7 @@ class FrameSource(ABC):
         self._close()
         self.slot.close()
 
-    async def __aenter__(self) -> "FrameSource":
+    async def __aenter__(self) -> Self:
         self.slot.bind(asyncio.get_running_loop())
         await asyncio.to_thread(self.start)
         return self

@@ -71,16 +71,27 @@ class CameraCalibration:
         d = np.array(self.dist_coeffs, dtype=float).reshape(-1)
         where = str(self.source) if self.source else "<calibration>"
         if k.shape != (3, 3) or not np.all(np.isfinite(k)):
-            raise CalibrationError(f"{where}: camera_matrix must be a finite 3x3 matrix, got {k.shape}")
-        if k[0, 0] <= 0 or k[1, 1] <= 0 or abs(k[2, 2] - 1.0) > 1e-9 or np.any(k[[1, 2, 2], [0, 0, 1]]):
+            raise CalibrationError(
+                f"{where}: camera_matrix must be a finite 3x3 matrix, got {k.shape}"
+            )
+        if (
+            k[0, 0] <= 0
+            or k[1, 1] <= 0
+            or abs(k[2, 2] - 1.0) > 1e-9
+            or np.any(k[[1, 2, 2], [0, 0, 1]])
+        ):
             raise CalibrationError(
                 f"{where}: camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
                 f"fx, fy > 0, got {k.tolist()}"
             )
         if self.model not in ("pinhole", "fisheye"):
-            raise CalibrationError(f"{where}: lens model must be 'pinhole' or 'fisheye', got {self.model!r}")
+            raise CalibrationError(
+                f"{where}: lens model must be 'pinhole' or 'fisheye', got {self.model!r}"
+            )
         if not np.all(np.isfinite(d)):
-            raise CalibrationError(f"{where}: distortion_coefficients must be finite, got {d.tolist()}")
+            raise CalibrationError(
+                f"{where}: distortion_coefficients must be finite, got {d.tolist()}"
+            )
         if self.model == "fisheye":
             if d.size == 0:
                 d = np.zeros(4)
@@ -161,7 +172,7 @@ class CameraCalibration:
                 "camera to the calibrated size"
             )
 
-    def scaled(self, factor: float) -> "CameraCalibration":
+    def scaled(self, factor: float) -> CameraCalibration:
         """The same lens at ``factor`` times the resolution (e.g. 0.5 for a half-size frame).
 
         Uses OpenCV's pixel-centre convention: ``u' = factor (u + 0.5) - 0.5``.
@@ -170,13 +181,17 @@ class CameraCalibration:
             raise CalibrationError(f"{self.name}: scale factor must be positive, got {factor}")
         w, h = self.width_px * factor, self.height_px * factor
         if abs(w - round(w)) > 1e-9 or abs(h - round(h)) > 1e-9:
-            raise CalibrationError(f"{self.name}: {factor} x {self.width_px}x{self.height_px} is not whole pixels")
+            raise CalibrationError(
+                f"{self.name}: {factor} x {self.width_px}x{self.height_px} is not whole pixels"
+            )
         k = self.camera_matrix.copy()
         k[0, :2] *= factor
         k[1, 1] *= factor
         k[0, 2] = factor * (k[0, 2] + 0.5) - 0.5
         k[1, 2] = factor * (k[1, 2] + 0.5) - 0.5
-        return CameraCalibration(k, self.dist_coeffs.copy(), round(w), round(h), self.model, self.source)
+        return CameraCalibration(
+            k, self.dist_coeffs.copy(), round(w), round(h), self.model, self.source
+        )
 
     # ----------------------------------------------------------------------------- model
     def _radial_profile(self, r: np.ndarray) -> np.ndarray:
@@ -331,16 +346,22 @@ class CameraCalibration:
             for _ in range(8):
                 f = self._distort_normalized(p) - target
                 h = 1e-7 * np.maximum(np.abs(p), 1e-3)
-                jx = (self._distort_normalized(p + np.column_stack([h[:, 0], 0 * h[:, 0]]))
-                      - self._distort_normalized(p - np.column_stack([h[:, 0], 0 * h[:, 0]]))) / (2 * h[:, :1])
-                jy = (self._distort_normalized(p + np.column_stack([0 * h[:, 1], h[:, 1]]))
-                      - self._distort_normalized(p - np.column_stack([0 * h[:, 1], h[:, 1]]))) / (2 * h[:, 1:])
+                jx = (
+                    self._distort_normalized(p + np.column_stack([h[:, 0], 0 * h[:, 0]]))
+                    - self._distort_normalized(p - np.column_stack([h[:, 0], 0 * h[:, 0]]))
+                ) / (2 * h[:, :1])
+                jy = (
+                    self._distort_normalized(p + np.column_stack([0 * h[:, 1], h[:, 1]]))
+                    - self._distort_normalized(p - np.column_stack([0 * h[:, 1], h[:, 1]]))
+                ) / (2 * h[:, 1:])
                 det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
                 det = np.where(np.abs(det) > 1e-12, det, 1e-12)
                 dx = (jy[:, 1] * f[:, 0] - jy[:, 0] * f[:, 1]) / det
                 dy = (-jx[:, 1] * f[:, 0] + jx[:, 0] * f[:, 1]) / det
                 p = p - np.column_stack([dx, dy])
-            residual = np.abs(self._distort_normalized(p) - target).max(axis=1) if len(p) else np.zeros(0)
+            residual = (
+                np.abs(self._distort_normalized(p) - target).max(axis=1) if len(p) else np.zeros(0)
+            )
             p[residual > 1e-9] = np.nan
             p[np.hypot(p[:, 0], p[:, 1]) >= self.max_valid_radius] = np.nan
             xy[ok] = p
@@ -442,7 +463,7 @@ def _node_matrix(path: Path, node: Any, key: str) -> np.ndarray:
         return np.array([node.at(i).real() for i in range(node.size())], dtype=float)
     try:
         m = node.mat()
-    except Exception:  # cv2.error / SystemError from a node that is not a matrix
+    except Exception:  # noqa: BLE001 - cv2.error / SystemError from a node that is not a matrix
         m = None
     if m is None:
         raise _fail(path, key, "is not a matrix (expected !!opencv-matrix or {rows, cols, data})")
@@ -474,7 +495,9 @@ def load_calibration(path: Path | str) -> CameraCalibration:
         fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:
         detail = str(getattr(exc, "__cause__", None) or exc).strip().splitlines()[-1]
-        raise CalibrationError(f"{p}: not a readable OpenCV/ROS calibration file ({detail})") from None
+        raise CalibrationError(
+            f"{p}: not a readable OpenCV/ROS calibration file ({detail})"
+        ) from None
     if not fs.isOpened():
         raise CalibrationError(f"{p}: not a readable OpenCV/ROS calibration file")
     try:
@@ -507,7 +530,9 @@ def load_calibration(path: Path | str) -> CameraCalibration:
             missing = "image_width" if w_node.empty() else "image_height"
             raise _fail(p, missing, "missing (the calibrated image size is required)")
         if width != int(width) or height != int(height) or width <= 0 or height <= 0:
-            raise _fail(p, "image_width", f"image size must be positive whole pixels, got {width}x{height}")
+            raise _fail(
+                p, "image_width", f"image size must be positive whole pixels, got {width}x{height}"
+            )
 
         model: LensModel = "pinhole"
         fe = fs.getNode("fisheye_model")
@@ -517,7 +542,11 @@ def load_calibration(path: Path | str) -> CameraCalibration:
         elif not dm.empty():
             name = dm.string().strip().lower()
             if name not in ROS_DISTORTION_MODELS:
-                raise _fail(p, "distortion_model", f"unknown model {name!r}; known: {', '.join(ROS_DISTORTION_MODELS)}")
+                raise _fail(
+                    p,
+                    "distortion_model",
+                    f"unknown model {name!r}; known: {', '.join(ROS_DISTORTION_MODELS)}",
+                )
             model = ROS_DISTORTION_MODELS[name]
     finally:
         fs.release()
@@ -544,7 +573,9 @@ def save_calibration(cal: CameraCalibration, path: Path | str) -> Path:
         fs.write("image_height", int(cal.height_px))
         fs.write("fisheye_model", 1 if cal.is_fisheye else 0)
         fs.write("camera_matrix", np.asarray(cal.camera_matrix, dtype=np.float64))
-        fs.write("distortion_coefficients", np.asarray(cal.dist_coeffs, dtype=np.float64).reshape(-1, 1))
+        fs.write(
+            "distortion_coefficients", np.asarray(cal.dist_coeffs, dtype=np.float64).reshape(-1, 1)
+        )
     finally:
         fs.release()
     return p

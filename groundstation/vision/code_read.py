@@ -56,8 +56,12 @@ _BILINEAR_VAR_PX2 = 1.0 / 6.0
 #: Tabulated normal CDF: Phi(t) for t in [-6, 6] at 1/128 steps (linear interpolation).
 _PHI_MIN = -6.0
 _PHI_SCALE = 128.0
-_PHI = np.array([0.5 * (1.0 + math.erf((_PHI_MIN + i / _PHI_SCALE) / math.sqrt(2.0)))
-                 for i in range(int(12 * _PHI_SCALE) + 2)])
+_PHI = np.array(
+    [
+        0.5 * (1.0 + math.erf((_PHI_MIN + i / _PHI_SCALE) / math.sqrt(2.0)))
+        for i in range(int(12 * _PHI_SCALE) + 2)
+    ]
+)
 
 
 class CodeRead(NamedTuple):
@@ -175,7 +179,7 @@ def _gram_into(b, out):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _sandwich_into(by, mat, bx, tmp, out):  # pragma: no cover - compiled
     """out = by^T @ mat @ bx (tmp holds mat @ bx)."""
-    m, k = by.shape
+    _m, k = by.shape
     for i in range(mat.shape[0]):
         for c in range(k):
             acc = 0.0
@@ -230,10 +234,22 @@ def _read(gray, corners, known, sigmas, table):  # pragma: no cover - compiled
             total += o
             obs_sq += o * o
     # Pixels per cell along the marker's two axes (the blur is isotropic in the image).
-    sx = 0.5 * (math.hypot(corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1])
-                + math.hypot(corners[2, 0] - corners[3, 0], corners[2, 1] - corners[3, 1])) / n
-    sy = 0.5 * (math.hypot(corners[3, 0] - corners[0, 0], corners[3, 1] - corners[0, 1])
-                + math.hypot(corners[2, 0] - corners[1, 0], corners[2, 1] - corners[1, 1])) / n
+    sx = (
+        0.5
+        * (
+            math.hypot(corners[1, 0] - corners[0, 0], corners[1, 1] - corners[0, 1])
+            + math.hypot(corners[2, 0] - corners[3, 0], corners[2, 1] - corners[3, 1])
+        )
+        / n
+    )
+    sy = (
+        0.5
+        * (
+            math.hypot(corners[3, 0] - corners[0, 0], corners[3, 1] - corners[0, 1])
+            + math.hypot(corners[2, 0] - corners[1, 0], corners[2, 1] - corners[1, 1])
+        )
+        / n
+    )
     white = np.empty((cells, cells))
     for r in range(cells):
         for c in range(cells):
@@ -340,7 +356,9 @@ def _read(gray, corners, known, sigmas, table):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _matches(gray, corners, known, code, sigmas, table, min_contrast, max_rms_fraction):  # pragma: no cover
+def _matches(
+    gray, corners, known, code, sigmas, table, min_contrast, max_rms_fraction
+):  # pragma: no cover
     """(the read is the code bit for bit with a sound fit, blur width of the fit)."""
     sol, rms, sigma = _read(gray, corners, known, sigmas, table)
     contrast = sol[1]
@@ -358,11 +376,15 @@ def _matches(gray, corners, known, code, sigmas, table, min_contrast, max_rms_fr
 class CodeReader:
     """Deblurred read of one marker's code cells (stateless after construction, thread-safe)."""
 
-    def __init__(self, cells_white: np.ndarray, sigmas_px: tuple[float, ...] = DEFAULT_SIGMAS_PX) -> None:
+    def __init__(
+        self, cells_white: np.ndarray, sigmas_px: tuple[float, ...] = DEFAULT_SIGMAS_PX
+    ) -> None:
         cells = np.asarray(cells_white, bool)
         n = cells.shape[0]
         if cells.shape != (n, n) or n < 3:
-            raise ValueError(f"cells_white must be a square grid of at least 3x3, got {cells.shape}")
+            raise ValueError(
+                f"cells_white must be a square grid of at least 3x3, got {cells.shape}"
+            )
         if cells[[0, -1], :].any() or cells[:, [0, -1]].any():
             raise ValueError("cells_white: the marker's border cells must all be black (False)")
         size = n + 2 * _RINGS
@@ -373,8 +395,9 @@ class CodeReader:
         self._known[_RINGS + 1 : _RINGS + n - 1, _RINGS + 1 : _RINGS + n - 1] = -1.0
         self._sigmas = np.asarray(sigmas_px, np.float64)
 
-    def read(self, gray: np.ndarray, corners_px: np.ndarray,
-             sigmas_px: tuple[float, ...] | None = None) -> CodeRead | None:
+    def read(
+        self, gray: np.ndarray, corners_px: np.ndarray, sigmas_px: tuple[float, ...] | None = None
+    ) -> CodeRead | None:
         """Solve the code cells at ``corners_px`` (TL, TR, BR, BL as printed); None if the
         marker and its one-cell margin are not wholly inside ``gray`` (a 2-D uint8 frame).
 
@@ -384,7 +407,9 @@ class CodeReader:
         corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
         if not np.isfinite(corners).all():
             return None
-        sigmas = self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
+        sigmas = (
+            self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
+        )
         sol, rms, sigma = _read(gray, corners, self._known, sigmas, _PHI)
         if not math.isfinite(rms):
             return None
@@ -393,17 +418,28 @@ class CodeReader:
         whiteness = sol[2:].reshape(k, k) / contrast if contrast != 0.0 else np.full((k, k), np.nan)
         return CodeRead(whiteness, dark, dark + contrast, float(rms), float(sigma))
 
-    def matches_at(self, gray: np.ndarray, corners_px: np.ndarray,
-                   sigmas_px: np.ndarray | tuple[float, ...] | None = None) -> tuple[bool, float]:
+    def matches_at(
+        self,
+        gray: np.ndarray,
+        corners_px: np.ndarray,
+        sigmas_px: np.ndarray | tuple[float, ...] | None = None,
+    ) -> tuple[bool, float]:
         """``matches(read(...))`` in one compiled call (the per-frame path): (ok, blur width)."""
         corners = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
-        sigmas = self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
-        ok, sigma = _matches(gray, corners, self._known, self.code, sigmas, _PHI,
-                             MIN_CONTRAST, MAX_RMS_FRACTION)
+        sigmas = (
+            self._sigmas if sigmas_px is None else np.asarray(sigmas_px, np.float64).reshape(-1)
+        )
+        ok, sigma = _matches(
+            gray, corners, self._known, self.code, sigmas, _PHI, MIN_CONTRAST, MAX_RMS_FRACTION
+        )
         return bool(ok), float(sigma)
 
-    def matches(self, read: CodeRead | None, min_contrast: float = MIN_CONTRAST,
-                max_rms_fraction: float = MAX_RMS_FRACTION) -> bool:
+    def matches(
+        self,
+        read: CodeRead | None,
+        min_contrast: float = MIN_CONTRAST,
+        max_rms_fraction: float = MAX_RMS_FRACTION,
+    ) -> bool:
         """The read is our code bit for bit, with ink darker than paper by ``min_contrast`` grey
         levels and a fit that explains the samples (RMS residual below ``max_rms_fraction`` of
         the contrast: a border that is not black, or no marker at all, does not fit)."""

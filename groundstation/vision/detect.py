@@ -44,8 +44,14 @@ from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.small_linalg import homography_4pt
 
 __all__ = [
-    "Detection", "DetectResult", "Hint", "MarkerDetector", "MarkerSpec",
-    "predefined_dictionary", "quad_side_px", "single_code_dictionary",
+    "DetectResult",
+    "Detection",
+    "Hint",
+    "MarkerDetector",
+    "MarkerSpec",
+    "predefined_dictionary",
+    "quad_side_px",
+    "single_code_dictionary",
 ]
 
 #: Smallest predicted side, in pixels per cell, worth tracking (below it nothing reads).
@@ -99,7 +105,7 @@ def predefined_dictionary(name: str) -> cv2.aruco.Dictionary:
     """OpenCV's predefined dictionary by its profile name (e.g. ``DICT_4X4_1000``)."""
     const = getattr(cv2.aruco, name, None) if name.startswith("DICT_") else None
     if not isinstance(const, int):
-        raise ValueError(f"unknown ArUco dictionary {name!r}")
+        raise ValueError(f"unknown ArUco dictionary {name!r}")  # noqa: TRY004 - a bad name
     return cv2.aruco.getPredefinedDictionary(const)
 
 
@@ -151,7 +157,7 @@ def _readable_cell_px(quad, cells, min_cell_px, border_px, width, height):  # pr
 
 
 def _odd(value: float, lo: int = 3) -> int:
-    v = max(lo, int(round(value)))
+    v = max(lo, round(value))
     return v if v % 2 else v + 1
 
 
@@ -179,7 +185,9 @@ class MarkerDetector:
         self._dicts = [single_code_dictionary(m.dictionary, m.id) for m in markers]
         self._cells = [d.markerSize + 2 for d in self._dicts]  # cells across incl. border
         self._sides_m = [float(np.ptp(np.asarray(m.object_points_m)[:, 0])) for m in markers]
-        self._plane_xy = [np.ascontiguousarray(np.asarray(m.object_points_m, np.float64)[:, :2]) for m in markers]
+        self._plane_xy = [
+            np.ascontiguousarray(np.asarray(m.object_points_m, np.float64)[:, :2]) for m in markers
+        ]
         self._edges = EdgeRefiner(lens) if lens is not None else None
         # A predicted marker smaller than the pose gate accepts is not worth tracking or
         # detecting (its pose would be dropped); it is only identified by reading its code.
@@ -193,7 +201,8 @@ class MarkerDetector:
         if self._refinement == "edges" and self._edges is None:
             self._refinement = "subpix"
         self._aruco_refine = (
-            cv2.aruco.CORNER_REFINE_CONTOUR if self._refinement == "contour"
+            cv2.aruco.CORNER_REFINE_CONTOUR
+            if self._refinement == "contour"
             else cv2.aruco.CORNER_REFINE_NONE
         )
 
@@ -270,10 +279,10 @@ class MarkerDetector:
             return None, None
         factor = max(1, int(side // self.settings.roi_marker_side_px))
         margin = self.settings.roi_margin * side + 2.0 * factor
-        x0 = max(0, int(math.floor(quad[:, 0].min() - margin)))
-        y0 = max(0, int(math.floor(quad[:, 1].min() - margin)))
-        x1 = min(w, int(math.ceil(quad[:, 0].max() + margin)) + 1)
-        y1 = min(h, int(math.ceil(quad[:, 1].max() + margin)) + 1)
+        x0 = max(0, math.floor(quad[:, 0].min() - margin))
+        y0 = max(0, math.floor(quad[:, 1].min() - margin))
+        x1 = min(w, math.ceil(quad[:, 0].max() + margin) + 1)
+        y1 = min(h, math.ceil(quad[:, 1].max() + margin) + 1)
         cw, ch = (x1 - x0) // factor, (y1 - y0) // factor
         if cw < 12 or ch < 12:
             return None, None
@@ -340,8 +349,12 @@ class MarkerDetector:
         half = int(min(8, max(2, round(0.6 * cell))))
         h, w = gray.shape[:2]
         c = np.asarray(corners_px, np.float64)
-        if (c[:, 0].min() <= half + 1 or c[:, 1].min() <= half + 1
-                or c[:, 0].max() >= w - half - 2 or c[:, 1].max() >= h - half - 2):
+        if (
+            c[:, 0].min() <= half + 1
+            or c[:, 1].min() <= half + 1
+            or c[:, 0].max() >= w - half - 2
+            or c[:, 1].max() >= h - half - 2
+        ):
             return c
         pts = c.astype(np.float32).reshape(4, 1, 2)
         refined = cv2.cornerSubPix(gray, pts, (half, half), (-1, -1), _SUBPIX_CRITERIA)
@@ -353,7 +366,9 @@ class MarkerDetector:
 
     # ---- one marker predicts another ---------------------------------------------------
 
-    def predict_from(self, seen: Detection, name: str, image_size: tuple[int, int]) -> np.ndarray | None:
+    def predict_from(
+        self, seen: Detection, name: str, image_size: tuple[int, int]
+    ) -> np.ndarray | None:
         """Where marker ``name`` is in this frame, from marker ``seen``'s edge-fitted corners.
 
         The target is planar, so the homography from the seen marker's printed corners (in T)
@@ -373,8 +388,13 @@ class MarkerDetector:
         assert seen.corners_n is not None and self._edges is not None
         lens = self._edges.lens
         return _planar_map(
-            self._plane_xy[self._index_of[seen.marker]], np.ascontiguousarray(seen.corners_n, np.float64),
-            self._plane_xy[self._index_of[name]], lens.k, lens.d, lens.r_max, lens.fisheye,
+            self._plane_xy[self._index_of[seen.marker]],
+            np.ascontiguousarray(seen.corners_n, np.float64),
+            self._plane_xy[self._index_of[name]],
+            lens.k,
+            lens.d,
+            lens.r_max,
+            lens.fisheye,
         )
 
     def could_read(self, name: str, seen: Detection) -> bool:
@@ -389,8 +409,12 @@ class MarkerDetector:
         w, h = image_size
         if not np.isfinite(quad_px).all():
             return False
-        if (quad_px[:, 0].min() < _BORDER_PX or quad_px[:, 1].min() < _BORDER_PX
-                or quad_px[:, 0].max() > w - 1 - _BORDER_PX or quad_px[:, 1].max() > h - 1 - _BORDER_PX):
+        if (
+            quad_px[:, 0].min() < _BORDER_PX
+            or quad_px[:, 1].min() < _BORDER_PX
+            or quad_px[:, 0].max() > w - 1 - _BORDER_PX
+            or quad_px[:, 1].max() > h - 1 - _BORDER_PX
+        ):
             return False
         return quad_side_px(quad_px) >= self._min_cell_px * self._cells[self._index_of[name]]
 
@@ -416,7 +440,9 @@ class MarkerDetector:
                 if hint.tracked and name in self._index_of:
                     fit = self.track(gray, name, hint.corners_px)
                     if fit is not None:
-                        found[name] = Detection(name, fit.corners_px, "track", fit.corners_n, "edges")
+                        found[name] = Detection(
+                            name, fit.corners_px, "track", fit.corners_n, "edges"
+                        )
             self._track_predicted(gray, found, size)
         for name, hint in hints.items():
             if name in found or name not in self._index_of:
@@ -437,7 +463,9 @@ class MarkerDetector:
             self._read_predicted(gray, found, size)
         return result
 
-    def _read_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
+    def _read_predicted(
+        self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]
+    ) -> None:
         """Identify each missing nested marker by reading its code where its host puts it."""
         if len(found) == len(self.markers) or self._edges is None:
             return
@@ -449,14 +477,23 @@ class MarkerDetector:
                 continue
             for seen in list(found.values()):
                 j = self._index_of[seen.marker]
-                if seen.corners_n is None or seen.refined == "predicted" or self._sides_m[i] >= self._sides_m[j]:
+                if (
+                    seen.corners_n is None
+                    or seen.refined == "predicted"
+                    or self._sides_m[i] >= self._sides_m[j]
+                ):
                     continue  # only a marker printed inside a bigger one that was really seen
                 ratio = self._sides_m[i] / self._sides_m[j]
-                if quad_side_px(seen.corners_px) * ratio < 0.7 * self._min_read_cell_px * self._cells[i]:
+                if (
+                    quad_side_px(seen.corners_px) * ratio
+                    < 0.7 * self._min_read_cell_px * self._cells[i]
+                ):
                     continue
                 quad_n, quad = self._predicted_quad(seen, name)
                 # The read samples one cell of paper round the marker: that must be in view too.
-                if not _readable_cell_px(quad, self._cells[i], self._min_read_cell_px, _BORDER_PX, w, h):
+                if not _readable_cell_px(
+                    quad, self._cells[i], self._min_read_cell_px, _BORDER_PX, w, h
+                ):
                     continue
                 if self.read_code(gray, name, quad):
                     found[name] = Detection(name, quad, "read", quad_n, "predicted")
@@ -477,7 +514,9 @@ class MarkerDetector:
             self._read_sigma_px[name] = np.array([sigma])
         return ok
 
-    def _track_predicted(self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]) -> None:
+    def _track_predicted(
+        self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]
+    ) -> None:
         """Track every missing marker from the position a found marker predicts for it."""
         for marker in self.markers:
             if marker.name in found:

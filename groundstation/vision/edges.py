@@ -55,8 +55,12 @@ class EdgeFit(NamedTuple):
 def quad_side_px(corners_px: np.ndarray) -> float:
     """Mean side length of a quad (px)."""
     (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(corners_px, float).reshape(4, 2).tolist()
-    return 0.25 * (math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x1, y2 - y1)
-                   + math.hypot(x3 - x2, y3 - y2) + math.hypot(x0 - x3, y0 - y3))
+    return 0.25 * (
+        math.hypot(x1 - x0, y1 - y0)
+        + math.hypot(x2 - x1, y2 - y1)
+        + math.hypot(x3 - x2, y3 - y2)
+        + math.hypot(x0 - x3, y0 - y3)
+    )
 
 
 # ---- compiled kernels ------------------------------------------------------------------
@@ -65,8 +69,8 @@ def quad_side_px(corners_px: np.ndarray) -> float:
 @njit(cache=True, nogil=True)
 def _bilinear(gray: np.ndarray, x: float, y: float) -> float:
     h, w = gray.shape
-    x0 = int(math.floor(x))
-    y0 = int(math.floor(y))
+    x0 = math.floor(x)
+    y0 = math.floor(y)
     fx, fy = x - x0, y - y0
     x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
     top = gray[y0, x0] * (1.0 - fx) + gray[y0, x1] * fx
@@ -84,7 +88,7 @@ def _edge_points(gray, base, plus, n, reach, orient):  # pragma: no cover - comp
     """
     h, w = gray.shape
     m = base.shape[0]
-    k = int(round(4.0 * reach)) + 1
+    k = round(4.0 * reach) + 1
     prof = np.empty((m, k))
     normal = np.empty((m, 2))
     inside = np.ones(m, np.bool_)
@@ -234,7 +238,9 @@ def _cell_means(gray, px, samples_per_cell):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _one_pass(gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach):  # pragma: no cover
+def _one_pass(
+    gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
+):  # pragma: no cover
     """One refinement pass: (new_px, new_n, dark, light, ok)."""
     side = 0.0
     for i in range(4):
@@ -295,7 +301,9 @@ def cells_px(c_px, cells):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _refine(gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_passes):  # pragma: no cover
+def _refine(
+    gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_passes
+):  # pragma: no cover
     """Up to ``max_passes`` passes, re-centred while the corners still move."""
     dark = light = math.nan
     widened = False
@@ -380,7 +388,10 @@ class EdgeRefiner:
         self.max_passes = max_passes
 
     def refine(
-        self, gray: np.ndarray, corners_px: np.ndarray, cells: int,
+        self,
+        gray: np.ndarray,
+        corners_px: np.ndarray,
+        cells: int,
         corners_n: np.ndarray | None = None,
     ) -> EdgeFit | None:
         """Refined corners, or None when the edges are not clean enough to trust.
@@ -390,12 +401,24 @@ class EdgeRefiner:
         """
         lens = self.lens
         c_px = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
-        cn = lens.undistort(c_px) if corners_n is None else np.ascontiguousarray(corners_n, np.float64)
+        cn = (
+            lens.undistort(c_px)
+            if corners_n is None
+            else np.ascontiguousarray(corners_n, np.float64)
+        )
         if not np.isfinite(cn).all():
             return None
         new_px, new_n, dark, light, passes, ok = _refine(
-            gray, c_px, cn, int(cells), lens.k, lens.d, lens.r_max, lens.fisheye,
-            lens.tangential, self.max_passes,
+            gray,
+            c_px,
+            cn,
+            int(cells),
+            lens.k,
+            lens.d,
+            lens.r_max,
+            lens.fisheye,
+            lens.tangential,
+            self.max_passes,
         )
         if not ok:
             return None
@@ -409,7 +432,14 @@ class EdgeRefiner:
         """
         lens = self.lens
         bad = _code_mismatches(
-            gray, fit.corners_n, np.ascontiguousarray(cells_white, np.bool_), fit.dark,
-            fit.light, lens.k, lens.d, lens.r_max, lens.fisheye,
+            gray,
+            fit.corners_n,
+            np.ascontiguousarray(cells_white, np.bool_),
+            fit.dark,
+            fit.light,
+            lens.k,
+            lens.d,
+            lens.r_max,
+            lens.fisheye,
         )
         return bad == 0

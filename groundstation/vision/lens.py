@@ -37,8 +37,10 @@ def _pinhole_distort(x, y, d):  # pragma: no cover - compiled
 @njit(cache=True, nogil=True)
 def _pinhole_radial(r, d):  # pragma: no cover - compiled
     r2 = r * r
-    return r * (1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2) / (
-        1.0 + d[5] * r2 + d[6] * r2 * r2 + d[7] * r2 * r2 * r2
+    return (
+        r
+        * (1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2)
+        / (1.0 + d[5] * r2 + d[6] * r2 * r2 + d[7] * r2 * r2 * r2)
     )
 
 

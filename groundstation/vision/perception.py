@@ -28,10 +28,15 @@ from groundstation.frames import (
     target_origin_in_camera,
     vision_tilt_deg,
 )
-from groundstation.vision.calibration import CameraCalibration, CalibrationError, load_calibration
+from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
 from groundstation.vision.lens import Lens
-from groundstation.vision.pose import MarkerPose, PoseRejected, expected_target_normal_c, solve_marker_pose
+from groundstation.vision.pose import (
+    MarkerPose,
+    PoseRejected,
+    expected_target_normal_c,
+    solve_marker_pose,
+)
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget
 
@@ -77,10 +82,16 @@ class Perception:
     the parts (``Perception.from_parts``). ``calibration`` overrides the profile's file.
     """
 
-    def __init__(self, profile: "Profile | None" = None, *, calibration: CameraCalibration | None = None,
-                 target: NestedTarget | None = None, mount: CameraMount | None = None,
-                 gear_b_m: np.ndarray | tuple[float, float, float] | None = None,
-                 detection: DetectionSettings | None = None) -> None:
+    def __init__(
+        self,
+        profile: Profile | None = None,
+        *,
+        calibration: CameraCalibration | None = None,
+        target: NestedTarget | None = None,
+        mount: CameraMount | None = None,
+        gear_b_m: np.ndarray | tuple[float, float, float] | None = None,
+        detection: DetectionSettings | None = None,
+    ) -> None:
         if profile is not None:
             target = target or NestedTarget.from_settings(profile.target)
             calibration = calibration or load_calibration(profile.calibration_path)
@@ -92,25 +103,42 @@ class Perception:
         self.target = target or NestedTarget.default()
         self.calibration = calibration
         self.mount = mount or CameraMount.default()
-        self.gear_b_m = np.asarray(gear_b_m if gear_b_m is not None else (0.0, 0.0, 0.0), float).reshape(3)
+        self.gear_b_m = np.asarray(
+            gear_b_m if gear_b_m is not None else (0.0, 0.0, 0.0), float
+        ).reshape(3)
         self.settings = detection or DetectionSettings()
         self.lens = Lens(calibration)
         self.detector = MarkerDetector(self.target.markers, self.settings, self.lens)
         self._markers = {m.name: m for m in self.target.markers}
-        self._local = {m.name: np.ascontiguousarray(m.local_object_points_m()) for m in self.target.markers}
+        self._local = {
+            m.name: np.ascontiguousarray(m.local_object_points_m()) for m in self.target.markers
+        }
         self._lock = threading.Lock()
         self.reset()
 
     @classmethod
-    def from_profile(cls, profile: "Profile", calibration: CameraCalibration | None = None) -> "Perception":
+    def from_profile(
+        cls, profile: Profile, calibration: CameraCalibration | None = None
+    ) -> Perception:
         return cls(profile, calibration=calibration)
 
     @classmethod
-    def from_parts(cls, target: NestedTarget, calibration: CameraCalibration, mount: CameraMount,
-                   gear_b_m: np.ndarray | tuple[float, float, float],
-                   detection: DetectionSettings | None = None) -> "Perception":
-        return cls(None, calibration=calibration, target=target, mount=mount, gear_b_m=gear_b_m,
-                   detection=detection)
+    def from_parts(
+        cls,
+        target: NestedTarget,
+        calibration: CameraCalibration,
+        mount: CameraMount,
+        gear_b_m: np.ndarray | tuple[float, float, float],
+        detection: DetectionSettings | None = None,
+    ) -> Perception:
+        return cls(
+            None,
+            calibration=calibration,
+            target=target,
+            mount=mount,
+            gear_b_m=gear_b_m,
+            detection=detection,
+        )
 
     def warm_up(self) -> None:
         """Run every detection path once on rendered frames, then forget them.
@@ -146,8 +174,9 @@ class Perception:
 
     # ---- one frame ---------------------------------------------------------------------
 
-    def process(self, frame: records.Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
-                ) -> records.FrameDetections:
+    def process(
+        self, frame: records.Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
+    ) -> records.FrameDetections:
         """Markers, poses and errors in one frame; raises CalibrationError on a size mismatch.
 
         ``roll_deg`` and ``pitch_deg`` are the drone's attitude at the frame's capture time:
@@ -169,8 +198,9 @@ class Perception:
             pitch_deg=float(pitch_deg),
         )
 
-    def _process(self, gray: np.ndarray, capture_time_s: float, roll_deg: float, pitch_deg: float
-                 ) -> tuple[list[records.MarkerMeasurement], list[str]]:
+    def _process(
+        self, gray: np.ndarray, capture_time_s: float, roll_deg: float, pitch_deg: float
+    ) -> tuple[list[records.MarkerMeasurement], list[str]]:
         stats = self.stats
         stats.frames += 1
         t0 = time.perf_counter()
@@ -187,17 +217,25 @@ class Perception:
         for name, det in result.detections.items():
             cell_px = quad_side_px(det.corners_px) / self._markers[name].cells
             if det.refined == "predicted":
-                problems.append(f"{name}: identified by its code where the other marker puts it "
-                                f"({cell_px:.1f} px cells), no pose of its own")
+                problems.append(
+                    f"{name}: identified by its code where the other marker puts it "
+                    f"({cell_px:.1f} px cells), no pose of its own"
+                )
                 continue
             if cell_px < self.settings.min_pose_cell_px:
-                problems.append(f"{name}: cells of {cell_px:.1f} px < min_pose_cell_px "
-                                f"{self.settings.min_pose_cell_px:g}, too small for an accurate pose")
+                problems.append(
+                    f"{name}: cells of {cell_px:.1f} px < min_pose_cell_px "
+                    f"{self.settings.min_pose_cell_px:g}, too small for an accurate pose"
+                )
                 continue
             try:
                 pose = solve_marker_pose(
-                    det.corners_px, self._local[name], self.lens, expected,
-                    self.settings.max_reprojection_error_px, self.settings.max_tilt_from_up_deg,
+                    det.corners_px,
+                    self._local[name],
+                    self.lens,
+                    expected,
+                    self.settings.max_reprojection_error_px,
+                    self.settings.max_tilt_from_up_deg,
                     normalized_corners=det.corners_n,
                 )
             except PoseRejected as exc:
@@ -211,19 +249,22 @@ class Perception:
         for name, (det, pose) in poses.items():
             marker = self._markers[name]
             p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
-            measurements.append(records.MarkerMeasurement(
-                marker=name,
-                dictionary=marker.dictionary,
-                id=marker.id,
-                corners_px=det.corners_px,
-                rvec=pose.rvec,
-                tvec_m=pose.tvec_m,
-                reprojection_error_px=pose.reprojection_error_px,
-                error=error_from_camera_pose(pose.rotation, p_t, self.mount, self.gear_b_m,
-                                             roll_deg, pitch_deg),
-                vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
-                capture_time_s=capture_time_s,
-            ))
+            measurements.append(
+                records.MarkerMeasurement(
+                    marker=name,
+                    dictionary=marker.dictionary,
+                    id=marker.id,
+                    corners_px=det.corners_px,
+                    rvec=pose.rvec,
+                    tvec_m=pose.tvec_m,
+                    reprojection_error_px=pose.reprojection_error_px,
+                    error=error_from_camera_pose(
+                        pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
+                    ),
+                    vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
+                    capture_time_s=capture_time_s,
+                )
+            )
             stats.found[name] = stats.found.get(name, 0) + 1
             stats.via[det.via] = stats.via.get(det.via, 0) + 1
         self._update_tracks(poses)
@@ -265,7 +306,9 @@ class Perception:
     def _update_tracks(self, poses: dict[str, tuple[Detection, MarkerPose]]) -> None:
         for name, (det, _) in poses.items():
             old = self._tracks.get(name)
-            velocity = det.corners_px - old.corners_px if old is not None and old.missed == 0 else None
+            velocity = (
+                det.corners_px - old.corners_px if old is not None and old.missed == 0 else None
+            )
             self._tracks[name] = _Track(det.corners_px, velocity)
         for name in list(self._tracks):
             if name not in poses:
@@ -324,4 +367,3 @@ def _to_gray(image: np.ndarray) -> np.ndarray:
     if img.ndim != 2:
         raise CalibrationError(f"frame must be a grey or colour image, got shape {np.shape(image)}")
     return np.ascontiguousarray(img)
-

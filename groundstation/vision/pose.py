@@ -87,11 +87,13 @@ def _exp_so3(wx, wy, wz):  # pragma: no cover - compiled
     kx, ky, kz = wx / theta, wy / theta, wz / theta
     c, s = math.cos(theta), math.sin(theta)
     v = 1.0 - c
-    return np.array([
-        [c + kx * kx * v, kx * ky * v - kz * s, kx * kz * v + ky * s],
-        [ky * kx * v + kz * s, c + ky * ky * v, ky * kz * v - kx * s],
-        [kz * kx * v - ky * s, kz * ky * v + kx * s, c + kz * kz * v],
-    ])
+    return np.array(
+        [
+            [c + kx * kx * v, kx * ky * v - kz * s, kx * kz * v + ky * s],
+            [ky * kx * v + kz * s, c + ky * ky * v, ky * kz * v - kx * s],
+            [kz * kx * v - ky * s, kz * ky * v + kx * s, c + kz * kz * v],
+        ]
+    )
 
 
 @njit(cache=True, nogil=True)
@@ -159,8 +161,22 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
             # d(projection)/dP, and dP/d(omega) = -[R X]_x, dP/dt = I.
             a0, a2 = iz, -x * iz * iz
             b1, b2 = iz, -y * iz * iz
-            jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = a2 * py, a0 * pz - a2 * px, -a0 * py, a0, 0.0, a2
-            jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = -b1 * pz + b2 * py, -b2 * px, b1 * px, 0.0, b1, b2
+            jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = (
+                a2 * py,
+                a0 * pz - a2 * px,
+                -a0 * py,
+                a0,
+                0.0,
+                a2,
+            )
+            jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = (
+                -b1 * pz + b2 * py,
+                -b2 * px,
+                b1 * px,
+                0.0,
+                b1,
+                b2,
+            )
             for u in range(6):
                 jtr[u] += jx[u] * ex + jy[u] * ey
                 for v in range(u, 6):
@@ -215,8 +231,12 @@ def _ippe_square(obj, xy):  # pragma: no cover - compiled
     for i in range(4):
         sx = -1.0 if i == 0 or i == 3 else 1.0
         sy = 1.0 if i < 2 else -1.0
-        if not (half > 0.0 and abs(obj[i, 0] - sx * half) <= tol and abs(obj[i, 1] - sy * half) <= tol
-                and abs(obj[i, 2]) <= tol):
+        if not (
+            half > 0.0
+            and abs(obj[i, 0] - sx * half) <= tol
+            and abs(obj[i, 1] - sy * half) <= tol
+            and abs(obj[i, 2]) <= tol
+        ):
             return -1, rots, ts
     h = homography_4pt(obj[:, :2].copy(), xy)
     if not np.isfinite(h).all():
@@ -276,9 +296,13 @@ def _ippe_square(obj, xy):  # pragma: no cover - compiled
         col0 /= math.sqrt(col0[0] ** 2 + col0[1] ** 2 + col0[2] ** 2)
         col1 -= (col1[0] * col0[0] + col1[1] * col0[1] + col1[2] * col0[2]) * col0
         col1 /= math.sqrt(col1[0] ** 2 + col1[1] ** 2 + col1[2] ** 2)
-        col2 = np.array([col0[1] * col1[2] - col0[2] * col1[1],
-                         col0[2] * col1[0] - col0[0] * col1[2],
-                         col0[0] * col1[1] - col0[1] * col1[0]])
+        col2 = np.array(
+            [
+                col0[1] * col1[2] - col0[2] * col1[1],
+                col0[2] * col1[0] - col0[0] * col1[2],
+                col0[0] * col1[1] - col0[1] * col1[0],
+            ]
+        )
         rt = np.empty((3, 3))
         for r in range(3):
             rt[r, 0], rt[r, 1], rt[r, 2] = col0[r], col1[r], col2[r]
@@ -370,14 +394,29 @@ def solve_marker_pose(
     xy2 = np.ascontiguousarray(xy.reshape(4, 2))
     n_sol, rots0, ts0 = _ippe_square(obj, xy2)
     if n_sol < 0:  # not the layout the compiled IPPE assumes: OpenCV's (which then refuses it too)
-        n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-        rots0 = np.array([cv2.Rodrigues(np.asarray(r, np.float64))[0] for r in rvecs[:n_sol]]).reshape(-1, 3, 3)
+        n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+        )
+        rots0 = np.array(
+            [cv2.Rodrigues(np.asarray(r, np.float64))[0] for r in rvecs[:n_sol]]
+        ).reshape(-1, 3, 3)
         ts0 = np.asarray(tvecs[:n_sol], np.float64).reshape(-1, 3)
     if n_sol == 0:
         raise PoseRejected("IPPE found no pose")
-    expected = _NO_NORMAL if expected_normal_c is None else np.asarray(expected_normal_c, np.float64)
+    expected = (
+        _NO_NORMAL if expected_normal_c is None else np.asarray(expected_normal_c, np.float64)
+    )
     rots, ts, errs, tilts = _polish(
-        obj, xy2, corners, rots0[:n_sol], ts0[:n_sol], expected, lens.k, lens.d, lens.r_max, lens.fisheye,
+        obj,
+        xy2,
+        corners,
+        rots0[:n_sol],
+        ts0[:n_sol],
+        expected,
+        lens.k,
+        lens.d,
+        lens.r_max,
+        lens.fisheye,
     )
     candidates = [(None, ts[i], rots[i], float(errs[i]), float(tilts[i])) for i in range(n_sol)]
     candidates.sort(key=lambda c: c[3])  # best fit first

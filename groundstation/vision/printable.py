@@ -109,7 +109,9 @@ class Sheet:
                     start = c
                     while c < m.cells and not m.cells_white[r, c]:
                         c += 1
-                    rects.append(Rect(x0 + start * cell, y0 + r * cell, (c - start) * cell, cell, 0.0))
+                    rects.append(
+                        Rect(x0 + start * cell, y0 + r * cell, (c - start) * cell, cell, 0.0)
+                    )
             out.append(rects)
         return out
 
@@ -142,7 +144,9 @@ def layout_sheet(target: NestedTarget, page: str = "A4", landscape: bool = False
         tick_w = 0.3
         x = bar_x + i * 10.0 - tick_w / 2
         x = min(max(x, bar_x), bar_x + SCALE_BAR_MM - tick_w)
-        rects.append(Rect(x, y_bar - (2.5 if i % 5 == 0 else 1.5), tick_w, 2.5 if i % 5 == 0 else 1.5, 0.0))
+        rects.append(
+            Rect(x, y_bar - (2.5 if i % 5 == 0 else 1.5), tick_w, 2.5 if i % 5 == 0 else 1.5, 0.0)
+        )
     texts = [
         Text(bar_x - 0.8, y_bar - 3.8, 2.2, "0"),
         Text(bar_x + 50.0 - 1.8, y_bar - 3.8, 2.2, "50"),
@@ -179,8 +183,8 @@ def _rect_coverage(img: np.ndarray, rect: Rect, px_per_mm: float) -> None:
     h, w = img.shape
     xs = np.array([rect.x_mm, rect.x_mm + rect.w_mm]) * px_per_mm
     ys = np.array([rect.y_mm, rect.y_mm + rect.h_mm]) * px_per_mm
-    c0, c1 = max(0, int(math.floor(xs[0]))), min(w, int(math.ceil(xs[1])))
-    r0, r1 = max(0, int(math.floor(ys[0]))), min(h, int(math.ceil(ys[1])))
+    c0, c1 = max(0, math.floor(xs[0])), min(w, math.ceil(xs[1]))
+    r0, r1 = max(0, math.floor(ys[0])), min(h, math.ceil(ys[1]))
     if c0 >= c1 or r0 >= r1:
         return
     cov = np.outer(_coverage(ys - r0, r1 - r0)[0], _coverage(xs - c0, c1 - c0)[0])
@@ -209,8 +213,16 @@ def render_png_image(sheet: Sheet, dpi: float) -> np.ndarray:
         (_, base_h), _ = cv2.getTextSize("H", cv2.FONT_HERSHEY_SIMPLEX, 1.0, 1)
         scale = cap_px / base_h
         thickness = max(1, round(scale * 1.6))
-        cv2.putText(img, t.text, (round(t.x_mm * px_per_mm), round(t.y_mm * px_per_mm)),
-                    cv2.FONT_HERSHEY_SIMPLEX, scale, 0, thickness, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            t.text,
+            (round(t.x_mm * px_per_mm), round(t.y_mm * px_per_mm)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            scale,
+            0,
+            thickness,
+            cv2.LINE_AA,
+        )
     return img
 
 
@@ -224,14 +236,25 @@ def png_bytes(image: np.ndarray, dpi: float) -> bytes:
     data = encoded.tobytes()
     ppm = round(dpi / MM_PER_INCH * 1000.0)
     body = struct.pack(">IIB", ppm, ppm, 1)  # unit 1 = metre
-    chunk = struct.pack(">I", len(body)) + b"pHYs" + body + struct.pack(">I", zlib.crc32(b"pHYs" + body))
+    chunk = (
+        struct.pack(">I", len(body))
+        + b"pHYs"
+        + body
+        + struct.pack(">I", zlib.crc32(b"pHYs" + body))
+    )
     ihdr_end = 8 + 4 + 4 + 13 + 4  # signature, length, type, IHDR data, crc
     return data[:ihdr_end] + chunk + data[ihdr_end:]
 
 
 # ------------------------------------------------------------------------------- pdf
 def _pdf_text(s: str) -> str:
-    return s.encode("ascii", "replace").decode("ascii").replace("\\", "\\\\").replace("(", "\\(").replace(")", "\\)")
+    return (
+        s.encode("ascii", "replace")
+        .decode("ascii")
+        .replace("\\", "\\\\")
+        .replace("(", "\\(")
+        .replace(")", "\\)")
+    )
 
 
 def pdf_bytes(sheet: Sheet) -> bytes:
@@ -260,8 +283,10 @@ def pdf_bytes(sheet: Sheet) -> bytes:
     objects = [
         b"<< /Type /Catalog /Pages 2 0 R /ViewerPreferences << /PrintScaling /None >> >>",
         b"<< /Type /Pages /Kids [3 0 R] /Count 1 >>",
-        (f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w_pt:.4f} {h_pt:.4f}] "
-         "/Resources << /Font << /F1 4 0 R >> >> /Contents 5 0 R >>").encode("ascii"),
+        (
+            f"<< /Type /Page /Parent 2 0 R /MediaBox [0 0 {w_pt:.4f} {h_pt:.4f}] "
+            "/Resources << /Font << /F1 4 0 R >> >> /Contents 5 0 R >>"
+        ).encode("ascii"),
         b"<< /Type /Font /Subtype /Type1 /BaseFont /Helvetica /Encoding /WinAnsiEncoding >>",
         b"<< /Length " + str(len(content)).encode() + b" >>\nstream\n" + content + b"endstream",
         b"<< /Title (Perching target) /Producer (groundstation target) >>",
@@ -275,13 +300,19 @@ def pdf_bytes(sheet: Sheet) -> bytes:
     out += f"xref\n0 {len(objects) + 1}\n0000000000 65535 f \n".encode()
     for off in offsets:
         out += f"{off:010d} 00000 n \n".encode()
-    out += (f"trailer\n<< /Size {len(objects) + 1} /Root 1 0 R /Info {len(objects)} 0 R >>\n"
-            f"startxref\n{xref}\n%%EOF\n").encode()
+    out += (
+        f"trailer\n<< /Size {len(objects) + 1} /Root 1 0 R /Info {len(objects)} 0 R >>\n"
+        f"startxref\n{xref}\n%%EOF\n"
+    ).encode()
     return bytes(out)
 
 
 def write_target(
-    path: Path | str, target: NestedTarget, *, page: str = "A4", dpi: float = 300.0,
+    path: Path | str,
+    target: NestedTarget,
+    *,
+    page: str = "A4",
+    dpi: float = 300.0,
     landscape: bool = False,
 ) -> Sheet:
     """Write the printable target to ``path`` (.png or .pdf, chosen by the extension)."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
 import numpy as np
 
 from groundstation.frames import CameraMount, Pose, target_in_camera
@@ -48,10 +49,12 @@ MIN_TEXELS_PER_PX = 2.0
 #: Texels the shared level cache may hold (float32, so 4 bytes each) before dropping the oldest.
 CACHE_TEXELS = 40_000_000
 #: Levels shared by every camera rendering the same target: {(id(target), k): texture}.
-_LEVEL_CACHE: dict[tuple[int, int, float], tuple["NestedTarget", np.ndarray]] = {}
+_LEVEL_CACHE: dict[tuple[int, int, float], tuple[NestedTarget, np.ndarray]] = {}
 
 
-def level_texture(target: NestedTarget, k: int, blur_texels: float = LEVEL_BLUR_TEXELS) -> np.ndarray:
+def level_texture(
+    target: NestedTarget, k: int, blur_texels: float = LEVEL_BLUR_TEXELS
+) -> np.ndarray:
     """Paper fraction of ``target`` at 2**(k/2) px/m, pre-blurred (cached per target)."""
     import cv2
 
@@ -177,8 +180,10 @@ class SyntheticCamera:
             corners = px[:: len(s)]
             finite = bool(np.all(np.isfinite(px)))
             inside = finite and bool(
-                np.all(px[:, 0] >= -0.5 + margin_px) and np.all(px[:, 0] <= cal.width_px - 0.5 - margin_px)
-                and np.all(px[:, 1] >= -0.5 + margin_px) and np.all(px[:, 1] <= cal.height_px - 0.5 - margin_px)
+                np.all(px[:, 0] >= -0.5 + margin_px)
+                and np.all(px[:, 0] <= cal.width_px - 0.5 - margin_px)
+                and np.all(px[:, 1] >= -0.5 + margin_px)
+                and np.all(px[:, 1] <= cal.height_px - 0.5 - margin_px)
             )
             sides = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)
             views[m.name] = MarkerView(
@@ -213,7 +218,7 @@ class SyntheticCamera:
 
     def _choose_level(self, px_per_m: float) -> int:
         """Coarsest half-octave level with at least ``px_per_m`` texels per metre."""
-        k = int(math.ceil(2.0 * math.log2(max(px_per_m, 1.0)) - 1e-9))
+        k = math.ceil(2.0 * math.log2(max(px_per_m, 1.0)) - 1e-9)
         k = min(max(k, MIN_LEVEL), MAX_LEVEL)
         area_m2 = (self._x1 - self._x0) * (self._y1 - self._y0)
         while k > MIN_LEVEL and area_m2 * level_ppm(k) ** 2 > MAX_TEXELS:
@@ -240,11 +245,19 @@ class SyntheticCamera:
         """
         r_ct, t_ct = self.target_in_camera(drone, target_pose)
         return self.render_camera(
-            r_ct, t_ct, rng=rng, noise_sigma=noise_sigma, blur_sigma_px=blur_sigma_px,
-            motion_blur_px=motion_blur_px, exposure_gain=exposure_gain, background=background,
+            r_ct,
+            t_ct,
+            rng=rng,
+            noise_sigma=noise_sigma,
+            blur_sigma_px=blur_sigma_px,
+            motion_blur_px=motion_blur_px,
+            exposure_gain=exposure_gain,
+            background=background,
         )
 
-    def render_ideal(self, r_ct: np.ndarray, t_ct: np.ndarray, background: float | np.ndarray | None = None) -> np.ndarray:
+    def render_ideal(
+        self, r_ct: np.ndarray, t_ct: np.ndarray, background: float | np.ndarray | None = None
+    ) -> np.ndarray:
         """Noise-free float32 radiance (grey levels) for the target pose in the camera frame."""
         import cv2
 
@@ -275,9 +288,11 @@ class SyntheticCamera:
             texture = level_texture(self.target, k, self.level_blur_texels)
             ppm = level_ppm(k)
             to_texel = np.array(
-                [[ppm, 0.0, -self._x0 * ppm - 0.5],
-                 [0.0, -ppm, self._y1 * ppm - 0.5],
-                 [0.0, 0.0, 1.0]]
+                [
+                    [ppm, 0.0, -self._x0 * ppm - 0.5],
+                    [0.0, -ppm, self._y1 * ppm - 0.5],
+                    [0.0, 0.0, 1.0],
+                ]
             )
             hinv = np.linalg.inv(homography)
             m = to_texel @ hinv
@@ -292,16 +307,28 @@ class SyntheticCamera:
                 maps.reshape(-1, 2)[self._invalid] = -10.0
             if np.ndim(bg_frac) == 0:
                 frac = cv2.remap(
-                    texture, maps, None, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_CONSTANT, borderValue=float(bg_frac),
+                    texture,
+                    maps,
+                    None,
+                    cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=float(bg_frac),
                 )
             else:
                 frac = np.array(bg_frac, dtype=np.float32, copy=True)
-                cv2.remap(texture, maps, None, cv2.INTER_LINEAR, dst=frac,
-                          borderMode=cv2.BORDER_TRANSPARENT)
+                cv2.remap(
+                    texture,
+                    maps,
+                    None,
+                    cv2.INTER_LINEAR,
+                    dst=frac,
+                    borderMode=cv2.BORDER_TRANSPARENT,
+                )
         if self.supersample > 1:
             frac = cv2.resize(
-                frac, (self.calibration.width_px, self.calibration.height_px), interpolation=cv2.INTER_AREA
+                frac,
+                (self.calibration.width_px, self.calibration.height_px),
+                interpolation=cv2.INTER_AREA,
             )
         return frac * np.float32(contrast) + np.float32(self.black_level)
 
@@ -339,7 +366,9 @@ class SyntheticCamera:
         oy = int(gen.integers(0, h + 1))
         ox = int(gen.integers(0, w + 1))
         noise = self._noise_bank[oy : oy + h, ox : ox + w]
-        return cv2.addWeighted(img, float(exposure_gain), noise, float(noise_sigma), 0.0, dtype=cv2.CV_8U)
+        return cv2.addWeighted(
+            img, float(exposure_gain), noise, float(noise_sigma), 0.0, dtype=cv2.CV_8U
+        )
 
 
 def motion_blur_kernel(dx_px: float, dy_px: float) -> np.ndarray:
@@ -348,13 +377,13 @@ def motion_blur_kernel(dx_px: float, dy_px: float) -> np.ndarray:
     The sweep is centred on the pixel, so the blurred image keeps the mid-exposure position.
     """
     length = math.hypot(dx_px, dy_px)
-    half = int(math.ceil(max(abs(dx_px), abs(dy_px)) / 2)) + 1
+    half = math.ceil(max(abs(dx_px), abs(dy_px)) / 2) + 1
     size = 2 * half + 1
     kernel = np.zeros((size, size), np.float64)
-    n = max(8, int(math.ceil(length * 8)))
+    n = max(8, math.ceil(length * 8))
     for s in (np.arange(n) + 0.5) / n - 0.5:
         x, y = half + s * dx_px, half + s * dy_px
-        x0, y0 = int(math.floor(x)), int(math.floor(y))
+        x0, y0 = math.floor(x), math.floor(y)
         fx, fy = x - x0, y - y0
         kernel[y0, x0] += (1 - fx) * (1 - fy)
         kernel[y0, x0 + 1] += fx * (1 - fy)

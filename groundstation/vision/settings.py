@@ -13,20 +13,39 @@ if TYPE_CHECKING:
     from groundstation.frames import CameraMount
 
 ARUCO_DICTIONARIES = (
-    "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_4X4_1000",
-    "DICT_5X5_50", "DICT_5X5_100", "DICT_5X5_250", "DICT_5X5_1000",
-    "DICT_6X6_50", "DICT_6X6_100", "DICT_6X6_250", "DICT_6X6_1000",
-    "DICT_7X7_50", "DICT_7X7_100", "DICT_7X7_250", "DICT_7X7_1000",
-    "DICT_ARUCO_ORIGINAL", "DICT_ARUCO_MIP_36h12",
-    "DICT_APRILTAG_16h5", "DICT_APRILTAG_25h9", "DICT_APRILTAG_36h10", "DICT_APRILTAG_36h11",
+    "DICT_4X4_50",
+    "DICT_4X4_100",
+    "DICT_4X4_250",
+    "DICT_4X4_1000",
+    "DICT_5X5_50",
+    "DICT_5X5_100",
+    "DICT_5X5_250",
+    "DICT_5X5_1000",
+    "DICT_6X6_50",
+    "DICT_6X6_100",
+    "DICT_6X6_250",
+    "DICT_6X6_1000",
+    "DICT_7X7_50",
+    "DICT_7X7_100",
+    "DICT_7X7_250",
+    "DICT_7X7_1000",
+    "DICT_ARUCO_ORIGINAL",
+    "DICT_ARUCO_MIP_36h12",
+    "DICT_APRILTAG_16h5",
+    "DICT_APRILTAG_25h9",
+    "DICT_APRILTAG_36h10",
+    "DICT_APRILTAG_36h11",
 )
 
 #: Number of markers in each dictionary (ids are 0 .. n-1); tests check it against OpenCV.
 ARUCO_DICTIONARY_SIZES = {
     **{f"DICT_{b}X{b}_{n}": n for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)},
-    "DICT_ARUCO_ORIGINAL": 1024, "DICT_ARUCO_MIP_36h12": 250,
-    "DICT_APRILTAG_16h5": 30, "DICT_APRILTAG_25h9": 35,
-    "DICT_APRILTAG_36h10": 2320, "DICT_APRILTAG_36h11": 587,
+    "DICT_ARUCO_ORIGINAL": 1024,
+    "DICT_ARUCO_MIP_36h12": 250,
+    "DICT_APRILTAG_16h5": 30,
+    "DICT_APRILTAG_25h9": 35,
+    "DICT_APRILTAG_36h10": 2320,
+    "DICT_APRILTAG_36h11": 587,
 }
 
 
@@ -53,7 +72,7 @@ class MarkerSettings(StrictModel):
         return value
 
     @model_validator(mode="after")
-    def _id_in_dictionary(self) -> "MarkerSettings":
+    def _id_in_dictionary(self) -> MarkerSettings:
         size = ARUCO_DICTIONARY_SIZES[self.dictionary]
         if self.id >= size:
             raise ValueError(
@@ -72,23 +91,29 @@ def _default_markers() -> list[MarkerSettings]:
 class TargetSettings(StrictModel):
     """The perching target: the first marker is the large one (stage 1), the second the small."""
 
-    markers: list[MarkerSettings] = Field(default_factory=_default_markers, min_length=1, max_length=2)
+    markers: list[MarkerSettings] = Field(
+        default_factory=_default_markers, min_length=1, max_length=2
+    )
     quiet_zone_m: float = Field(
-        0.025, ge=0, lt=1,
+        0.025,
+        ge=0,
+        lt=1,
         description="White margin around the large marker on the printed sheet (one large-marker "
         "cell by default); the synthetic camera renders the paper this far out.",
     )
 
     @model_validator(mode="after")
-    def _distinct_markers(self) -> "TargetSettings":
+    def _distinct_markers(self) -> TargetSettings:
         names = [m.name for m in self.markers]
         if len(set(names)) != len(names):
             raise ValueError(f"marker names must differ, got {names}")
         codes = [(m.dictionary, m.id) for m in self.markers]
         for i, code in enumerate(codes):
             if code in codes[:i]:
-                raise ValueError(f"markers {names[codes.index(code)]!r} and {names[i]!r} are both "
-                                 f"{code[0]} id {code[1]}: they must differ")
+                raise ValueError(
+                    f"markers {names[codes.index(code)]!r} and {names[i]!r} are both "
+                    f"{code[0]} id {code[1]}: they must differ"
+                )
         return self
 
 
@@ -102,7 +127,7 @@ class MountSettings(StrictModel):
         (0.0, 0.0, 0.0), description="Extra rotation of the camera about body x, y, z."
     )
 
-    def camera_mount(self) -> "CameraMount":
+    def camera_mount(self) -> CameraMount:
         """The mount as ``frames.CameraMount`` (R_BC and the lens position in B)."""
         from groundstation.frames import CameraMount
 
@@ -117,7 +142,9 @@ class CameraSettings(StrictModel):
         Path("calibration/fpv_wide_640x480.yaml"),
         description="OpenCV FileStorage YAML; relative paths are relative to the profile file.",
     )
-    frame_rate_hz: float = Field(30.0, gt=0, le=240, description="Frames per second the camera delivers.")
+    frame_rate_hz: float = Field(
+        30.0, gt=0, le=240, description="Frames per second the camera delivers."
+    )
     mount: MountSettings = Field(default_factory=MountSettings)
 
 
@@ -131,10 +158,15 @@ class DetectionSettings(StrictModel):
         True, description="Detect in a window around each marker's last (or predicted) position."
     )
     roi_margin: float = Field(
-        0.6, ge=0, le=5, description="The window grows on each side by this fraction of the marker size."
+        0.6,
+        ge=0,
+        le=5,
+        description="The window grows on each side by this fraction of the marker size.",
     )
     roi_marker_side_px: int = Field(
-        40, ge=16, le=400,
+        40,
+        ge=16,
+        le=400,
         description="A tracked marker is downscaled (integer factor) to about this side before detection.",
     )
     corner_refinement: Literal["edges", "subpix", "contour", "none"] = Field(
@@ -157,36 +189,46 @@ class DetectionSettings(StrictModel):
         8.0, ge=4, description="Smallest marker side the full-frame search looks for."
     )
     min_marker_distance_rate: float = Field(
-        0.05, ge=0, le=0.5,
+        0.05,
+        ge=0,
+        le=0.5,
         description="Quads whose corners are closer than this fraction of the perimeter count as "
         "one candidate. OpenCV's 0.125 merges a marker with the outline of a one-cell quiet zone "
         "on a darker ceiling and then often keeps the wrong one.",
     )
     polygon_accuracy_rate: float = Field(
-        0.05, gt=0, le=0.2,
+        0.05,
+        gt=0,
+        le=0.2,
         description="Quad-fit tolerance as a fraction of the perimeter; above OpenCV's 0.03 so that "
         "edges bent by a wide lens near the image border still pass.",
     )
     min_pose_cell_px: float = Field(
-        3.5, ge=0, le=50,
+        3.5,
+        ge=0,
+        le=50,
         description="Ignore a marker whose code cells are smaller than this in the image (px): "
         "its edges then blur into the code and its range is off by up to ~2 %. 3.5 px keeps "
         "the small 25 mm marker to ~34 cm and the large 150 mm one to ~2.4 m on the default lens.",
     )
     nested_read_min_cell_px: float = Field(
-        1.2, ge=0.5, le=50,
+        1.2,
+        ge=0.5,
+        le=50,
         description="A nested marker too small to track or detect (px per code cell) is still "
         "identified down to this cell size by reading its code cells, deblurred, where the "
         "other marker puts it (detection only: such a read gives no pose of its own).",
     )
     max_tilt_from_up_deg: float = Field(
-        40.0, gt=0, le=90,
+        40.0,
+        gt=0,
+        le=90,
         description="Reject a pose whose recovered target normal is further than this from the "
         "attitude's up (the target hangs level on a ceiling).",
     )
 
     @model_validator(mode="after")
-    def _odd_windows(self) -> "DetectionSettings":
+    def _odd_windows(self) -> DetectionSettings:
         for key in ("search_window_min_px", "search_window_max_px"):
             value = getattr(self, key)
             if value % 2 == 0:

@@ -13,9 +13,10 @@ positions; the synthetic camera and the printable sheet both use it.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import TYPE_CHECKING, Iterable
+from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,8 +30,8 @@ class TargetError(ValueError):
     """A target that cannot be built or printed; the message names the marker."""
 
 
-@lru_cache(maxsize=None)
-def aruco_dictionary(name: str) -> "cv2.aruco.Dictionary":
+@cache
+def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     """OpenCV's predefined ArUco dictionary called ``name`` (e.g. ``"DICT_4X4_1000"``)."""
     import cv2
 
@@ -99,12 +100,15 @@ class TargetMarker:
         y1 = self.offset_m[1] + half - row * self.cell_m
         return x0, x0 + self.cell_m, y1 - self.cell_m, y1
 
-    def aruco_dictionary(self) -> "cv2.aruco.Dictionary":
+    def aruco_dictionary(self) -> cv2.aruco.Dictionary:
         return aruco_dictionary(self.dictionary)
 
 
 def make_marker(
-    name: str, dictionary: str, marker_id: int, side_length_m: float,
+    name: str,
+    dictionary: str,
+    marker_id: int,
+    side_length_m: float,
     offset_m: Iterable[float] = (0.0, 0.0, 0.0),
 ) -> TargetMarker:
     """Build one marker, checking its dictionary and id (errors name the marker)."""
@@ -113,19 +117,25 @@ def make_marker(
     except TargetError as exc:
         raise TargetError(f"marker {name!r}: {exc}") from None
     if not 0 <= int(marker_id) < size:
-        raise TargetError(f"marker {name!r}: id {marker_id} is not in {dictionary} (ids 0..{size - 1})")
+        raise TargetError(
+            f"marker {name!r}: id {marker_id} is not in {dictionary} (ids 0..{size - 1})"
+        )
     if not side_length_m > 0:
         raise TargetError(f"marker {name!r}: side_length_m must be positive, got {side_length_m}")
     offset = np.asarray(tuple(offset_m), dtype=float).reshape(3)
     if abs(offset[2]) > 0:
-        raise TargetError(f"marker {name!r}: offset_m z must be 0 (markers are printed on the target plane)")
+        raise TargetError(
+            f"marker {name!r}: offset_m z must be 0 (markers are printed on the target plane)"
+        )
     h = side_length_m / 2
     corners = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]]) + offset
     for arr in (offset, corners):
         arr.setflags(write=False)
     cells = marker_cells(dictionary, int(marker_id))
     cells.setflags(write=False)
-    return TargetMarker(name, dictionary, int(marker_id), float(side_length_m), offset, corners, cells)
+    return TargetMarker(
+        name, dictionary, int(marker_id), float(side_length_m), offset, corners, cells
+    )
 
 
 def _coverage(edges_texel: np.ndarray, count: int) -> np.ndarray:
@@ -154,14 +164,15 @@ class NestedTarget:
         self.quiet_zone_m = float(quiet_zone_m)
 
     @classmethod
-    def from_settings(cls, settings: "TargetSettings") -> "NestedTarget":
+    def from_settings(cls, settings: TargetSettings) -> NestedTarget:
         markers = [
-            make_marker(m.name, m.dictionary, m.id, m.side_length_m, m.offset_m) for m in settings.markers
+            make_marker(m.name, m.dictionary, m.id, m.side_length_m, m.offset_m)
+            for m in settings.markers
         ]
         return cls(markers, settings.quiet_zone_m)
 
     @classmethod
-    def default(cls) -> "NestedTarget":
+    def default(cls) -> NestedTarget:
         """The paper's target (150 mm DICT_4X4_1000 id 997, 25 mm DICT_ARUCO_ORIGINAL id 5)."""
         from groundstation.vision.settings import TargetSettings
 
@@ -200,8 +211,14 @@ class NestedTarget:
             x1 = m.offset_m[0] + m.side_length_m / 2 + pad
             y0 = m.offset_m[1] - m.side_length_m / 2 - pad
             y1 = m.offset_m[1] + m.side_length_m / 2 + pad
-            lx0, lx1 = large.offset_m[0] - large.side_length_m / 2, large.offset_m[0] + large.side_length_m / 2
-            ly0, ly1 = large.offset_m[1] - large.side_length_m / 2, large.offset_m[1] + large.side_length_m / 2
+            lx0, lx1 = (
+                large.offset_m[0] - large.side_length_m / 2,
+                large.offset_m[0] + large.side_length_m / 2,
+            )
+            ly0, ly1 = (
+                large.offset_m[1] - large.side_length_m / 2,
+                large.offset_m[1] + large.side_length_m / 2,
+            )
             if x0 < lx0 or x1 > lx1 or y0 < ly0 or y1 > ly1:
                 raise TargetError(
                     f"marker {m.name!r} ({m.side_length_m * 1000:g} mm at {tuple(m.offset_m[:2])}) with a "
@@ -228,8 +245,10 @@ class NestedTarget:
         pad = self.quiet_zone_m if margin_m is None else float(margin_m)
         pts = np.vstack([m.object_points_m for m in self.markers])
         return (
-            float(pts[:, 0].min() - pad), float(pts[:, 0].max() + pad),
-            float(pts[:, 1].min() - pad), float(pts[:, 1].max() + pad),
+            float(pts[:, 0].min() - pad),
+            float(pts[:, 0].max() + pad),
+            float(pts[:, 1].min() - pad),
+            float(pts[:, 1].max() + pad),
         )
 
     def texture_shape(self, px_per_m: float, margin_m: float | None = None) -> tuple[int, int]:
@@ -237,8 +256,11 @@ class NestedTarget:
         return math.ceil((y1 - y0) * px_per_m - 1e-9), math.ceil((x1 - x0) * px_per_m - 1e-9)
 
     def paper_fraction(
-        self, px_per_m: float, margin_m: float | None = None,
-        origin_m: tuple[float, float] | None = None, shape: tuple[int, int] | None = None,
+        self,
+        px_per_m: float,
+        margin_m: float | None = None,
+        origin_m: tuple[float, float] | None = None,
+        shape: tuple[int, int] | None = None,
     ) -> np.ndarray:
         """Float32 image of the target: 1 = paper, 0 = ink, exact area coverage per texel.
 
@@ -252,15 +274,17 @@ class NestedTarget:
         x0, y1 = origin_m if origin_m is not None else (ex0, ey1)
         rows, cols = shape if shape is not None else self.texture_shape(px_per_m, margin_m)
         if rows * cols > 400_000_000:
-            raise TargetError(f"texture of {rows}x{cols} px is too large; lower px_per_m ({px_per_m})")
+            raise TargetError(
+                f"texture of {rows}x{cols} px is too large; lower px_per_m ({px_per_m})"
+            )
         img = np.ones((rows, cols), np.float32)
         for m in self.markers:
             n = m.cells
             half = m.side_length_m / 2
             xs = (m.offset_m[0] - half + np.arange(n + 1) * m.cell_m - x0) * px_per_m
             ds = (y1 - (m.offset_m[1] + half - np.arange(n + 1) * m.cell_m)) * px_per_m
-            c_lo, c_hi = max(0, int(math.floor(xs[0]))), min(cols, int(math.ceil(xs[-1])))
-            r_lo, r_hi = max(0, int(math.floor(ds[0]))), min(rows, int(math.ceil(ds[-1])))
+            c_lo, c_hi = max(0, math.floor(xs[0])), min(cols, math.ceil(xs[-1]))
+            r_lo, r_hi = max(0, math.floor(ds[0])), min(rows, math.ceil(ds[-1]))
             if c_lo >= c_hi or r_lo >= r_hi:
                 continue
             cx = _coverage(xs - c_lo, c_hi - c_lo)  # (n, w)

@@ -32,7 +32,10 @@ class LinkHealthPanel(Static):
     def refresh_from(self, view: TelemetryView, now_s: float, *, figures_due: bool = True) -> None:
         """Repaint when a level changed, else only when the figures are due (slow rate)."""
         readings = view.link_health(now_s)
-        levels_changed = any(self.readings.get(r.key, r).level is not r.level for r in readings) or not self.readings
+        levels_changed = (
+            any(self.readings.get(r.key, r).level is not r.level for r in readings)
+            or not self.readings
+        )
         if not (figures_due or levels_changed):
             return
         self.readings = {r.key: r for r in readings}

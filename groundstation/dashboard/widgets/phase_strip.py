@@ -41,7 +41,9 @@ class PhaseStrip(Static):
 
     def refresh_from(self, view: TelemetryView, now_s: float, *, figures_due: bool = True) -> None:
         """Repaint on a new phase, reason or attempt; the running time only when due."""
-        changed = (view.phase, view.previous_phase, view.reason, view.attempt) != getattr(self, "_last_phase", None)
+        changed = (view.phase, view.previous_phase, view.reason, view.attempt) != getattr(
+            self, "_last_phase", None
+        )
         if not (figures_due or changed):
             return
         self._last_phase = (view.phase, view.previous_phase, view.reason, view.attempt)
@@ -50,13 +52,19 @@ class PhaseStrip(Static):
         anchor = current if current in self.strip else view.previous_phase
         idx = self.strip.index(anchor) if anchor in self.strip else -1
         self.current = current
-        self.done = {name for i, name in enumerate(self.strip) if i < idx or (i == idx and name != current)}
+        self.done = {
+            name for i, name in enumerate(self.strip) if i < idx or (i == idx and name != current)
+        }
         self.badge = current.upper() if current and current not in self.strip else ""
         if current is None:
             self.info = "waiting for the planner"
         else:
             tip = view.time_in_phase_s(now_s)
-            parts = [current, f"{tip:5.1f} s in phase" if tip is not None else "", f"attempt {view.attempt}"]
+            parts = [
+                current,
+                f"{tip:5.1f} s in phase" if tip is not None else "",
+                f"attempt {view.attempt}",
+            ]
             if view.reason:
                 parts.append(f"last: {view.reason}")
             self.info = "  |  ".join(p for p in parts if p)
@@ -69,8 +77,16 @@ class PhaseStrip(Static):
         grid.add_column(width=10, justify="center", no_wrap=True)
         cells = []
         for name in self.strip:
-            style = CURRENT_STYLE if name == current else DONE_STYLE if name in self.done else TODO_STYLE
+            style = (
+                CURRENT_STYLE
+                if name == current
+                else DONE_STYLE
+                if name in self.done
+                else TODO_STYLE
+            )
             cells.append(Text(PHASE_LABELS.get(name, name), style=style, justify="center"))
-        cells.append(Text(self.badge, style=BADGE_STYLES.get(current or "", "bold"), justify="center"))
+        cells.append(
+            Text(self.badge, style=BADGE_STYLES.get(current or "", "bold"), justify="center")
+        )
         grid.add_row(*cells)
         set_text(self, Group(grid, Text(self.info, no_wrap=True, overflow="ellipsis")), key)

@@ -11,7 +11,12 @@ from groundstation.dashboard.view import Level, TelemetryView, plot_span_cm, spa
 from groundstation.dashboard.widgets._util import LEVEL_STYLES, set_text
 from groundstation.records import TrackStatus
 
-AXES = (("x_cm", "e_x", "cm"), ("y_cm", "e_y", "cm"), ("z_cm", "e_z", "cm"), ("psi_deg", "e_psi", "deg"))
+AXES = (
+    ("x_cm", "e_x", "cm"),
+    ("y_cm", "e_y", "cm"),
+    ("z_cm", "e_z", "cm"),
+    ("psi_deg", "e_psi", "deg"),
+)
 #: Smallest full scale of each sparkline (cm, cm, cm, deg): noise near zero stays flat.
 SPARK_FULL_SCALE = {"x_cm": 1.0, "y_cm": 1.0, "z_cm": 5.0, "psi_deg": 1.0}
 ROLE_STYLES = {
@@ -90,13 +95,16 @@ class PoseErrorPanel(Horizontal):
                 text.append(f"{value:+9.1f} {unit:<4}", style="bold")
             text.append(" ")
             text.append(
-                sparkline([abs(v) for v in series[key]], spark_w, SPARK_FULL_SCALE[key]), style="dodger_blue1"
+                sparkline([abs(v) for v in series[key]], spark_w, SPARK_FULL_SCALE[key]),
+                style="dodger_blue1",
             )
             text.append("\n")
         est = view.estimate
         stage = est.stage if est is not None else None
         text.append("stage  ", style="grey62")
-        text.append(STAGE_TEXT.get(stage, "-- (no valid track)") + "\n", style="bold" if stage else "grey50")
+        text.append(
+            STAGE_TEXT.get(stage, "-- (no valid track)") + "\n", style="bold" if stage else "grey50"
+        )
         text.append("tracks ", style="grey62")
         tracks = view.tracks()
         for name, status, missed in tracks:
@@ -111,6 +119,8 @@ class PoseErrorPanel(Horizontal):
             text.append("--", style=LEVEL_STYLES[Level.IDLE])
         else:
             stale = view.camera_expected and age > view.settings.warn_frame_age_s
-            text.append(f" {age * 1000:.0f} ms ", style=LEVEL_STYLES[Level.WARN if stale else Level.OK])
+            text.append(
+                f" {age * 1000:.0f} ms ", style=LEVEL_STYLES[Level.WARN if stale else Level.OK]
+            )
         self.plot.paint(view)
         set_text(figures, text)
