@@ -33,7 +33,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--uri", default="sim://square", help="cflib URI (radio://..., usb://0, sim://name)"
     )
-    p.add_argument("--profile", type=Path, help="profile TOML (default: profiles/default.toml)")
+    p.add_argument(
+        "--profile", type=Path, help="profile TOML or shipped profile name (default: default)"
+    )
     p.add_argument("--side-m", type=float, default=0.5, help="side of the square (m)")
     p.add_argument("--height-m", type=float, default=0.5, help="flight height above take-off (m)")
     p.add_argument("--tolerance-m", type=float, default=0.05, help="corner reached within (m)")

@@ -1,6 +1,6 @@
 """``GroundStation``: the Python API for flight scripts.
 
-    async with GroundStation("profiles/default.toml", uri="sim://") as gs:
+    async with GroundStation("default", uri="sim://") as gs:
         async for phase in gs.phases(): ...        # in another task
         summary = await gs.perch()
 

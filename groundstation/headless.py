@@ -17,6 +17,7 @@ from groundstation.records import (
     PlannerTick,
 )
 from groundstation.summary import RunSummary
+from groundstation.vocabulary import EventLevel
 
 
 def _fmt_error(e) -> str:
@@ -74,7 +75,7 @@ class ProgressPrinter:
                     self._battery = rec
                 elif isinstance(rec, LinkState):
                     self._link = rec
-                elif isinstance(rec, Event) and rec.level in ("warning", "error"):
+                elif isinstance(rec, Event) and rec.level in (EventLevel.WARNING, EventLevel.ERROR):
                     self._line(f"{rec.level}: {rec.text}")
                 if self._clock.now() >= next_print:
                     self._line(self.status_line())

@@ -32,14 +32,21 @@ from groundstation.records import (
     StopMotors,
 )
 from groundstation.summary import RunSummary
+from groundstation.vocabulary import (
+    EXIT_PHASES,
+    LOG_LEVEL,
+    EventLevel,
+    OperatorAction,
+    Outcome,
+    Phase,
+    PipelineState,
+    available_actions,
+)
 
 log = logging.getLogger(__name__)
 
 #: The Crazyflie firmware cuts the motors when no setpoint arrived for this long.
 WATCHDOG_CUTOFF_S = 2.0
-
-#: Planner phases that end the perch (their transition reason is the run's reason).
-EXIT_PHASES = ("landing", "perched", "landed", "aborted", "crashed")
 
 
 class AttitudeHistory:
@@ -87,19 +94,6 @@ class RunStats:
     phases: list[str] = field(default_factory=list)
 
 
-class OperatorActions:
-    """What an operator (dashboard key, script) may ask for, and when it makes sense."""
-
-    CONNECT = "connect"
-    ARM = "arm"
-    START = "start"
-    HOLD = "hold"
-    RESUME = "resume"
-    LAND = "land"
-    ESTOP = "estop"
-    QUIT = "quit"
-
-
 class Pipeline:
     """Wires camera, vision, estimation, planner and radio for one flight.
 
@@ -130,7 +124,7 @@ class Pipeline:
         self.log_runs = profile.logbook.enabled if log_runs is None else log_runs
         self.stats = RunStats()
         self.attitude = AttitudeHistory()
-        self.state = "disconnected"  # -> connected -> armed -> perching -> finished
+        self.state = PipelineState.DISCONNECTED  # -> connected -> armed -> perching -> finished
         self.world = None  # SimWorld in dry runs
         self.radio = None
         self.source = None
@@ -139,10 +133,10 @@ class Pipeline:
         self.perception = None
         self.writer = None
         self.latest_estimate: EstimateRecord | None = None
-        self._actions: asyncio.Queue[str] = asyncio.Queue()
+        self._actions: asyncio.Queue[OperatorAction] = asyncio.Queue()
         self._start_time_s: float | None = None
         self._perched_time_s: float | None = None
-        self._outcome: str | None = None
+        self._outcome: Outcome | None = None
         self._reason = ""
         self._last_command = None
         self._done = asyncio.Event()
@@ -153,31 +147,27 @@ class Pipeline:
 
     # ---- operator API (call on the event loop) -----------------------------------------
 
-    def available_actions(self) -> set[str]:
-        a = OperatorActions
-        # Emergency stop is always accepted (a no-op when nothing is powered).
-        if self.state == "disconnected":
-            return {a.CONNECT, a.QUIT, a.ESTOP}
-        if self.state == "connected":
-            return {a.ARM, a.QUIT, a.ESTOP}
-        if self.state == "armed":
-            return {a.START, a.QUIT, a.ESTOP}
-        if self.state == "perching":
-            hold_or_resume = a.RESUME if self._holding else a.HOLD
-            return {hold_or_resume, a.LAND, a.ESTOP, a.QUIT}
-        return {a.QUIT, a.ESTOP}
+    def available_actions(self) -> frozenset[OperatorAction]:
+        return available_actions(self.state, holding=self._holding)
 
     @property
     def _holding(self) -> bool:
-        return bool(self.planner is not None and self.planner.phase.value == "hold")
+        return bool(self.planner is not None and self.planner.phase == Phase.HOLD)
 
-    def request(self, action: str) -> bool:
+    def request(self, action: OperatorAction | str) -> bool:
         """Queue an operator action; False (and an event) when it makes no sense now."""
-        if action not in self.available_actions():
-            self._event("warning", f"action {action!r} not available while {self.state}")
+        try:
+            action = OperatorAction(action)
+        except ValueError:
+            self._event(EventLevel.WARNING, f"unknown operator action {str(action)!r}")
             return False
-        self._event("info", f"operator: {action}")
-        if action == OperatorActions.ESTOP:
+        if action not in self.available_actions():
+            self._event(
+                EventLevel.WARNING, f"action {str(action)!r} not available while {self.state}"
+            )
+            return False
+        self._event(EventLevel.INFO, f"operator: {action}")
+        if action == OperatorAction.ESTOP:
             # Emergency stop bypasses the queue: acted on at once.
             asyncio.get_running_loop().create_task(self.emergency_stop("operator emergency stop"))
             return True
@@ -192,41 +182,42 @@ class Pipeline:
             return
         self._interrupts += 1
         self._reason = reason
-        self._event("warning", f"{reason}: landing")
-        if self.state == "perching" and self.planner is not None:
+        self._event(EventLevel.WARNING, f"{reason}: landing")
+        if self.state == PipelineState.PERCHING and self.planner is not None:
             self.planner.request_land(reason)
         else:
-            self._actions.put_nowait(OperatorActions.QUIT)
+            self._actions.put_nowait(OperatorAction.QUIT)
 
     async def emergency_stop(self, reason: str) -> None:
         """Cut the motors now, from any state; the run then ends as "aborted"."""
-        if self.state == "finished":
-            self._event("info", f"emergency stop ({reason}): run already finished, nothing to stop")
+        if self.state == PipelineState.FINISHED:
+            self._event(
+                EventLevel.INFO, f"emergency stop ({reason}): run already finished, nothing to stop"
+            )
             return
         if self.planner is not None and self.planner.phase is not None:
             self.planner.emergency_stop(reason)
-        self._outcome = self._outcome or "aborted"
+        self._outcome = self._outcome or Outcome.ABORTED
         self._reason = self._reason or reason
-        if self.radio is not None and self.state != "disconnected":
+        if self.radio is not None and self.state != PipelineState.DISCONNECTED:
             try:
                 await self.radio.emergency_stop()
             except Exception as exc:  # noqa: BLE001 - the link may be gone: the watchdog stops the motors
                 self._event(
-                    "error", f"emergency stop not sent ({exc}): firmware watchdog cuts the motors"
+                    EventLevel.ERROR,
+                    f"emergency stop not sent ({exc}): firmware watchdog cuts the motors",
                 )
-        self._event("error", f"emergency stop: {reason}")
+        self._event(EventLevel.ERROR, f"emergency stop: {reason}")
         self._done.set()
         self._actions.put_nowait(
-            OperatorActions.ESTOP
+            OperatorAction.ESTOP
         )  # wakes a control loop waiting for the operator
 
     # ---- building blocks ---------------------------------------------------------------
 
-    def _event(self, level: str, text: str, **data) -> None:
+    def _event(self, level: EventLevel, text: str, **data) -> None:
         self.bus.publish(Event(self.clock.now(), level, text, data))
-        getattr(log, "warning" if level == "warning" else "error" if level == "error" else "info")(
-            text
-        )
+        log.log(LOG_LEVEL[level], "%s", text)
 
     def _build(self) -> None:
         from groundstation.estimation.estimator import Estimator
@@ -302,18 +293,18 @@ class Pipeline:
     async def _connect(self) -> None:
         await self.radio.__aenter__()
         await self.source.__aenter__()
-        self.state = "connected"
-        self._event("info", f"connected to {self.uri}")
+        self.state = PipelineState.CONNECTED
+        self._event(EventLevel.INFO, f"connected to {self.uri}")
 
     async def _arm(self) -> None:
         await self.radio.arm()
-        self.state = "armed"
-        self._event("info", "armed")
+        self.state = PipelineState.ARMED
+        self._event(EventLevel.INFO, "armed")
 
     def _start_perch(self) -> None:
         from groundstation.planner.machine import PlannerInputs
 
-        self.state = "perching"
+        self.state = PipelineState.PERCHING
         tick = self.planner.start(self._inputs(PlannerInputs))
         self._publish_tick(tick)
 
@@ -347,19 +338,19 @@ class Pipeline:
 
         period_s = 1.0 / self.profile.planner.rate_hz
         # Operator-driven: wait for connect / arm / start.
-        while self.state != "perching":
+        while self.state != PipelineState.PERCHING:
             action = await self._actions.get()
-            if action == OperatorActions.ESTOP or self._done.is_set():
+            if action == OperatorAction.ESTOP or self._done.is_set():
                 return
-            if action == OperatorActions.QUIT:
-                self._outcome = self._outcome or "landed"
+            if action == OperatorAction.QUIT:
+                self._outcome = self._outcome or Outcome.LANDED
                 self._reason = "quit before flight"
                 return
-            if action == OperatorActions.CONNECT:
+            if action == OperatorAction.CONNECT:
                 await self._connect()
-            elif action == OperatorActions.ARM:
+            elif action == OperatorAction.ARM:
                 await self._arm()
-            elif action == OperatorActions.START:
+            elif action == OperatorAction.START:
                 self._start_perch()
         next_tick = self.clock.now()
         while not self.planner.done and not self._done.is_set():
@@ -384,11 +375,11 @@ class Pipeline:
                 next_tick = self.clock.now()
                 delay = 0.0
             await self.clock.sleep(delay)
-        if self.planner.outcome == "perched":
+        if self.planner.outcome == Outcome.PERCHED:
             self._perched_time_s = self.clock.now()
 
-    def _apply_action(self, action: str) -> None:
-        a = OperatorActions
+    def _apply_action(self, action: OperatorAction) -> None:
+        a = OperatorAction
         if action == a.HOLD:
             self.planner.request_hold("operator hold")
         elif action == a.RESUME:
@@ -418,7 +409,7 @@ class Pipeline:
             try:
                 frame = await self.source.next_frame(last_index)
             except EOFError:
-                self._event("warning", "camera stream ended")
+                self._event(EventLevel.WARNING, "camera stream ended")
                 return
             self.stats.frames_seen += frame.index - last_index
             last_index = frame.index
@@ -459,8 +450,13 @@ class Pipeline:
         while True:
             link = self.radio.link_state if self.radio is not None else None
             ok = link is None or link.connected
-            if was_ok and not ok and self.planner is not None and self.state == "perching":
-                self._event("error", "link lost")
+            if (
+                was_ok
+                and not ok
+                and self.planner is not None
+                and self.state == PipelineState.PERCHING
+            ):
+                self._event(EventLevel.ERROR, "link lost")
                 self.planner.link_lost()
             was_ok = ok
             await self.clock.sleep(0.05)
@@ -496,56 +492,58 @@ class Pipeline:
         outcome = self._outcome or (self.planner.outcome if self.planner else None)
         radio = self.radio
         try:
-            if outcome is None and radio is not None and self.state == "perching":
+            if outcome is None and radio is not None and self.state == PipelineState.PERCHING:
                 outcome = await self._emergency_landing()
-            elif outcome == "perched" and radio is not None:
+            elif outcome == Outcome.PERCHED and radio is not None:
                 await _quietly(radio.stop_motors(), "stop motors")
             if radio is not None:
                 # Never "lands" a perched drone off the ceiling; lands one still flying.
-                await _quietly(radio.close(perched=outcome == "perched"), "close radio")
+                await _quietly(radio.close(perched=outcome == Outcome.PERCHED), "close radio")
             if self.source is not None:
                 await _quietly(self.source.__aexit__(None, None, None), "close camera")
         finally:
             if self.world is not None:
                 crashed = bool(self.world.crashed)
                 if crashed:
-                    outcome = "crashed"
+                    outcome = Outcome.CRASHED
                 self.world.stop()
         if outcome is None:
-            outcome = "landed"  # never took off, or was put down by the safe exit
+            outcome = Outcome.LANDED  # never took off, or was put down by the safe exit
         summary = self._summary(outcome)
         if error is not None and not isinstance(error, asyncio.CancelledError):
             summary.error = f"{type(error).__name__}: {error}"
         self._event(
-            "info" if outcome == "perched" else "warning",
+            EventLevel.INFO if outcome == Outcome.PERCHED else EventLevel.WARNING,
             f"run ended: {outcome} ({summary.reason})",
         )
         if self.writer is not None:
             self.writer.close(summary.as_dict())
             summary.log_dir = str(self.writer.path)
-        self.state = "finished"
+        self.state = PipelineState.FINISHED
         return summary
 
-    async def _emergency_landing(self) -> str:
+    async def _emergency_landing(self) -> Outcome:
         """The run stopped mid-flight (exception, Ctrl+C): hold, then land where it is; if the
         drone is already attached, stop the motors instead."""
         radio = self.radio
         if (
             self.planner is not None
             and self.planner.phase is not None
-            and self.planner.phase.value == "perched"
+            and self.planner.phase == Phase.PERCHED
         ):
             await _quietly(radio.stop_motors(), "stop motors")
-            return "perched"
+            return Outcome.PERCHED
         state = radio.state
         link = radio.link_state
         if self._link_lost or (link is not None and not link.connected):
             # Nothing can be sent: the firmware watchdog levels out after 0.5 s and cuts the
             # motors after 2 s. Wait that out so the run ends with the motors known stopped.
-            self._event("error", "link lost: the firmware watchdog stops the motors within 2 s")
+            self._event(
+                EventLevel.ERROR, "link lost: the firmware watchdog stops the motors within 2 s"
+            )
             await self.clock.sleep(WATCHDOG_CUTOFF_S + 0.5)
             self._reason = self._reason or "link lost"
-            return "aborted"
+            return Outcome.ABORTED
         if state is not None:
             radio.set_setpoint(PositionSetpoint(state.x_m, state.y_m, state.z_m, state.yaw_deg))
             await self.clock.sleep(0.5)
@@ -553,10 +551,10 @@ class Pipeline:
         ok = await _quietly(radio.land(height_m=0.0, duration_s=_land_duration_s(state)), "land")
         if not ok:
             await _quietly(radio.stop_motors(), "stop motors")
-            return "aborted"
-        return "landed"
+            return Outcome.ABORTED
+        return Outcome.LANDED
 
-    def _summary(self, outcome: str) -> RunSummary:
+    def _summary(self, outcome: Outcome) -> RunSummary:
         st = self.stats
         missed = int(getattr(self.source, "frames_missed", 0) or 0)  # camera's own drops
         rate = self._setpoint_rate_hz()

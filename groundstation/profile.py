@@ -2,12 +2,13 @@
 
 Each subsystem owns its section model (``<subsystem>/settings.py``); this module composes them,
 loads TOML with errors that name the file, the dotted key, the bad value and a suggestion for a
-misspelt key, and writes the JSON schema shipped for editors (``profiles/profile.schema.json``).
+misspelt key, and writes the JSON schema shipped for editors (``groundstation/profiles/profile.schema.json``).
 """
 
 from __future__ import annotations
 
 import difflib
+import importlib.resources
 import json
 import tomllib
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 from pydantic import BaseModel, Field, ValidationError
 
 from groundstation.dashboard.settings import DashboardSettings
+from groundstation.errors import GroundStationError
 from groundstation.estimation.settings import EstimationSettings
 from groundstation.logbook.settings import LogbookSettings
 from groundstation.planner.settings import PlannerSettings
@@ -28,8 +30,12 @@ from groundstation.vision.settings import (
     TargetSettings,
 )
 
-PROFILES_DIR = Path(__file__).resolve().parent.parent / "profiles"
+#: The profiles and calibrations shipped with the package (package data, so an installed wheel
+#: has them too). An operator's own profiles live anywhere, e.g. a ``profiles/`` folder.
+PROFILES_DIR = Path(str(importlib.resources.files("groundstation") / "profiles"))
 DEFAULT_PROFILE = PROFILES_DIR / "default.toml"
+#: Where a bare profile name (``--profile sim_hard``) is looked for, in order.
+USER_PROFILES_DIR = Path("profiles")
 
 
 class GearSettings(StrictModel):
@@ -66,7 +72,7 @@ class Profile(StrictModel):
         return self.resolve(self.camera.calibration)
 
 
-class ProfileError(ValueError):
+class ProfileError(GroundStationError, ValueError):
     """A profile that cannot be used; the message names the file, key, value and a fix."""
 
     def __init__(self, path: Path | str | None, problems: list[str]):
@@ -137,13 +143,40 @@ def profile_from_dict(
         raise ProfileError(path, _format_errors(exc, Profile)) from None
 
 
+def shipped_profile_names() -> list[str]:
+    """Names of the profiles shipped with the package (``default``, ``sim_hard``, ...)."""
+    return sorted(p.stem for p in PROFILES_DIR.glob("*.toml"))
+
+
+def find_profile(path: Path | str | None) -> Path:
+    """The file a ``--profile`` value means: a path, or a bare name of a profile in
+    ``./profiles/`` or shipped with the package; the shipped default when None."""
+    if path is None:
+        return DEFAULT_PROFILE
+    p = Path(path)
+    if p.exists() or p.suffix or len(p.parts) != 1:
+        return p
+    for folder in (USER_PROFILES_DIR, PROFILES_DIR):
+        candidate = folder / f"{p.name}.toml"
+        if candidate.is_file():
+            return candidate
+    return p
+
+
 def load_profile(path: Path | str | None = None) -> Profile:
-    """Load and validate a TOML profile (the shipped default when ``path`` is None)."""
-    p = Path(path) if path is not None else DEFAULT_PROFILE
+    """Load and validate a TOML profile: a path or a bare name (see :func:`find_profile`)."""
+    p = find_profile(path)
     try:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ProfileError(p, [f"file not found (profiles ship in {PROFILES_DIR})"]) from None
+        shipped = ", ".join(shipped_profile_names())
+        raise ProfileError(
+            p, [f"file not found (shipped profiles, usable by name: {shipped})"]
+        ) from None
+    except IsADirectoryError:
+        raise ProfileError(p, ["is a folder, not a TOML file"]) from None
+    except UnicodeDecodeError as exc:
+        raise ProfileError(p, [f"not a text file (byte {exc.start} is not UTF-8)"]) from None
     except OSError as exc:
         raise ProfileError(p, [f"cannot read: {exc.strerror}"]) from None
     try:

@@ -19,6 +19,7 @@ from typing import ClassVar
 import numpy as np
 
 from groundstation.frames import PoseError
+from groundstation.vocabulary import EventLevel, Phase
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,8 +207,8 @@ Command = PositionSetpoint | AttitudeSetpoint | StopMotors | Land
 class PhaseChange:
     coalesce: ClassVar[bool] = False
     time_s: float
-    phase: str
-    previous: str | None
+    phase: Phase
+    previous: Phase | None
     reason: str
     attempt: int
 
@@ -218,7 +219,7 @@ class PlannerTick:
 
     coalesce: ClassVar[bool] = True
     time_s: float
-    phase: str
+    phase: Phase
     time_in_phase_s: float
     attempt: int
     command: Command | None
@@ -232,7 +233,7 @@ class Event:
 
     coalesce: ClassVar[bool] = False
     time_s: float
-    level: str  # "info", "warning", "error"
+    level: EventLevel
     text: str
     data: dict = field(default_factory=dict)
 

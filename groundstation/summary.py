@@ -6,19 +6,12 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-#: Process exit status per outcome: 0 only when perched.
-EXIT_STATUS = {
-    "perched": 0,
-    "landed": 1,
-    "aborted": 2,
-    "crashed": 3,
-    "error": 4,
-}
+from groundstation.vocabulary import EXIT_STATUS, Outcome
 
 
 @dataclass
 class RunSummary:
-    outcome: str  # "perched", "landed", "aborted", "crashed" or "error"
+    outcome: Outcome
     reason: str = ""
     final_error_cm: float | None = None  # gear-to-target horizontal distance at attachment (truth)
     time_to_perch_s: float | None = None
@@ -40,9 +33,12 @@ class RunSummary:
 
     @property
     def exit_status(self) -> int:
-        if self.error is not None and self.outcome != "perched":
-            return EXIT_STATUS["error"]
-        return EXIT_STATUS.get(self.outcome, EXIT_STATUS["error"])
+        if self.error is not None and self.outcome != Outcome.PERCHED:
+            return EXIT_STATUS[Outcome.ERROR]
+        try:
+            return EXIT_STATUS[Outcome(self.outcome)]
+        except ValueError:
+            return EXIT_STATUS[Outcome.ERROR]
 
     def as_dict(self) -> dict:
         return asdict(self)

@@ -1,6 +1,7 @@
 """A stand-in for groundstation.pipeline.Pipeline with the same operator surface.
 
-It keeps the real pipeline's rules for which action makes sense in which state, publishes on a
+It uses the real pipeline's table of which action makes sense in which state
+(``vocabulary.available_actions``), publishes on a
 real TelemetryBus and records every request, so the dashboard is tested without a simulator.
 """
 
@@ -25,6 +26,14 @@ from groundstation.records import (
     TrackStatus,
 )
 from groundstation.summary import RunSummary
+from groundstation.vocabulary import (
+    EventLevel,
+    OperatorAction,
+    Outcome,
+    Phase,
+    PipelineState,
+    available_actions,
+)
 
 
 class FakePipeline:
@@ -33,88 +42,90 @@ class FakePipeline:
         self.bus = TelemetryBus()
         self.clock = ManualClock(100.0)
         self.uri = "fake://"
-        self.state = "disconnected"
-        self.phase: str | None = None
-        self.requests: list[str] = []
+        self.state = PipelineState.DISCONNECTED
+        self.phase: Phase | None = None
+        self.requests: list[OperatorAction | str] = []
         self.estops = 0
         self.motors_on = False
         self.run_calls: list[bool] = []
         self._done = asyncio.Event()
-        self._outcome = "landed"
+        self._outcome = Outcome.LANDED
         self._reason = ""
 
     # ---- the operator surface (same as Pipeline) --------------------------------------------
 
-    def available_actions(self) -> set[str]:
-        if self.state == "disconnected":
-            return {"connect", "quit"}
-        if self.state == "connected":
-            return {"arm", "quit", "estop"}
-        if self.state == "armed":
-            return {"start", "quit", "estop"}
-        if self.state == "perching":
-            return {"resume" if self.phase == "hold" else "hold", "land", "estop", "quit"}
-        return {"quit"}
+    def available_actions(self) -> frozenset[OperatorAction]:
+        return available_actions(self.state, holding=self.phase == Phase.HOLD)
 
-    def request(self, action: str) -> bool:
+    def request(self, action: OperatorAction | str) -> bool:
         self.requests.append(action)
         t = self.clock.now()
         if action not in self.available_actions():
             self.bus.publish(
-                Event(t, "warning", f"action {action!r} not available while {self.state}")
+                Event(
+                    t,
+                    EventLevel.WARNING,
+                    f"action {str(action)!r} not available while {self.state}",
+                )
             )
             return False
-        self.bus.publish(Event(t, "info", f"operator: {action}"))
-        if action == "connect":
-            self.state = "connected"
-        elif action == "arm":
-            self.state = "armed"
-        elif action == "start":
-            self.state = "perching"
+        action = OperatorAction(action)
+        self.bus.publish(Event(t, EventLevel.INFO, f"operator: {action}"))
+        if action is OperatorAction.CONNECT:
+            self.state = PipelineState.CONNECTED
+        elif action is OperatorAction.ARM:
+            self.state = PipelineState.ARMED
+        elif action is OperatorAction.START:
+            self.state = PipelineState.PERCHING
             self.motors_on = True
-            self.set_phase("approach", "operator start")
-        elif action == "hold":
-            self.set_phase("hold", "operator hold")
-        elif action == "resume":
-            self.set_phase("pose_estimation", "operator resume")
-        elif action == "land":
-            self.set_phase("landing", "operator land")
-        elif action == "estop":
+            self.set_phase(Phase.APPROACH, "operator start")
+        elif action is OperatorAction.HOLD:
+            self.set_phase(Phase.HOLD, "operator hold")
+        elif action is OperatorAction.RESUME:
+            self.set_phase(Phase.POSE_ESTIMATION, "operator resume")
+        elif action is OperatorAction.LAND:
+            self.set_phase(Phase.LANDING, "operator land")
+        elif action is OperatorAction.ESTOP:
+            # Accepted in every state, as by the pipeline (a no-op when nothing is powered).
             self.estops += 1
             self.motors_on = False
-            self.finish("aborted", "operator emergency stop")
-        elif action == "quit":
-            if self.state == "perching":
-                self.set_phase("landing", "operator quit")
-                asyncio.get_running_loop().call_later(0.05, self.finish, "landed", "operator quit")
+            self.finish(Outcome.ABORTED, "operator emergency stop")
+        elif action is OperatorAction.QUIT:
+            if self.state == PipelineState.PERCHING:
+                self.set_phase(Phase.LANDING, "operator quit")
+                asyncio.get_running_loop().call_later(
+                    0.05, self.finish, Outcome.LANDED, "operator quit"
+                )
             else:
-                self.finish("landed", "quit before flight")
+                self.finish(Outcome.LANDED, "quit before flight")
         return True
 
     async def run(self, *, autostart: bool = True) -> RunSummary:
         self.run_calls.append(autostart)
         await self._done.wait()
-        self.state = "finished"
+        self.state = PipelineState.FINISHED
         return RunSummary(outcome=self._outcome, reason=self._reason, attempts=1)
 
     # ---- test helpers ---------------------------------------------------------------------
 
-    def finish(self, outcome: str, reason: str) -> None:
+    def finish(self, outcome: Outcome | str, reason: str) -> None:
+        outcome = Outcome(outcome)
         self._outcome, self._reason = outcome, reason
         self.motors_on = False
-        if outcome in ("landed", "perched", "aborted"):
-            self.set_phase(outcome, reason)
+        if outcome in (Outcome.LANDED, Outcome.PERCHED, Outcome.ABORTED):
+            self.set_phase(Phase(outcome.value), reason)
         self._done.set()
 
-    def set_phase(self, phase: str, reason: str, attempt: int = 1) -> None:
+    def set_phase(self, phase: Phase | str, reason: str, attempt: int = 1) -> None:
+        phase = Phase(phase)
         self.bus.publish(PhaseChange(self.clock.now(), phase, self.phase, reason, attempt))
         self.phase = phase
 
-    def go_to(self, state: str) -> None:
+    def go_to(self, state: PipelineState | str) -> None:
         """Put the fake straight into a pipeline state (for per-state key tests)."""
-        self.state = state
-        if state == "perching":
-            self.set_phase("alignment", "stable estimate")
+        self.state = PipelineState(state)
+        if self.state == PipelineState.PERCHING:
+            self.set_phase(Phase.ALIGNMENT, "stable estimate")
 
     def publish_tick(
         self, phase: str, time_in_phase_s: float, error: PoseError | None, attempt: int = 1

@@ -103,18 +103,14 @@ async def test_emergency_stop_key_reaches_the_pipeline_from_every_state(state):
         await pilot.press("e")  # one key, no confirmation
         await settle(pilot, app)
         assert fake.requests == ["estop"]
-        if state == "disconnected":
-            # Nothing is powered; the pipeline refuses and the operator is told so.
-            assert fake.estops == 0
-            assert any("E-STOP refused" in t for t in app.query_one(EventLog).texts)
-            fake.finish("landed", "test over")
-        else:
-            assert fake.estops == 1 and not fake.motors_on
-            for _ in range(50):
-                if app.summary is not None:
-                    break
-                await pilot.pause(0.02)
-            assert app.summary is not None and app.summary.outcome == "aborted"
+        # Accepted in every state, disconnected included (the pipeline's rule since 3ab0ef4):
+        # the run ends as aborted with the motors off.
+        assert fake.estops == 1 and not fake.motors_on
+        for _ in range(50):
+            if app.summary is not None:
+                break
+            await pilot.pause(0.02)
+        assert app.summary is not None and app.summary.outcome == "aborted"
 
 
 async def test_link_fault_shows_a_warning_style():

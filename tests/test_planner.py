@@ -16,7 +16,8 @@ from planner_kit import World, in_phase, run_until, step
 
 from groundstation import records
 from groundstation.planner import Phase, Planner, PlannerError, PlannerInputs, PlannerSettings
-from groundstation.planner.phases import PAPER_PHASES, TERMINAL_PHASES
+from groundstation.planner.phases import TERMINAL_PHASES
+from groundstation.vocabulary import PAPER_PHASES
 
 DT_S = 1.0 / 50.0
 

@@ -13,7 +13,7 @@ from planner_kit import DelayedNoisyWorld, World, fly
 
 from groundstation import records
 from groundstation.planner import Phase, Planner, PlannerSettings
-from groundstation.planner.phases import PAPER_PHASES
+from groundstation.vocabulary import PAPER_PHASES
 
 
 def position_runs(commands) -> list[np.ndarray]:

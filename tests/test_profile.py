@@ -83,7 +83,7 @@ def test_relative_paths_resolve_against_the_profile(tmp_path):
 def test_shipped_schema_is_current():
     shipped = json.loads((PROFILES_DIR / "profile.schema.json").read_text())
     assert shipped == profile_schema(), (
-        "run: groundstation profile schema --out profiles/profile.schema.json"
+        "run: groundstation profile schema --out groundstation/profiles/profile.schema.json"
     )
 
 

@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.epilog = _EPILOG
     parser.add_argument("images", nargs="+", type=Path, metavar="IMAGE", help="Image files.")
     parser.add_argument(
-        "--profile", type=Path, help="TOML profile (default: profiles/default.toml)."
+        "--profile", type=Path, help="TOML profile, or a shipped profile's name (default: default)."
     )
     parser.add_argument(
         "--calibration",

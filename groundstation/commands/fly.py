@@ -30,10 +30,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--uri", help="cflib URI of a real Crazyflie, e.g. radio://0/80/2M/E7E7E7E7E7"
     )
     parser.add_argument(
-        "--profile", type=Path, help="profile TOML (default: profiles/default.toml)"
+        "--profile", type=Path, help="profile TOML, or a shipped profile's name (default: default)"
     )
     parser.add_argument(
-        "--sim-profile", type=Path, help="TOML whose [sim] table overrides the profile's"
+        "--sim-profile",
+        type=Path,
+        help="TOML (or shipped profile name, e.g. sim_hard) whose [sim] table overrides the profile's",
     )
     parser.add_argument("--headless", action="store_true", help="no dashboard: progress lines only")
     parser.add_argument("--seed", type=int, help="simulator seed (start pose, noise, faults)")
@@ -86,15 +88,16 @@ def apply_overrides(profile, overrides: dict[str, object]):
 def build_profile(args: argparse.Namespace):
     import tomllib
 
-    from groundstation.profile import ProfileError, load_profile
+    from groundstation.profile import ProfileError, find_profile, load_profile
 
     profile = load_profile(args.profile)
     overrides: dict[str, object] = {}
     if args.sim_profile:
+        sim_path = find_profile(args.sim_profile)
         try:
-            sim_table = tomllib.loads(args.sim_profile.read_text(encoding="utf-8")).get("sim", {})
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ProfileError(args.sim_profile, [str(exc)]) from None
+            sim_table = tomllib.loads(sim_path.read_text(encoding="utf-8")).get("sim", {})
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ProfileError(sim_path, [str(exc)]) from None
         overrides.update({f"sim.{k}": v for k, v in sim_table.items()})
     for flag, (key, _, _) in SIM_FLAGS.items():
         value = getattr(args, flag, None)
@@ -139,7 +142,10 @@ def run(args: argparse.Namespace) -> int:
     print(format_summary(summary))
     if args.summary_json:
         summary.write_json(args.summary_json)
-    return 130 if summary.interrupted and summary.outcome != "perched" else summary.exit_status
+    from groundstation.vocabulary import Outcome
+
+    interrupted = summary.interrupted and summary.outcome != Outcome.PERCHED
+    return 130 if interrupted else summary.exit_status
 
 
 async def _fly(profile, args, use_dashboard: bool):

@@ -1,4 +1,4 @@
-"""``groundstation profile check FILE`` and ``groundstation profile schema``."""
+"""``groundstation profile check FILE``, ``profile list``, ``profile copy`` and ``profile schema``."""
 
 from __future__ import annotations
 
@@ -7,13 +7,19 @@ import sys
 from pathlib import Path
 
 NAME = "profile"
-HELP = "Check a profile file, or write the profile JSON schema for editors."
+HELP = "Check, list or copy profiles, or write the profile JSON schema for editors."
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="profile_command", required=True, metavar="ACTION")
     check = sub.add_parser("check", help="Validate one or more TOML profiles.")
-    check.add_argument("files", nargs="+", type=Path, metavar="FILE")
+    check.add_argument(
+        "files", nargs="+", type=Path, metavar="FILE", help="a path, or a shipped profile's name"
+    )
+    sub.add_parser("list", help="List the profiles shipped with the package.")
+    copy = sub.add_parser("copy", help="Copy a shipped profile to start your own.")
+    copy.add_argument("name", help="shipped profile name, e.g. default")
+    copy.add_argument("dest", type=Path, help="where to write it, e.g. profiles/my_rig.toml")
     schema = sub.add_parser("schema", help="Print (or write) the profile JSON schema.")
     schema.add_argument("--out", type=Path, help="Write here instead of stdout.")
 
@@ -21,8 +27,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from groundstation.profile import ProfileError, load_profile, profile_schema
+    from groundstation.profile import (
+        PROFILES_DIR,
+        ProfileError,
+        load_profile,
+        profile_schema,
+        shipped_profile_names,
+    )
+    from groundstation.vision.calibration import CalibrationError, load_calibration
 
+    if args.profile_command == "list":
+        for name in shipped_profile_names():
+            print(f"{name:12s} {PROFILES_DIR / (name + '.toml')}")
+        return 0
+    if args.profile_command == "copy":
+        return _copy(args.name, args.dest)
     if args.profile_command == "schema":
         text = json.dumps(profile_schema(), indent=2) + "\n"
         if args.out:
@@ -44,6 +63,11 @@ def run(args: argparse.Namespace) -> int:
                 f"camera.calibration = {str(profile.camera.calibration)!r}: "
                 f"file not found ({profile.calibration_path})"
             )
+        else:
+            try:
+                load_calibration(profile.calibration_path)
+            except CalibrationError as exc:
+                problems.append(f"camera.calibration = {str(profile.camera.calibration)!r}: {exc}")
         if problems:
             print(
                 f"{path}: invalid profile\n" + "\n".join(f"  - {p}" for p in problems),
@@ -53,3 +77,29 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"{path}: ok (profile {profile.name!r})")
     return status
+
+
+def _copy(name: str, dest: Path) -> int:
+    """Write a shipped profile to ``dest`` with its calibration path made absolute (the copy
+    lives elsewhere, the calibration file stays in the package)."""
+    from groundstation.profile import PROFILES_DIR, shipped_profile_names
+
+    source = PROFILES_DIR / f"{name}.toml"
+    if name not in shipped_profile_names():
+        known = ", ".join(shipped_profile_names())
+        print(f"{name!r}: no such shipped profile (shipped: {known})", file=sys.stderr)
+        return 2
+    if dest.exists():
+        print(f"{dest}: already exists; not overwritten", file=sys.stderr)
+        return 2
+    text = source.read_text(encoding="utf-8")
+    calibration_dir = (PROFILES_DIR / "calibration").as_posix()
+    text = text.replace('calibration = "calibration/', f'calibration = "{calibration_dir}/')
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        dest.write_text(text, encoding="utf-8")
+    except OSError as exc:
+        print(f"{dest}: cannot write: {exc.strerror}", file=sys.stderr)
+        return 4
+    print(f"{dest}: copied from {source}")
+    return 0

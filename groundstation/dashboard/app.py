@@ -3,7 +3,7 @@
 The app never awaits anything the control loop waits on. It drains its bus subscriptions on a
 timer (``dashboard.refresh_rate_hz``, 10 Hz by default) and paints the newest coalesced records,
 so the cost is per refresh, not per record, and a slow terminal only makes the picture older.
-Keys map one-to-one to :class:`~groundstation.pipeline.OperatorActions`; a key that makes no
+Keys map one-to-one to :class:`~groundstation.vocabulary.OperatorAction`; a key that makes no
 sense in the pipeline's current state is disabled (greyed in the footer, pressing it does
 nothing) through ``check_action``. The emergency stop and quit are never disabled.
 """
@@ -36,6 +36,7 @@ from groundstation.records import (
     SupervisorState,
 )
 from groundstation.summary import RunSummary
+from groundstation.vocabulary import EventLevel, OperatorAction, Outcome, PipelineState
 
 log = logging.getLogger(__name__)
 
@@ -44,34 +45,27 @@ class PipelineLike(Protocol):
     """What the dashboard needs from :class:`groundstation.pipeline.Pipeline`."""
 
     bus: TelemetryBus
-    state: str
+    state: PipelineState
     clock: Any
     profile: Any
 
-    def available_actions(self) -> set[str]: ...
+    def available_actions(self) -> frozenset[OperatorAction]: ...
 
-    def request(self, action: str) -> bool: ...
+    def request(self, action: OperatorAction) -> bool: ...
 
     async def run(self, *, autostart: bool = True) -> RunSummary: ...
 
 
-#: Textual action name -> pipeline operator action (OperatorActions values).
-OPERATOR_ACTIONS = {
-    "connect": "connect",
-    "arm": "arm",
-    "start": "start",
-    "hold": "hold",
-    "resume": "resume",
-    "land": "land",
-    "estop": "estop",
-    "quit": "quit",
-}
+#: Textual action name -> pipeline operator action (the action names are the values).
+OPERATOR_ACTIONS: dict[str, OperatorAction] = {a.value: a for a in OperatorAction}
 #: Pipeline states in which the drone may be in the air (quit lands first).
-FLYING_STATES = frozenset({"perching"})
+FLYING_STATES = frozenset({PipelineState.PERCHING})
 #: Pipeline states with the camera open (a stale frame is a fault only then).
-CAMERA_STATES = frozenset({"connected", "armed", "perching"})
+CAMERA_STATES = frozenset({PipelineState.CONNECTED, PipelineState.ARMED, PipelineState.PERCHING})
 #: Pipeline states before take-off, when a short pause costs nothing.
-PREFLIGHT_STATES = frozenset({"disconnected", "connected", "armed"})
+PREFLIGHT_STATES = frozenset(
+    {PipelineState.DISCONNECTED, PipelineState.CONNECTED, PipelineState.ARMED}
+)
 #: The records the panels paint; high-rate ones arrive coalesced (newest only).
 VIEW_TYPES = (
     PhaseChange,
@@ -194,7 +188,7 @@ class DashboardApp(App[RunSummary | None]):
             self.pipeline_error = exc
             log.exception("pipeline failed", exc_info=exc)
             self.view.note(
-                self.clock.now(), "error", f"pipeline failed: {type(exc).__name__}: {exc}"
+                self.clock.now(), EventLevel.ERROR, f"pipeline failed: {type(exc).__name__}: {exc}"
             )
         finally:
             self.refresh_view()
@@ -203,7 +197,7 @@ class DashboardApp(App[RunSummary | None]):
             err = "--" if s.final_error_cm is None else f"{s.final_error_cm:.2f} cm"
             self.view.note(
                 self.clock.now(),
-                "info" if s.outcome == "perched" else "warning",
+                EventLevel.INFO if s.outcome == Outcome.PERCHED else EventLevel.WARNING,
                 f"RUN ENDED: {s.outcome} ({s.reason}) final error {err}, attempts {s.attempts}; press q to quit",
             )
             self.refresh_view()
@@ -254,41 +248,41 @@ class DashboardApp(App[RunSummary | None]):
     def check_action(self, action: str, parameters: tuple[object, ...]) -> bool | None:
         """Enabled (True), or shown greyed and inert (None) when the pipeline would refuse it."""
         op = OPERATOR_ACTIONS.get(action)
-        if op is None or op in ("estop", "quit"):
+        if op is None or op in (OperatorAction.ESTOP, OperatorAction.QUIT):
             return True
         return True if op in self.pipeline.available_actions() else None
 
-    def _request(self, action: str) -> bool:
+    def _request(self, action: OperatorAction) -> bool:
         ok = bool(self.pipeline.request(action))
         self.requests.append((action, ok))  # a refusal is logged by the pipeline as an Event
         self.refresh_view()
         return ok
 
     def action_connect(self) -> None:
-        self._request("connect")
+        self._request(OperatorAction.CONNECT)
 
     def action_arm(self) -> None:
-        self._request("arm")
+        self._request(OperatorAction.ARM)
 
     def action_start(self) -> None:
-        self._request("start")
+        self._request(OperatorAction.START)
 
     def action_hold(self) -> None:
-        self._request("hold")
+        self._request(OperatorAction.HOLD)
 
     def action_resume(self) -> None:
-        self._request("resume")
+        self._request(OperatorAction.RESUME)
 
     def action_land(self) -> None:
-        self._request("land")
+        self._request(OperatorAction.LAND)
 
     def action_estop(self) -> None:
         """Single key, no confirmation, every state: the pipeline stops the motors at once."""
-        ok = self._request("estop")
+        ok = self._request(OperatorAction.ESTOP)
         if not ok:
             self.view.note(
                 self.clock.now(),
-                "error",
+                EventLevel.ERROR,
                 f"E-STOP refused by the pipeline while {self.pipeline.state}",
             )
 
@@ -302,7 +296,9 @@ class DashboardApp(App[RunSummary | None]):
         if self._quit_requested:
             if state in FLYING_STATES:
                 self.view.note(
-                    self.clock.now(), "warning", "still landing before quit; E for emergency stop"
+                    self.clock.now(),
+                    EventLevel.WARNING,
+                    "still landing before quit; E for emergency stop",
                 )
                 return
             self._pipeline_task.cancel()  # not flying and the run did not end: stop it (safe exit runs)
@@ -311,9 +307,11 @@ class DashboardApp(App[RunSummary | None]):
         self._quit_requested = True
         if state in FLYING_STATES:
             self.view.note(
-                self.clock.now(), "warning", "quit: landing first, the dashboard closes when down"
+                self.clock.now(),
+                EventLevel.WARNING,
+                "quit: landing first, the dashboard closes when down",
             )
-        if not self._request("quit") and state not in FLYING_STATES:
+        if not self._request(OperatorAction.QUIT) and state not in FLYING_STATES:
             self._pipeline_task.cancel()
             self.exit(self.summary)
 
@@ -330,8 +328,8 @@ class DashboardApp(App[RunSummary | None]):
         task = self._pipeline_task
         try:
             if task is not None and not task.done():
-                if self.pipeline.state != "finished":
-                    self.pipeline.request("quit")  # lands first when flying
+                if self.pipeline.state != PipelineState.FINISHED:
+                    self.pipeline.request(OperatorAction.QUIT)  # lands first when flying
                 try:
                     async with asyncio.timeout(timeout_s):
                         await asyncio.shield(task)

@@ -28,43 +28,27 @@ from groundstation.records import (
     SupervisorState,
     TrackStatus,
 )
+from groundstation.vocabulary import OTHER_PHASES, PAPER_PHASES, EventLevel, Phase
 
 #: The paper's seven phases, in flight order (the strip).
-SEVEN_PHASES: tuple[str, ...] = (
-    "approach",
-    "search",
-    "pose_estimation",
-    "alignment",
-    "ascend",
-    "perch_execution",
-    "completion",
-)
-#: Safety and terminal phases, shown as a badge after the strip.
-OTHER_PHASES: tuple[str, ...] = ("hold", "landing", "perched", "landed", "aborted", "crashed")
+SEVEN_PHASES: tuple[Phase, ...] = PAPER_PHASES
 #: Phases in which the camera is expected to see the target (detection rate matters).
-TRACKING_PHASES = frozenset({"pose_estimation", "alignment", "ascend"})
+TRACKING_PHASES = frozenset({Phase.POSE_ESTIMATION, Phase.ALIGNMENT, Phase.ASCEND})
 
 
-def phase_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """(strip phases, other phases): the planner's enum when it exists, else the paper's names."""
-    try:
-        from groundstation.planner.phases import Phase
-    except ImportError:
-        return SEVEN_PHASES, OTHER_PHASES
-    values = [p.value for p in Phase]
-    strip = tuple(p for p in SEVEN_PHASES if p in values) or SEVEN_PHASES
-    others = tuple(v for v in values if v not in strip)
-    return strip, others
+def phase_names() -> tuple[tuple[Phase, ...], tuple[Phase, ...]]:
+    """(strip phases, other phases): the paper's seven, then the safety and terminal ones."""
+    return PAPER_PHASES, OTHER_PHASES
 
 
-PHASE_LABELS = {
-    "approach": "1 approach",
-    "search": "2 search",
-    "pose_estimation": "3 pose est.",
-    "alignment": "4 align",
-    "ascend": "5 ascend",
-    "perch_execution": "6 perch",
-    "completion": "7 complete",
+PHASE_LABELS: dict[str, str] = {
+    Phase.APPROACH: "1 approach",
+    Phase.SEARCH: "2 search",
+    Phase.POSE_ESTIMATION: "3 pose est.",
+    Phase.ALIGNMENT: "4 align",
+    Phase.ASCEND: "5 ascend",
+    Phase.PERCH_EXECUTION: "6 perch",
+    Phase.COMPLETION: "7 complete",
 }
 
 
@@ -85,10 +69,17 @@ class Reading:
     level: Level
 
 
+class LogKind(enum.StrEnum):
+    """Event-log lines that are not pipeline events of some level."""
+
+    PHASE = "phase"  # a phase change
+    OPERATOR = "operator"  # an operator request
+
+
 @dataclass(frozen=True, slots=True)
 class LogLine:
     time_s: float
-    level: str  # "info", "warning", "error", "phase", "operator"
+    level: EventLevel | LogKind
     text: str
 
 
@@ -178,7 +169,7 @@ class TelemetryView:
             arrow = f"{record.previous} -> " if record.previous else ""
             reason = f": {record.reason}" if record.reason else ""
             self.pending_log.append(
-                LogLine(record.time_s, "phase", f"{arrow}{record.phase}{reason}")
+                LogLine(record.time_s, LogKind.PHASE, f"{arrow}{record.phase}{reason}")
             )
         elif isinstance(record, EstimateRecord):
             self.estimate = record
@@ -195,10 +186,10 @@ class TelemetryView:
         elif isinstance(record, SimTruth):
             self.truth = record
         elif isinstance(record, Event):
-            level = "operator" if record.text.startswith("operator") else record.level
+            level = LogKind.OPERATOR if record.text.startswith("operator") else record.level
             self.pending_log.append(LogLine(record.time_s, level, record.text))
 
-    def note(self, time_s: float, level: str, text: str) -> None:
+    def note(self, time_s: float, level: EventLevel, text: str) -> None:
         """A line from the dashboard itself (e.g. a refused key)."""
         self.pending_log.append(LogLine(time_s, level, text))
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
 from groundstation.estimation.settings import MergeWeights
 from groundstation.frames import wrap_deg_array
 
@@ -46,7 +47,7 @@ _SUFFIX = {"x": "x_cm", "y": "y_cm", "z": "z_cm", "psi": "psi_deg"}
 _TRUTH_PREFIXES = ("truth", "mocap")
 
 
-class FitInputError(ValueError):
+class FitInputError(GroundStationError, ValueError):
     """An input file that cannot be used for fitting; the message names the file and why."""
 
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from groundstation import records
+from groundstation.errors import GroundStationError
 from groundstation.frames import PoseError
 
 __all__ = [
@@ -35,7 +36,7 @@ __all__ = [
 ]
 
 
-class CodecError(ValueError):
+class CodecError(GroundStationError, ValueError):
     """A dict that cannot be turned back into a record (the message names type and field)."""
 
 

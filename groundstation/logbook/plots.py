@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
 from groundstation.logbook.reader import RunLog
 from groundstation.logbook.series import (
     AXIS_LABELS,
@@ -36,7 +37,7 @@ STAGE_NAMES = {0: "no track", 1: "1: large", 2: "2: both", 3: "3: small"}
 FIGURES = ("errors_<marker>", "merged", "stage", "trajectory", "phases")
 
 
-class PlotError(RuntimeError):
+class PlotError(GroundStationError, RuntimeError):
     """Nothing to plot (the message says what the run lacks)."""
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from groundstation.errors import GroundStationError
 from groundstation.logbook import layout
 from groundstation.logbook.codec import CodecError, decode, decode_as
 from groundstation.records import Frame
@@ -33,7 +34,7 @@ __all__ = [
 ]
 
 
-class RunNotFoundError(FileNotFoundError):
+class RunNotFoundError(GroundStationError, FileNotFoundError):
     """No run folder by that name (the message lists where it looked)."""
 
 

@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
 from groundstation.logbook.reader import RunLog
 from groundstation.logbook.series import AXES, axis_differences, estimate_series
 from groundstation.records import DroneState, EstimateRecord, Frame, FrameDetections
@@ -40,7 +41,7 @@ __all__ = [
 ]
 
 
-class ReplayError(RuntimeError):
+class ReplayError(GroundStationError, RuntimeError):
     """Nothing to replay (no recorded frames and no frame source), or no profile."""
 
 

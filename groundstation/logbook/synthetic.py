@@ -28,6 +28,7 @@ from groundstation.records import (
     TrackState,
     TrackStatus,
 )
+from groundstation.vocabulary import EventLevel
 
 PHASES = (
     ("approach", 0.0),
@@ -86,8 +87,8 @@ def synthetic_run(
         if start <= duration_s:
             add(t0_s + start, PhaseChange(t0_s + start, name, previous, f"entered {name}", 1))
             previous = name
-    add(t0_s, Event(t0_s, "info", "run started", {"seed": seed}))
-    add(t0_s + 5.0, Event(t0_s + 5.0, "warning", "frame burst dropped", {"frames": 12}))
+    add(t0_s, Event(t0_s, EventLevel.INFO, "run started", {"seed": seed}))
+    add(t0_s + 5.0, Event(t0_s + 5.0, EventLevel.WARNING, "frame burst dropped", {"frames": 12}))
 
     # Camera, detections and estimates.
     filt: dict[str, np.ndarray | None] = {"large": None, "small": None}

@@ -26,6 +26,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self, TextIO
 
+from groundstation.errors import GroundStationError
 from groundstation.logbook import layout
 from groundstation.logbook.codec import encode, encode_value
 from groundstation.records import Frame, FrameDetections
@@ -42,7 +43,7 @@ __all__ = ["LogbookError", "RunWriter", "dump_line"]
 _YIELD_EVERY_RECORDS = 256
 
 
-class LogbookError(RuntimeError):
+class LogbookError(GroundStationError, RuntimeError):
     """A run folder that cannot be created or a writer used out of order."""
 
 

@@ -2,7 +2,7 @@
 
 from groundstation.planner.inputs import PlannerInputs
 from groundstation.planner.machine import Planner, PlannerError
-from groundstation.planner.phases import Outcome, Phase
 from groundstation.planner.settings import PlannerSettings
+from groundstation.vocabulary import Outcome, Phase
 
 __all__ = ["Outcome", "Phase", "Planner", "PlannerError", "PlannerInputs", "PlannerSettings"]

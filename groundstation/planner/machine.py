@@ -19,18 +19,14 @@ from collections import deque
 import numpy as np
 
 from groundstation import records
+from groundstation.errors import GroundStationError
 from groundstation.frames import PoseError, error_to_world_offset_m, wrap_deg
 from groundstation.planner.held import HeldFor
 from groundstation.planner.inputs import EstimateView, PlannerInputs, read_estimate
-from groundstation.planner.phases import (
-    OUTCOME_OF,
-    PUSH_PHASES,
-    TERMINAL_PHASES,
-    TIMED_PHASES,
-    Phase,
-)
+from groundstation.planner.phases import PUSH_PHASES, TERMINAL_PHASES, TIMED_PHASES
 from groundstation.planner.ramp import at_goal, step_toward, step_yaw_toward
 from groundstation.planner.settings import PlannerSettings
+from groundstation.vocabulary import OUTCOME_OF, EventLevel, Outcome, Phase
 
 __all__ = ["Phase", "Planner", "PlannerError", "PlannerInputs"]
 
@@ -47,7 +43,7 @@ POSITION_PHASES = frozenset(
 )
 
 
-class PlannerError(RuntimeError):
+class PlannerError(GroundStationError, RuntimeError):
     """The planner was used out of order (step before start, start twice, no state)."""
 
 
@@ -66,7 +62,7 @@ class Planner:
         self.phase: Phase | None = None
         self.attempt = 1
         self.search_attempt = 0
-        self.outcome: str | None = None
+        self.outcome: Outcome | None = None
         self.reason = ""
         self._started = False
         self._now_s = 0.0
@@ -192,16 +188,19 @@ class Planner:
         if self.phase not in TERMINAL_PHASES:
             self._enter(Phase.ABORTED, reason)
         else:
-            self._event("warning", f"emergency stop in {self.phase}: motors already stopped")
+            self._event(
+                EventLevel.WARNING, f"emergency stop in {self.phase}: motors already stopped"
+            )
         return records.StopMotors()
 
     # ---- per-tick machinery ----------------------------------------------------------------
 
     def _tick(self, view: EstimateView) -> records.PlannerTick:
         command, self._command = self._command, None
+        assert self.phase is not None  # set by start()
         return records.PlannerTick(
             time_s=self._now_s,
-            phase=self.phase.value if self.phase else "",
+            phase=self.phase,
             time_in_phase_s=self.time_in_phase_s,
             attempt=self.attempt,
             command=command,
@@ -209,7 +208,7 @@ class Planner:
             estimate_age_s=view.age_s,
         )
 
-    def _event(self, level: str, text: str, **data) -> None:
+    def _event(self, level: EventLevel, text: str, **data) -> None:
         self._events.append(records.Event(self._now_s, level, text, data))
 
     def _enter(self, phase: Phase, reason: str, hover_goal_m: np.ndarray | None = None) -> None:
@@ -220,8 +219,8 @@ class Planner:
         self._events.append(
             records.PhaseChange(
                 time_s=self._now_s,
-                phase=phase.value,
-                previous=previous.value if previous else None,
+                phase=phase,
+                previous=previous,
                 reason=reason,
                 attempt=self.attempt,
             )
@@ -289,7 +288,7 @@ class Planner:
             self._command = records.Land(height_m=s.floor_height_m, duration_s=duration_s)
         elif phase in TERMINAL_PHASES:
             self._sp = None
-            self.outcome = OUTCOME_OF[phase].value
+            self.outcome = OUTCOME_OF[phase]
             self._command = records.StopMotors()
 
     def _ensure_position_mode(self) -> None:
@@ -345,14 +344,14 @@ class Planner:
                 self._update_target(view.error)
             if self._stale_warned:
                 self._stale_warned = False
-                self._event("info", f"estimates fresh again ({view.age_s:.2f} s old)")
+                self._event(EventLevel.INFO, f"estimates fresh again ({view.age_s:.2f} s old)")
         else:
             self._stable.clear()
             stale = view.age_s is not None and view.age_s > s.max_estimate_age_s
             if view.error is not None and stale and not self._stale_warned:
                 self._stale_warned = True
                 self._event(
-                    "warning",
+                    EventLevel.WARNING,
                     f"estimate {view.age_s:.2f} s old > {s.max_estimate_age_s} s: not used",
                     age_s=view.age_s,
                 )
@@ -431,11 +430,11 @@ class Planner:
             # Already doing the safe thing; only a crash or an emergency stop overrides it.
             for name in ("_hold_request", "_land_request"):
                 if getattr(self, name) is not None:
-                    self._event("info", f"{getattr(self, name)}: ignored while landing")
+                    self._event(EventLevel.INFO, f"{getattr(self, name)}: ignored while landing")
                     setattr(self, name, None)
             if self._resume_request:
                 self._resume_request = False
-                self._event("warning", "resume ignored: landing")
+                self._event(EventLevel.WARNING, "resume ignored: landing")
             return False
         if self._link_lost_reason is not None:
             self._enter(Phase.LANDING, f"{self._link_lost_reason}: land")
@@ -451,7 +450,9 @@ class Planner:
             if phase in PUSH_PHASES and s.defer_land_during_perch:
                 if self._deferred_land is None:
                     self._deferred_land = land_reason
-                    self._event("warning", f"{land_reason}: land after this perch attempt ends")
+                    self._event(
+                        EventLevel.WARNING, f"{land_reason}: land after this perch attempt ends"
+                    )
                 self._land_request = None
             else:
                 self._enter(Phase.LANDING, land_reason)
@@ -460,9 +461,9 @@ class Planner:
             reason, self._hold_request = self._hold_request, None
             if phase in PUSH_PHASES:
                 self._deferred_hold = reason
-                self._event("info", f"{reason}: hold after this perch attempt ends")
+                self._event(EventLevel.INFO, f"{reason}: hold after this perch attempt ends")
             elif phase is Phase.HOLD:
-                self._event("info", f"{reason}: already holding")
+                self._event(EventLevel.INFO, f"{reason}: already holding")
             else:
                 self._enter_hold(reason, from_phase=phase)
                 return True
@@ -473,9 +474,9 @@ class Planner:
                 return True
             if self._deferred_hold is not None:
                 self._deferred_hold = None
-                self._event("info", "resume: deferred hold cancelled")
+                self._event(EventLevel.INFO, "resume: deferred hold cancelled")
             else:
-                self._event("warning", f"resume ignored: not holding (phase {phase})")
+                self._event(EventLevel.WARNING, f"resume ignored: not holding (phase {phase})")
         if (
             phase in TIMED_PHASES
             and self._perch_clock_s is not None
@@ -574,7 +575,7 @@ class Planner:
                 f"{s.search_time_s:.1f} s, at the ceiling clearance bound {top_m:.2f} m: "
                 "looking again"
             )
-        self._event("info", text, search_attempt=self.search_attempt, z_m=new_z_m)
+        self._event(EventLevel.INFO, text, search_attempt=self.search_attempt, z_m=new_z_m)
         self.search_attempt += 1
         self._goal[2] = new_z_m
         self._search_window_s = self._now_s
@@ -766,7 +767,7 @@ class Planner:
                 return
         if self._ramp_elapsed_s >= s.ramp_down_s + s.attach_confirm_s:
             if self._deferred_land or self._deferred_hold:
-                self._event("info", "perched: pending land/hold request dropped")
+                self._event(EventLevel.INFO, "perched: pending land/hold request dropped")
             self._enter(
                 Phase.PERCHED,
                 f"attached: no drop during ramp-down (max {self._max_drop_m * 100:.1f} cm)",

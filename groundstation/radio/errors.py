@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from groundstation.errors import GroundStationError
 
-class RadioError(RuntimeError):
+
+class RadioError(GroundStationError, RuntimeError):
     """Base of every error the radio raises."""
 
 

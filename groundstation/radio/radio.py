@@ -54,6 +54,7 @@ from groundstation.records import (
     PositionSetpoint,
     SupervisorState,
 )
+from groundstation.vocabulary import LOG_LEVEL, EventLevel
 
 logger = logging.getLogger(__name__)
 
@@ -332,7 +333,9 @@ class Radio:
                 # answer stalls the connect for good. Opening the link again starts it over
                 # (the TOC cache keeps that cheap).
                 self.stats.connect_retries += 1
-                self._event("warning", "connect stalled (a set-up packet was lost): retrying")
+                self._event(
+                    EventLevel.WARNING, "connect stalled (a set-up packet was lost): retrying"
+                )
                 await self._close_link_quietly()
         except TimeoutError:
             await self._close_link_quietly()
@@ -366,7 +369,7 @@ class Radio:
         self.link_restored.set()
         self._link.put(self._make_link_state())
         self._monitor = asyncio.create_task(self._monitor_link(), name=f"radio-link {self.uri}")
-        self._event("info", f"connected to {self.uri}")
+        self._event(EventLevel.INFO, f"connected to {self.uri}")
 
     async def _handshake(self, connected: asyncio.Future[None], deadline_wall_s: float) -> bool:
         """Wait for cflib's ``connected``: True once there, False when the set-up stalled (no
@@ -474,7 +477,7 @@ class Radio:
                     await self.notify_setpoint_stop()
             elif self.is_flying():
                 self._event(
-                    "warning",
+                    EventLevel.WARNING,
                     "closing a lost link while flying: the firmware watchdog levels out after "
                     "0.5 s and cuts the motors after 2 s",
                 )
@@ -520,7 +523,7 @@ class Radio:
             await self._close_link_quietly()
             if close_streams:
                 self._close_streams()
-            self._event("info", f"disconnected from {self.uri}")
+            self._event(EventLevel.INFO, f"disconnected from {self.uri}")
 
     def _close_streams(self) -> None:
         for slot in (self._state, self._battery, self._supervisor, self._link):
@@ -794,7 +797,7 @@ class Radio:
         self._streamed = False
         self._airborne = False
         self._motors_stopped = True
-        self._event("warning", "emergency stop sent")
+        self._event(EventLevel.WARNING, "emergency stop sent")
 
     async def set_param(self, name: str, value: float) -> None:
         """Write a firmware parameter and wait for the drone to confirm it."""
@@ -854,7 +857,7 @@ class Radio:
                 return
             await self.set_param(name, 1)
         except (TimeoutError, ParamError) as exc:
-            self._event("warning", f"could not enable the high-level commander: {exc}")
+            self._event(EventLevel.WARNING, f"could not enable the high-level commander: {exc}")
 
     # ---- command plumbing -----------------------------------------------------------------
 
@@ -1045,11 +1048,12 @@ class Radio:
             self.bus.publish(battery)
             self.bus.publish(supervisor)
         if supervisor.locked and (previous is None or not previous.locked):
-            self._event("error", "the Crazyflie reports the locked state: restart it")
+            self._event(EventLevel.ERROR, "the Crazyflie reports the locked state: restart it")
         if battery.low and (self._battery_low_reported is False):
             self._battery_low_reported = True
             self._event(
-                "warning", f"battery low: {battery.voltage_v:.2f} V ({battery.power_state})"
+                EventLevel.WARNING,
+                f"battery low: {battery.voltage_v:.2f} V ({battery.power_state})",
             )
 
     _battery_low_reported = False
@@ -1072,7 +1076,7 @@ class Radio:
         self._link.put(self._make_link_state())
         if self.bus is not None:
             self.bus.publish(self._link.value)
-        self._event("error", f"link lost: {reason}")
+        self._event(EventLevel.ERROR, f"link lost: {reason}")
 
     def _mark_restored(self) -> None:
         self._lost = False
@@ -1080,7 +1084,7 @@ class Radio:
         self.link_lost.clear()
         self.link_restored.set()
         self._link.put(self._make_link_state())
-        self._event("info", "link restored")
+        self._event(EventLevel.INFO, "link restored")
 
     def _make_link_state(self) -> LinkState:
         now_s = self.clock.now()
@@ -1133,19 +1137,12 @@ class Radio:
                 if self.bus is not None:
                     self.bus.publish(link_state)
 
-    def _event(self, level: str, text: str) -> None:
+    def _event(self, level: EventLevel, text: str) -> None:
         event = Event(
             time_s=self.clock.now(), level=level, text=f"radio: {text}", data={"uri": self.uri}
         )
         self.events.append(event)
-        log = (
-            logger.error
-            if level == "error"
-            else logger.warning
-            if level == "warning"
-            else logger.info
-        )
-        log("%s", event.text)
+        logger.log(LOG_LEVEL[level], "%s", event.text)
         if self.bus is not None:
             self.bus.publish(event)
 

@@ -13,6 +13,8 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
+from groundstation.errors import GroundStationError
+
 #: Protocol version the simulated firmware reports (>= 12: supervisor port, param V2 misc).
 PROTOCOL_VERSION = 12
 FIRMWARE_VERSION = "2025.02+sim"
@@ -210,7 +212,7 @@ HL_GO_TO_2 = 12
 HL_START_TRAJECTORY_2 = 13
 
 
-class ProtocolError(ValueError):
+class ProtocolError(GroundStationError, ValueError):
     """A packet whose layout does not match what its port/channel/command requires."""
 
 

@@ -10,6 +10,8 @@ import itertools
 import threading
 from typing import TYPE_CHECKING
 
+from groundstation.errors import GroundStationError
+
 if TYPE_CHECKING:
     from groundstation.sim.world import SimWorld
 
@@ -21,7 +23,7 @@ _worlds: dict[str, SimWorld] = {}
 _counter = itertools.count(1)
 
 
-class UnknownWorldError(LookupError):
+class UnknownWorldError(GroundStationError, LookupError):
     """A ``sim://`` URI names no registered world."""
 
 

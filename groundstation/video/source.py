@@ -15,10 +15,11 @@ from typing import Self
 import numpy as np
 
 from groundstation.clock import Clock, MonotonicClock
+from groundstation.errors import GroundStationError
 from groundstation.records import Frame
 
 
-class FrameSourceError(RuntimeError):
+class FrameSourceError(GroundStationError, RuntimeError):
     """A source that cannot open or has failed (message names the device or file)."""
 
 

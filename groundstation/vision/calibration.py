@@ -31,6 +31,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
+
 LensModel = Literal["pinhole", "fisheye"]
 
 #: Coefficient counts OpenCV's standard model accepts (14 = tilted sensor, not supported).
@@ -46,7 +48,7 @@ ROS_DISTORTION_MODELS: dict[str, LensModel] = {
 }
 
 
-class CalibrationError(ValueError):
+class CalibrationError(GroundStationError, ValueError):
     """A calibration that cannot be used, or a frame it does not fit (names file and key)."""
 
 

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 from numba import njit
 
+from groundstation.errors import GroundStationError
 from groundstation.frames import CameraMount, level_from_body
 from groundstation.vision.lens import Lens, _project
 from groundstation.vision.small_linalg import homography_4pt
@@ -46,7 +47,7 @@ class MarkerPose:
     tilt_from_expected_deg: float  # angle between z_M and the expected z_T (nan if none)
 
 
-class PoseRejected(ValueError):
+class PoseRejected(GroundStationError, ValueError):
     """The marker's pose failed the sanity gate (message says which check and the numbers)."""
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
 from groundstation.vision.target import NestedTarget, TargetError
 
 MM_PER_INCH = 25.4
@@ -45,7 +46,7 @@ PRINTER_MARGIN_MM = 6.0
 SCALE_BAR_MM = 100.0
 
 
-class PrintError(ValueError):
+class PrintError(GroundStationError, ValueError):
     """The target cannot be printed as asked (page too small, unknown page or format)."""
 
 

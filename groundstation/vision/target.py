@@ -20,13 +20,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
+
 if TYPE_CHECKING:
     import cv2
 
     from groundstation.vision.settings import TargetSettings
 
 
-class TargetError(ValueError):
+class TargetError(GroundStationError, ValueError):
     """A target that cannot be built or printed; the message names the marker."""
 
 

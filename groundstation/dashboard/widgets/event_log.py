@@ -13,14 +13,15 @@ from collections import deque
 from rich.text import Text
 from textual.widgets import Static
 
-from groundstation.dashboard.view import LogLine
+from groundstation.dashboard.view import LogKind, LogLine
+from groundstation.vocabulary import EventLevel
 
-STYLES = {
-    "phase": "bold cyan",
-    "operator": "bold magenta",
-    "info": "",
-    "warning": "bold dark_orange",
-    "error": "bold white on red3",
+STYLES: dict[str, str] = {
+    LogKind.PHASE: "bold cyan",
+    LogKind.OPERATOR: "bold magenta",
+    EventLevel.INFO: "",
+    EventLevel.WARNING: "bold dark_orange",
+    EventLevel.ERROR: "bold white on red3",
 }
 
 
