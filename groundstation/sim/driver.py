@@ -15,14 +15,17 @@ one radio: a newer connection to the same world silences the older one.
 from __future__ import annotations
 
 import logging
+import re
 import threading
 import time
 
+import cflib.crtp
 from cflib.crtp.crtpdriver import CRTPDriver
 from cflib.crtp.crtpstack import CRTPPacket
 from cflib.crtp.exceptions import WrongUriType
 
-from groundstation.sim.registry import SCHEME, get_world, registered_uris
+from groundstation.sim.registry import DEFAULT_NAME, SCHEME, registered_uris
+from groundstation.sim.uri import world_for_uri
 
 log = logging.getLogger(__name__)
 
@@ -30,6 +33,16 @@ STATS_PERIOD_CLOCK_S = 0.05
 SEND_TIMEOUT_WALL_S = 2.0  # the Crazyradio driver's out-queue put timeout
 _active_lock = threading.Lock()
 _active: dict[int, SimDriver] = {}  # id(world) -> the driver currently attached
+#: When set (``python -m groundstation.sim.run --radio``), ``radio://`` URIs reach simulated
+#: drones too: one world per URI, named after it, created with these settings' query.
+_radio_as_sim: str | None = None
+RADIO_SCHEME = "radio://"
+
+
+def radio_world_uri(uri: str, query: str = "") -> str:
+    """The ``sim://`` URI that stands for a ``radio://`` one (``--radio`` mode)."""
+    name = "radio-" + re.sub(r"[^A-Za-z0-9._-]+", "-", uri[len(RADIO_SCHEME) :]).strip("-")
+    return f"{SCHEME}{name}?{query}"
 
 
 class SimDriver(CRTPDriver):
@@ -54,9 +67,13 @@ class SimDriver(CRTPDriver):
     # ---- CRTPDriver API -------------------------------------------------------------------
 
     def connect(self, uri, radio_link_statistics_callback, link_error_callback):
-        if not isinstance(uri, str) or not uri.startswith(SCHEME):
+        if isinstance(uri, str) and uri.startswith(RADIO_SCHEME) and _radio_as_sim is not None:
+            world = world_for_uri(radio_world_uri(uri, _radio_as_sim))
+        elif not isinstance(uri, str) or not uri.startswith(SCHEME):
             raise WrongUriType("Not a simulator URI")
-        world = get_world(uri)  # UnknownWorldError names the URI and the registered worlds
+        else:
+            # UnknownWorldError names the URI and the registered worlds; SimUriError the key.
+            world = world_for_uri(uri)
         world.start()
         self.uri, self.world, self.link = uri, world, world.link
         # With safelink-like retries nothing is lost, so cflib need not re-send (as with a
@@ -138,13 +155,24 @@ class SimDriver(CRTPDriver):
         return "sim"
 
     def scan_interface(self, address=None):
-        return [[uri, "simulated Crazyflie"] for uri in registered_uris()]
+        """Every registered world, and the default one (always reachable: it is created on
+        first connect, like a Crazyflie that is switched on)."""
+        uris = registered_uris()
+        default = SCHEME + DEFAULT_NAME
+        if default not in uris:
+            uris.append(default)
+        if _radio_as_sim is not None:  # a simulated drone answers at its factory address
+            uris.append(f"{RADIO_SCHEME}0/80/2M/{address if address else 0xE7E7E7E7E7:X}")
+        return [[uri, "simulated Crazyflie"] for uri in uris]
 
     def enum(self):
         return self.scan_interface()
 
     def get_help(self):
-        return "sim://<name>: a SimWorld registered with groundstation.sim.registry.register_world"
+        return (
+            "sim://, sim://default, sim://<name> (registered) or sim://<name>?<setting>=<value>&..."
+            " (a new world with those SimSettings), see docs/simulator.md"
+        )
 
     # ---- the radio's own bookkeeping ---------------------------------------------------------
 
@@ -232,11 +260,16 @@ class SimDriver(CRTPDriver):
 _install_lock = threading.Lock()
 
 
-def install_sim_driver() -> None:
-    """Make cflib reach the simulator for ``sim://`` URIs (idempotent, first in the list)."""
-    import cflib.crtp
+def install_sim_driver(radio_as_sim: str | None = None) -> None:
+    """Make cflib reach the simulator for ``sim://`` URIs (idempotent, first in the list).
 
+    ``radio_as_sim`` (a settings query, ``""`` for defaults) also sends ``radio://`` URIs to
+    simulated drones, one world per URI: for scripts whose URIs are written in their code.
+    """
+    global _radio_as_sim
     with _install_lock:
+        if radio_as_sim is not None:
+            _radio_as_sim = radio_as_sim
         if any(cls is SimDriver for cls in cflib.crtp.CLASSES):
             return
         cflib.crtp.CLASSES.insert(0, SimDriver)

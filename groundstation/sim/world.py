@@ -29,13 +29,15 @@ from groundstation.sim.drone import Battery, DroneModel
 from groundstation.sim.estimator import NormalStream, OnboardEstimator
 from groundstation.sim.faults import SimLink
 from groundstation.sim.firmware import SimFirmware
+from groundstation.sim.protocol import make_header
+from groundstation.sim.registry import unregister_world
 from groundstation.sim.settings import SimSettings
 
 log = logging.getLogger(__name__)
 
 HISTORY_S = 2.0
 MAX_STEPS_PER_BATCH = 100
-IDLE_STEPS = 2  # physics steps per wake-up when nothing arrives (keeps an idle world cheap)  # keep the lock short so readers and fault injection never wait long
+IDLE_STEPS = 2  # physics steps per wake-up when nothing arrives (keeps an idle world cheap)
 
 
 @dataclass(frozen=True)
@@ -111,6 +113,8 @@ class SimWorld:
         self.clock = clock or MonotonicClock()
         self.seed = self.settings.seed if seed is None else seed
         self.name = name
+        #: The settings a ``sim://NAME?...`` URI created this world with (None: built in code).
+        self.uri_settings: SimSettings | None = None
         s = self.settings
         seeds = np.random.SeedSequence(self.seed).spawn(4)
         self._rng_estimate = np.random.default_rng(seeds[0])
@@ -182,8 +186,6 @@ class SimWorld:
 
     def send_crtp(self, port: int, channel: int, data: bytes) -> None:
         """Hand a CRTP packet straight to the firmware, bypassing the radio (scripted tests)."""
-        from groundstation.sim.protocol import make_header
-
         with self._lock:
             self.firmware.handle(make_header(port, channel), bytes(data), self.time_s)
 
@@ -365,6 +367,4 @@ class SimWorld:
 
     def close(self) -> None:
         self.stop()
-        from groundstation.sim.registry import unregister_world
-
         unregister_world(self)
