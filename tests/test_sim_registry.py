@@ -9,12 +9,13 @@ from cflib.crtp.exceptions import WrongUriType
 from groundstation.sim.driver import SimDriver, install_sim_driver
 from groundstation.sim.registry import (
     UnknownWorldError,
-    get_world,
+
     register_world,
     registered_uris,
     unregister_world,
 )
 from groundstation.sim.settings import SimSettings
+from groundstation.sim.uri import world_for_uri
 from groundstation.sim.world import SimWorld
 
 
@@ -30,7 +31,7 @@ def test_register_lookup_unregister():
     uri = register_world(world, "reg-a")
     try:
         assert uri == "sim://reg-a" and world.name == "reg-a"
-        assert get_world("sim://reg-a") is world
+        assert world_for_uri("sim://reg-a") is world
         assert register_world(world, "reg-a") == uri  # same world again is fine
         with pytest.raises(ValueError, match="already registered"):
             register_world(SimWorld(), "reg-a")
@@ -39,7 +40,7 @@ def test_register_lookup_unregister():
     finally:
         unregister_world(world)
     with pytest.raises(UnknownWorldError, match="sim://reg-a"):
-        get_world("sim://reg-a")
+        world_for_uri("sim://reg-a")
 
 
 def test_unnamed_worlds_get_distinct_names():
@@ -53,8 +54,8 @@ def test_unnamed_worlds_get_distinct_names():
 
 def test_bare_uri_creates_one_default_world():
     try:
-        first = get_world("sim://")
-        assert get_world("sim://") is first and get_world("sim://default") is first
+        first = world_for_uri("sim://")
+        assert world_for_uri("sim://") is first and world_for_uri("sim://default") is first
         assert isinstance(first.settings, SimSettings)
     finally:
         unregister_world("default")
@@ -65,7 +66,7 @@ def test_unknown_name_lists_what_is_registered():
     register_world(world, "reg-known")
     try:
         with pytest.raises(UnknownWorldError) as info:
-            get_world("sim://reg-typo")
+            world_for_uri("sim://reg-typo")
         assert "sim://reg-known" in str(info.value) and "register_world" in str(info.value)
     finally:
         unregister_world(world)
@@ -80,4 +81,4 @@ def test_bad_names_are_rejected():
     with pytest.raises(ValueError, match="invalid"):
         register_world(SimWorld(), "a/b")
     with pytest.raises(ValueError, match="not a simulator URI"):
-        get_world("radio://0/80/2M")
+        world_for_uri("radio://0/80/2M")

@@ -16,9 +16,13 @@ import math
 import struct
 from dataclasses import dataclass
 
+from cflib.utils.encoding import decompress_quaternion
+
 from groundstation.frames import wrap_deg
 from groundstation.sim import protocol as P
+from groundstation.sim import trajectory as tr
 from groundstation.sim.drone import ControlTarget, Estimate, Mode, null_target
+from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE
 from groundstation.sim.supervisor import WDT_TIMEOUT_S
 
 PRIORITY_DISABLE = 0
@@ -158,8 +162,6 @@ class Commander:
             return t
         if kind == P.GENERIC_FULL_STATE:
             v = P.unpack("<hhhhhhhhhIhhh", body, "full-state setpoint")
-            from cflib.utils.encoding import decompress_quaternion
-
             qx, qy, qz, qw = decompress_quaternion(v[9])
             yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
             return ControlTarget(
@@ -210,83 +212,99 @@ class PlannerState(enum.IntEnum):
     LANDING = 3
 
 
-@dataclass
-class _Segment:
-    t0_s: float
-    duration_s: float
-    p0: tuple[float, float, float]
-    p1: tuple[float, float, float]
-    yaw0_deg: float
-    yaw1_deg: float
-    linear: bool = False
+TRAJECTORY_LOCATION_MEM = 1
+TRAJECTORY_TYPE_POLY4D = 0
+TRAJECTORY_TYPE_COMPRESSED = 1
+NUM_TRAJECTORY_DEFINITIONS = 31
+EBUSY = 16
 
-    def eval(
-        self, t_s: float
-    ) -> tuple[
-        tuple[float, float, float],
-        tuple[float, float, float],
-        tuple[float, float, float],
-        float,
-        bool,
-    ]:
-        T = max(self.duration_s, 1e-3)
-        tau = min(max((t_s - self.t0_s) / T, 0.0), 1.0)
-        if self.linear:
-            s, ds, dds = tau, (1.0 if tau < 1.0 else 0.0), 0.0
-        else:
-            # 7th-order rest-to-rest polynomial: zero velocity, acceleration and jerk at both ends.
-            s = tau**4 * (35 - 84 * tau + 70 * tau**2 - 20 * tau**3)
-            ds = tau**3 * (140 - 420 * tau + 420 * tau**2 - 140 * tau**3)
-            dds = tau**2 * (420 - 1680 * tau + 2100 * tau**2 - 840 * tau**3)
-        d = [b - a for a, b in zip(self.p0, self.p1)]
-        pos = tuple(a + di * s for a, di in zip(self.p0, d))
-        vel = tuple(di * ds / T for di in d)
-        acc = tuple(di * dds / (T * T) for di in d)
-        yaw = wrap_deg(self.yaw0_deg + wrap_deg(self.yaw1_deg - self.yaw0_deg) * s)
-        return pos, vel, acc, yaw, tau >= 1.0  # type: ignore[return-value]
+
+@dataclass(frozen=True)
+class TrajectoryDefinition:
+    location: int
+    kind: int
+    offset: int
+    n_pieces: int
 
 
 class HighLevelPlanner:
-    """The onboard high-level commander: takeoff, land, go-to, stop (crtp_commander_high_level.c)."""
+    """The onboard high-level commander (crtp_commander_high_level.c, planner.c).
 
-    def __init__(self) -> None:
+    Take-off, land, go-to (smooth or linear), stop, uploaded trajectories (poly4d and
+    compressed; ``define_trajectory`` then ``start_trajectory``, relative, reversed, time
+    scaled) and the group mask. Positions are in the estimate frame W, yaw in radians inside,
+    as the firmware. While the supervisor does not allow flight the commander is blocked:
+    every motion command answers EBUSY and a running trajectory stops.
+    """
+
+    def __init__(self, memory: bytearray | None = None) -> None:
         self.state = PlannerState.IDLE
         self.group_mask = 0
-        self.pos = (0.0, 0.0, 0.0)
-        self.yaw_deg = 0.0
-        self.segment: _Segment | None = None
+        self.pos: tr.Vec = (0.0, 0.0, 0.0)
+        self.vel: tr.Vec = (0.0, 0.0, 0.0)
+        self.yaw_rad = 0.0
+        self.trajectory: tr.Trajectory | None = None
+        self.memory = memory if memory is not None else bytearray(tr_memory_size())
+        self.definitions: dict[int, TrajectoryDefinition] = {}
         self.takeoff_velocity_mps = 0.5
         self.landing_velocity_mps = 0.5
+        self.blocked = False
         self._last_push_s = -math.inf
-        self.finished = False
+        self._now_s = 0.0
+
+    # ---- state -----------------------------------------------------------------------------
+
+    @property
+    def yaw_deg(self) -> float:
+        return wrap_deg(math.degrees(self.yaw_rad))
+
+    @property
+    def finished(self) -> bool:
+        return self.trajectory is None or self.trajectory.finished(self._now_s)
 
     def in_group(self, mask: int) -> bool:
         return mask == 0 or (mask & self.group_mask) != 0
 
     def tell_state(self, est: Estimate) -> None:
         self.pos = (est.x, est.y, est.z)
-        self.yaw_deg = est.yaw_deg
+        self.vel = (est.vx, est.vy, est.vz)
+        self.yaw_rad = math.radians(est.yaw_deg)
 
     def stop(self) -> None:
         self.state = PlannerState.IDLE
-        self.segment = None
 
-    def _current_goal(self, now_s: float) -> tuple[tuple[float, float, float], float]:
-        if self.segment is not None and self.state in (PlannerState.FLYING, PlannerState.LANDING):
-            pos, _, _, yaw, _ = self.segment.eval(now_s)
-            return pos, yaw
-        return self.pos, self.yaw_deg
+    def block(self, blocked: bool) -> None:
+        """crtpCommanderBlock: the supervisor forbids flight (locked, crashed, not armed...)."""
+        if blocked and not self.blocked and self.state not in (
+            PlannerState.DISABLED,
+            PlannerState.IDLE,
+        ):
+            self.stop()
+        self.blocked = blocked
 
-    def _plan(self, now_s, p1, yaw1_deg, duration_s, state, linear=False) -> None:
-        p0, yaw0 = self._current_goal(now_s)
-        self.segment = _Segment(now_s, max(duration_s, 0.0), p0, p1, yaw0, yaw1_deg, linear)
-        self.state = state
-        self.finished = False
+    def _current_goal(self, now_s: float) -> tr.TrajEval | None:
+        if self.state == PlannerState.LANDING and self.finished_at(now_s):
+            self.state = PlannerState.IDLE
+            assert self.trajectory is not None
+            return self.trajectory.eval(now_s)
+        if self.state in (PlannerState.FLYING, PlannerState.LANDING):
+            assert self.trajectory is not None
+            return self.trajectory.eval(now_s)
+        return None
+
+    def finished_at(self, now_s: float) -> bool:
+        return self.trajectory is None or self.trajectory.finished(now_s)
+
+    def _last_setpoint(self) -> tr.TrajEval:
+        return tr.at_rest(self.pos, self.yaw_rad, self.vel)
+
+    # ---- commands ----------------------------------------------------------------------------
 
     def handle(self, data: bytes, now_s: float) -> int:
         """Decode one port-8 command; returns the firmware's result code."""
         if not data:
             return P.EINVAL
+        self._now_s = now_s
         cmd, body = data[0], bytes(data[1:])
         if cmd == P.HL_SET_GROUP_MASK:
             (self.group_mask,) = P.unpack("<B", body, "HL set group mask")
@@ -296,27 +314,42 @@ class HighLevelPlanner:
             if self.in_group(mask):
                 self.stop()
             return 0
+        if cmd == P.HL_DEFINE_TRAJECTORY:
+            tid, location, kind, offset, n_pieces = P.unpack(
+                "<BBBIB", body, "HL define trajectory"
+            )
+            if tid >= NUM_TRAJECTORY_DEFINITIONS:
+                return P.ENOEXEC
+            self.definitions[tid] = TrajectoryDefinition(location, kind, offset, n_pieces)
+            return 0
+        if cmd not in _MOTION_COMMANDS:
+            return P.ENOEXEC
+        if self.blocked:
+            return EBUSY
+        if cmd in (P.HL_TAKEOFF, P.HL_LAND):
+            mask, height, duration = P.unpack("<Bff", body, "HL takeoff/land (v1)")
+            return self._takeoff_or_land(cmd == P.HL_TAKEOFF, mask, height, 0.0, duration, now_s)
         if cmd in (P.HL_TAKEOFF_2, P.HL_LAND_2):
             mask, height, yaw_rad, use_current, duration = P.unpack(
                 "<Bff?f", body, "HL takeoff/land"
             )
-            return self._takeoff_or_land(
-                cmd == P.HL_TAKEOFF_2, mask, height, yaw_rad, use_current, duration, now_s
-            )
+            yaw = self.yaw_rad if use_current else yaw_rad
+            return self._takeoff_or_land(cmd == P.HL_TAKEOFF_2, mask, height, yaw, duration, now_s)
         if cmd in (P.HL_TAKEOFF_WITH_VELOCITY, P.HL_LAND_WITH_VELOCITY):
             mask, height, relative, yaw_rad, use_current, velocity = P.unpack(
                 "<Bf?f?f", body, "HL takeoff/land with velocity"
             )
             takeoff = cmd == P.HL_TAKEOFF_WITH_VELOCITY
-            z_now = self._current_goal(now_s)[0][2]
+            if not self.in_group(mask):
+                return 0
+            z_now = self.pos[2]
             if relative:
                 height = z_now + height if takeoff else z_now - height
             if velocity <= 0:
                 velocity = self.takeoff_velocity_mps if takeoff else self.landing_velocity_mps
+            yaw = self.yaw_rad if use_current else yaw_rad
             duration = abs(height - z_now) / velocity
-            return self._takeoff_or_land(
-                takeoff, mask, height, yaw_rad, use_current, duration, now_s
-            )
+            return self._takeoff_or_land(takeoff, mask, height, yaw, duration, now_s)
         if cmd in (P.HL_GO_TO, P.HL_GO_TO_2):
             if cmd == P.HL_GO_TO:
                 mask, relative, x, y, z, yaw_rad, duration = P.unpack("<BBfffff", body, "HL go to")
@@ -325,77 +358,165 @@ class HighLevelPlanner:
                 mask, relative, linear, x, y, z, yaw_rad, duration = P.unpack(
                     "<BBBfffff", body, "HL go to 2"
                 )
+            if self.in_group(mask):
+                self._go_to(bool(relative), bool(linear), (x, y, z), yaw_rad, duration, now_s)
+            return 0
+        if cmd in (P.HL_START_TRAJECTORY, P.HL_START_TRAJECTORY_2):
+            if cmd == P.HL_START_TRAJECTORY:
+                mask, relative, reversed_, tid, timescale = P.unpack(
+                    "<BBBBf", body, "HL start trajectory"
+                )
+                relative_yaw = False
+            else:
+                mask, relative, relative_yaw, reversed_, tid, timescale = P.unpack(
+                    "<BBBBBf", body, "HL start trajectory 2"
+                )
             if not self.in_group(mask):
                 return 0
-            goal, yaw_goal = (x, y, z), math.degrees(yaw_rad)
-            if relative:
-                cur, cur_yaw = self._current_goal(now_s)
-                goal = (cur[0] + x, cur[1] + y, cur[2] + z)
-                yaw_goal = cur_yaw + yaw_goal
-            self._plan(now_s, goal, yaw_goal, duration, PlannerState.FLYING, bool(linear))
-            return 0
-        if cmd in (
-            P.HL_START_TRAJECTORY,
-            P.HL_START_TRAJECTORY_2,
-            P.HL_DEFINE_TRAJECTORY,
-            P.HL_SPIRAL,
-        ):
-            return P.ENOEXEC  # uploaded trajectories are not simulated
-        return P.ENOEXEC
+            return self._start_trajectory(
+                tid, bool(relative), bool(relative_yaw), bool(reversed_), timescale, now_s
+            )
+        return P.ENOEXEC  # spiral: not simulated
 
-    def _takeoff_or_land(self, takeoff, mask, height, yaw_rad, use_current, duration, now_s) -> int:
+    def _takeoff_or_land(
+        self, takeoff: bool, mask: int, height: float, yaw_rad: float, duration: float, now_s
+    ) -> int:
         if not self.in_group(mask):
             return 0
         if takeoff and self.state != PlannerState.IDLE:
             return 1
         if not takeoff and self.state == PlannerState.LANDING:
             return 1
-        cur, cur_yaw = self._current_goal(now_s)
-        yaw = cur_yaw if use_current else math.degrees(yaw_rad)
-        state = PlannerState.FLYING if takeoff else PlannerState.LANDING
-        self._plan(now_s, (cur[0], cur[1], height), yaw, duration, state)
+        # From the last known setpoint (or the estimate while idle), at rest.
+        start = tr.at_rest(self.pos, self.yaw_rad)
+        goal = (self.pos[0], self.pos[1], height)
+        self.trajectory = tr.plan_to(now_s, duration, start, goal, yaw_rad)
+        self.state = PlannerState.FLYING if takeoff else PlannerState.LANDING
+        return 0
+
+    def _go_to(
+        self,
+        relative: bool,
+        linear: bool,
+        goal: tr.Vec,
+        yaw_rad: float,
+        duration: float,
+        now_s: float,
+    ) -> None:
+        current = self._current_goal(now_s)
+        if current is None or self.state in (PlannerState.DISABLED, PlannerState.IDLE):
+            current = self._last_setpoint()
+        if relative:
+            goal = (goal[0] + current.pos[0], goal[1] + current.pos[1], goal[2] + current.pos[2])
+            yaw_rad += current.yaw_rad
+        if linear and duration > 0:
+            vel = tuple((g - p) / duration for g, p in zip(goal, current.pos))
+            yaw0 = (current.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+            dyaw = (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
+            start = tr.TrajEval(current.pos, vel, (0.0, 0.0, 0.0), yaw0, dyaw / duration)
+            self.trajectory = tr.plan_to(
+                now_s, duration, start, goal, yaw_rad, vel, dyaw / duration
+            )  # type: ignore[arg-type]
+        else:
+            self.trajectory = tr.plan_to(now_s, duration, current, goal, yaw_rad)
+        self.state = PlannerState.FLYING
+
+    def _start_trajectory(
+        self,
+        tid: int,
+        relative: bool,
+        relative_yaw: bool,
+        reversed_: bool,
+        timescale: float,
+        now_s: float,
+    ) -> int:
+        d = self.definitions.get(tid)
+        if d is None or d.location != TRAJECTORY_LOCATION_MEM:
+            return 0  # the firmware ignores an undefined id (and answers 0)
+        if d.kind == TRAJECTORY_TYPE_POLY4D:
+            pieces = []
+            for i in range(d.n_pieces):
+                start = d.offset + i * tr.POLY4D_SIZE
+                if start + tr.POLY4D_SIZE > len(self.memory):
+                    break
+                pieces.append(tr.Piece.unpack(bytes(self.memory[start : start + tr.POLY4D_SIZE])))
+            if not pieces:
+                return 0
+            traj = tr.Piecewise(pieces, now_s, timescale, reversed_)
+            if relative:
+                traj.start_relative(self.pos, self.yaw_rad if relative_yaw else None)
+            self.trajectory = traj
+        elif d.kind == TRAJECTORY_TYPE_COMPRESSED:
+            if timescale != 1.0 or reversed_:
+                return P.ENOEXEC
+            if d.offset + 8 > len(self.memory):
+                return 0
+            compressed = tr.Compressed(bytes(self.memory), d.offset, now_s)
+            if relative:
+                compressed.start_relative(self.pos)
+            self.trajectory = compressed
+        else:
+            return 0
+        self.state = PlannerState.FLYING
         return 0
 
     def hold(self, x: float, y: float, z: float, yaw_deg: float, now_s: float) -> None:
         """Start already hovering at a point (a finished takeoff): for worlds that boot flying."""
-        self.pos, self.yaw_deg = (x, y, z), yaw_deg
-        self.segment = _Segment(now_s, 0.0, (x, y, z), (x, y, z), yaw_deg, yaw_deg)
+        self.pos, self.vel, self.yaw_rad = (x, y, z), (0.0, 0.0, 0.0), math.radians(yaw_deg)
+        self.trajectory = tr.plan_to(now_s, 0.0, self._last_setpoint(), self.pos, self.yaw_rad)
         self.state = PlannerState.FLYING
-        self.finished = True
+
+    # ---- the 100 Hz push -------------------------------------------------------------------
 
     def get_setpoint(self, now_s: float, est: Estimate) -> ControlTarget | None:
         """The setpoint to push this HL tick, or None when it pushes nothing."""
         if now_s - self._last_push_s < HL_PERIOD_S - 1e-9:
             return None
         self._last_push_s = now_s
-        if self.state in (PlannerState.DISABLED, PlannerState.IDLE):
+        self._now_s = now_s
+        ev = self._current_goal(now_s)
+        if self.state in (PlannerState.DISABLED, PlannerState.IDLE) or ev is None:
             self.tell_state(est)
             if self.state == PlannerState.IDLE:
                 return null_target(source="hl-idle")
             return None
-        assert self.segment is not None
-        pos, vel, acc, yaw, done = self.segment.eval(now_s)
-        self.finished = done
-        if done and self.state == PlannerState.LANDING:
-            self.state = PlannerState.IDLE
-        self.pos, self.yaw_deg = pos, yaw
+        self.pos, self.vel, self.yaw_rad = ev.pos, ev.vel, ev.yaw_rad
         return ControlTarget(
             mode_x=Mode.ABS,
             mode_y=Mode.ABS,
             mode_z=Mode.ABS,
             mode_yaw=Mode.ABS,
-            x=pos[0],
-            y=pos[1],
-            z=pos[2],
-            vx=vel[0],
-            vy=vel[1],
-            vz=vel[2],
-            ax=acc[0],
-            ay=acc[1],
-            az=acc[2],
-            yaw_deg=yaw,
+            x=ev.pos[0],
+            y=ev.pos[1],
+            z=ev.pos[2],
+            vx=ev.vel[0],
+            vy=ev.vel[1],
+            vz=ev.vel[2],
+            ax=ev.acc[0],
+            ay=ev.acc[1],
+            az=ev.acc[2],
+            yaw_deg=ev.yaw_deg,
             source="hl",
         )
+
+
+_MOTION_COMMANDS = {
+    P.HL_TAKEOFF,
+    P.HL_LAND,
+    P.HL_TAKEOFF_2,
+    P.HL_LAND_2,
+    P.HL_TAKEOFF_WITH_VELOCITY,
+    P.HL_LAND_WITH_VELOCITY,
+    P.HL_GO_TO,
+    P.HL_GO_TO_2,
+    P.HL_SPIRAL,
+    P.HL_START_TRAJECTORY,
+    P.HL_START_TRAJECTORY_2,
+}
+
+
+def tr_memory_size() -> int:
+    return TRAJECTORY_MEMORY_SIZE
 
 
 def hl_reply(data: bytes, result: int) -> bytes:

@@ -42,6 +42,7 @@ from groundstation.sim.drone import (
     null_target,
 )
 from groundstation.sim.estimator import OnboardEstimator
+from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE, MemorySystem, NonVolatile
 from groundstation.sim.settings import SimSettings
 from groundstation.sim.supervisor import State, Supervisor
 
@@ -139,6 +140,7 @@ class SimFirmware:
         boot_time_s: float,
         rssi: Callable[[], float] = lambda: 45.0,
         connected: Callable[[], bool] = lambda: True,
+        nonvolatile: NonVolatile | None = None,
     ):
         self.s = settings
         self.drone = drone
@@ -148,7 +150,10 @@ class SimFirmware:
         self._rssi = rssi
         self._connected = connected
         self.boot_time_s = boot_time_s
-        self.hl = HighLevelPlanner()
+        self.nonvolatile = nonvolatile if nonvolatile is not None else NonVolatile()
+        trajectory_memory = bytearray(TRAJECTORY_MEMORY_SIZE)
+        self.memories = MemorySystem(self.nonvolatile, trajectory_memory)
+        self.hl = HighLevelPlanner(trajectory_memory)
         self.commander = Commander(self.hl)
         self.commander.min_thrust = settings.thrust_min_rpyt
         self.commander.max_thrust = settings.thrust_max
@@ -688,12 +693,9 @@ class SimFirmware:
     # -- memories --
 
     def _on_mem(self, ch: int, data: bytes, now_s: float) -> None:
-        if ch != P.MEM_CH_INFO or not data:
-            return
-        if data[0] == P.MEM_INFO_NBR:
-            self.send(P.Port.MEM, ch, bytes([P.MEM_INFO_NBR, 0]))  # no memories in the sim
-        elif data[0] == P.MEM_INFO_VER:
-            self.send(P.Port.MEM, ch, bytes([P.MEM_INFO_VER, 1]))
+        reply = self.memories.handle(ch, data)
+        if reply is not None:
+            self.send(P.Port.MEM, ch, reply)
 
     # -- commanders --
 
@@ -770,6 +772,7 @@ class SimFirmware:
     def tick(self, now_s: float, dt: float) -> ControlOutput:
         """One loop: HL push, supervisor, override, controller. Returns the motor demand."""
         est = self.est
+        self.hl.block(not self.supervisor.motors_allowed)  # crtpCommanderBlock(!canFly)
         hl_setpoint = self.hl.get_setpoint(now_s, est)
         if hl_setpoint is not None:
             self.commander.set_setpoint(hl_setpoint, PRIORITY_LOWEST, now_s)

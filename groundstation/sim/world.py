@@ -29,6 +29,7 @@ from groundstation.sim.drone import Battery, DroneModel
 from groundstation.sim.estimator import NormalStream, OnboardEstimator
 from groundstation.sim.faults import SimLink
 from groundstation.sim.firmware import SimFirmware
+from groundstation.sim.memory import NonVolatile
 from groundstation.sim.protocol import make_header
 from groundstation.sim.registry import unregister_world
 from groundstation.sim.settings import SimSettings
@@ -127,6 +128,8 @@ class SimWorld:
         self.drone = DroneModel(s, self.geometry.gear_b_m, s.target_position_m, s.ceiling_height_m)
         self.wind = Wind(s, NormalStream(self._rng_wind))
         self.stats = WorldStats()
+        #: EEPROM and stored parameters: they survive ``reboot()``, as on the real board.
+        self.nonvolatile = NonVolatile()
         self.time_s = self.clock.now()
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -162,6 +165,7 @@ class SimWorld:
             boot_time_s=self.time_s,
             rssi=lambda: abs(self.link.rssi_dbm),
             connected=lambda: self.link.attached and self.link.is_up(),
+            nonvolatile=self.nonvolatile,
         )
         if first and s.start_flying and s.start_position_m[2] > 0:
             self.firmware.boot_hovering(self.time_s)
