@@ -511,7 +511,7 @@ async def test_parameters_are_written_and_confirmed_or_refused_typed(rig):
     from groundstation.radio import ParamError
 
     async with rig.radio() as radio:
-        await radio.set_param("posCtlPid.xyVelMax", 0.5)
+        await radio.set_param("posCtlPid.xVelMax", 0.5)
         assert rig.world.firmware.controller.velocity_max_xy_mps == pytest.approx(0.5)
         with pytest.raises(ParamError, match="nosuch.param.*not in the parameter TOC"):
             await radio.set_param("nosuch.param", 1)

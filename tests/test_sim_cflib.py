@@ -90,7 +90,7 @@ def test_connect_downloads_tocs_and_streams_the_state_estimate(make_world, toc_c
         assert cf.log.toc.get_element_by_complete_name("pm.vbat").ctype == "float"
         assert cf.log.toc.get_element_by_complete_name("supervisor.info").ctype == "uint16_t"
         assert cf.param.toc.get_element_by_complete_name("commander.enHighLevel") is not None
-        assert float(cf.param.get_value("posCtlPid.xyVelMax")) == pytest.approx(1.0)
+        assert float(cf.param.get_value("posCtlPid.xVelMax")) == pytest.approx(1.0)
         assert cf.param.toc.get_element_by_complete_name("ring.effect").is_persistent()
         samples = start_log(
             cf, ["stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw"]

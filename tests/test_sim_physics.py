@@ -88,7 +88,7 @@ def test_position_setpoints_are_followed_within_velocity_limits():
 
 def test_velocity_limit_parameter_changes_the_response():
     fast, slow = make_world(), make_world()
-    idx = slow.firmware._param_by_name["posCtlPid.xyVelMax"]
+    idx = slow.firmware._param_by_name["posCtlPid.xVelMax"]
     slow.send_crtp(P.Port.PARAM, P.PARAM_CH_WRITE, struct.pack("<Hf", idx, 0.3))
     for w in (fast, slow):
         stream(w, 1.0, lambda w=w: position(w, 0.0, 0.0, 0.8))

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from groundstation.frames import Pose, rpy_to_matrix, wrap_deg
+from groundstation.sim.floor import Impact, Touchdown, floor_impact, tilt_deg
 from groundstation.sim.settings import SimSettings
 
 G_MPS2 = 9.81
@@ -289,6 +290,7 @@ class ContactEvents:
     attached: bool = False
     detached: bool = False
     crashed: str | None = None
+    touchdown: Impact | None = None
 
 
 @dataclass
@@ -476,11 +478,24 @@ class DroneModel:
             return
         impact = -b.vz
         b.z = 0.0
-        if not b.on_floor and (impact > s.floor_crash_speed_mps or b.broken):
-            reason = f"hit the floor at {impact:.2f} m/s"
-            if self.crash_reason is not None:
-                reason = f"{self.crash_reason}, then {reason}"
-            self._crash(events, reason)
+        if not b.on_floor:  # touchdown: what it does is sim/floor.py's rule
+            hit = floor_impact(
+                impact, math.hypot(b.vx, b.vy), tilt_deg(b.roll_deg, b.pitch_deg), b.broken, s
+            )
+            if hit.outcome == Touchdown.CRASHED:
+                reason = hit.description
+                if self.crash_reason is not None:
+                    reason = f"{self.crash_reason}, then {reason}"
+                self._crash(events, reason)
+                return
+            events.touchdown = hit
+            if hit.outcome == Touchdown.TIPPED_OVER:
+                b.on_floor = True
+                b.vx = b.vy = b.vz = b.ax = b.ay = b.az = 0.0
+                b.roll_deg, b.pitch_deg = 90.0, 0.0  # on its side: tumbled, not broken
+                return
+        if b.roll_deg == 90.0 and b.on_floor:  # lying on its side stays there
+            b.vx = b.vy = b.vz = b.az = 0.0
             return
         b.on_floor = True
         b.vz = 0.0

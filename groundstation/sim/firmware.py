@@ -16,12 +16,12 @@ from __future__ import annotations
 import logging
 import math
 import struct
-import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from groundstation.frames import rpy_to_matrix
 from groundstation.sim import protocol as P
+from groundstation.sim.console import Console
 from groundstation.sim.commander import (
     PRIORITY_CRTP,
     PRIORITY_LOWEST,
@@ -45,74 +45,13 @@ from groundstation.sim.estimator import OnboardEstimator
 from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE, MemorySystem, NonVolatile
 from groundstation.sim.settings import SimSettings
 from groundstation.sim.supervisor import State, Supervisor
+from groundstation.sim.toc import LogVar, ParamVar, build_log_toc, build_param_toc, toc_crc
+from groundstation.sim.toc import coerce as _coerce
 
 log = logging.getLogger(__name__)
 
 SendFn = Callable[[int, bytes], bool]
 SUPERVISOR_PERIOD_S = 0.01
-
-
-@dataclass(frozen=True, slots=True)
-class LogVar:
-    group: str
-    name: str
-    type_id: int
-    getter: Callable[[], float]
-
-    @property
-    def full_name(self) -> str:
-        return f"{self.group}.{self.name}"
-
-
-@dataclass(slots=True)
-class ParamVar:
-    group: str
-    name: str
-    type_id: int
-    value: float
-    readonly: bool = False
-    persistent: bool = False
-    core: bool = True
-    on_set: Callable[[float], None] | None = None
-    default: float = field(init=False)
-    stored: float | None = None
-
-    def __post_init__(self) -> None:
-        self.default = self.value
-
-    @property
-    def full_name(self) -> str:
-        return f"{self.group}.{self.name}"
-
-    @property
-    def toc_type_byte(self) -> int:
-        b = self.type_id
-        if self.persistent:
-            b |= P.PARAM_FLAG_EXTENDED
-        if self.core:
-            b |= P.PARAM_FLAG_CORE
-        if self.readonly:
-            b |= P.PARAM_FLAG_RO
-        return b
-
-    def pack(self) -> bytes:
-        return struct.pack("<" + P.PARAM_TYPES[self.type_id], _coerce(self.type_id, self.value))
-
-
-def _coerce(type_id: int, value: float) -> float | int:
-    code = P.PARAM_TYPES.get(type_id) or P.LOG_TYPES[type_id][0]
-    if code in "efd":
-        return float(value)
-    info = struct.calcsize(code)
-    signed = code.islower()
-    lo, hi = (
-        (-(1 << (8 * info - 1)), (1 << (8 * info - 1)) - 1)
-        if signed
-        else (0, (1 << (8 * info)) - 1)
-    )
-    if isinstance(value, float) and not math.isfinite(value):
-        return 0
-    return int(min(max(int(value), lo), hi))
 
 
 @dataclass
@@ -168,12 +107,19 @@ class SimFirmware:
         self.packets_by_port: dict[int, int] = {}
         self.toc_requests: dict[tuple[int, int], int] = {}  # (port, TOC command) -> count
         self._next_supervisor_s = boot_time_s
-        self.log_toc = self._build_log_toc()
-        self.param_toc = self._build_param_toc()
+        self.console = Console(self.send)
+        self._seen_transitions = 0
+        self.log_toc = build_log_toc(self._bound_log_vars() + self._provided("toc_log_vars"))
+        self.param_toc = build_param_toc(self._bound_params() + self._provided("toc_params"))
+        for p in self.param_toc:  # what the EEPROM's parameter store holds survives reboots
+            stored = self.nonvolatile.params.get(p.full_name)
+            if p.persistent and stored is not None:
+                p.stored = stored
+                self._set_param(p, stored)
         self._param_by_name = {p.full_name: i for i, p in enumerate(self.param_toc)}
         self._dispatch = self._handlers()
-        self.log_crc = _toc_crc([(v.full_name, v.type_id) for v in self.log_toc])
-        self.param_crc = _toc_crc([(p.full_name, p.toc_type_byte) for p in self.param_toc])
+        self.log_crc = toc_crc([(v.full_name, v.type_id) for v in self.log_toc])
+        self.param_crc = toc_crc([(p.full_name, p.toc_type_byte) for p in self.param_toc])
 
     # ---- helpers ---------------------------------------------------------------------------
 
@@ -203,27 +149,54 @@ class SimFirmware:
 
     # ---- TOC contents ------------------------------------------------------------------------
 
-    def _build_log_toc(self) -> list[LogVar]:
+    def _provided(self, hook: str) -> list:
+        """TOC entries other simulator modules bind (``toc_log_vars()`` / ``toc_params()``)."""
+        out: list = []
+        for provider in (self.controller, self.battery, self.supervisor, self.drone):
+            fn = getattr(provider, hook, None)
+            if callable(fn):
+                out.extend(fn())
+        return out
+
+    def _bound_log_vars(self) -> list[LogVar]:
+        """The log variables whose values the simulator knows (types come from the build)."""
         e = lambda: self.estimator.estimate
         b = lambda: self.drone.body
         t = lambda: self.target
-        F, U8, U16, U32, I8, I16 = (
-            P.LOG_FLOAT,
-            P.LOG_UINT8,
-            P.LOG_UINT16,
-            P.LOG_UINT32,
-            P.LOG_INT8,
-            P.LOG_INT16,
-        )
+        est = self.estimator
+        F = P.LOG_FLOAT
         legacy = lambda deg: -deg
 
         def quat(i: int) -> Callable[[], float]:
             return lambda: _quaternion(e().roll_deg, e().pitch_deg, e().yaw_deg)[i]
 
-        def motor(i: int) -> Callable[[], float]:
-            return lambda: max(0.0, min(65535.0, self.drone.body.thrust_cmd))
+        def motor() -> float:
+            return max(0.0, min(65535.0, self.drone.body.thrust_cmd))
 
-        sup_info = lambda: self.supervisor_info()
+        def ext(i: int) -> Callable[[], float]:
+            return lambda: (est.last_external or (0.0, 0.0, 0.0))[i]
+
+        def ext_quat(i: int) -> Callable[[], float]:
+            return lambda: (est.last_external_quat or (0.0, 0.0, 0.0, 1.0))[i]
+
+        def body_velocity(i: int) -> Callable[[], float]:
+            def get() -> float:
+                v = e()
+                yaw = math.radians(v.yaw_deg)
+                c, sn = math.cos(yaw), math.sin(yaw)
+                return (c * v.vx + sn * v.vy, -sn * v.vx + c * v.vy, v.vz)[i]
+
+            return get
+
+        def loc_tick() -> float:
+            if est.last_external_s is None:
+                return 0.0
+            return round((est.last_external_s - self.boot_time_s) * 1000.0) & 0xFFFF
+
+        def mode(axis: str) -> Callable[[], float]:
+            return lambda: int(getattr(t(), f"mode_{axis}"))
+
+        flow = self.s.estimator == "flow"
         v: list[LogVar] = [
             LogVar("stateEstimate", "x", F, lambda: e().x),
             LogVar("stateEstimate", "y", F, lambda: e().y),
@@ -241,12 +214,36 @@ class SimFirmware:
             LogVar("stateEstimate", "qy", F, quat(1)),
             LogVar("stateEstimate", "qz", F, quat(2)),
             LogVar("stateEstimate", "qw", F, quat(3)),
-            LogVar("stateEstimateZ", "x", I16, lambda: e().x * 1000),
-            LogVar("stateEstimateZ", "y", I16, lambda: e().y * 1000),
-            LogVar("stateEstimateZ", "z", I16, lambda: e().z * 1000),
-            LogVar("stateEstimateZ", "vx", I16, lambda: e().vx * 1000),
-            LogVar("stateEstimateZ", "vy", I16, lambda: e().vy * 1000),
-            LogVar("stateEstimateZ", "vz", I16, lambda: e().vz * 1000),
+            LogVar("stateEstimateZ", "x", F, lambda: e().x * 1000),
+            LogVar("stateEstimateZ", "y", F, lambda: e().y * 1000),
+            LogVar("stateEstimateZ", "z", F, lambda: e().z * 1000),
+            LogVar("stateEstimateZ", "vx", F, lambda: e().vx * 1000),
+            LogVar("stateEstimateZ", "vy", F, lambda: e().vy * 1000),
+            LogVar("stateEstimateZ", "vz", F, lambda: e().vz * 1000),
+            LogVar("stateEstimateZ", "ax", F, lambda: b().ax * 1000),
+            LogVar("stateEstimateZ", "ay", F, lambda: b().ay * 1000),
+            LogVar("stateEstimateZ", "az", F, lambda: (b().az + G_MPS2) * 1000),
+            LogVar("stateEstimateZ", "rateRoll", F, lambda: b().roll_rate_dps * 1000 * math.pi / 180),
+            LogVar(
+                "stateEstimateZ", "ratePitch", F, lambda: -b().pitch_rate_dps * 1000 * math.pi / 180
+            ),
+            LogVar("stateEstimateZ", "rateYaw", F, lambda: b().yaw_rate_dps * 1000 * math.pi / 180),
+            LogVar("kalman", "stateX", F, lambda: e().x),
+            LogVar("kalman", "stateY", F, lambda: e().y),
+            LogVar("kalman", "stateZ", F, lambda: e().z),
+            LogVar("kalman", "statePX", F, body_velocity(0)),
+            LogVar("kalman", "statePY", F, body_velocity(1)),
+            LogVar("kalman", "statePZ", F, body_velocity(2)),
+            LogVar("kalman", "varX", F, lambda: est.variance(0)),
+            LogVar("kalman", "varY", F, lambda: est.variance(1)),
+            LogVar("kalman", "varZ", F, lambda: est.variance(2)),
+            LogVar("kalman", "varPX", F, lambda: est.variance(0)),
+            LogVar("kalman", "varPY", F, lambda: est.variance(1)),
+            LogVar("kalman", "varPZ", F, lambda: est.variance(2)),
+            LogVar("kalman", "q0", F, quat(3)),
+            LogVar("kalman", "q1", F, quat(0)),
+            LogVar("kalman", "q2", F, quat(1)),
+            LogVar("kalman", "q3", F, quat(2)),
             LogVar("stabilizer", "roll", F, lambda: e().roll_deg),
             LogVar("stabilizer", "pitch", F, lambda: legacy(e().pitch_deg)),
             LogVar("stabilizer", "yaw", F, lambda: e().yaw_deg),
@@ -257,43 +254,63 @@ class SimFirmware:
             LogVar("ctrltarget", "vx", F, lambda: t().vx),
             LogVar("ctrltarget", "vy", F, lambda: t().vy),
             LogVar("ctrltarget", "vz", F, lambda: t().vz),
+            LogVar("ctrltarget", "ax", F, lambda: t().ax),
+            LogVar("ctrltarget", "ay", F, lambda: t().ay),
+            LogVar("ctrltarget", "az", F, lambda: t().az),
             LogVar("ctrltarget", "roll", F, lambda: self.output.roll_deg),
             LogVar("ctrltarget", "pitch", F, lambda: legacy(self.output.pitch_deg)),
             LogVar("ctrltarget", "yaw", F, lambda: t().yaw_deg),
+            LogVar("ctrltarget", "thrust", F, lambda: t().thrust),
+            *(LogVar("ctrltarget", f"mode_{a}", F, mode(a)) for a in ("x", "y", "z")),
+            *(LogVar("ctrltarget", f"mode_{a}", F, mode(a)) for a in ("roll", "pitch", "yaw")),
             LogVar("pm", "vbat", F, lambda: self.battery.voltage_v),
-            LogVar("pm", "vbatMV", U16, lambda: self.battery.voltage_v * 1000),
-            LogVar("pm", "state", I8, lambda: self.battery.state),
-            LogVar("pm", "batteryLevel", U8, lambda: self.battery.level_pct),
-            LogVar("supervisor", "info", U16, sup_info),
-            LogVar("sys", "canfly", U8, lambda: int(self.supervisor.motors_allowed)),
-            LogVar("sys", "isFlying", U8, lambda: int(self.supervisor.is_flying)),
-            LogVar("sys", "isTumbled", U8, lambda: int(self.supervisor.is_tumbled)),
-            LogVar("radio", "rssi", U8, lambda: self._rssi()),
-            LogVar("radio", "isConnected", U8, lambda: int(self._connected())),
-            LogVar("motor", "m1", U32, motor(0)),
-            LogVar("motor", "m2", U32, motor(1)),
-            LogVar("motor", "m3", U32, motor(2)),
-            LogVar("motor", "m4", U32, motor(3)),
+            LogVar("pm", "vbatMV", F, lambda: self.battery.voltage_v * 1000),
+            LogVar("pm", "state", F, lambda: self.battery.state),
+            LogVar("pm", "batteryLevel", F, lambda: self.battery.level_pct),
+            LogVar("pm", "temp", F, lambda: 25.0),
+            LogVar("supervisor", "info", F, self.supervisor_info),
+            LogVar("supervisor", "accNorm", F, self.drone.specific_force_g),
+            LogVar("sys", "canfly", F, lambda: int(self.supervisor.motors_allowed)),
+            LogVar("sys", "isFlying", F, lambda: int(self.supervisor.is_flying)),
+            LogVar("sys", "isTumbled", F, lambda: int(self.supervisor.is_tumbled)),
+            LogVar("radio", "rssi", F, lambda: self._rssi()),
+            LogVar("radio", "isConnected", F, lambda: int(self._connected())),
+            *(LogVar("motor", f"m{i}", F, motor) for i in range(1, 5)),
+            *(LogVar("motor", f"m{i}req", F, motor) for i in range(1, 5)),
             LogVar("acc", "x", F, lambda: self._acc_body()[0]),
             LogVar("acc", "y", F, lambda: self._acc_body()[1]),
             LogVar("acc", "z", F, lambda: self._acc_body()[2]),
             LogVar("gyro", "x", F, lambda: b().roll_rate_dps),
             LogVar("gyro", "y", F, lambda: b().pitch_rate_dps),
             LogVar("gyro", "z", F, lambda: b().yaw_rate_dps),
-            LogVar("range", "zrange", U16, lambda: max(0.0, b().z) * 1000),
-            LogVar("kalman", "varPX", F, lambda: self.estimator.position_noise_m**2),
-            LogVar("kalman", "varPY", F, lambda: self.estimator.position_noise_m**2),
-            LogVar("kalman", "varPZ", F, lambda: self.estimator.position_noise_m**2),
+            LogVar("baro", "asl", F, lambda: b().z),
+            LogVar("baro", "temp", F, lambda: 25.0),
+            LogVar("baro", "pressure", F, lambda: 1013.25 * (1 - 2.25577e-5 * b().z) ** 5.25588),
+            LogVar("locSrv", "x", F, ext(0)),
+            LogVar("locSrv", "y", F, ext(1)),
+            LogVar("locSrv", "z", F, ext(2)),
+            *(LogVar("locSrv", q, F, ext_quat(i)) for i, q in enumerate(("qx", "qy", "qz", "qw"))),
+            LogVar("locSrvZ", "tick", F, loc_tick),
+            LogVar("ext_pos", "X", F, ext(0)),
+            LogVar("ext_pos", "Y", F, ext(1)),
+            LogVar("ext_pos", "Z", F, ext(2)),
+            LogVar("memTst", "errCntW", F, lambda: self.memories.tester.write_errors),
         ]
+        if flow:  # a flow deck measures height; without one range.zrange stays 0
+            v.append(LogVar("range", "zrange", F, lambda: max(0.0, b().z) * 1000))
         return v
 
-    def _build_param_toc(self) -> list[ParamVar]:
+    def _bound_params(self) -> list[ParamVar]:
+        """Parameters the simulator acts on, or whose value it knows."""
         s = self.s
         U8, U16, U32, F = P.PARAM_UINT8, P.PARAM_UINT16, P.PARAM_UINT32, P.PARAM_FLOAT
-        sup, ctl, cmd, bat = self.supervisor, self.controller, self.commander, self.battery
-
-        def setter(fn: Callable[[float], None]) -> Callable[[float], None]:
-            return fn
+        sup, ctl, cmd, bat, est = (
+            self.supervisor,
+            self.controller,
+            self.commander,
+            self.battery,
+            self.estimator,
+        )
 
         def set_kp_xy(v: float) -> None:
             if v > 0:
@@ -305,8 +322,22 @@ class SimFirmware:
 
         def reset_estimation(v: float) -> None:
             if v:
-                self.estimator.reset(self.drone.body)
-                self.param("kalman.resetEstimation").value = 0
+                self.reset_estimator()
+
+        def initial(i: int) -> Callable[[float], None]:
+            def set_initial(v: float) -> None:
+                values = list(est.initial)
+                values[i] = v
+                est.initial = (values[0], values[1], values[2], values[3])
+
+            return set_initial
+
+        def group_mask(v: float) -> None:
+            self.hl.group_mask = int(v)
+
+        def ext_std(v: float) -> None:
+            if v > 0:
+                est.ext_std_m = v
 
         return [
             ParamVar("commander", "enHighLevel", U8, 0),
@@ -317,18 +348,14 @@ class SimFirmware:
                 "stop",
                 U8,
                 0,
-                on_set=setter(lambda v: setattr(sup, "param_emergency_stop", bool(v))),
+                on_set=lambda v: setattr(sup, "param_emergency_stop", bool(v)),
             ),
-            ParamVar("flightmode", "althold", U8, 0, core=False),
-            ParamVar("flightmode", "poshold", U8, 0, core=False),
-            ParamVar("flightmode", "posSet", U8, 0, core=False),
-            ParamVar("flightmode", "yawMode", U8, 2, core=False),
+            ParamVar("flightmode", "yawMode", U8, 2),
             ParamVar(
                 "flightmode",
                 "stabModeRoll",
                 U8,
                 1,
-                core=False,
                 on_set=lambda v: setattr(cmd.rpyt_modes, "roll", int(v)),
             ),
             ParamVar(
@@ -336,7 +363,6 @@ class SimFirmware:
                 "stabModePitch",
                 U8,
                 1,
-                core=False,
                 on_set=lambda v: setattr(cmd.rpyt_modes, "pitch", int(v)),
             ),
             ParamVar(
@@ -344,21 +370,20 @@ class SimFirmware:
                 "stabModeYaw",
                 U8,
                 0,
-                core=False,
                 on_set=lambda v: setattr(cmd.rpyt_modes, "yaw", int(v)),
             ),
             ParamVar("posCtlPid", "xKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
             ParamVar("posCtlPid", "yKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
             ParamVar("posCtlPid", "zKp", F, 1.0 / s.position_time_constant_z_s, on_set=set_kp_z),
-            ParamVar("posCtlPid", "vxKp", F, 25.0),
-            ParamVar("posCtlPid", "vyKp", F, 25.0),
-            ParamVar("posCtlPid", "vzKp", F, 25.0),
-            ParamVar(
-                "posCtlPid",
-                "xyVelMax",
-                F,
-                s.velocity_max_xy_mps,
-                on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v)),
+            *(
+                ParamVar(
+                    "posCtlPid",
+                    f"{axis}VelMax",
+                    F,
+                    s.velocity_max_xy_mps,
+                    on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v)),
+                )
+                for axis in ("x", "y")
             ),
             ParamVar(
                 "posCtlPid",
@@ -390,12 +415,10 @@ class SimFirmware:
                 1,
                 on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v)),
             ),
-            ParamVar("supervisor", "infdmp", U8, 0),
             ParamVar("kalman", "resetEstimation", U8, 0, on_set=reset_estimation),
-            ParamVar("kalman", "initialX", F, 0.0),
-            ParamVar("kalman", "initialY", F, 0.0),
-            ParamVar("kalman", "initialZ", F, 0.0),
-            ParamVar("kalman", "initialYaw", F, 0.0),
+            *(ParamVar("kalman", f"initial{a}", F, 0.0, on_set=initial(i)) for i, a in enumerate("XYZ")),
+            ParamVar("kalman", "initialYaw", F, 0.0, on_set=initial(3)),
+            ParamVar("locSrv", "extPosStdDev", F, 0.01, on_set=ext_std),
             ParamVar(
                 "hlCommander",
                 "vtoff",
@@ -410,14 +433,22 @@ class SimFirmware:
                 0.5,
                 on_set=lambda v: setattr(self.hl, "landing_velocity_mps", v),
             ),
+            ParamVar("hlCommander", "groupmask", U8, 0, on_set=group_mask),
+            ParamVar("led", "bitmask", U8, 0),
             ParamVar("deck", "bcFlow2", U8, 1 if s.estimator == "flow" else 0, readonly=True),
-            ParamVar("deck", "bcLighthouse4", U8, 0, readonly=True),
+            ParamVar("deck", "bcZRanger2", U8, 0, readonly=True),
             ParamVar("firmware", "revision0", U32, 0x51A0F1E0, readonly=True),
             ParamVar("firmware", "revision1", U16, 0, readonly=True),
             ParamVar("firmware", "modified", U8, 0, readonly=True),
             ParamVar("cpu", "flash", U16, 1024, readonly=True),
-            ParamVar("ring", "effect", U8, 6, core=False, persistent=True),
+            ParamVar("system", "selftestPassed", P.PARAM_INT8, 1, readonly=True),
+            ParamVar("ring", "effect", U8, 6, persistent=True),
         ]
+
+    def reset_estimator(self) -> None:
+        """kalman.resetEstimation: restart the estimate (at kalman.initial*), as the firmware."""
+        self.estimator.reset(self.drone.body)
+        self.param("kalman.resetEstimation").value = 0
 
     # ---- packet dispatch -----------------------------------------------------------------------
 
@@ -617,6 +648,7 @@ class SimFirmware:
         elif ch == P.PARAM_CH_WRITE:
             (index,) = P.unpack("<H", data, "param write")
             if index >= len(self.param_toc):
+                self.send(P.Port.PARAM, ch, struct.pack("<HB", index, P.ENOENT))
                 return
             p = self.param_toc[index]
             (value,) = P.unpack(
@@ -672,11 +704,13 @@ class SimFirmware:
             ok = p.persistent
             if ok:
                 p.stored = p.value
+                self.nonvolatile.params[p.full_name] = p.value
             self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([0 if ok else P.ENOENT]))
         elif cmd == P.MISC_PERSISTENT_CLEAR:
             ok = p.persistent
             if ok:
                 p.stored = None
+                self.nonvolatile.params.pop(p.full_name, None)
             self.send(P.Port.PARAM, P.PARAM_CH_MISC, head + bytes([0 if ok else P.ENOENT]))
         elif cmd == P.MISC_PERSISTENT_GET_STATE:
             if not p.persistent:
@@ -712,6 +746,8 @@ class SimFirmware:
 
     def _on_hl(self, ch: int, data: bytes, now_s: float) -> None:
         result = self.hl.handle(data, now_s)
+        if data and data[0] == P.HL_SET_GROUP_MASK:  # the parameter shows the same mask
+            self.param("hlCommander.groupmask").value = self.hl.group_mask
         self.send(P.Port.SETPOINT_HL, ch, hl_reply(data, result))
 
     def _on_supervisor(self, ch: int, data: bytes, now_s: float) -> None:
@@ -787,10 +823,38 @@ class SimFirmware:
             )
             if self.battery.state == 4:  # a shut-down battery stops everything
                 self.supervisor.request_emergency_stop()
+            self._print_supervisor_events()
         self.target = self._override(self.commander.setpoint)
         self.output = self.controller.update(self.target, est, dt)
         self._emit_logs(now_s)
         return self.output
+
+    #: What the firmware's supervisor prints when it enters a state (supervisor.c).
+    SUPERVISOR_TEXT = {
+        State.EXCEPT_FREE_FALL: "free falling!\n",
+        State.LOCKED: "Locked, reboot required\n",
+        State.CRASHED: "Crashed, recovery required\n",
+    }
+
+    def _print_supervisor_events(self) -> None:
+        transitions = self.supervisor.transitions
+        for _, _previous, new in transitions[self._seen_transitions :]:
+            text = self.SUPERVISOR_TEXT.get(new)
+            if text is not None:
+                self.console.print("SUP", text)
+        self._seen_transitions = len(transitions)
+
+    def print_boot_banner(self) -> None:
+        """What the firmware prints while it boots (seen by a client connected during a reboot)."""
+        for text in (
+            "----------------------------\n",
+            "Crazyflie 2.1 is up and running!\n",
+            f"Production release {P.FIRMWARE_VERSION}\n",
+            "I am 0x0000000000000000DEADBEEF and I have 1024KB of flash!\n",
+        ):
+            self.console.print("SYS", text)
+        self.console.print("DECK_CORE", "0 deck(s) found\n")
+        self.console.print("SYS", "Self test passed!\n")
 
     def _override(self, sp: ControlTarget) -> ControlTarget:
         state = self.supervisor.state
@@ -805,11 +869,6 @@ class SimFirmware:
             t.source = "level-out"
             return t
         return null_target(sp.timestamp_s, source=f"supervisor-{state.name.lower()}")
-
-
-def _toc_crc(entries: list[tuple[str, int]]) -> int:
-    text = ";".join(f"{name}:{t}" for name, t in entries)
-    return zlib.crc32(text.encode("ascii")) & 0xFFFFFFFF
 
 
 def _quaternion(

@@ -17,7 +17,7 @@ from groundstation.errors import GroundStationError
 
 #: Protocol version the simulated firmware reports (>= 12: supervisor port, param V2 misc).
 PROTOCOL_VERSION = 12
-FIRMWARE_VERSION = "2025.02+sim"
+FIRMWARE_VERSION = "2026.08"  # the release whose TOC names firmware_toc.py holds
 DEVICE_TYPE_NAME = "cf2"
 LINK_SOURCE_MAGIC = b"Bitcraze Crazyflie"
 MAX_DATA_SIZE = 30

@@ -116,7 +116,19 @@ class SimSettings(StrictModel):
         0.3, ge=0, description="Upward thrust / weight needed at contact for the magnet to catch."
     )
     floor_crash_speed_mps: float = Field(
-        1.5, gt=0, description="Vertical speed at floor contact above which the drone crashes."
+        4.0,
+        gt=0,
+        description="Vertical speed at floor contact above which the drone breaks (a fall of "
+        "0.8 m or more); slower impacts are landings (sim/floor.py).",
+    )
+    floor_hard_landing_speed_mps: float = Field(
+        1.0, gt=0, description="Vertical speed at floor contact above which it is a hard landing."
+    )
+    floor_tip_over_tilt_deg: float = Field(
+        40.0, gt=0, le=180, description="A hard landing this tilted lays the drone on its side."
+    )
+    floor_tip_over_speed_mps: float = Field(
+        1.5, gt=0, description="A hard landing sliding this fast lays the drone on its side."
     )
     ceiling_crash_speed_mps: float = Field(
         2.0, gt=0, description="Vertical speed at ceiling contact above which the drone crashes."
@@ -161,6 +173,34 @@ class SimSettings(StrictModel):
         None, ge=0, description="Random-walk drift of the horizontal estimate (None: preset)."
     )
     estimate_yaw_drift_deg_per_sqrt_s: float | None = Field(None, ge=0)
+
+    # ---- external position (mocap estimator) ------------------------------------------------
+    extpos_source: Literal["world", "radio"] = Field(
+        "world",
+        description="'world': the room's motion-capture system feeds the estimator (as a mocap "
+        "bridge sending extpos would); 'radio': only external positions the ground sends "
+        "(cflib cf.extpos) do: without them the estimate drifts.",
+    )
+    mocap_rate_hz: float = Field(100.0, gt=0, le=1000, description="Room mocap feed rate.")
+    mocap_latency_ms: float = Field(
+        10.0, ge=0, description="Capture-to-drone delay of the room mocap feed."
+    )
+    mocap_noise_m: float = Field(
+        0.0005, ge=0, description="White noise on each room mocap position."
+    )
+    mocap_outages_s: list[tuple[float, float]] = Field(
+        default_factory=list,
+        description="Room mocap feed outages as (start_s, duration_s) after the world starts.",
+    )
+    imu_accel_bias_mps2: float = Field(
+        0.02,
+        ge=0,
+        description="Std of the accelerometer bias drawn at boot (horizontal; a third on z): "
+        "what the estimate drifts on without external positions.",
+    )
+    imu_accel_noise_mps2: float = Field(
+        0.05, ge=0, description="Noise on each 10 ms accelerometer average the filter predicts on."
+    )
 
     # ---- radio link -----------------------------------------------------------------------
     radio_loss_rate: float = Field(

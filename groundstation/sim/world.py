@@ -29,6 +29,7 @@ from groundstation.sim.drone import Battery, DroneModel
 from groundstation.sim.estimator import NormalStream, OnboardEstimator
 from groundstation.sim.faults import SimLink
 from groundstation.sim.firmware import SimFirmware
+from groundstation.sim.floor import Touchdown
 from groundstation.sim.memory import NonVolatile
 from groundstation.sim.protocol import make_header
 from groundstation.sim.registry import unregister_world
@@ -156,6 +157,11 @@ class SimWorld:
             self.battery = Battery(s)
         self.estimator = OnboardEstimator(s, self._rng_estimate)
         self.estimator.reset(self.drone.body)
+        if s.start_flying and not self.drone.body.on_floor:
+            self.estimator.seed(self.drone.body)
+        if self._booted:  # a reboot: the room's mocap keeps streaming
+            self.estimator.time_s = self.time_s
+            self.estimator.start_feed(self.time_s)
         self.firmware = SimFirmware(
             s,
             self.drone,
@@ -178,6 +184,7 @@ class SimWorld:
             b.thrust_n = b.thrust_cmd = 0.0
             b.broken = b.broken and b.crashed
             self._boot(first=False)
+            self.firmware.print_boot_banner()  # lost unless a client listens (as on the drone)
             self._event("rebooted")
         if outage_s > 0:
             self.link.start_outage(outage_s)
@@ -192,6 +199,12 @@ class SimWorld:
         """Hand a CRTP packet straight to the firmware, bypassing the radio (scripted tests)."""
         with self._lock:
             self.firmware.handle(make_header(port, channel), bytes(data), self.time_s)
+
+    def mocap_outage(self, duration_s: float) -> None:
+        """Break the room's motion-capture feed for ``duration_s`` (the estimate drifts)."""
+        with self._lock:
+            self.estimator.mocap_outage(duration_s)
+            self._event(f"mocap feed lost for {duration_s:.1f} s")
 
     def set_wind(
         self, mean_mps: tuple[float, float, float] | None = None, gust_std_mps: float | None = None
@@ -234,6 +247,8 @@ class SimWorld:
             self._event("fell off the magnet")
         if events.crashed:
             self._event(f"crashed: {events.crashed}")
+        if events.touchdown is not None and events.touchdown.outcome != Touchdown.LANDED:
+            self._event(events.touchdown.description)
 
     def advance(self, duration_s: float) -> None:
         """Step synchronously by ``duration_s`` of simulated time (world not running)."""
@@ -246,6 +261,8 @@ class SimWorld:
             if not self._booted:
                 self._booted = True
                 self.link.schedule_from_settings(self.time_s)
+                self.estimator.time_s = self.time_s
+                self.estimator.start_feed(self.time_s)
             for _ in range(n):
                 self._step(dt)
         self.stats.busy_wall_s += time.perf_counter() - t0
@@ -261,6 +278,8 @@ class SimWorld:
                 self.time_s = now
                 self.firmware.boot_time_s = now
                 self.link.schedule_from_settings(now)
+                self.estimator.time_s = now
+                self.estimator.start_feed(now)
                 if self.settings.start_flying and self.settings.start_position_m[2] > 0:
                     self.firmware.boot_hovering(now)
             elif now > self.time_s:
