@@ -19,6 +19,8 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from cflib.utils.encoding import decompress_quaternion
+
 from groundstation.frames import rpy_to_matrix
 from groundstation.sim import protocol as P
 from groundstation.sim.console import Console
@@ -781,9 +783,28 @@ class SimFirmware:
                 sup.notify_emergency_stop_watchdog(now_s)
 
     def _on_localization(self, ch: int, data: bytes, now_s: float) -> None:
+        est = self.estimator
+        if ch == P.LOC_CH_POSITION:  # cf.extpos.send_extpos
+            x, y, z = P.unpack("<fff", data, "external position")
+            est.external_position(x, y, z)
+            return
+        if ch == P.LOC_CH_POSITION_PACKED:  # items for several drones: ours by address byte
+            for i in range(0, len(data) - 6, 7):
+                ident, x, y, z = struct.unpack_from("<Bhhh", data, i)
+                if ident == P.RADIO_ADDRESS_LAST_BYTE:
+                    est.external_position(x / 1000, y / 1000, z / 1000)
+            return
         if ch != P.LOC_CH_GENERIC or not data:
             return
-        if data[0] == P.LOC_EMERGENCY_STOP:
+        if data[0] == P.LOC_EXT_POSE:  # cf.extpos.send_extpose
+            x, y, z, qx, qy, qz, qw = P.unpack("<7f", data[1:], "external pose")
+            est.external_pose(x, y, z, (qx, qy, qz, qw))
+        elif data[0] == P.LOC_EXT_POSE_PACKED:
+            for i in range(1, len(data) - 10, 11):
+                ident, x, y, z, q = struct.unpack_from("<BhhhI", data, i)
+                if ident == P.RADIO_ADDRESS_LAST_BYTE:
+                    est.external_pose(x / 1000, y / 1000, z / 1000, decompress_quaternion(q))
+        elif data[0] == P.LOC_EMERGENCY_STOP:
             self.supervisor.request_emergency_stop()
         elif data[0] == P.LOC_EMERGENCY_STOP_WATCHDOG:
             self.supervisor.notify_emergency_stop_watchdog(now_s)

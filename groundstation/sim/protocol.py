@@ -153,9 +153,15 @@ MEM_INFO_NBR = 1
 MEM_INFO_DETAILS = 2
 
 # ---- localization (port 6) -----------------------------------------------------------------
+LOC_CH_POSITION = 0
 LOC_CH_GENERIC = 1
+LOC_CH_POSITION_PACKED = 2
 LOC_EMERGENCY_STOP = 3
 LOC_EMERGENCY_STOP_WATCHDOG = 4
+LOC_EXT_POSE = 8
+LOC_EXT_POSE_PACKED = 9
+#: Packed external positions carry the last byte of each drone's radio address.
+RADIO_ADDRESS_LAST_BYTE = 0xE7
 
 # ---- supervisor (port 9) -------------------------------------------------------------------
 SUPERVISOR_CH_INFO = 0

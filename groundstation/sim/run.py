@@ -1,6 +1,7 @@
 """Run any cflib script against the simulator, unchanged: ``python -m groundstation.sim.run``.
 
-    python -m groundstation.sim.run [--uri URI] [--radio [QUERY]] SCRIPT.py [ARGS...]
+    python -m groundstation.sim.run [--uri URI] [--radio [--radio-settings Q]] [--report]
+                                    SCRIPT.py [ARGS...]
 
 cflib finds link drivers only in ``cflib.crtp.CLASSES``, and a script fills that list itself
 (``cflib.crtp.init_drivers()``), so a plain ``python SCRIPT.py`` can reach ``sim://`` only if
@@ -12,9 +13,11 @@ drone.
 - ``--uri URI`` sets ``CFLIB_URI``, which Bitcraze's examples read through
   ``cflib.utils.uri_helper.uri_from_env`` (a URI given on the script's own command line works
   too);
-- ``--radio [QUERY]`` also sends ``radio://`` URIs to simulated drones (one world per URI, with
-  the settings in QUERY, e.g. ``estimator=flow``): for scripts whose URIs are written in code,
-  such as swarm examples.
+- ``--radio`` also sends ``radio://`` URIs to simulated drones (one world per URI, with the
+  settings of ``--radio-settings``, e.g. ``estimator=flow``): for scripts whose URIs are
+  written in code, such as swarm examples;
+- ``--report`` prints, at exit, what each simulated drone did (time airborne, height, path,
+  end state, events, console text).
 
 See docs/simulator.md ("Running cflib scripts").
 """
@@ -22,13 +25,106 @@ See docs/simulator.md ("Running cflib scripts").
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import runpy
 import sys
+import threading
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TextIO
 
 from groundstation.sim.driver import install_sim_driver
+from groundstation.sim.registry import lookup, registered_uris
+from groundstation.sim.supervisor import State
 from groundstation.sim.uri import SimUriError, parse, settings_from
+from groundstation.sim.world import SimWorld
+
+REPORT_PERIOD_S = 0.05
+
+
+@dataclass
+class Track:
+    """What one simulated drone did while the script ran (for ``--report``)."""
+
+    samples: int = 0
+    airborne_s: float = 0.0
+    max_z_m: float = 0.0
+    path_m: float = 0.0
+    last: tuple[float, float, float] | None = None
+    xy_min: list[float] = field(default_factory=lambda: [math.inf, math.inf])
+    xy_max: list[float] = field(default_factory=lambda: [-math.inf, -math.inf])
+
+
+class Reporter:
+    """Samples every registered world's truth while the script runs; prints what each did."""
+
+    def __init__(self) -> None:
+        self.tracks: dict[str, Track] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="sim-run-report", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(REPORT_PERIOD_S):
+            for uri in registered_uris():
+                try:
+                    world = lookup(uri)
+                except LookupError:
+                    continue
+                if isinstance(world, SimWorld):
+                    self._sample(uri, world)
+
+    def _sample(self, uri: str, world: SimWorld) -> None:
+        t = world.truth()
+        track = self.tracks.setdefault(uri, Track())
+        pos = (t.x_m, t.y_m, t.z_m)
+        if track.last is not None:
+            track.path_m += math.dist(pos, track.last)
+        track.last = pos
+        track.samples += 1
+        if t.z_m > 0.02 and not t.attached:
+            track.airborne_s += REPORT_PERIOD_S
+        track.max_z_m = max(track.max_z_m, t.z_m)
+        for i in (0, 1):
+            track.xy_min[i] = min(track.xy_min[i], pos[i])
+            track.xy_max[i] = max(track.xy_max[i], pos[i])
+
+    def print(self, out: TextIO) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        for uri in registered_uris():
+            world = lookup(uri)
+            if not isinstance(world, SimWorld):
+                continue
+            track = self.tracks.get(uri, Track())
+            t, fw = world.truth(), world.firmware
+            state = fw.supervisor.state
+            end = (
+                "crashed"
+                if world.crashed
+                else "perched"
+                if world.attached
+                else "flying"
+                if t.z_m > 0.02 and state in (State.FLYING, State.WARNING_LEVEL_OUT)
+                else "falling"
+                if t.z_m > 0.02
+                else "on the floor"
+            )
+            span = [hi - lo for lo, hi in zip(track.xy_min, track.xy_max)]
+            print(
+                f"[sim] {uri}: {track.airborne_s:.1f} s airborne, max height {track.max_z_m:.2f}"
+                f" m, path {track.path_m:.2f} m, x/y span {span[0]:.2f} x {span[1]:.2f} m; "
+                f"end: {end} at ({t.x_m:.2f}, {t.y_m:.2f}, {t.z_m:.2f}), supervisor "
+                f"{state.name.lower()}, motors {'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
+                file=out,
+            )
+            for when, text in world.stats.events:
+                print(f"[sim]   {when - (world.stats.started_sim_s or 0.0):7.2f} s  {text}", file=out)
+            for line in fw.console.history:
+                print(f"[sim]   console: {line.rstrip()}", file=out)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -39,11 +135,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--uri", help="set CFLIB_URI for the script (e.g. sim://default)")
     p.add_argument(
         "--radio",
-        nargs="?",
-        const="",
-        default=None,
+        action="store_true",
+        help="radio:// URIs reach simulated drones too (one world per URI)",
+    )
+    p.add_argument(
+        "--radio-settings",
+        default="",
         metavar="QUERY",
-        help="radio:// URIs reach simulated drones too (QUERY: their settings, key=value&...)",
+        help="settings of those worlds, as in a sim:// URI query (key=value&...)",
+    )
+    p.add_argument(
+        "--report",
+        action="store_true",
+        help="print what each simulated drone did (height, path, events, end state) at exit",
     )
     p.add_argument("script", help="the Python script to run")
     p.add_argument("args", nargs=argparse.REMAINDER, help="the script's own arguments")
@@ -60,16 +164,19 @@ def main(argv: list[str] | None = None) -> int:
         # A bad key or value fails here, before the script starts.
         if args.uri is not None and args.uri.startswith("sim://") and parse(args.uri).configures:
             settings_from(args.uri)
-        if args.radio:
-            settings_from(f"sim://radio?{args.radio}")
+        if args.radio_settings:
+            settings_from(f"sim://radio?{args.radio_settings}")
     except SimUriError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if args.uri is not None:
         os.environ["CFLIB_URI"] = args.uri
-    install_sim_driver(radio_as_sim=args.radio)
+    install_sim_driver(radio_as_sim=args.radio_settings if args.radio else None)
     sys.argv = [str(script), *args.args]
     sys.path.insert(0, str(script.resolve().parent))
+    reporter = Reporter() if args.report else None
+    if reporter is not None:
+        reporter.start()
     try:
         runpy.run_path(str(script), run_name="__main__")
     except SystemExit as exc:  # the script's own exit status
@@ -78,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
             return code or 0
         print(code, file=sys.stderr)
         return 1
+    finally:
+        if reporter is not None:
+            reporter.print(sys.stderr)
     return 0
 
 
