@@ -9,7 +9,6 @@ from cflib.crtp.exceptions import WrongUriType
 from groundstation.sim.driver import SimDriver, install_sim_driver
 from groundstation.sim.registry import (
     UnknownWorldError,
-
     register_world,
     registered_uris,
     unregister_world,

@@ -33,6 +33,7 @@ def run(workdir: Path, script: str, *runner_args: str, timeout_s: float = 150) -
         capture_output=True,
         text=True,
         timeout=timeout_s,
+        check=False,
     )
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out
@@ -132,6 +133,7 @@ def test_scan_lists_the_default_world_and_bad_uris_are_refused(workdir, tmp_path
         capture_output=True,
         text=True,
         timeout=60,
+        check=False,
     ).stdout
     assert "sim://default" in out
     bad = subprocess.run(
@@ -139,5 +141,6 @@ def test_scan_lists_the_default_world_and_bad_uris_are_refused(workdir, tmp_path
         capture_output=True,
         text=True,
         timeout=60,
+        check=False,
     )
     assert bad.returncode == 2 and "did you mean 'estimator'" in bad.stderr

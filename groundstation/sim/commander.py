@@ -275,9 +275,14 @@ class HighLevelPlanner:
 
     def block(self, blocked: bool) -> None:
         """crtpCommanderBlock: the supervisor forbids flight (locked, crashed, not armed...)."""
-        if blocked and not self.blocked and self.state not in (
-            PlannerState.DISABLED,
-            PlannerState.IDLE,
+        if (
+            blocked
+            and not self.blocked
+            and self.state
+            not in (
+                PlannerState.DISABLED,
+                PlannerState.IDLE,
+            )
         ):
             self.stop()
         self.blocked = blocked
@@ -315,9 +320,7 @@ class HighLevelPlanner:
                 self.stop()
             return 0
         if cmd == P.HL_DEFINE_TRAJECTORY:
-            tid, location, kind, offset, n_pieces = P.unpack(
-                "<BBBIB", body, "HL define trajectory"
-            )
+            tid, location, kind, offset, n_pieces = P.unpack("<BBBIB", body, "HL define trajectory")
             if tid >= NUM_TRAJECTORY_DEFINITIONS:
                 return P.ENOEXEC
             self.definitions[tid] = TrajectoryDefinition(location, kind, offset, n_pieces)
@@ -379,7 +382,13 @@ class HighLevelPlanner:
         return P.ENOEXEC  # spiral: not simulated
 
     def _takeoff_or_land(
-        self, takeoff: bool, mask: int, height: float, yaw_rad: float, duration: float, now_s
+        self,
+        takeoff: bool,
+        mask: int,
+        height: float,
+        yaw_rad: float,
+        duration: float,
+        now_s: float,
     ) -> int:
         if not self.in_group(mask):
             return 0
@@ -410,13 +419,17 @@ class HighLevelPlanner:
             goal = (goal[0] + current.pos[0], goal[1] + current.pos[1], goal[2] + current.pos[2])
             yaw_rad += current.yaw_rad
         if linear and duration > 0:
-            vel = tuple((g - p) / duration for g, p in zip(goal, current.pos))
+            vel: tr.Vec = (
+                (goal[0] - current.pos[0]) / duration,
+                (goal[1] - current.pos[1]) / duration,
+                (goal[2] - current.pos[2]) / duration,
+            )
             yaw0 = (current.yaw_rad + math.pi) % (2 * math.pi) - math.pi
             dyaw = (yaw_rad - yaw0 + math.pi) % (2 * math.pi) - math.pi
             start = tr.TrajEval(current.pos, vel, (0.0, 0.0, 0.0), yaw0, dyaw / duration)
             self.trajectory = tr.plan_to(
                 now_s, duration, start, goal, yaw_rad, vel, dyaw / duration
-            )  # type: ignore[arg-type]
+            )
         else:
             self.trajectory = tr.plan_to(now_s, duration, current, goal, yaw_rad)
         self.state = PlannerState.FLYING

@@ -33,7 +33,9 @@ from groundstation.sim.drone import DroneBody, Estimate
 from groundstation.sim.settings import SimSettings
 
 PREDICT_PERIOD_S = 0.01  # the Kalman filter's prediction rate (100 Hz)
-RESET_STD_POSITION_M = 100.0  # initial position std after a reset (kalman_core: stdDevInitialPosition_xy)
+RESET_STD_POSITION_M = (
+    100.0  # initial position std after a reset (kalman_core: stdDevInitialPosition_xy)
+)
 RESET_STD_VELOCITY_MPS = 0.01
 MAX_POSITION_M = 100.0  # kalman.maxPos: beyond it the filter resets itself
 #: The filter's process noise on acceleration (kalman_core: procNoiseAcc_xy, procNoiseAcc_z).
@@ -53,7 +55,7 @@ class NormalStream:
         if self._i >= self._block:
             self._buf = self._rng.standard_normal(self._block).tolist()
             self._i = 0
-        v = self._buf[self._i]
+        v: float = self._buf[self._i]
         self._i += 1
         return v
 
@@ -189,12 +191,13 @@ class OnboardEstimator:
     def mocap_outage(self, duration_s: float) -> None:
         """Break the room's mocap feed for ``duration_s`` from now (a runtime fault)."""
         self.feed_outages.append(
-            (self.time_s - (self._feed_t0 or 0.0), self.time_s - (self._feed_t0 or 0.0) + duration_s)
+            (
+                self.time_s - (self._feed_t0 or 0.0),
+                self.time_s - (self._feed_t0 or 0.0) + duration_s,
+            )
         )
 
-    def external_position(
-        self, x: float, y: float, z: float, std_m: float | None = None
-    ) -> None:
+    def external_position(self, x: float, y: float, z: float, std_m: float | None = None) -> None:
         """An external position measurement (the localization port, or the room's feed)."""
         if not all(math.isfinite(v) for v in (x, y, z)):
             return  # the firmware's outlier checks would drop it; a NaN must never poison P

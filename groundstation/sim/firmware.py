@@ -18,12 +18,12 @@ import math
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from cflib.utils.encoding import decompress_quaternion
 
 from groundstation.frames import rpy_to_matrix
 from groundstation.sim import protocol as P
-from groundstation.sim.console import Console
 from groundstation.sim.commander import (
     PRIORITY_CRTP,
     PRIORITY_LOWEST,
@@ -32,12 +32,14 @@ from groundstation.sim.commander import (
     PlannerState,
     hl_reply,
 )
+from groundstation.sim.console import Console
 from groundstation.sim.drone import (
     G_MPS2,
     Battery,
     Controller,
     ControlOutput,
     ControlTarget,
+    DroneBody,
     DroneModel,
     Estimate,
     Mode,
@@ -151,9 +153,9 @@ class SimFirmware:
 
     # ---- TOC contents ------------------------------------------------------------------------
 
-    def _provided(self, hook: str) -> list:
+    def _provided(self, hook: str) -> list[Any]:
         """TOC entries other simulator modules bind (``toc_log_vars()`` / ``toc_params()``)."""
-        out: list = []
+        out: list[Any] = []
         for provider in (self.controller, self.battery, self.supervisor, self.drone):
             fn = getattr(provider, hook, None)
             if callable(fn):
@@ -162,12 +164,20 @@ class SimFirmware:
 
     def _bound_log_vars(self) -> list[LogVar]:
         """The log variables whose values the simulator knows (types come from the build)."""
-        e = lambda: self.estimator.estimate
-        b = lambda: self.drone.body
-        t = lambda: self.target
         est = self.estimator
         F = P.LOG_FLOAT
-        legacy = lambda deg: -deg
+
+        def e() -> Estimate:
+            return self.estimator.estimate
+
+        def b() -> DroneBody:
+            return self.drone.body
+
+        def t() -> ControlTarget:
+            return self.target
+
+        def legacy(deg: float) -> float:
+            return -deg
 
         def quat(i: int) -> Callable[[], float]:
             return lambda: _quaternion(e().roll_deg, e().pitch_deg, e().yaw_deg)[i]
@@ -225,7 +235,9 @@ class SimFirmware:
             LogVar("stateEstimateZ", "ax", F, lambda: b().ax * 1000),
             LogVar("stateEstimateZ", "ay", F, lambda: b().ay * 1000),
             LogVar("stateEstimateZ", "az", F, lambda: (b().az + G_MPS2) * 1000),
-            LogVar("stateEstimateZ", "rateRoll", F, lambda: b().roll_rate_dps * 1000 * math.pi / 180),
+            LogVar(
+                "stateEstimateZ", "rateRoll", F, lambda: b().roll_rate_dps * 1000 * math.pi / 180
+            ),
             LogVar(
                 "stateEstimateZ", "ratePitch", F, lambda: -b().pitch_rate_dps * 1000 * math.pi / 180
             ),
@@ -418,7 +430,10 @@ class SimFirmware:
                 on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v)),
             ),
             ParamVar("kalman", "resetEstimation", U8, 0, on_set=reset_estimation),
-            *(ParamVar("kalman", f"initial{a}", F, 0.0, on_set=initial(i)) for i, a in enumerate("XYZ")),
+            *(
+                ParamVar("kalman", f"initial{a}", F, 0.0, on_set=initial(i))
+                for i, a in enumerate("XYZ")
+            ),
             ParamVar("kalman", "initialYaw", F, 0.0, on_set=initial(3)),
             ParamVar("locSrv", "extPosStdDev", F, 0.01, on_set=ext_std),
             ParamVar(
@@ -851,7 +866,7 @@ class SimFirmware:
         return self.output
 
     #: What the firmware's supervisor prints when it enters a state (supervisor.c).
-    SUPERVISOR_TEXT = {
+    SUPERVISOR_TEXT: ClassVar[dict[State, str]] = {
         State.EXCEPT_FREE_FALL: "free falling!\n",
         State.LOCKED: "Locked, reboot required\n",
         State.CRASHED: "Crashed, recovery required\n",

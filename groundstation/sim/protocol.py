@@ -12,6 +12,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Any
 
 from groundstation.errors import GroundStationError
 
@@ -222,7 +223,7 @@ class ProtocolError(GroundStationError, ValueError):
     """A packet whose layout does not match what its port/channel/command requires."""
 
 
-def unpack(fmt: str, data: bytes, what: str) -> tuple:
+def unpack(fmt: str, data: bytes, what: str) -> tuple[Any, ...]:
     """``struct.unpack`` of the leading bytes with an error naming the packet."""
     size = struct.calcsize(fmt)
     if len(data) < size:

@@ -122,7 +122,9 @@ class Reporter:
                 file=out,
             )
             for when, text in world.stats.events:
-                print(f"[sim]   {when - (world.stats.started_sim_s or 0.0):7.2f} s  {text}", file=out)
+                print(
+                    f"[sim]   {when - (world.stats.started_sim_s or 0.0):7.2f} s  {text}", file=out
+                )
             for line in fw.console.history:
                 print(f"[sim]   console: {line.rstrip()}", file=out)
 

@@ -84,7 +84,9 @@ def coerce(type_id: int, value: float) -> float | int:
     size = struct.calcsize(code)
     signed = code.islower()
     lo, hi = (
-        (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1) if signed else (0, (1 << (8 * size)) - 1)
+        (-(1 << (8 * size - 1)), (1 << (8 * size - 1)) - 1)
+        if signed
+        else (0, (1 << (8 * size)) - 1)
     )
     if isinstance(value, float) and not math.isfinite(value):
         return 0
@@ -109,7 +111,11 @@ def build_param_toc(bound: Iterable[ParamVar]) -> list[ParamVar]:
     toc = []
     for group, name, type_id, flags, initial in PARAM:
         mine = by_name.pop(f"{group}.{name}", None)
-        readonly, persistent, core = bool(flags & 0x40), bool(flags & PERSISTENT), bool(flags & 0x20)
+        readonly, persistent, core = (
+            bool(flags & 0x40),
+            bool(flags & PERSISTENT),
+            bool(flags & 0x20),
+        )
         if mine is not None:
             mine.type_id, mine.readonly, mine.persistent, mine.core = (
                 type_id,

@@ -176,11 +176,11 @@ class Trajectory(Protocol):
 
 def _transform(ev: TrajEval, shift: Vec, shift_yaw_rad: float) -> TrajEval:
     """Rotate about z by the yaw shift, then translate (planner relative starts)."""
-    if shift_yaw_rad == 0.0:
-        rot = lambda v: v  # noqa: E731 - identity, the common case
-    else:
-        c, s = math.cos(shift_yaw_rad), math.sin(shift_yaw_rad)
-        rot = lambda v: (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])  # noqa: E731
+    c, s = math.cos(shift_yaw_rad), math.sin(shift_yaw_rad)
+
+    def rot(v: Vec) -> Vec:
+        return (c * v[0] - s * v[1], s * v[0] + c * v[1], v[2])
+
     p = rot(ev.pos)
     return TrajEval(
         (p[0] + shift[0], p[1] + shift[1], p[2] + shift[2]),
@@ -287,7 +287,7 @@ class Compressed:
                 values = struct.unpack_from(f"<{count}h", memory, ptr) if count else ()
                 ptr += 2 * count
                 polys.append(bezier(T, [starts[axis], *(v / scale for v in values)]))
-            piece = Piece(T, *polys)
+            piece = Piece(T, polys[0], polys[1], polys[2], polys[3])
             self.pieces.append(piece)
             prev = piece.eval(T)
         self._start = start
@@ -333,7 +333,7 @@ def plan_to(
         for p0, v0, a0, p1, v1 in zip(start.pos, start.vel, start.acc, goal, end_vel)
     ]
     yaw = poly7_nojerk(duration_s, yaw0, start.yaw_rate_rps, 0.0, yaw1, end_yaw_rate_rps, 0.0)
-    return Piecewise([Piece(max(duration_s, 0.0), *polys, yaw)], t_begin_s)
+    return Piecewise([Piece(max(duration_s, 0.0), polys[0], polys[1], polys[2], yaw)], t_begin_s)
 
 
 def at_rest(pos: Vec, yaw_rad: float, vel: Vec = (0.0, 0.0, 0.0)) -> TrajEval:

@@ -162,7 +162,7 @@ def world_for_uri(uri: str, clock: Clock | None = None) -> SimWorld:
     settings = settings_from(uri)
 
     def same_settings(existing: SimWorld) -> None:
-        if getattr(existing, "uri_settings", None) is None:
+        if existing.uri_settings is None:
             raise SimUriError(
                 f"{uri}: {SCHEME}{parsed.name} is a world the program registered; its settings "
                 f"cannot be changed from a URI (connect to {SCHEME}{parsed.name} without '?')"

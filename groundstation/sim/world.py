@@ -19,11 +19,19 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from groundstation.clock import Clock, MonotonicClock
-from groundstation.frames import CameraMount, Pose, ceiling_target_pose, rpy_to_matrix, true_error
+from groundstation.frames import (
+    CameraMount,
+    Pose,
+    PoseError,
+    ceiling_target_pose,
+    rpy_to_matrix,
+    true_error,
+)
 from groundstation.records import SimTruth
 from groundstation.sim.drone import Battery, DroneModel
 from groundstation.sim.estimator import NormalStream, OnboardEstimator
@@ -56,7 +64,7 @@ class SimGeometry:
         )
 
     @classmethod
-    def from_profile(cls, profile) -> SimGeometry:
+    def from_profile(cls, profile: Any) -> SimGeometry:
         mount = CameraMount.from_tilt(
             tuple(profile.camera.mount.tilt_rpy_deg), tuple(profile.camera.mount.position_m)
         )
@@ -141,7 +149,9 @@ class SimWorld:
         self._boot(first=True)
 
     @classmethod
-    def from_profile(cls, profile, clock: Clock | None = None, seed: int | None = None) -> SimWorld:
+    def from_profile(
+        cls, profile: Any, clock: Clock | None = None, seed: int | None = None
+    ) -> SimWorld:
         return cls(profile.sim, SimGeometry.from_profile(profile), clock=clock, seed=seed)
 
     # ---- boot / reboot --------------------------------------------------------------------
@@ -368,6 +378,7 @@ class SimWorld:
         """True drone pose at clock time ``t_s`` (interpolated; clamped to the kept history)."""
         with self._lock:
             times, states = self._hist_t, self._hist_x
+            state: tuple[float, ...]
             if not times:
                 b = self.drone.body
                 state = (b.x, b.y, b.z, b.roll_deg, b.pitch_deg, b.yaw_deg)
@@ -385,7 +396,7 @@ class SimWorld:
                     state = tuple(a[k] + w * (b2[k] - a[k]) for k in range(5)) + (yaw,)
         return Pose(np.array(state[:3], float), rpy_to_matrix(*state[3:]))
 
-    def true_error_at(self, t_s: float):
+    def true_error_at(self, t_s: float) -> PoseError:
         return true_error(self.pose_at(t_s), self.target_pose, self.geometry.gear_b_m)
 
     def close(self) -> None:

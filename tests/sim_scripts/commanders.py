@@ -22,7 +22,9 @@ if __name__ == "__main__":
                 mc.turn_left(90)
         print("motion commander done")
         time.sleep(1.0)
-        with PositionHlCommander(scf, default_height=0.5, controller=PositionHlCommander.CONTROLLER_PID) as pc:
+        with PositionHlCommander(
+            scf, default_height=0.5, controller=PositionHlCommander.CONTROLLER_PID
+        ) as pc:
             pc.go_to(0.4, 0.2, 0.6)
             print("reached", " ".join(f"{v:.2f}" for v in pc.get_position()))
         print("position commander done")

@@ -15,8 +15,13 @@ uri = uri_helper.uri_from_env(default="radio://0/80/2M/E7E7E7E7E7")
 # 2 s along x from 0 to 0.5 m (7th-order rest-to-rest in t / 2): x(t) = 0.5 * s(t/2)
 T = 2.0
 coeffs = [0, 0, 0, 0, 35 / T**4, -84 / T**5, 70 / T**6, -20 / T**7]
-line = Poly4D(T, Poly4D.Poly([0.5 * c for c in coeffs]), Poly4D.Poly([0.0] * 8),
-              Poly4D.Poly([0.0] * 8), Poly4D.Poly([0.0] * 8))
+line = Poly4D(
+    T,
+    Poly4D.Poly([0.5 * c for c in coeffs]),
+    Poly4D.Poly([0.0] * 8),
+    Poly4D.Poly([0.0] * 8),
+    Poly4D.Poly([0.0] * 8),
+)
 
 if __name__ == "__main__":
     cflib.crtp.init_drivers()
@@ -36,8 +41,10 @@ if __name__ == "__main__":
             sys.exit("upload failed")
         hl = cf.high_level_commander
         hl.define_trajectory(1, 0, 1)
-        mem.trajectory = [CompressedStart(0.0, 0.0, 0.0, 0.0),
-                          CompressedSegment(2.0, [0.0, 0.3, 0.3], [], [], [])]
+        mem.trajectory = [
+            CompressedStart(0.0, 0.0, 0.0, 0.0),
+            CompressedSegment(2.0, [0.0, 0.3, 0.3], [], [], []),
+        ]
         offset = 200
         if not mem.write_data_sync(start_addr=offset):
             sys.exit("upload failed")
