@@ -36,7 +36,6 @@ from typing import TextIO
 
 from groundstation.sim.driver import install_sim_driver
 from groundstation.sim.registry import lookup, registered_uris
-from groundstation.sim.supervisor import State
 from groundstation.sim.uri import SimUriError, parse, settings_from
 from groundstation.sim.world import SimWorld
 
@@ -108,7 +107,7 @@ class Reporter:
                 else "perched"
                 if world.attached
                 else "flying"
-                if t.z_m > 0.02 and state in (State.FLYING, State.WARNING_LEVEL_OUT)
+                if t.z_m > 0.02 and world.drone.body.thrust_cmd > 0
                 else "falling"
                 if t.z_m > 0.02
                 else "on the floor"
