@@ -61,6 +61,7 @@ def same(a, b) -> bool:
 def profile():
     p = load_profile()
     p.logbook.frame_queue_max_frames = 100_000  # a test writes far faster than a camera
+    p.logbook.keep_empty_frames_every = 1  # round trips compare every frame
     return p
 
 
@@ -448,3 +449,71 @@ def test_preview_video_draws_each_processed_frame(tmp_path, profile):
     cap.release()
     assert n == sum(type(r) is FrameDetections for r in records) == 30
     assert not (writer.path / "frames").exists()
+
+
+def _frame(index: int) -> Frame:
+    return Frame(np.full((4, 6), index, np.uint8), 10.0 + index / 30, index, "test")
+
+
+def _dets(index: int, found: bool) -> FrameDetections:
+    from groundstation.frames import PoseError
+    from groundstation.records import MarkerMeasurement
+
+    m = MarkerMeasurement(
+        "large",
+        "DICT_4X4_1000",
+        997,
+        np.zeros((4, 2)),
+        np.zeros(3),
+        np.array([0, 0, 0.5]),
+        0.1,
+        PoseError(1.0, 2.0, 30.0, 0.0),
+        0.5,
+        10.0 + index / 30,
+    )
+    return FrameDetections(index, 10.0 + index / 30, (m,) if found else ())
+
+
+def test_frame_selector_keeps_detected_frames_and_one_in_n_empty_ones():
+    from groundstation.logbook.writer import FrameSelector
+
+    sel = FrameSelector(keep_empty_every=3, keep_detected_every=1)
+    kept = []
+    found = {1, 2, 6, 7, 8}
+    for i in range(1, 13):
+        kept += [f.index for f in sel.frame(_frame(i))]
+        kept += [f.index for f in sel.detections(_dets(i, i in found))]
+    # empty frames 3,4,5,9,10,11,12: the 1st, 4th and 7th of them are kept
+    assert kept == [1, 2, 3, 6, 7, 8, 9, 12]
+    assert sel.skipped_empty == 4 and sel.skipped_detected == 0
+
+
+def test_frame_selector_keeps_frames_whose_detections_never_come():
+    from groundstation.logbook.writer import FrameSelector
+
+    sel = FrameSelector(keep_empty_every=100)
+    assert sel.frame(_frame(1)) == [] and sel.frame(_frame(2)) == []
+    # frame 1 was never processed (the pipeline skipped it): kept when frame 2 is judged
+    assert [f.index for f in sel.detections(_dets(2, False))] == [1, 2]
+    sel.frame(_frame(3))
+    assert [f.index for f in sel.flush()] == [3]
+    for i in range(4, 4 + FrameSelector.MAX_HELD + 2):
+        out = sel.frame(_frame(i))
+    assert [f.index for f in out] == [4 + 1]  # never more than MAX_HELD wait
+
+
+def test_writer_leaves_out_empty_frames_and_counts_them(tmp_path, profile):
+    profile.logbook.keep_empty_frames_every = 4
+    writer = RunWriter(tmp_path, profile, meta={}, record_frames=True, run_name="r")
+    writer.open()
+    for i in range(1, 21):
+        writer.write(_frame(i))
+        writer.write(_dets(i, i <= 5))
+    writer.close({})
+    run = open_run(writer.path)
+    kept = [f.index for f in run.frames()]
+    assert kept == [1, 2, 3, 4, 5, 6, 10, 14, 18]
+    assert all(np.array_equal(f.image, _frame(f.index).image) for f in run.frames())
+    lb = run.summary["logbook"]
+    assert lb["frames_recorded"] == 9 and lb["frames_skipped_empty"] == 11
+    assert lb["frames_dropped"] == 0

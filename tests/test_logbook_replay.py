@@ -68,10 +68,14 @@ def _frames(profile):
     return out
 
 
-def _record(directory: Path, not_recorded: int | None) -> Path:
+def _record(
+    directory: Path, not_recorded: int | None, *, keep_empty: int = 5, keep_detected: int = 1
+) -> Path:
     """A run written exactly as the pipeline writes one (detections carry the attitude)."""
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 10_000
+    profile.logbook.keep_empty_frames_every = keep_empty
+    profile.logbook.keep_detected_frames_every = keep_detected
     names = tuple(m.name for m in profile.target.markers)
     perception, estimator = Perception(profile), Estimator(profile.estimation, marker_names=names)
     writer = RunWriter(
@@ -108,9 +112,12 @@ def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
     run = open_run(recorded)
     _, estimates, report = replay_run(run)
     assert report.identical, report.format()
-    assert report.frames_replayed == report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+    # The frames without a marker (target out of view) were partly left out of the log.
+    assert report.frames_blank > 0 and report.blank_mismatches == 0
+    assert report.frames_replayed + report.frames_blank == N_FRAMES - len(SKIPPED_LIVE)
+    assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
     assert report.frames_stood_in == 0 and report.frames_not_in_log == 0
-    assert dict(report.attitude) == {"recorded": report.frames_replayed}
+    assert dict(report.attitude) == {"recorded": report.frames_compared}
     recorded_est = list(run.records("estimates"))
     assert [e.frame_index for e in estimates] == [e.frame_index for e in recorded_est]
     assert [e.merged for e in estimates] == [e.merged for e in recorded_est]
@@ -120,9 +127,10 @@ def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
 def test_a_frame_the_logger_dropped_is_stood_in_and_the_rest_stays_close(tmp_path):
     """Vision tracks corners from frame to frame, so after a frame missing from the log the
     replay is no longer bit-exact; the filters stay in step and the report says so."""
-    run = open_run(_record(tmp_path, NOT_RECORDED))
+    run = open_run(_record(tmp_path, NOT_RECORDED, keep_empty=1))
     _, estimates, report = replay_run(run)
-    assert report.frames_stood_in == 1
+    assert report.frames_stood_in == 1 and report.frames_blank == 0
+    assert not report.identical  # a missing frame fails --check
     assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
     assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
     recorded_est = list(run.records("estimates"))
@@ -169,3 +177,38 @@ def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path,
     assert len((tmp_path / "replayed.jsonl").read_text().splitlines()) == N_FRAMES - len(
         SKIPPED_LIVE
     )
+
+
+def test_keeping_every_frame_also_replays_exactly(tmp_path):
+    run = open_run(_record(tmp_path, None, keep_empty=1))
+    _, _, report = replay_run(run)
+    assert report.identical, report.format()
+    assert report.frames_blank == 0
+    assert run.summary["logbook"]["frames_skipped_empty"] == 0
+
+
+def test_empty_frames_left_out_are_counted_and_the_run_replays_exactly(tmp_path):
+    run = open_run(_record(tmp_path, None, keep_empty=1000))
+    logbook = run.summary["logbook"]
+    est = list(run.records("estimates"))
+    kept = {e["index"] for e in run.frame_entries()}
+    empty = [d.frame_index for d in run.records("detections") if not d.measurements]
+    assert len(empty) >= 4
+    # The first empty frame is kept (1 in 1000), the others are not, every detected one is.
+    assert logbook["frames_skipped_empty"] == len(empty) - 1
+    assert empty[0] in kept and not (set(empty[1:]) & kept)
+    assert len(est) == N_FRAMES - len(SKIPPED_LIVE)
+    _, _, report = replay_run(run)
+    assert report.identical, report.format()
+    assert report.frames_blank == len(empty) - 1
+
+
+def test_keeping_one_in_n_detected_frames_makes_check_fail(tmp_path, capsys):
+    path = _record(tmp_path, None, keep_detected=3)
+    run = open_run(path)
+    assert run.summary["logbook"]["frames_skipped_detected"] > 0
+    _, _, report = replay_run(run)
+    assert report.frames_stood_in == run.summary["logbook"]["frames_skipped_detected"]
+    assert not report.identical
+    assert main(["replay", str(path), "--check"]) == 1
+    assert "frames missing: not exact" in capsys.readouterr().out

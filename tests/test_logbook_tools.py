@@ -23,6 +23,7 @@ from groundstation.records import DroneState, EstimateRecord, FrameDetections, P
 def _write(directory: Path, records, name: str, *, close: bool = True, simulated: bool = True):
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 100_000
+    profile.logbook.keep_empty_frames_every = 1  # these tests count every frame
     writer = RunWriter(
         directory,
         profile,

@@ -222,7 +222,7 @@ class RunLog:
                 self._problems[("frames", number)] = LineProblem("frames", number, f"frame: {exc}")
 
 
-def _load_image(path: Path):
+def _load_image(path: Path) -> Any:
     import numpy as np
 
     if path.suffix == ".npy":

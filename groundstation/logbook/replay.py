@@ -6,9 +6,14 @@ recorded in each FrameDetections line, so a run replayed with its own profile re
 estimates exactly (the report says ``identical``). With another profile the report says how
 much the merged and per-marker errors move (RMS and max per axis) and how often the stage
 agrees. Frames the live pipeline skipped (it drops stale frames) are skipped here too, unless
-``all_frames``; a processed frame missing from the recording (the logger dropped it) is
-stood in for by its recorded detections so that the filters stay in step, and counted (vision
-tracks corners frame to frame, so from there on the replay is close, not bit-exact).
+``all_frames``. A processed frame left out of the recording on purpose because vision found
+no marker in it (``logbook.keep_empty_frames_every``) is replayed as a blank frame of the same
+size: a frame without a measurement moves vision's state (tracks and their misses) the same way
+whatever it showed, so the replay stays exact, and the blank frame is checked to give no
+measurement either. A processed frame with a measurement missing from the recording (the
+logger dropped it, or ``keep_detected_frames_every`` > 1) is stood in for by its recorded
+detections so that the filters stay in step, and counted; vision tracks corners frame to
+frame, so from there on the replay is close, not bit-exact, and ``identical`` is false.
 """
 
 from __future__ import annotations
@@ -78,6 +83,8 @@ class ReplayReport:
     frames_replayed: int = 0
     frames_compared: int = 0
     frames_stood_in: int = 0  # processed live, not recorded: recorded detections reused
+    frames_blank: int = 0  # left out (no measurement live): replayed as a blank frame
+    blank_mismatches: int = 0  # blank frames that gave a measurement (should never happen)
     frames_not_in_log: int = 0  # replayed frames that have no recorded estimate
     attitude: Counter[str] = field(default_factory=Counter)  # recorded / telemetry / level
     stage_agreement: float = 1.0
@@ -95,6 +102,8 @@ class ReplayReport:
         ]
         return (
             self.frames_compared > 0
+            and self.frames_stood_in == 0
+            and self.blank_mismatches == 0
             and self.stage_agreement == 1.0
             and self.validity_mismatches == 0
             and self.detection_agreement == 1.0
@@ -109,6 +118,8 @@ class ReplayReport:
             "frames_replayed": self.frames_replayed,
             "frames_compared": self.frames_compared,
             "frames_stood_in": self.frames_stood_in,
+            "frames_blank": self.frames_blank,
+            "blank_mismatches": self.blank_mismatches,
             "frames_not_in_log": self.frames_not_in_log,
             "attitude": dict(self.attitude),
             "stage_agreement": self.stage_agreement,
@@ -130,7 +141,9 @@ class ReplayReport:
             + ("IDENTICAL to the recorded estimates" if self.identical else "estimates differ"),
             (
                 f"  frames replayed {self.frames_replayed}, compared {self.frames_compared}, "
-                f"stood in by recorded detections {self.frames_stood_in}, "
+                f"stood in by recorded detections {self.frames_stood_in}"
+                + (" (frames missing: not exact)" if self.frames_stood_in else "")
+                + f", left out without a marker (blank) {self.frames_blank}, "
                 f"not in log {self.frames_not_in_log}"
             ),
             "  attitude per frame: "
@@ -252,6 +265,12 @@ def _build_stages(profile: Profile) -> tuple[Any, Any]:
     return Perception(profile), estimator
 
 
+def _blank_frame(perception: Any) -> np.ndarray:
+    """A uniform grey frame of the calibrated size: no marker can be found in it."""
+    width, height = perception.calibration.size
+    return np.full((height, width), 128, np.uint8)
+
+
 def replay_run(
     run: RunLog,
     profile: Profile | None = None,
@@ -292,29 +311,48 @@ def replay_run(
         if on_result is not None:
             on_result(dets, est)
 
+    blank = _blank_frame(perception)
+
+    def attitude_at(index: int, capture_time_s: float) -> tuple[float, float]:
+        rec = recorded_dets.get(index)
+        if rec is not None and rec.roll_deg is not None and rec.pitch_deg is not None:
+            report.attitude["recorded"] += 1
+            return rec.roll_deg, rec.pitch_deg
+        if (rp := telemetry.at(capture_time_s)) is not None:
+            report.attitude["telemetry"] += 1
+            return rp
+        report.attitude["level"] += 1
+        return 0.0, 0.0
+
+    def stand_in(index: int) -> None:
+        """A frame processed live but not in the recording."""
+        rec = recorded_dets[index]
+        if rec.measurements:  # cannot be reproduced without its image
+            step(rec)
+            report.frames_stood_in += 1
+            return
+        frame = Frame(blank, rec.capture_time_s, index, "blank", rec.truth)
+        roll, pitch = attitude_at(index, rec.capture_time_s)
+        dets = perception.process(frame, roll, pitch)
+        if dets.measurements:
+            report.blank_mismatches += 1
+        step(dets)
+        report.frames_blank += 1
+
     for frame in frames:
         if not all_frames and recorded_dets:
             if frame.index not in recorded_dets:
                 continue  # the live pipeline skipped this frame: so does replay
             while p < len(pending) and pending[p] < frame.index:
-                step(recorded_dets[pending[p]])  # processed live, frame not recorded
-                report.frames_stood_in += 1
+                stand_in(pending[p])
                 p += 1
             if p < len(pending) and pending[p] == frame.index:
                 p += 1
-        rec = recorded_dets.get(frame.index)
-        if rec is not None and rec.roll_deg is not None and rec.pitch_deg is not None:
-            roll, pitch, source = rec.roll_deg, rec.pitch_deg, "recorded"
-        elif (rp := telemetry.at(frame.capture_time_s)) is not None:
-            (roll, pitch), source = rp, "telemetry"
-        else:
-            roll, pitch, source = 0.0, 0.0, "level"
-        report.attitude[source] += 1
+        roll, pitch = attitude_at(frame.index, frame.capture_time_s)
         step(perception.process(frame, roll, pitch))
         report.frames_replayed += 1
     while p < len(pending):
-        step(recorded_dets[pending[p]])
-        report.frames_stood_in += 1
+        stand_in(pending[p])
         p += 1
     compare_estimates(
         run.records(EstimateRecord),

@@ -23,6 +23,19 @@ class LogbookSettings(StrictModel):
     record_video: bool = Field(
         False, description="Also write preview.mp4: the camera video with the detections drawn."
     )
+    keep_empty_frames_every: int = Field(
+        5,
+        ge=1,
+        description="Keep one in N frames in which vision found no marker (1: all). Replay stays "
+        "exact: a frame without a measurement leaves vision in the same state whatever it "
+        "showed, so replay stands in a blank frame for the ones not kept.",
+    )
+    keep_detected_frames_every: int = Field(
+        1,
+        ge=1,
+        description="Keep one in N frames in which vision found a marker (1: all, needed for an "
+        "exact replay; > 1 makes the log smaller and `replay --check` fail).",
+    )
     png_compression_level: int = Field(
         1, ge=0, le=9, description="zlib level of recorded frames: 1 is fast, 9 is small."
     )

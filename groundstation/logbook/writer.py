@@ -6,7 +6,9 @@ it sees every record) and never sits in the control loop: ``publish`` only appen
 newline; no fsync until ``close``), so a killed process leaves every stream readable up to its
 last whole line. Camera frames are PNG-encoded on a worker thread (OpenCV releases the GIL);
 when that thread falls behind, frames are dropped from the log, counted, never queued without
-bound. See docs/logs.md for the folder layout and every line's shape.
+bound. Which frames are kept is chosen when the frame's detections arrive (``FrameSelector``):
+every frame with a measurement (exact replay) and one in ``keep_empty_frames_every`` of the
+others by default. See docs/logs.md for the folder layout and every line's shape.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LogbookError", "RunWriter", "dump_line"]
+__all__ = ["FrameSelector", "LogbookError", "RunWriter", "dump_line"]
 
 #: Records handled between two yields to the event loop while draining a backlog.
 _YIELD_EVERY_RECORDS = 256
@@ -78,6 +80,76 @@ def _versions() -> dict[str, str | None]:
     }
 
 
+class FrameSelector:
+    """Which camera frames go into the log, decided when vision's result for a frame arrives.
+
+    WHY frames are chosen after vision: a frame in which vision accepted no marker moves the
+    vision stage's state (tracks, misses) the same way whatever the image showed, so replay can
+    stand in a blank frame for it and stay exact; a frame with a measurement cannot be stood in
+    for. A lossless frame of the simulator's noisy camera is about 130 kB (the noise itself is
+    about 3 bits per pixel, which no lossless codec gets under: ``benchmarks/frame_storage.py``),
+    so leaving out frames that carry nothing is what makes a log small.
+
+    ``held`` frames wait (a few at most: vision publishes a frame's detections right after it)
+    until their detections say whether to keep them; frames whose detections never come (the
+    run was stopped in between, or a caller writes frames alone) are kept.
+    """
+
+    #: Frames held while waiting for their detections; older ones are kept (written) unjudged.
+    MAX_HELD = 8
+
+    def __init__(self, keep_empty_every: int = 1, keep_detected_every: int = 1):
+        if keep_empty_every < 1 or keep_detected_every < 1:
+            raise ValueError("keep_*_every must be >= 1")
+        self.keep_empty_every = int(keep_empty_every)
+        self.keep_detected_every = int(keep_detected_every)
+        self._held: dict[int, Frame] = {}
+        self.empty_seen = 0
+        self.detected_seen = 0
+        self.skipped_empty = 0
+        self.skipped_detected = 0
+
+    @property
+    def keeps_all(self) -> bool:
+        return self.keep_empty_every == 1 and self.keep_detected_every == 1
+
+    def frame(self, frame: Frame) -> list[Frame]:
+        """A frame arrived: the frames to write now (none while it waits for its detections)."""
+        if self.keeps_all:
+            return [frame]
+        self._held[frame.index] = frame
+        out: list[Frame] = []
+        while len(self._held) > self.MAX_HELD:
+            out.append(self._held.pop(next(iter(self._held))))
+        return out
+
+    def detections(self, detections: FrameDetections) -> list[Frame]:
+        """Vision's result for a frame: that frame if it is kept (and earlier unjudged ones)."""
+        if self.keeps_all:
+            return []
+        out: list[Frame] = []
+        for index in [i for i in self._held if i < detections.frame_index]:
+            out.append(self._held.pop(index))  # never judged: keep, replay may need it
+        frame = self._held.pop(detections.frame_index, None)
+        if detections.measurements:
+            self.detected_seen += 1
+            keep = (self.detected_seen - 1) % self.keep_detected_every == 0
+            self.skipped_detected += frame is not None and not keep
+        else:
+            self.empty_seen += 1
+            keep = (self.empty_seen - 1) % self.keep_empty_every == 0
+            self.skipped_empty += frame is not None and not keep
+        if frame is not None and keep:
+            out.append(frame)
+        return out
+
+    def flush(self) -> list[Frame]:
+        """Frames still waiting at the end of the run: all kept."""
+        out = list(self._held.values())
+        self._held.clear()
+        return out
+
+
 class RunWriter:
     """Writes one run folder under ``directory`` (normally ``profile.logbook.directory``).
 
@@ -116,6 +188,11 @@ class RunWriter:
         self.first_error: str | None = None
         self._streams: dict[str, TextIO] = {}
         self._sink: _FrameSink | None = None
+        settings = profile.logbook
+        self.selector = FrameSelector(
+            settings.keep_empty_frames_every if record_frames else 1,
+            settings.keep_detected_frames_every if record_frames else 1,
+        )
         self._subscription: Subscription | None = None
         self._closed = False
 
@@ -246,13 +323,24 @@ class RunWriter:
             fh = self._streams.get(stream) or self._open_stream(stream)
             fh.write(line)
             self.counts[stream] += 1
-            if self._sink is not None and self.record_video and type(record) is FrameDetections:
-                self._sink.offer(record)
+            if type(record) is FrameDetections:
+                for frame in self.selector.detections(record):
+                    self._offer_frame(frame)
+                if self._sink is not None and self.record_video:
+                    self._sink.offer(record)
         except (OSError, ValueError, TypeError) as exc:
             self._error(f"{type(record).__name__}: {exc}")
 
     def _write_frame(self, frame: Frame) -> None:
         self.frames_seen += 1
+        if self.record_video and self._sink is not None:
+            self._sink.offer_preview(frame)
+        for kept in self.selector.frame(frame):
+            self._offer_frame(kept)
+
+    def _offer_frame(self, frame: Frame) -> None:
+        if not self.record_frames:
+            return
         if self._sink is not None and not self._sink.offer(frame):
             self.frames_dropped += 1
 
@@ -269,6 +357,11 @@ class RunWriter:
             "frames_seen": self.frames_seen,
             "frames_recorded": sink.frames_written if sink else 0,
             "frames_dropped": self.frames_dropped + (sink.errors if sink else 0),
+            # Left out by choice (FrameSelector), not lost: replay stands in for the empty ones.
+            "frames_skipped_empty": self.selector.skipped_empty,
+            "frames_skipped_detected": self.selector.skipped_detected,
+            "keep_empty_frames_every": self.selector.keep_empty_every,
+            "keep_detected_frames_every": self.selector.keep_detected_every,
             "preview_frames": sink.preview_frames if sink else 0,
             "bus_dropped": self._subscription.dropped if self._subscription else 0,
             "write_errors": self.write_errors + (sink.errors if sink else 0),
@@ -287,6 +380,8 @@ class RunWriter:
             while (record := sub.get_nowait()) is not None:
                 self.write(record)
             sub.close()
+        for frame in self.selector.flush():
+            self._offer_frame(frame)
         if self._sink is not None:
             self._sink.stop()
         self._closed = True
@@ -327,6 +422,15 @@ class RunWriter:
             self.close({"outcome": "error", "reason": repr(exc)} if exc is not None else {})
 
 
+class _Preview:
+    """A frame queued for the preview video only."""
+
+    __slots__ = ("frame",)
+
+    def __init__(self, frame: Frame):
+        self.frame = frame
+
+
 class _FrameSink:
     """Encodes frames (PNG, lossless) and the optional preview video on one worker thread."""
 
@@ -364,12 +468,16 @@ class _FrameSink:
             )
         self._thread.start()
 
-    def offer(self, item: Frame | FrameDetections) -> bool:
+    def offer(self, item: Frame | FrameDetections | _Preview) -> bool:
         try:
             self._queue.put_nowait(item)
             return True
         except queue.Full:
             return False
+
+    def offer_preview(self, frame: Frame) -> None:
+        """A frame for preview.mp4 only (every frame, whether it is recorded or not)."""
+        self.offer(_Preview(frame))
 
     def stop(self) -> None:
         self._queue.put(None)
@@ -390,13 +498,13 @@ class _FrameSink:
             if item is None:
                 return
             try:
-                if type(item) is Frame:
+                if type(item) is _Preview:
+                    self._pending[item.frame.index] = item.frame.image
+                    while len(self._pending) > 16:
+                        self._pending.pop(next(iter(self._pending)))
+                elif type(item) is Frame:
                     if self.record_frames:
                         self._save(item)
-                    if self.record_video:
-                        self._pending[item.index] = item.image
-                        while len(self._pending) > 16:
-                            self._pending.pop(next(iter(self._pending)))
                 else:
                     self._preview(item)
             except Exception as exc:  # noqa: BLE001 - keep the thread alive: one bad frame is one lost frame
