@@ -560,13 +560,24 @@ def load_calibration(path: Path | str) -> CameraCalibration:
         raise CalibrationError(msg if msg.startswith(prefix) else prefix + msg) from None
 
 
-def save_calibration(cal: CameraCalibration, path: Path | str) -> Path:
-    """Write OpenCV FileStorage YAML in the layout OpenCV's calibration sample uses."""
+def save_calibration(
+    cal: CameraCalibration, path: Path | str, *, extra: dict[str, Any] | None = None
+) -> Path:
+    """Write OpenCV FileStorage YAML in the layout OpenCV's calibration sample uses.
+
+    ``extra`` adds keys after the required ones (numbers, strings, or numeric lists written as
+    matrices), e.g. ``avg_reprojection_error`` and ``calibration_time`` as the sample writes
+    them; ``load_calibration`` ignores them. The file is written under a temporary name and
+    renamed, so a failed write never leaves half a calibration under the final name.
+    """
+    import os
+
     import cv2
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_WRITE)
+    tmp = p.with_name(p.name + ".tmp" + (p.suffix or ".yaml"))
+    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
     if not fs.isOpened():
         raise CalibrationError(f"{p}: cannot write calibration file")
     try:
@@ -578,6 +589,68 @@ def save_calibration(cal: CameraCalibration, path: Path | str) -> Path:
         fs.write(
             "distortion_coefficients", np.asarray(cal.dist_coeffs, dtype=np.float64).reshape(-1, 1)
         )
+        for key, value in (extra or {}).items():
+            if isinstance(value, bool):
+                fs.write(key, int(value))
+            elif isinstance(value, (int, float, str)):
+                fs.write(key, value)
+            else:
+                fs.write(key, np.asarray(value, dtype=np.float64).reshape(-1, 1))
     finally:
         fs.release()
+    os.replace(tmp, p)
+    return p
+
+
+def ros_camera_info_yaml(cal: CameraCalibration, camera_name: str = "fpv") -> str:
+    """The calibration as ROS ``camera_calibration`` / ``camera_info_manager`` YAML.
+
+    ``distortion_model`` is ``plumb_bob`` (5 coefficients), ``rational_polynomial`` (8) or
+    ``equidistant`` (fisheye); the rectification is the identity and the projection matrix
+    ``[K | 0]`` (a monocular camera). ``load_calibration`` reads it back.
+    """
+    d = np.asarray(cal.dist_coeffs, float).reshape(-1)
+    if cal.is_fisheye:
+        model = "equidistant"
+    elif d.size <= 5:
+        model = "plumb_bob"
+        d = np.concatenate([d, np.zeros(5 - d.size)])
+    elif d.size <= 8:
+        model = "rational_polynomial"
+        d = np.concatenate([d, np.zeros(8 - d.size)])
+    else:
+        raise CalibrationError(
+            f"{cal.name}: ROS camera_info has no model for {d.size} coefficients (thin prism)"
+        )
+    k = np.asarray(cal.camera_matrix, float)
+    proj = np.hstack([k, np.zeros((3, 1))])
+
+    def matrix(rows: int, cols: int, values: np.ndarray) -> str:
+        data = ", ".join(repr(float(x)) for x in np.asarray(values, float).reshape(-1))
+        return f"\n  rows: {rows}\n  cols: {cols}\n  data: [{data}]"
+
+    name = "".join(ch if ch.isalnum() or ch in "_-" else "_" for ch in camera_name) or "camera"
+    return (
+        f"image_width: {cal.width_px}\n"
+        f"image_height: {cal.height_px}\n"
+        f"camera_name: {name}\n"
+        f"camera_matrix:{matrix(3, 3, k)}\n"
+        f"distortion_model: {model}\n"
+        f"distortion_coefficients:{matrix(1, d.size, d)}\n"
+        f"rectification_matrix:{matrix(3, 3, np.eye(3))}\n"
+        f"projection_matrix:{matrix(3, 4, proj)}\n"
+    )
+
+
+def save_ros_calibration(
+    cal: CameraCalibration, path: Path | str, camera_name: str = "fpv"
+) -> Path:
+    """Write :func:`ros_camera_info_yaml` to ``path`` (atomically)."""
+    import os
+
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(ros_camera_info_yaml(cal, camera_name), encoding="utf-8")
+    os.replace(tmp, p)
     return p

@@ -331,3 +331,144 @@ def write_target(
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_bytes(data)
     return sheet
+
+
+# ------------------------------------------------------------------------------- boards
+@dataclass
+class BoardSheet:
+    """A calibration board on a page: the same drawing primitives as the target's Sheet."""
+
+    page_name: str
+    page_mm: tuple[float, float]
+    board_rects: list[Rect]
+    scale_bar: Rect
+    rects: list[Rect] = field(default_factory=list)
+    texts: list[Text] = field(default_factory=list)
+
+    def marker_rects(self) -> list[list[Rect]]:
+        """One group: the board's white background, then every black square and cell."""
+        return [self.board_rects]
+
+
+def layout_board(board: object, page: str = "A4", landscape: bool | None = None) -> BoardSheet:
+    """Place a ``vision.board.BoardSpec`` at true size, with a 100 mm scale bar and caption.
+
+    ``landscape=None`` turns the page if the board only fits sideways.
+    """
+    from groundstation.vision.board import BoardSpec
+
+    if not isinstance(board, BoardSpec):
+        raise PrintError("layout_board needs a vision.board.BoardSpec")
+    bw, bh = (v * 1000.0 for v in board.size_m)
+    caption_h = 8.0 + 5.0 * 5
+    quiet = min(board.square_m * 1000.0 * 0.5, 10.0)
+    need_w = max(bw + 2 * quiet, SCALE_BAR_MM) + 2 * PRINTER_MARGIN_MM
+    need_h = bh + 2 * quiet + caption_h + 2 * PRINTER_MARGIN_MM
+    options = [False, True] if landscape is None else [landscape]
+    for turn in options:
+        page_w, page_h = page_size_mm(page, turn)
+        if need_w <= page_w and need_h <= page_h:
+            break
+    else:
+        raise PrintError(
+            f"the board ({bw:g} x {bh:g} mm plus margin, scale bar and caption: about "
+            f"{need_w:.0f} x {need_h:.0f} mm) does not fit on {page}; choose a larger --page or "
+            "fewer / smaller squares"
+        )
+    x0 = (page_w - bw) / 2
+    y0 = max(PRINTER_MARGIN_MM + quiet, (page_h - bh - caption_h) / 3)
+    sq = board.square_m * 1000.0
+    rects = [Rect(x0 - quiet, y0 - quiet, bw + 2 * quiet, bh + 2 * quiet, 1.0)]
+    for c, r in board.black_squares():
+        rects.append(Rect(x0 + c * sq, y0 + r * sq, sq, sq, 0.0))
+    if board.kind == "charuco":
+        import cv2
+
+        cvb = board.cv_board()
+        dictionary = cvb.getDictionary()
+        cells = dictionary.markerSize + 2
+        for marker_id, corners in zip(np.asarray(cvb.getIds()).reshape(-1), cvb.getObjPoints()):
+            pts = np.asarray(corners, float).reshape(-1, 3)
+            mx, my = pts[:, 0].min() * 1000.0, pts[:, 1].min() * 1000.0
+            side = (pts[:, 0].max() - pts[:, 0].min()) * 1000.0
+            bits = cv2.aruco.generateImageMarker(dictionary, int(marker_id), cells, borderBits=1)
+            cell = side / cells
+            for rr in range(cells):
+                cc = 0
+                while cc < cells:  # runs of black cells in a row: one rectangle each
+                    if bits[rr, cc] > 127:
+                        cc += 1
+                        continue
+                    start = cc
+                    while cc < cells and bits[rr, cc] <= 127:
+                        cc += 1
+                    rects.append(
+                        Rect(x0 + mx + start * cell, y0 + my + rr * cell, (cc - start) * cell, cell)
+                    )
+    y_bar = y0 + bh + quiet + 10.0
+    bar_x = page_w / 2 - SCALE_BAR_MM / 2
+    bar = Rect(bar_x, y_bar, SCALE_BAR_MM, 2.0, 0.0)
+    texts = [
+        Text(bar_x - 0.8, y_bar - 1.5, 2.2, "0"),
+        Text(bar_x + SCALE_BAR_MM - 2.7, y_bar - 1.5, 2.2, "100 mm"),
+    ]
+    lines = [
+        f"Calibration board: {board.describe()}.",
+        "Print at 100 % (actual size), glue flat on stiff card. The bar above must be 100 mm.",
+        f"Measure one black square: it should be {sq:g} mm. If not, calibrate with "
+        "--square-mm set to what you measured.",
+        f"Page {page} {page_w:g} x {page_h:g} mm.",
+    ]
+    y = y_bar + 9.0
+    left = max(PRINTER_MARGIN_MM + 2.0, page_w / 2 - 100.0)
+    for line in lines:
+        texts.append(Text(left, y, 2.4, line))
+        y += 5.0
+    return BoardSheet(page, (page_w, page_h), rects, bar, [bar], texts)
+
+
+def render_board_png_image(sheet: BoardSheet, dpi: float) -> np.ndarray:
+    """The board sheet as a uint8 grey image at ``dpi`` (255 = paper), exact area coverage."""
+    import cv2
+
+    px_per_mm = dpi / MM_PER_INCH
+    page_w, page_h = sheet.page_mm
+    frac = np.ones((round(page_h * px_per_mm), round(page_w * px_per_mm)))
+    for rect in sheet.board_rects + sheet.rects:
+        _rect_coverage(frac, rect, px_per_mm)
+    img = np.rint(frac * 255.0).astype(np.uint8)
+    (_, base_h), _ = cv2.getTextSize("H", cv2.FONT_HERSHEY_SIMPLEX, 1.0, 1)
+    for t in sheet.texts:
+        scale = t.size_mm * px_per_mm / base_h
+        cv2.putText(
+            img,
+            t.text,
+            (round(t.x_mm * px_per_mm), round(t.y_mm * px_per_mm)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            scale,
+            0,
+            max(1, round(scale * 1.6)),
+            cv2.LINE_AA,
+        )
+    return img
+
+
+def write_board(
+    path: Path | str, board: object, *, page: str = "A4", dpi: float = 300.0
+) -> BoardSheet:
+    """Write the calibration board to ``path`` (.pdf vector or .png raster, by extension)."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".png", ".pdf"):
+        raise PrintError(f"{p}: unknown output format {p.suffix!r}; use .png or .pdf")
+    if not 50 <= dpi <= 2400:
+        raise PrintError(f"dpi must be between 50 and 2400, got {dpi:g}")
+    sheet = layout_board(board, page)
+    data = (
+        pdf_bytes(sheet)  # type: ignore[arg-type]
+        if suffix == ".pdf"
+        else png_bytes(render_board_png_image(sheet, dpi), dpi)
+    )
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_bytes(data)
+    return sheet
