@@ -30,11 +30,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.frames import Pose, ceiling_target_pose  # noqa: E402
-from groundstation.profile import load_profile  # noqa: E402
-from groundstation.vision.calibration import load_calibration  # noqa: E402
-from groundstation.vision.render import SyntheticCamera  # noqa: E402
-from groundstation.vision.target import NestedTarget  # noqa: E402
+from groundstation.frames import Pose, ceiling_target_pose
+from groundstation.profile import load_profile
+from groundstation.vision.calibration import load_calibration
+from groundstation.vision.render import SyntheticCamera
+from groundstation.vision.target import NestedTarget
 
 
 def make_frames(n: int, noise: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
@@ -200,7 +200,9 @@ def main() -> None:
         "x264 lossless qp 0 (PyAV)": ("libx264", {"qp": "0", "preset": "ultrafast"}),
     }
     for label, frames, pix in (("grey", grey, "gray"), ("BGR", bgr, "bgr0")):
-        print(f"\n{label} frames\n\n| codec | kB / frame | encode ms / frame | exact |\n|---|---|---|---|")
+        print(
+            f"\n{label} frames\n\n| codec | kB / frame | encode ms / frame | exact |\n|---|---|---|---|"
+        )
         for name, make in rows:
             print(measure(name, make(), frames), flush=True)
         for name, (codec, opts) in av_rows.items():

@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = (
     "fly",
     "target",
+    "calibrate",
     "estimate",
     "profile",
     "fit_weights",

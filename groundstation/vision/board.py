@@ -267,7 +267,16 @@ class BoardDetector:
                 q = pos[j]
                 d = q - p
                 length = float(np.hypot(*d))
-                half = 0.8 * self.board.margin_fraction * length
+                # The clean margin is measured across the edge: a foreshortened square is
+                # narrower that way, and a window reaching the marker would widen the profile.
+                across = [
+                    float(np.hypot(*(pos[k] - p)))
+                    for k in ((i + nx, i - nx) if j == i + 1 else (i + 1, i - 1))
+                    if k in pos and (j != i + 1 or abs(k % nx - i % nx) <= 1)
+                ]
+                if not across:
+                    continue
+                half = 0.7 * self.board.margin_fraction * min(length, *across)
                 if half < 2.5:
                     continue
                 n = np.array([-d[1], d[0]]) / length

@@ -48,8 +48,10 @@ class Requirements:
     tilt_deg: float = 20.0
     #: Views tilted each way (TILT_DIRECTIONS) the set must have.
     min_views_per_tilt: int = 1
-    #: Blur (edge sigma, px) above which a view is rejected.
-    max_blur_px: float = 1.8
+    #: Blur (edge sigma, px, ``BoardDetector.edge_blur_px``) above which a view is rejected.
+    #: Rendered views measure 0.73-0.86 px sharp and 0.98-1.16 px with a 1.2 px Gaussian blur
+    #: added; ChArUco markers of the default board at 30 cm stop being found from ~1.5 px.
+    max_blur_px: float = 1.0
     #: A view none of whose shared corners moved more than this (fraction of the image
     #: diagonal) from a kept view is a duplicate.
     duplicate_fraction: float = 0.01
@@ -170,7 +172,9 @@ class CalibrationSession:
         out = []
         more = r.min_views - len(self.views)
         if more > 0:
-            out.append(f"{more} more view{'s' if more > 1 else ''} (have {len(self.views)}, need {r.min_views})")
+            out.append(
+                f"{more} more view{'s' if more > 1 else ''} (have {len(self.views)}, need {r.min_views})"
+            )
         empty = [self.cell_name(rr, cc) for rr, cc in np.argwhere(self.cell_hits == 0)]
         if empty:
             out.append("board corners in the image regions: " + ", ".join(empty))
@@ -185,7 +189,11 @@ class CalibrationSession:
 
     def cell_name(self, row: int, col: int) -> str:
         r = self.requirements
-        vert = ["top", "middle", "bottom"] if r.grid_rows == 3 else [f"row {i + 1}" for i in range(r.grid_rows)]
+        vert = (
+            ["top", "middle", "bottom"]
+            if r.grid_rows == 3
+            else [f"row {i + 1}" for i in range(r.grid_rows)]
+        )
         if r.grid_cols == 4:
             horiz = ["left", "centre-left", "centre-right", "right"]
         elif r.grid_cols == 3:
@@ -495,9 +503,7 @@ def lens_difference_px(
         for _ in range(10):  # Gauss-Newton on the three rotation angles
             r0 = residual(rvec)
             good = np.isfinite(r0)
-            jac = np.column_stack(
-                [(residual(rvec + 1e-6 * e) - r0) / 1e-6 for e in np.eye(3)]
-            )
+            jac = np.column_stack([(residual(rvec + 1e-6 * e) - r0) / 1e-6 for e in np.eye(3)])
             good &= np.all(np.isfinite(jac), axis=1)
             step = np.linalg.lstsq(jac[good], -r0[good], rcond=None)[0]
             rvec = rvec + step
