@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import json
+import math
 from pathlib import Path
 
 import cv2
@@ -172,7 +173,16 @@ def test_mcap_export_has_the_expected_channels_and_counts(logs, tmp_path):
         "/telemetry/battery_state": 200,
         "/telemetry/supervisor_state": 200,
         "/telemetry/link_state": 200,
+        # The 3-D panel: drone frames and target poses (foxglove_schemas).
+        "/tf/drone": 200,
+        "/tf/drone_truth": run.count("truth"),
+        "/target/truth": run.count("truth"),
     }
+    merged = [e for e in run.records("estimates") if e.merged is not None]
+    first_state = next(
+        r.time_s for r in run.records("telemetry") if type(r).__name__ == "DroneState"
+    )
+    expected["/target/estimate"] = sum(e.capture_time_s >= first_state for e in merged)
     assert counts == expected
     with open(target, "rb") as fh:
         reader = make_reader(fh)
@@ -188,7 +198,15 @@ def test_mcap_export_has_the_expected_channels_and_counts(logs, tmp_path):
         }
         assert schemas[IMAGE_TOPIC].name == "foxglove.CompressedImage"
         assert schemas[ANNOTATION_TOPIC].name == "foxglove.ImageAnnotations"
+        assert schemas["/tf/drone"].name == "foxglove.FrameTransform"
+        assert schemas["/target/estimate"].name == "foxglove.PoseInFrame"
         assert all(s.encoding == "jsonschema" for s in schemas.values())
+        for _, channel, message in reader.iter_messages(topics=["/tf/drone", "/target/truth"]):
+            msg = json.loads(message.data)
+            q = msg["rotation"] if channel.topic == "/tf/drone" else msg["pose"]["orientation"]
+            assert abs(math.hypot(*q.values()) - 1.0) < 1e-9
+            if channel.topic == "/tf/drone":
+                assert (msg["parent_frame_id"], msg["child_frame_id"]) == ("world", "drone")
         assert all(c.message_encoding == "json" for c in summary.channels.values())
         first_frame = next(run.frame_entries())
         times = []
@@ -241,7 +259,7 @@ def test_export_command_writes_mcap_and_mp4(logs, tmp_path, capsys):
         )
         == 0
     )
-    assert "12 topics" in capsys.readouterr().out
+    assert "16 topics" in capsys.readouterr().out
     cap = cv2.VideoCapture(str(mp4_path))
     n = 0
     while cap.read()[0]:

@@ -4,7 +4,11 @@ Every stream becomes JSON-encoded channels with a JSON Schema generated from the
 dataclass (one channel per record type, e.g. ``/telemetry/drone_state``); recorded frames
 become ``/camera/image`` as ``foxglove.CompressedImage`` (the PNG bytes as written, base64 in
 JSON) and the detections become ``/camera/annotations`` (``foxglove.ImageAnnotations``) with
-the same timestamps, so the Image panel draws the markers on the frames. Message log times are
+the same timestamps, so the Image panel draws the markers on the frames; the drone's state
+estimate and the simulator's truth become ``foxglove.FrameTransform`` (``/tf/drone``,
+``/tf/drone_truth``) and the target where the estimate and the truth put it
+``foxglove.PoseInFrame`` (``/target/estimate``, ``/target/truth``), for the 3-D panel
+(``foxglove_schemas``, shared with the live view). Message log times are
 wall-clock nanoseconds: the run's start time plus the pipeline-clock offset. The profile and
 calibration are attached; meta.json and summary.json are MCAP metadata records.
 """
@@ -27,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.logbook import layout
+from groundstation.logbook import foxglove_schemas, layout
 from groundstation.logbook.codec import RECORD_TYPES, json_safe
 from groundstation.logbook.reader import RunLog
 
@@ -233,6 +237,35 @@ def _annotations(data: dict[str, Any], stamp: dict[str, int]) -> dict[str, Any]:
     return {"circles": [], "points": points, "texts": texts}
 
 
+def _emit_3d(
+    emit: Any,
+    stream: str,
+    type_name: str,
+    data: dict[str, Any],
+    t: float,
+    log_ns: Any,
+    latest: dict[str, dict[str, Any]],
+    gear: tuple[float, ...],
+) -> None:
+    """The 3-D panel's messages (drone frames, target poses) a line implies."""
+    fx = foxglove_schemas
+    stamp = _time_msg(log_ns(t))
+    if type_name == "DroneState":
+        latest["state"] = data
+        tf = fx.drone_transform(data, stamp, fx.DRONE_FRAME)
+        emit(fx.TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, t, tf)
+    elif type_name == "SimTruth":
+        tf = fx.drone_transform(data, stamp, fx.TRUTH_FRAME)
+        emit(fx.TRUTH_TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, t, tf)
+        pose = fx.target_pose(data, data.get("error"), gear, stamp)
+        if pose is not None:
+            emit(fx.TARGET_TRUTH_TOPIC, "foxglove.PoseInFrame", fx.POSE_IN_FRAME_SCHEMA, t, pose)
+    elif type_name == "EstimateRecord" and "state" in latest:
+        pose = fx.target_pose(latest["state"], data.get("merged"), gear, stamp)
+        if pose is not None:
+            emit(fx.TARGET_ESTIMATE_TOPIC, "foxglove.PoseInFrame", fx.POSE_IN_FRAME_SCHEMA, t, pose)
+
+
 def _timed_lines(run: RunLog, stream: str) -> Iterator[tuple[float, int, str, dict[str, Any]]]:
     for n, data in enumerate(run.lines(stream)):
         data.pop("_line", None)
@@ -283,6 +316,8 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
             )
             counts[topic] += 1
 
+        gear = tuple(run.profile.gear.position_m) if run.profile is not None else (0.0, 0.0, 0.0)
+        latest: dict[str, dict[str, Any]] = {}  # newest DroneState, for the target estimate
         iterators = [_timed_lines(run, s) for s in sources]
         if images and run.has_frames:
             iterators.append(_timed_lines(run, "frames"))
@@ -311,6 +346,7 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
             cls = RECORD_TYPES.get(type_name)
             schema = json_schema_for(cls) if cls is not None else {"type": "object"}
             emit(topic_for(stream, type_name), f"groundstation.{type_name}", schema, t, data)
+            _emit_3d(emit, stream, type_name, data, t, log_ns, latest, gear)
             if stream == "detections":
                 emit(
                     ANNOTATION_TOPIC,
