@@ -45,6 +45,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary-json", type=Path, help="write the run summary here")
     parser.add_argument("--no-log", action="store_true", help="do not write a flight log")
     parser.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=8765,
+        type=int,
+        metavar="PORT",
+        help="stream a live view to Foxglove (ws://127.0.0.1:PORT, default 8765)",
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -132,8 +140,15 @@ def run(args: argparse.Namespace) -> int:
         print(exc, file=sys.stderr)
         return 2
     use_dashboard = not args.headless and sys.stdin.isatty() and sys.stdout.isatty()
+    from groundstation.errors import GroundStationError
+
     try:
         summary = asyncio.run(_fly(profile, args, use_dashboard))
+    except GroundStationError as exc:
+        if type(exc).__name__ != "LiveViewError":
+            raise
+        print(f"groundstation fly: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted: the drone was landed (see the log)", file=sys.stderr)
         return 130
@@ -160,6 +175,27 @@ async def _fly(profile, args, use_dashboard: bool):
         loop.add_signal_handler(signal.SIGINT, pipeline.interrupt)
     except (NotImplementedError, RuntimeError):
         pass
+    live_task = None
+    if getattr(args, "foxglove", None) is not None:
+        from groundstation.live.foxglove_view import LiveView
+
+        live = LiveView(pipeline.bus, port=args.foxglove, gear_b_m=profile.gear.position_m)
+        print(f"live view: open {live.url} in Foxglove", file=sys.stderr)
+        live_task = asyncio.create_task(live.run())
+    try:
+        return await _fly_inner(pipeline, use_dashboard)
+    finally:
+        if live_task is not None:
+            live_task.cancel()
+            try:
+                await live_task
+            except asyncio.CancelledError:
+                pass
+
+
+async def _fly_inner(pipeline, use_dashboard: bool):
+    import asyncio
+
     if use_dashboard:
         from groundstation.dashboard.run import run_dashboard
 
