@@ -16,6 +16,7 @@ The floor for any lossless codec is the entropy of the sensor noise itself,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
@@ -107,10 +108,8 @@ def pyav_codec(name: str, pix_fmt: str, options: dict[str, str]) -> Codec | None
         out = []
         for b in blobs:
             out += [f.to_ndarray(format=state["fmt"]) for f in dc.decode(av.Packet(b))]
-        try:
+        with contextlib.suppress(Exception):  # intra-only decoders have nothing to flush
             out += [f.to_ndarray(format=state["fmt"]) for f in dc.decode(None)]
-        except Exception:  # noqa: BLE001 - intra-only decoders have nothing to flush
-            pass
         return out
 
     return enc, dec

@@ -31,7 +31,7 @@ class FoxgloveClient:
             while loop.time() < end and not (stop is not None and stop.is_set()):
                 try:
                     raw = await asyncio.wait_for(ws.recv(), timeout=0.2)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     continue
                 except websockets.ConnectionClosed:
                     return

@@ -18,11 +18,11 @@ pytest.importorskip("websockets")
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from foxglove_client import FoxgloveClient  # noqa: E402
+from foxglove_client import FoxgloveClient
 
-from groundstation.bus import TelemetryBus  # noqa: E402
-from groundstation.live.foxglove_view import LiveView, LiveViewError  # noqa: E402
-from groundstation.logbook.synthetic import synthetic_run  # noqa: E402
+from groundstation.bus import TelemetryBus
+from groundstation.live.foxglove_view import LiveView, LiveViewError
+from groundstation.logbook.synthetic import synthetic_run
 
 
 async def _stream(bus: TelemetryBus, records, wall_s: float) -> None:

@@ -12,6 +12,11 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from groundstation.vision.board import BoardSpec
+    from groundstation.vision.calibrate import CalibrationResult
 
 NAME = "calibrate"
 HELP = (
@@ -67,7 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     views.add_argument("--quiet", action="store_true", help="no per-frame lines")
 
 
-def _board(args: argparse.Namespace):
+def _board(args: argparse.Namespace) -> BoardSpec:
     from groundstation.vision.board import BoardError, BoardSpec
 
     try:
@@ -111,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         return 130
 
 
-async def _calibrate(args: argparse.Namespace, board) -> int:
+async def _calibrate(args: argparse.Namespace, board: BoardSpec) -> int:
     import asyncio
     import json
 
@@ -141,7 +146,8 @@ async def _calibrate(args: argparse.Namespace, board) -> int:
         return EXIT_USAGE
     live = str(source_spec).isdigit() or str(source_spec).startswith("/dev/")
     try:
-        source = open_source(str(source_spec), **({} if live else {"realtime": False}))
+        options: dict[str, Any] = {} if live else {"realtime": False}
+        source = open_source(str(source_spec), None, **options)
         await source.__aenter__()
     except (FrameSourceError, ValueError) as exc:
         print(f"groundstation calibrate: {exc}", file=sys.stderr)
@@ -184,7 +190,7 @@ async def _calibrate(args: argparse.Namespace, board) -> int:
     print(f"{frames} frames read from {source_spec}")
     print(session.progress())
     missing = session.missing()
-    report: dict = {
+    report: dict[str, Any] = {
         "source": str(source_spec),
         "board": board.as_dict(),
         "frames": frames,
@@ -215,7 +221,7 @@ async def _calibrate(args: argparse.Namespace, board) -> int:
     return status
 
 
-def _write(args: argparse.Namespace, result, board) -> int:
+def _write(args: argparse.Namespace, result: CalibrationResult, board: BoardSpec) -> int:
     from datetime import datetime
 
     from groundstation.vision.calibration import save_calibration, save_ros_calibration
@@ -243,7 +249,7 @@ def _write(args: argparse.Namespace, result, board) -> int:
     return EXIT_OK
 
 
-def _gray(image):
+def _gray(image: Any) -> Any:
     import cv2
     import numpy as np
 

@@ -16,6 +16,7 @@ a client is subscribed to it, and the server itself runs on the SDK's own thread
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import time
@@ -78,8 +79,10 @@ class LiveView:
             self.server = foxglove.start_server(
                 name="groundstation", host=host, port=port, context=self.context
             )
-        except Exception as exc:  # noqa: BLE001 - the SDK raises its own error types
-            raise LiveViewError(f"cannot start the Foxglove server on {host}:{port}: {exc}") from exc
+        except Exception as exc:
+            raise LiveViewError(
+                f"cannot start the Foxglove server on {host}:{port}: {exc}"
+            ) from exc
         self.port = int(self.server.port)
         self.host = host
         self._channels: dict[str, Any] = {}
@@ -136,10 +139,8 @@ class LiveView:
             self.close()
 
     def close(self) -> None:
-        try:
+        with contextlib.suppress(Exception):  # already stopped
             self.server.stop()
-        except Exception:  # noqa: BLE001 - already stopped
-            pass
 
     def publish(self, record: Any) -> None:
         """Log one record on its topics (everything but the camera image)."""

@@ -138,8 +138,9 @@ class BoardSpec:
             cells = np.where((rows + cols) % 2 == 0, 0, 255).astype(np.uint8)
             img = np.kron(cells, np.ones((px_per_square, px_per_square), np.uint8))
         if margin_px:
-            img = cv2.copyMakeBorder(img, *([margin_px] * 4), cv2.BORDER_CONSTANT, value=255)
-        return img
+            m = int(margin_px)
+            img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+        return np.asarray(img)
 
     def black_squares(self) -> list[tuple[int, int]]:
         """(col, row) of every black square, read off the board's own image."""
@@ -230,7 +231,7 @@ class BoardDetector:
         criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
         for frac in self.REFINE_WINDOWS:
             for k in range(len(ids)):
-                win = max(2, int(round(frac * spacing[k])))
+                win = max(2, round(frac * spacing[k]))
                 x, y = px[k]
                 if not (win + 1 <= x < w - win - 1 and win + 1 <= y < h - win - 1):
                     continue  # the window would leave the image: keep the estimate
@@ -308,4 +309,4 @@ def _bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray | None:
     fx, fy = x - x0, y - y0
     a = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
     b = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
-    return a * (1 - fy) + b * fy
+    return np.asarray(a * (1 - fy) + b * fy)

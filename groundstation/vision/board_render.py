@@ -93,11 +93,11 @@ def render_board(
         tex, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0
     )
     out = np.where(frac < 0, background, ink + (paper - ink) * frac).astype(np.float32)
-    out = cv2.resize(
+    out = cv2.resize(  # type: ignore[assignment]
         out, (calibration.width_px, calibration.height_px), interpolation=cv2.INTER_AREA
     )
     if blur_sigma_px > 0:
-        out = cv2.GaussianBlur(out, (0, 0), blur_sigma_px)
+        out = cv2.GaussianBlur(out, (0, 0), blur_sigma_px)  # type: ignore[assignment]
     if noise_sigma > 0:
         gen = rng if rng is not None else np.random.default_rng(0)
         out = out + gen.normal(0.0, noise_sigma, out.shape).astype(np.float32)

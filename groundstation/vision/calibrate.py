@@ -207,8 +207,10 @@ class CalibrationSession:
         rej = ", ".join(f"{n} {k}" for k, n in sorted(self.rejected.items())) or "none"
         tilts = " ".join(f"{k} {n}" for k, n in self.tilt_counts().items())
         lines = [
-            f"views kept {len(self.views)}/{self.requirements.min_views} (rejected: {rej}); "
-            f"tilted: {tilts}"
+            (
+                f"views kept {len(self.views)}/{self.requirements.min_views} (rejected: {rej}); "
+                f"tilted: {tilts}"
+            )
         ]
         for row in self.cell_hits:
             lines.append("  coverage |" + "".join("#" if n else "." for n in row) + "|")
@@ -252,10 +254,12 @@ class CalibrationResult:
         names = FISHEYE_PARAMS if cal.is_fisheye else PINHOLE_PARAMS
         values = [cal.fx, cal.fy, cal.cx, cal.cy, *cal.dist_coeffs.tolist()]
         lines = [
-            f"{cal.model} model from {self.views} views ({self.corners} corners, "
-            f"{self.outliers} outlying removed): "
-            f"RMS reprojection error {self.rms_px:.3f} px (worst view "
-            f"{max(self.per_view_rms_px):.3f} px)",
+            (
+                f"{cal.model} model from {self.views} views ({self.corners} corners, "
+                f"{self.outliers} outlying removed): "
+                f"RMS reprojection error {self.rms_px:.3f} px (worst view "
+                f"{max(self.per_view_rms_px):.3f} px)"
+            ),
             f"  {cal.describe()}",
         ]
         for name, value in zip(names, values):
@@ -313,7 +317,11 @@ def _pinhole(
     img32 = [i.astype(np.float32) for i in img]
     try:
         rms, k, d, rvecs, tvecs, std_in, _, per_view = cv2.calibrateCameraExtended(
-            obj32, img32, size, None, None
+            obj32,
+            img32,
+            size,
+            None,  # type: ignore[call-overload]  # OpenCV allocates K and D
+            None,
         )
     except cv2.error as exc:
         raise CalibrationRunError(f"OpenCV calibrateCamera failed: {exc}") from None
@@ -430,7 +438,9 @@ def _refine_fisheye(
     lengths 0.16 % high and the lens 0.3 px off. The joint refinement removes that.
     """
 
-    def unpack(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, list, list]:
+    def unpack(
+        x: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]]:
         kk = np.array([[x[0], 0.0, x[2]], [0.0, x[1], x[3]], [0.0, 0.0, 1.0]])
         ext = x[8:].reshape(-1, 6)
         return kk, x[4:8].copy(), [e[:3].copy() for e in ext], [e[3:].copy() for e in ext]
@@ -496,7 +506,7 @@ def lens_difference_px(
 
     def residual(rvec: np.ndarray) -> np.ndarray:
         back = b.project_points(rays @ cv2.Rodrigues(rvec)[0].T)
-        return (back - px).reshape(-1)
+        return np.asarray(back - px).reshape(-1)
 
     rvec = np.zeros(3)
     if align:

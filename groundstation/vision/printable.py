@@ -415,8 +415,10 @@ def layout_board(board: object, page: str = "A4", landscape: bool | None = None)
     lines = [
         f"Calibration board: {board.describe()}.",
         "Print at 100 % (actual size), glue flat on stiff card. The bar above must be 100 mm.",
-        f"Measure one black square: it should be {sq:g} mm. If not, calibrate with "
-        "--square-mm set to what you measured.",
+        (
+            f"Measure one black square: it should be {sq:g} mm. If not, calibrate with "
+            "--square-mm set to what you measured."
+        ),
         f"Page {page} {page_w:g} x {page_h:g} mm.",
     ]
     y = y_bar + 9.0
