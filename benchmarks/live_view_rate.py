@@ -1,0 +1,93 @@
+"""Does the Foxglove live view slow the control loop? Dry runs with and without it, one run.
+
+    python benchmarks/live_view_rate.py [--runs 2] [--seed 0]
+
+Each pair flies the same seeded dry run twice in real time: once plain, once with
+``LiveView`` streaming and a WebSocket client (the tests' Foxglove protocol client) subscribed
+to every topic, images included. Prints the setpoint rate the radio's sender thread achieved
+and the planner tick interval p50 / p99 (from the pipeline's own tick times), plus the load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from groundstation.pipeline import Pipeline  # noqa: E402
+from groundstation.profile import load_profile  # noqa: E402
+from groundstation.records import PlannerTick  # noqa: E402
+
+
+async def fly(seed: int, live: bool) -> dict[str, float]:
+    profile = load_profile()
+    profile.logbook.enabled = False
+    pipeline = Pipeline(profile, simulate=True, seed=seed, log_runs=False)
+    ticks: list[float] = []
+    sub = pipeline.bus.subscribe(PlannerTick, coalesce=False, max_events=100_000)
+    tasks = []
+    view = client = None
+    if live:
+        from foxglove_client import FoxgloveClient
+
+        from groundstation.live.foxglove_view import LiveView
+
+        view = LiveView(pipeline.bus, port=0, gear_b_m=profile.gear.position_m)
+        client = FoxgloveClient(view.url)
+        stop = asyncio.Event()
+        tasks = [asyncio.create_task(view.run()), asyncio.create_task(client.run(300, stop))]
+
+    async def collect() -> None:
+        async for tick in sub:
+            ticks.append(tick.time_s)
+
+    collector = asyncio.create_task(collect())
+    summary = await pipeline.run(autostart=True)
+    sub.close()
+    await collector
+    if live:
+        stop.set()
+        await tasks[1]
+        tasks[0].cancel()
+        await asyncio.gather(tasks[0], return_exceptions=True)
+    d = np.diff(np.asarray(ticks)) * 1e3
+    return {
+        "rate_hz": float(summary.setpoint_rate_hz),
+        "p50_ms": float(np.percentile(d, 50)) if d.size else float("nan"),
+        "p99_ms": float(np.percentile(d, 99)) if d.size else float("nan"),
+        "messages": float(sum(len(v) for v in client.messages.values())) if client else 0.0,
+        "images": float(len(client.messages.get("/camera/image", []))) if client else 0.0,
+        "outcome": str(summary.outcome),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    print(f"load average at start {os.getloadavg()}")
+    print("| run | live view | outcome | setpoint rate | tick p50 / p99 | messages (images) |")
+    print("|---|---|---|---|---|---|")
+    for i in range(args.runs):
+        for live in (False, True):
+            r = asyncio.run(fly(args.seed + i, live))
+            print(
+                f"| {i + 1} | {'on' if live else 'off'} | {r['outcome']} | {r['rate_hz']:.2f} Hz | "
+                f"{r['p50_ms']:.1f} / {r['p99_ms']:.1f} ms | {r['messages']:.0f} "
+                f"({r['images']:.0f}) |",
+                flush=True,
+            )
+    print(f"load average at end {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
