@@ -22,9 +22,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from groundstation.pipeline import Pipeline  # noqa: E402
-from groundstation.profile import load_profile  # noqa: E402
-from groundstation.records import PlannerTick  # noqa: E402
+from groundstation.pipeline import Pipeline
+from groundstation.profile import load_profile
+from groundstation.records import PlannerTick
 
 
 async def fly(seed: int, live: bool) -> dict[str, float]:
