@@ -1,0 +1,317 @@
+"""Every run in a fresh process forked from a warmed-up one: isolated, killable, cheap.
+
+The simulator registry, cflib's driver list, the numba dispatchers and the event loop are
+process-global, so two runs in one process would share them. A fresh interpreter per run costs
+~5 s of CPU (imports and loading the compiled vision loops), a quarter of a run. So each worker
+keeps one *template* process (``python -m groundstation.campaign.isolation``) that imports
+everything and compiles the vision hot loops once, never flies, and forks a child per run: the
+child starts from the template's pristine state (checked: :func:`process_state`), flies, writes
+its row to a pipe and exits; nothing it did survives it. The template holds the per-run time
+limit: a child that does not answer within the limit plus a grace is killed and recorded as a
+timeout; one that dies (a signal) is recorded as failed.
+
+The template must stay single-threaded so that forking it is safe; it checks that before each
+fork (``threads`` in its state) and refuses to fork otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from groundstation.campaign.status import RunStatus
+
+#: Past the run's own limit, how long the template waits for the child's safe exit and row.
+GRACE_S = 30.0
+#: A child checks this often that its template is alive (it exits when orphaned).
+ORPHAN_CHECK_S = 1.0
+#: How long a worker waits for a template to import and warm up.
+START_TIMEOUT_S = 600.0
+#: Environment of a template: one BLAS thread (runs are side by side already) and no threads
+#: started at import, so the template can fork.
+TEMPLATE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def process_state() -> dict[str, Any]:
+    """The process-global state a run leaves behind, as plain values to compare."""
+    import asyncio
+
+    import cflib.crtp
+
+    from groundstation.sim import registry
+
+    policy = asyncio.get_event_loop_policy()
+    local = getattr(policy, "_local", None)
+    loop = getattr(local, "_loop", None)
+    return {
+        "sim_worlds": registry.registered_uris(),
+        "cflib_drivers": [cls.__name__ for cls in cflib.crtp.CLASSES],
+        "event_loop": loop is not None,
+        "threads": threading.active_count(),
+        "os_threads": _os_threads(),
+    }
+
+
+def _os_threads() -> int:
+    try:
+        return len(os.listdir("/proc/self/task"))
+    except OSError:
+        return threading.active_count()
+
+
+# ---- the child --------------------------------------------------------------------------------
+
+
+def _exit_when_orphaned(parent: int) -> None:
+    def watch() -> None:
+        while True:
+            time.sleep(ORPHAN_CHECK_S)
+            if os.getppid() != parent:
+                os._exit(3)
+
+    threading.Thread(target=watch, name="orphan-watch", daemon=True).start()
+
+
+def fork_and_run(
+    target: Callable[[dict[str, Any]], dict[str, Any]],
+    task: dict[str, Any],
+    limit_s: float,
+    pristine: dict[str, Any] | None = None,
+    abort_fd: int | None = None,
+) -> dict[str, Any]:
+    """Run ``target(task)`` in a forked child; its row, or a timeout / failed row.
+
+    The child's start state is compared with ``pristine`` (the row's ``isolated``), and its
+    state after the run is returned under ``state_after`` (what a shared process would have
+    handed to the next run). ``abort_fd`` becoming readable (the worker closed our stdin: it is
+    gone or interrupted) kills the child at once: nobody would read its row.
+    """
+    read_fd, write_fd = os.pipe()
+    parent = os.getpid()
+    t0 = time.monotonic()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns
+        code = 0
+        try:
+            os.close(read_fd)
+            _exit_when_orphaned(parent)
+            start = process_state()
+            row = target(task)
+            row["isolated"] = pristine is not None and _same_start(start, pristine)
+            row["state_after"] = process_state()
+            data = json.dumps(row, default=str).encode("utf-8")
+        except BaseException as exc:  # noqa: BLE001 - the parent must get a row whatever happens
+            data = json.dumps(
+                {"status": RunStatus.FAILED, "error": f"{type(exc).__name__}: {exc}"}
+            ).encode("utf-8")
+            code = 1
+        try:
+            view = memoryview(data)
+            while view:
+                view = view[os.write(write_fd, view) :]
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+    chunks: list[bytes] = []
+    timed_out = aborted = False
+    deadline = t0 + limit_s + GRACE_S
+    watch = [read_fd] if abort_fd is None else [read_fd, abort_fd]
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                timed_out = True
+                break
+            ready, _, _ = select.select(watch, [], [], left)
+            if abort_fd is not None and abort_fd in ready:
+                aborted = True
+                break
+            if not ready:
+                continue
+            chunk = os.read(read_fd, 1 << 16)
+            if not chunk:
+                break
+            chunks.append(chunk)
+    finally:
+        os.close(read_fd)
+        if timed_out or aborted:
+            _kill(pid)
+        _, status = os.waitpid(pid, 0)
+    base = {"key": task.get("key"), "seed": task.get("seed")}
+    wall_s = round(time.monotonic() - t0, 3)
+    if aborted:
+        error = "aborted: the worker went away"
+        return {**base, "status": RunStatus.FAILED, "error": error, "reason": error}
+    if timed_out:
+        reason = f"killed: no answer within the time limit {limit_s:g} s + {GRACE_S:g} s grace"
+        return {**base, "status": RunStatus.TIMEOUT, "reason": reason, "wall_s": wall_s}
+    try:
+        row = json.loads(b"".join(chunks).decode("utf-8"))
+    except ValueError:
+        how = _describe_status(status)
+        error = f"the run's process died ({how}) before it reported"
+        return {**base, "status": RunStatus.FAILED, "error": error, "reason": error, "wall_s": wall_s}
+    return {**base, **row}
+
+
+def _same_start(start: dict[str, Any], pristine: dict[str, Any]) -> bool:
+    """The child starts as the template was: no worlds, no drivers, no loop. Its own
+    orphan-watch thread is the one thread it may add."""
+    keys = ("sim_worlds", "cflib_drivers", "event_loop")
+    return all(start[k] == pristine[k] for k in keys) and start["threads"] == pristine["threads"] + 1
+
+
+def _kill(pid: int) -> None:
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _describe_status(status: int) -> str:
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        try:
+            return f"signal {signal.Signals(sig).name}"
+        except ValueError:
+            return f"signal {sig}"
+    return f"exit status {os.WEXITSTATUS(status)}"
+
+
+# ---- the template process -----------------------------------------------------------------------
+
+
+def warm_up() -> None:
+    """Import what a run imports and compile the vision hot loops, flying nothing."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    import cflib.crazyflie  # noqa: F401 - imported once here, not in every child
+    import cflib.crtp  # noqa: F401
+
+    import groundstation.estimation.estimator  # noqa: F401
+    import groundstation.pipeline  # noqa: F401
+    import groundstation.planner.machine  # noqa: F401
+    import groundstation.radio.radio  # noqa: F401
+    import groundstation.sim.camera  # noqa: F401
+    import groundstation.sim.driver  # noqa: F401
+    import groundstation.sim.world  # noqa: F401
+    from groundstation.profile import load_profile
+    from groundstation.vision.perception import Perception
+
+    Perception(load_profile()).warm_up()
+
+
+def template_main() -> int:
+    """The template's loop: one JSON task per line in, one JSON row per line out."""
+    from groundstation.campaign.execute import execute_run
+
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "w", encoding="utf-8", buffering=1)
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # stray prints must not break the protocol
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker decides; Ctrl+C reaches us too
+    warm_up()
+    pristine = process_state()
+    out.write(json.dumps({"ready": pristine}) + "\n")
+    for line in sys.stdin:
+        task = json.loads(line)
+        state = process_state()
+        if state["threads"] != 1 or state["os_threads"] != 1:
+            row = {
+                "key": task.get("key"),
+                "seed": task.get("seed"),
+                "status": RunStatus.FAILED,
+                "error": f"template process not single-threaded ({state}): not forking",
+            }
+        else:
+            limit_s = float(task["time_limit_s"])
+            row = fork_and_run(execute_run, task, limit_s, pristine, abort_fd=sys.stdin.fileno())
+        out.write(json.dumps(row, default=str) + "\n")
+    return 0
+
+
+class TemplateDied(RuntimeError):
+    pass
+
+
+class Template:
+    """A worker's handle on one template process (one run at a time)."""
+
+    def __init__(self) -> None:
+        env = {**os.environ, **TEMPLATE_ENV}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "groundstation.campaign.isolation"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            text=True,
+            bufsize=1,
+        )
+        ready = self._read(START_TIMEOUT_S)
+        if "ready" not in ready:
+            raise TemplateDied(f"template process did not start: {ready}")
+        self.pristine: dict[str, Any] = ready["ready"]
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def _read(self, timeout_s: float) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout_s)
+        line = self.proc.stdout.readline() if ready else ""
+        if not line:
+            self.close()
+            raise TemplateDied("no answer" if not ready else "template process exited")
+        return json.loads(line)
+
+    def run(self, task: dict[str, Any]) -> dict[str, Any]:
+        assert self.proc.stdin is not None
+        try:
+            self.proc.stdin.write(json.dumps(task) + "\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError) as exc:
+            self.close()
+            raise TemplateDied(str(exc)) from exc
+        return self._read(float(task["time_limit_s"]) + 2 * GRACE_S)
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                if self.proc.stdin is not None:
+                    self.proc.stdin.close()  # the template's loop ends
+                self.proc.wait(timeout=5)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait()
+
+
+_local = threading.local()
+
+
+def run_isolated(task: dict[str, Any]) -> dict[str, Any]:
+    """The Dask task: one run in a child of this worker thread's template process."""
+    template: Template | None = getattr(_local, "template", None)
+    try:
+        if template is None or not template.alive():
+            template = _local.template = Template()
+        row = template.run(task)
+    except TemplateDied as exc:
+        _local.template = None
+        error = f"worker's template process failed: {exc}"
+        row = {"key": task["key"], "seed": task["seed"], "status": RunStatus.FAILED}
+        row.update(error=error, reason=error)
+    import socket
+
+    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
+    return row
+
+
+if __name__ == "__main__":
+    sys.exit(template_main())

@@ -1,0 +1,99 @@
+"""Campaign progress: a bar on a terminal (runs done, success so far, time left), plain lines
+otherwise (CI logs, a pipe), one per finished run."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Any, TextIO
+
+from groundstation.campaign.table import perched
+
+
+class Progress:
+    def __init__(self, total: int, already: int = 0, stream: TextIO | None = None):
+        self.stream = stream or sys.stderr
+        self.total = total
+        self.done = already
+        self.already = already
+        self.counted = 0
+        self.perched = 0
+        self.flagged = 0
+        self.t0 = time.monotonic()
+        self._bar: Any = None
+        self._task: Any = None
+
+    def __enter__(self) -> Progress:
+        if self.stream.isatty():
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress as Bar,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._bar = Bar(
+                TextColumn("dry runs"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[success]}"),
+                TimeElapsedColumn(),
+                TextColumn("left"),
+                TimeRemainingColumn(),
+                console=Console(file=self.stream),
+            )
+            self._bar.__enter__()
+            self._task = self._bar.add_task(
+                "runs", total=self.total, completed=self.done, success=self._success()
+            )
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.__exit__(None, None, None)
+
+    def _success(self) -> str:
+        if not self.counted:
+            return "success -"
+        text = f"success {self.perched}/{self.counted} ({100 * self.perched / self.counted:.0f} %)"
+        return text + (f", {self.flagged} flagged" if self.flagged else "")
+
+    def eta_s(self) -> float | None:
+        new = self.done - self.already
+        if new <= 0:
+            return None
+        return (time.monotonic() - self.t0) / new * (self.total - self.done)
+
+    def update(self, row: dict[str, Any], label: str) -> None:
+        self.done += 1
+        if row.get("counted"):
+            self.counted += 1
+            self.perched += perched(row)
+        elif row.get("sim_ok") is False:
+            self.flagged += 1
+        if self._bar is not None:
+            self._bar.update(self._task, completed=self.done, success=self._success())
+            return
+        eta = self.eta_s()
+        err = row.get("final_error_cm")
+        what = row.get("outcome") or row.get("status")
+        if row.get("sim_ok") is False:
+            what = f"{what} (flagged: sim behind)"
+        print(
+            f"[{self.done:{len(str(self.total))}d}/{self.total}] seed {row.get('seed')} {label}: "
+            f"{what}" + (f" {err:.2f} cm" if isinstance(err, float) else "")
+            + f" | {self._success()} | left ~{_duration(eta)}",
+            file=self.stream,
+            flush=True,
+        )
+
+
+def _duration(seconds: float | None) -> str:
+    if seconds is None:
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}h{m:02d}m" if h else f"{m}m{s:02d}s"
