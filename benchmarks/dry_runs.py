@@ -1,10 +1,13 @@
 """Many seeded dry runs of the whole pipeline (cflib included) against the simulator.
 
-Each run is one ``Pipeline`` on the built-in simulator, exactly what ``groundstation fly --sim``
-runs, with a seeded random start (0.5 to 1.0 m below the target, up to 0.3 m off to the side,
-any heading) and seeded conditions. Runs go side by side in worker processes (one per core by
-default), each on a ``ScaledClock`` (``--time-scale``) so that simulated time passes faster than
-the wall; the table reports the aggregate speed-up actually achieved.
+A thin call of the campaign engine (``groundstation campaign``, docs/campaign.md) on the
+nominal or hard conditions of ``examples/dry_runs_nominal.toml`` / ``dry_runs_hard.toml``: each
+run is one ``Pipeline`` on the built-in simulator, exactly what ``groundstation fly --sim`` runs,
+with a seeded random start (0.5 to 1.0 m below the target, up to 0.3 m off to the side, any
+heading) and seeded conditions, in its own process on a local Dask cluster (one worker per core
+by default), each on a ``ScaledClock`` (``--time-scale``); the table reports the aggregate
+speed-up actually achieved, and how many runs were flagged because the simulator fell behind
+its clock (a loaded machine), which are not counted as planner failures.
 
     python benchmarks/dry_runs.py --runs 200 --conditions nominal --json out.json
     python benchmarks/dry_runs.py --runs 50 --conditions hard
@@ -13,112 +16,36 @@ the wall; the table reports the aggregate speed-up actually achieved.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
-import math
-import multiprocessing
 import os
 import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 
 import numpy as np
 
+from groundstation.campaign.engine import run_campaign
+from groundstation.campaign.plan import plan_campaign
+from groundstation.campaign.spec import load_spec, spec_from_dict
+from groundstation.campaign.status import RunStatus
+from groundstation.vocabulary import Outcome
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 CONDITIONS = {
-    # The issue's nominal set: camera noise, bursts of dropped frames, 5% radio loss, 30 ms
-    # latency (one way, each way), light wind.
-    "nominal": {
-        "camera_noise_sigma": (1.5, 4.0),
-        "camera_drop_burst_rate": 0.03,
-        "camera_drop_burst_frames": 4,
-        "radio_loss_rate": 0.05,
-        # A Crazyradio PA re-sends an unacknowledged packet (ARC), so 5% loss per attempt shows
-        # as retries, delay and lower link quality; "drop" (no retries) is --loss-mode drop.
-        "radio_loss_mode": "retry",
-        "radio_latency_ms": 30.0,
-        "wind_mean_mps": 0.10,
-        "wind_gust_std_mps": 0.05,
-    },
-    # Harder: stronger gusts, 20% dropped frames, 150 ms latency.
-    "hard": {
-        "camera_noise_sigma": (2.0, 5.0),
-        "camera_drop_rate": 0.20,
-        "camera_drop_burst_rate": 0.03,
-        "camera_drop_burst_frames": 6,
-        "radio_loss_rate": 0.05,
-        "radio_loss_mode": "retry",
-        "radio_latency_ms": 150.0,
-        "wind_mean_mps": 0.25,
-        "wind_gust_std_mps": 0.20,
-    },
+    "nominal": EXAMPLES / "dry_runs_nominal.toml",
+    "hard": EXAMPLES / "dry_runs_hard.toml",
 }
 
 
-def run_overrides(
-    seed: int, conditions: str, time_scale: float, loss_mode: str | None = None
-) -> dict[str, object]:
-    """The seeded random start and conditions of one run, as dotted profile overrides."""
-    from groundstation.profile import load_profile
-
-    base = load_profile()
-    rng = np.random.default_rng(seed)
-    c = CONDITIONS[conditions]
-    ceiling = base.sim.ceiling_height_m
-    tx, ty = base.sim.target_position_m
-    below_m = rng.uniform(0.5, 1.0)
-    r_m = 0.3 * math.sqrt(rng.uniform())
-    a = rng.uniform(-math.pi, math.pi)
-    gear_z = base.gear.position_m[2]
-    wind_dir = rng.uniform(-math.pi, math.pi)
-    wind = c["wind_mean_mps"] * rng.uniform(0.5, 1.0)
-    lo, hi = c["camera_noise_sigma"]
-    o: dict[str, object] = {
-        "sim.seed": seed,
-        "sim.time_scale": time_scale,
-        "sim.start_flying": True,
-        "sim.start_position_m": [
-            tx + r_m * math.cos(a),
-            ty + r_m * math.sin(a),
-            ceiling - below_m - gear_z,
-        ],
-        "sim.start_yaw_deg": float(rng.uniform(-180.0, 180.0)),
-        "sim.camera_noise_sigma": float(rng.uniform(lo, hi)),
-        "sim.camera_drop_burst_rate": c["camera_drop_burst_rate"],
-        "sim.camera_drop_burst_frames": c["camera_drop_burst_frames"],
-        "sim.radio_loss_rate": c["radio_loss_rate"],
-        "sim.radio_loss_mode": loss_mode or c["radio_loss_mode"],
-        "sim.radio_latency_ms": c["radio_latency_ms"],
-        "sim.wind_mean_mps": [wind * math.cos(wind_dir), wind * math.sin(wind_dir), 0.0],
-        "sim.wind_gust_std_mps": c["wind_gust_std_mps"],
-        "planner.approach_position_m": None,  # search where it starts
-        "logbook.enabled": False,
-    }
-    if "camera_drop_rate" in c:
-        o["sim.camera_drop_rate"] = c["camera_drop_rate"]
-    return o
-
-
-def one_run(seed: int, conditions: str, time_scale: float, loss_mode: str | None = None) -> dict:
-    """Worker: one whole dry run; returns its summary plus the wall time it took."""
-    import cv2
-
-    cv2.setNumThreads(1)
-    from groundstation.commands.fly import apply_overrides
-    from groundstation.pipeline import Pipeline
-    from groundstation.profile import load_profile
-
-    profile = apply_overrides(
-        load_profile(), run_overrides(seed, conditions, time_scale, loss_mode)
-    )
-    t0 = time.monotonic()
-    try:
-        summary = asyncio.run(Pipeline(profile, simulate=True, seed=seed, log_runs=False).run())
-        out = summary.as_dict()
-    except Exception as exc:  # noqa: BLE001 - a crash of the harness is a result too, never hidden
-        out = {"outcome": "error", "reason": f"{type(exc).__name__}: {exc}", "duration_s": 0.0}
-    out["wall_s"] = time.monotonic() - t0
-    out["seed"] = seed
-    return out
+def campaign_spec(conditions: str, runs: int, time_scale: float, first_seed: int, loss_mode):
+    """The example spec with this benchmark's run count, clock, seeds and loss model."""
+    path = CONDITIONS[conditions]
+    data = load_spec(path).model_dump(mode="json")
+    data.update(runs_per_cell=runs, time_scale=time_scale, first_seed=first_seed)
+    if loss_mode:
+        data["fixed"]["sim.radio_loss_mode"] = loss_mode
+    return spec_from_dict(data, path)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -129,22 +56,29 @@ def summarise(
     results: list[dict], wall_s: float, conditions: str, workers: int, scale: float
 ) -> dict:
     n = len(results)
-    perched = [r for r in results if r["outcome"] == "perched"]
+    counted = [r for r in results if r.get("counted")]
+    perched = [r for r in results if r.get("outcome") == Outcome.PERCHED]
+    perched_counted = [r for r in counted if r.get("outcome") == Outcome.PERCHED]
     errors = [r["final_error_cm"] for r in perched if r.get("final_error_cm") is not None]
     ttp = [r["time_to_perch_s"] for r in perched if r.get("time_to_perch_s") is not None]
-    sim_s = sum(r.get("duration_s", 0.0) for r in results)
+    sim_s = sum(r.get("duration_s") or 0.0 for r in results)
     outcomes: dict[str, int] = {}
     for r in results:
-        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+        what = r.get("outcome") or r.get("status")
+        outcomes[what] = outcomes.get(what, 0) + 1
     attempts: dict[int, int] = {}
     for r in perched:
-        attempts[r.get("attempts", 0)] = attempts.get(r.get("attempts", 0), 0) + 1
+        attempts[r.get("attempts") or 0] = attempts.get(r.get("attempts") or 0, 0) + 1
     return {
         "conditions": conditions,
         "runs": n,
         "success_rate": len(perched) / n if n else 0.0,
+        "counted": len(counted),
+        "success_rate_counted": len(perched_counted) / len(counted) if counted else None,
+        "flagged_sim_behind": sum(1 for r in results if r.get("sim_ok") is False),
+        "timeouts": sum(1 for r in results if r.get("status") == RunStatus.TIMEOUT),
         "outcomes": outcomes,
-        "crashes": outcomes.get("crashed", 0),
+        "crashes": outcomes.get(Outcome.CRASHED, 0),
         "final_error_cm": {
             "median": _pct(errors, 50),
             "p95": _pct(errors, 95),
@@ -156,30 +90,39 @@ def summarise(
             "max": max(ttp, default=float("nan")),
         },
         "attempts_when_perched": dict(sorted(attempts.items())),
-        "setpoint_rate_hz_median": _pct([r.get("setpoint_rate_hz", 0.0) for r in results], 50),
+        "setpoint_rate_hz_median": _pct([r.get("setpoint_rate_hz") or 0.0 for r in results], 50),
         "frames_dropped_fraction": (
-            sum(r.get("frames_dropped", 0) for r in results)
-            / max(1, sum(r.get("frames_seen", 0) for r in results))
+            sum(r.get("frames_dropped") or 0 for r in results)
+            / max(1, sum(r.get("frames_seen") or 0 for r in results))
         ),
         "wall_s": wall_s,
         "simulated_s": sim_s,
         "speedup_vs_real_time": sim_s / wall_s if wall_s > 0 else float("nan"),
         "workers": workers,
         "time_scale": scale,
+        "load_1m": [r.get("load_start") for r in results if r.get("load_start") is not None],
         "failures": [
-            {k: r.get(k) for k in ("seed", "outcome", "reason", "final_error_cm", "attempts")}
+            {k: r.get(k) for k in ("seed", "outcome", "status", "reason", "sim_ok", "replay")}
             for r in results
-            if r["outcome"] != "perched"
+            if r.get("outcome") != Outcome.PERCHED
         ],
     }
 
 
 def print_table(s: dict) -> None:
     fe, tp = s["final_error_cm"], s["time_to_perch_s"]
+    loads = s["load_1m"]
+    counted = s["success_rate_counted"]
     rows = [
         ("conditions", s["conditions"]),
         ("runs", str(s["runs"])),
         ("perch success", f"{100 * s['success_rate']:.1f} %"),
+        (
+            "perch success (counted runs)",
+            f"{100 * counted:.1f} % of {s['counted']}" if counted is not None else "-",
+        ),
+        ("flagged: simulator behind", str(s["flagged_sim_behind"])),
+        ("timeouts", str(s["timeouts"])),
         ("outcomes", ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items()))),
         ("crashes", str(s["crashes"])),
         (
@@ -201,13 +144,16 @@ def print_table(s: dict) -> None:
             "speed-up vs real time",
             f"{s['speedup_vs_real_time']:.2f}x ({s['workers']} workers, clock x{s['time_scale']:g})",
         ),
+        ("load (1 min) at run starts", f"{min(loads):.2f} - {max(loads):.2f}" if loads else "-"),
     ]
     width = max(len(k) for k, _ in rows)
     print()
     for k, v in rows:
         print(f"  {k:<{width}}  {v}")
     for f in s["failures"][:20]:
-        print(f"  not perched: seed {f['seed']}: {f['outcome']} ({f['reason']})")
+        flag = "" if f["sim_ok"] is not False else " [flagged: simulator behind]"
+        what = f["outcome"] or f["status"]
+        print(f"  not perched: seed {f['seed']}: {what} ({f['reason']}){flag}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -223,32 +169,27 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--first-seed", type=int, default=1)
     p.add_argument("--loss-mode", choices=["retry", "drop"], help="override the radio loss model")
     p.add_argument("--json", type=str, help="write the figures here")
+    p.add_argument("--out", type=Path, help="keep the campaign table and report here")
     args = p.parse_args(argv)
     sets = list(CONDITIONS) if args.conditions == "both" else [args.conditions]
     report = {}
-    ctx = multiprocessing.get_context("forkserver")
     for conditions in sets:
-        seeds = range(args.first_seed, args.first_seed + args.runs)
-        results = []
-        t0 = time.monotonic()
-        # (No max_tasks_per_child: on Python 3.11 replacing workers can deadlock the pool.)
-        with ProcessPoolExecutor(args.workers, mp_context=ctx) as pool:
-            futures = [
-                pool.submit(one_run, s, conditions, args.time_scale, args.loss_mode) for s in seeds
-            ]
-            for i, fut in enumerate(as_completed(futures), 1):
-                r = fut.result()
-                results.append(r)
-                print(
-                    f"  [{i:3d}/{args.runs}] seed {r['seed']:4d} {r['outcome']:<8} "
-                    f"err {r.get('final_error_cm') if r.get('final_error_cm') is None else round(r['final_error_cm'], 2)} cm  "
-                    f"{r.get('duration_s', 0):5.1f} sim-s in {r['wall_s']:5.1f} s",
-                    file=sys.stderr,
-                    flush=True,
-                )
+        spec = campaign_spec(
+            conditions, args.runs, args.time_scale, args.first_seed, args.loss_mode
+        )
+        plan = plan_campaign(spec)
+        with tempfile.TemporaryDirectory(prefix="dry-runs-") as tmp:
+            out = args.out / conditions if args.out else Path(tmp)
+            t0 = time.monotonic()
+            result = run_campaign(plan, out, workers=args.workers)
+            wall_s = time.monotonic() - t0
+            if args.out:
+                from groundstation.campaign.report import write_report
+
+                write_report(plan, result.rows, out)
         s = summarise(
-            sorted(results, key=lambda r: r["seed"]),
-            time.monotonic() - t0,
+            sorted(result.rows, key=lambda r: r["seed"]),
+            wall_s,
             conditions,
             args.workers,
             args.time_scale,

@@ -23,9 +23,11 @@ from groundstation.campaign.progress import Progress
 from groundstation.campaign.spec import CampaignSpecError
 from groundstation.campaign.status import RunStatus
 from groundstation.campaign.table import ResultsTable, finish_row
+from groundstation.vocabulary import Outcome
 
 TABLE = "results.csv"
 PLAN = "plan.json"
+LOGS = "logs"
 
 
 class CampaignInterrupted(KeyboardInterrupt):
@@ -53,8 +55,10 @@ def existing_rows(plan: CampaignPlan, out: Path) -> list[dict[str, Any]]:
         raise CampaignSpecError(
             out / TABLE,
             [
-                f"{len(foreign)} rows come from another spec (hash {str(foreign[0]).split(':')[0]},"
-                f" this spec is {plan.spec_hash}): use another --out folder, or delete the table",
+                (
+                    f"{len(foreign)} rows come from another spec (hash {str(foreign[0]).split(':')[0]},"
+                    f" this spec is {plan.spec_hash}): use another --out folder, or delete the table"
+                ),
             ],
         )
     planned = {r.key for r in plan.runs}
@@ -69,12 +73,12 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
     for name in ("distributed", "tornado", "bokeh"):
         logging.getLogger(name).setLevel(logging.ERROR)
     if scheduler is not None:
-        with Client(scheduler, timeout="30s") as client:
+        with Client(scheduler, timeout="30s") as client:  # type: ignore[no-untyped-call]
             yield client
         return
     n = workers or os.cpu_count() or 1
     with (
-        LocalCluster(
+        LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=n,
             threads_per_worker=1,
             processes=True,
@@ -82,7 +86,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
             memory_limit=0,  # the runs live in child processes Dask does not see
             silence_logs=logging.ERROR,
         ) as cluster,
-        Client(cluster) as client,
+        Client(cluster) as client,  # type: ignore[no-untyped-call]
     ):
         yield client
 
@@ -130,10 +134,12 @@ def run_campaign(
                 futures.append(fut)
             try:
                 with progress if show_progress else _nothing():
-                    for fut in as_completed(futures):
+                    for fut in as_completed(futures):  # type: ignore[no-untyped-call]
                         run = by_key[fut.key]
+                        raw = _result(fut, run)
+                        _keep_output(raw, run, out)
                         row = finish_row(
-                            _result(fut, run),
+                            raw,
                             cell=run.cell,
                             conditions=run.conditions,
                             replay=run.replay,
@@ -166,6 +172,18 @@ def _result(fut: Any, run: PlannedRun) -> dict[str, Any]:
             "error": error,
             "reason": error,
         }
+
+
+def _keep_output(raw: dict[str, Any], run: PlannedRun, out: Path) -> None:
+    """The output of a run that did not perch goes to ``logs/seed-N.log`` next to the table."""
+    text = raw.get("output_tail")
+    if not text or (
+        raw.get("status") == RunStatus.COMPLETED and raw.get("outcome") == Outcome.PERCHED
+    ):
+        return
+    folder = out / LOGS
+    folder.mkdir(exist_ok=True)
+    (folder / f"seed-{run.seed}.log").write_text(f"{run.replay}\n\n{text}", encoding="utf-8")
 
 
 @contextmanager

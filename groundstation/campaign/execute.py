@@ -43,6 +43,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     """Fly ``task`` (a ``PlannedRun.task()``) once and describe it as a table row."""
     from groundstation.pipeline import Pipeline
     from groundstation.profile import profile_from_dict
+    from groundstation.summary import RunSummary
 
     row: dict[str, Any] = {"key": task["key"], "seed": task["seed"], "load_start": _load_1m()}
     t0 = time.monotonic()
@@ -51,7 +52,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
         profile = profile_from_dict(task["profile"], "campaign run", Path(task["base_dir"]))
         pipeline = Pipeline(profile, simulate=True, seed=task["seed"], log_runs=False)
 
-        async def fly():
+        async def fly() -> RunSummary:
             async with asyncio.timeout(task["time_limit_s"]):
                 return await pipeline.run()
 

@@ -33,6 +33,8 @@ from groundstation.campaign.status import RunStatus
 GRACE_S = 30.0
 #: A child checks this often that its template is alive (it exits when orphaned).
 ORPHAN_CHECK_S = 1.0
+#: How much of a child's own output (logging, warnings) comes back with its row.
+OUTPUT_TAIL_BYTES = 8192
 #: How long a worker waits for a template to import and warm up.
 START_TIMEOUT_S = 600.0
 #: Environment of a template: one BLAS thread (runs are side by side already) and no threads
@@ -102,11 +104,13 @@ def fork_and_run(
         code = 0
         try:
             os.close(read_fd)
+            output = _capture_output()
             _exit_when_orphaned(parent)
             start = process_state()
             row = target(task)
             row["isolated"] = pristine is not None and _same_start(start, pristine)
             row["state_after"] = process_state()
+            row["output_tail"] = _tail(output)
             data = json.dumps(row, default=str).encode("utf-8")
         except BaseException as exc:  # noqa: BLE001 - the parent must get a row whatever happens
             data = json.dumps(
@@ -158,15 +162,44 @@ def fork_and_run(
     except ValueError:
         how = _describe_status(status)
         error = f"the run's process died ({how}) before it reported"
-        return {**base, "status": RunStatus.FAILED, "error": error, "reason": error, "wall_s": wall_s}
+        return {
+            **base,
+            "status": RunStatus.FAILED,
+            "error": error,
+            "reason": error,
+            "wall_s": wall_s,
+        }
     return {**base, **row}
+
+
+def _capture_output() -> Any:
+    """Send the child's stdout and stderr (log lines, warnings) to a file of its own."""
+    import tempfile
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    fh = tempfile.TemporaryFile()  # noqa: SIM115 - open for the whole life of the child
+    os.dup2(fh.fileno(), 1)
+    os.dup2(fh.fileno(), 2)
+    return fh
+
+
+def _tail(fh: Any) -> str:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    size = fh.seek(0, os.SEEK_END)
+    fh.seek(max(0, size - OUTPUT_TAIL_BYTES))
+    data: bytes = fh.read()
+    return data.decode("utf-8", errors="replace")
 
 
 def _same_start(start: dict[str, Any], pristine: dict[str, Any]) -> bool:
     """The child starts as the template was: no worlds, no drivers, no loop. Its own
     orphan-watch thread is the one thread it may add."""
     keys = ("sim_worlds", "cflib_drivers", "event_loop")
-    return all(start[k] == pristine[k] for k in keys) and start["threads"] == pristine["threads"] + 1
+    return (
+        all(start[k] == pristine[k] for k in keys) and start["threads"] == pristine["threads"] + 1
+    )
 
 
 def _kill(pid: int) -> None:
@@ -194,15 +227,15 @@ def warm_up() -> None:
     import cv2
 
     cv2.setNumThreads(1)
-    import cflib.crazyflie  # noqa: F401 - imported once here, not in every child
+    import cflib.crazyflie
     import cflib.crtp  # noqa: F401
 
-    import groundstation.estimation.estimator  # noqa: F401
-    import groundstation.pipeline  # noqa: F401
-    import groundstation.planner.machine  # noqa: F401
-    import groundstation.radio.radio  # noqa: F401
-    import groundstation.sim.camera  # noqa: F401
-    import groundstation.sim.driver  # noqa: F401
+    import groundstation.estimation.estimator
+    import groundstation.pipeline
+    import groundstation.planner.machine
+    import groundstation.radio.radio
+    import groundstation.sim.camera
+    import groundstation.sim.driver
     import groundstation.sim.world  # noqa: F401
     from groundstation.profile import load_profile
     from groundstation.vision.perception import Perception
@@ -269,7 +302,8 @@ class Template:
         if not line:
             self.close()
             raise TemplateDied("no answer" if not ready else "template process exited")
-        return json.loads(line)
+        answer: dict[str, Any] = json.loads(line)
+        return answer
 
     def run(self, task: dict[str, Any]) -> dict[str, Any]:
         assert self.proc.stdin is not None

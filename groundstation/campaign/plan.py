@@ -22,7 +22,13 @@ from typing import Any
 
 from groundstation.campaign.conditions import CONDITIONS, DECIMALS, resolve_conditions, stream
 from groundstation.campaign.spec import CampaignSpec, CampaignSpecError
-from groundstation.profile import PROFILES_DIR, Profile, ProfileError, find_profile
+from groundstation.profile import (
+    PROFILES_DIR,
+    Profile,
+    ProfileError,
+    find_profile,
+    shipped_profile_names,
+)
 
 REPLAY_PROGRAM = "groundstation"
 
@@ -86,7 +92,7 @@ def toml_value(value: Any) -> str:
     raise TypeError(f"cannot write {value!r} as a --set value")
 
 
-def _profile_arg(spec: CampaignSpec, name: str) -> tuple[str, Path]:
+def _profile_arg(spec: CampaignSpec, name: str, where: Path | str | None) -> tuple[str, Path]:
     """(text for the command line, file) of a spec's profile reference."""
     relative = spec.base_dir / name
     if relative.is_file():
@@ -94,8 +100,9 @@ def _profile_arg(spec: CampaignSpec, name: str) -> tuple[str, Path]:
     else:
         path = find_profile(name)
         if not path.is_file():
+            shipped = ", ".join(shipped_profile_names())
             raise CampaignSpecError(
-                spec.base_dir / "<spec>", [f"profile {name!r}: no such file or shipped profile"]
+                where, [f"profile {name!r}: no such file, nor a shipped profile ({shipped})"]
             )
         path = path.resolve()
         if path.parent == PROFILES_DIR.resolve() and not relative.exists():
@@ -124,7 +131,8 @@ def build_run_profile(argv: list[str], parser: argparse.ArgumentParser | None = 
     if not argv or argv[0] != "fly":
         raise ValueError(f"not a fly command: {argv!r}")
     args = (parser or _fly_parser()).parse_args(argv[1:])
-    return build_profile(args)
+    profile: Profile = build_profile(args)
+    return profile
 
 
 def _int_keys() -> set[str]:
@@ -166,8 +174,8 @@ def run_argv(
 
 def plan_campaign(spec: CampaignSpec, path: Path | str | None = None) -> CampaignPlan:
     """Every run of the campaign, each profile validated; errors name the cell and the key."""
-    profile_text, _ = _profile_arg(spec, spec.profile)
-    sim_text = _profile_arg(spec, spec.sim_profile)[0] if spec.sim_profile else None
+    profile_text, _ = _profile_arg(spec, spec.profile, path)
+    sim_text = _profile_arg(spec, spec.sim_profile, path)[0] if spec.sim_profile else None
     parser = _fly_parser()
     head = run_argv(spec, profile_text, sim_text, 0, {})
     try:
@@ -177,7 +185,9 @@ def plan_campaign(spec: CampaignSpec, path: Path | str | None = None) -> Campaig
     spec_hash = _spec_hash(spec, base)
     int_keys = _int_keys()
     keys = list(spec.grid)
-    cells = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*spec.grid.values())]
+    cells = [
+        dict(zip(keys, combo, strict=True)) for combo in itertools.product(*spec.grid.values())
+    ]
     runs: list[PlannedRun] = []
     problems: list[str] = []
     bad_cells: set[int] = set()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, TextIO
+from typing import Any, Self, TextIO
 
 from groundstation.campaign.table import perched
 
@@ -23,17 +23,17 @@ class Progress:
         self._bar: Any = None
         self._task: Any = None
 
-    def __enter__(self) -> Progress:
+    def __enter__(self) -> Self:
         if self.stream.isatty():
             from rich.console import Console
             from rich.progress import (
                 BarColumn,
                 MofNCompleteColumn,
-                Progress as Bar,
                 TextColumn,
                 TimeElapsedColumn,
                 TimeRemainingColumn,
             )
+            from rich.progress import Progress as Bar
 
             self._bar = Bar(
                 TextColumn("dry runs"),
@@ -84,7 +84,8 @@ class Progress:
             what = f"{what} (flagged: sim behind)"
         print(
             f"[{self.done:{len(str(self.total))}d}/{self.total}] seed {row.get('seed')} {label}: "
-            f"{what}" + (f" {err:.2f} cm" if isinstance(err, float) else "")
+            f"{what}"
+            + (f" {err:.2f} cm" if isinstance(err, float) else "")
             + f" | {self._success()} | left ~{_duration(eta)}",
             file=self.stream,
             flush=True,

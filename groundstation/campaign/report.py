@@ -35,7 +35,13 @@ def _rate(f: CellFigures) -> str:
 
 
 def _value_text(v: Any) -> str:
-    return json.dumps(v) if isinstance(v, list | dict | str) else f"{v:g}" if isinstance(v, float) else str(v)
+    return (
+        json.dumps(v)
+        if isinstance(v, list | dict | str)
+        else f"{v:g}"
+        if isinstance(v, float)
+        else str(v)
+    )
 
 
 def _axis_values(plan: CampaignPlan, key: str | None) -> list[Any]:
@@ -116,7 +122,19 @@ def _h(v: Any) -> Any:
     return tuple(v) if isinstance(v, list) else v
 
 
-def _heat(ax, data, xs, ys, x, y, labels, title, vmin, vmax, cmap) -> None:
+def _heat(
+    ax: Any,
+    data: Any,
+    xs: list[Any],
+    ys: list[Any],
+    x: str | None,
+    y: str | None,
+    labels: dict[tuple[int, int], str],
+    title: str,
+    vmin: float,
+    vmax: float,
+    cmap: str,
+) -> None:
     im = ax.imshow(data, origin="lower", cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
     ax.set_xticks(range(len(xs)), [_value_text(v) if v is not None else "" for v in xs])
     ax.set_yticks(range(len(ys)), [_value_text(v) if v is not None else "" for v in ys])
@@ -152,27 +170,50 @@ def write_page(plan: CampaignPlan, rows: list[dict[str, Any]], path: Path, pictu
         f"| outcomes (counted) | {', '.join(f'{k} {v}' for k, v in sorted(every.outcomes.items())) or '-'} |",
         f"| flagged: simulator fell behind (not counted) | {every.flagged} |",
         f"| timeouts / harness failures (not counted) | {every.timeouts} / {every.failed} |",
-        f"| final error median / p95 / max | {_fmt(every.error_pct(50))} / {_fmt(every.error_pct(95))} / "
-        f"{_fmt(max(every.errors_cm) if every.errors_cm else None)} cm |",
-        f"| time to perch median / p95 / max | {_fmt(every.time_pct(50), '.1f')} / "
-        f"{_fmt(every.time_pct(95), '.1f')} / {_fmt(max(every.times_s) if every.times_s else None, '.1f')} s |",
+        (
+            f"| final error median / p95 / max | {_fmt(every.error_pct(50))} / {_fmt(every.error_pct(95))} / "
+            f"{_fmt(max(every.errors_cm) if every.errors_cm else None)} cm |"
+        ),
+        (
+            f"| time to perch median / p95 / max | {_fmt(every.time_pct(50), '.1f')} / "
+            f"{_fmt(every.time_pct(95), '.1f')} / {_fmt(max(every.times_s) if every.times_s else None, '.1f')} s |"
+        ),
     ]
     loads = [r["load_start"] for r in rows if r.get("load_start") is not None]
     loads += [r["load_end"] for r in rows if r.get("load_end") is not None]
     if loads:
-        lines.append(f"| machine load (1 min) during runs, min / max | {min(loads):.2f} / {max(loads):.2f} |")
+        lines.append(
+            f"| machine load (1 min) during runs, min / max | {min(loads):.2f} / {max(loads):.2f} |"
+        )
     lines += ["", "## Cells", ""]
     keys = list(spec.grid)
-    head = [*keys, "runs", "counted", "perched (95 % CI)", "flagged", "timeouts", "failed",
-            "error median cm", "time median s"]
+    head = [
+        *keys,
+        "runs",
+        "counted",
+        "perched (95 % CI)",
+        "flagged",
+        "timeouts",
+        "failed",
+        "error median cm",
+        "time median s",
+    ]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
     cells = by_cell(rows)
     for c, values in enumerate(plan.cells):
         f = cells.get(c, CellFigures())
         cols = [_value_text(values[k]) for k in keys]
-        cols += [str(f.runs), str(f.counted), _rate(f), str(f.flagged), str(f.timeouts),
-                 str(f.failed), _fmt(f.error_pct(50)), _fmt(f.time_pct(50), ".1f")]
+        cols += [
+            str(f.runs),
+            str(f.counted),
+            _rate(f),
+            str(f.flagged),
+            str(f.timeouts),
+            str(f.failed),
+            _fmt(f.error_pct(50)),
+            _fmt(f.time_pct(50), ".1f"),
+        ]
         lines.append("| " + " | ".join(cols) + " |")
     not_perched = [r for r in rows if r.get("counted") and not perched(r)]
     lines += ["", f"## Runs that did not perch ({len(not_perched)})", ""]
@@ -201,8 +242,10 @@ def _run_entry(plan: CampaignPlan, r: dict[str, Any]) -> list[str]:
     elif status != RunStatus.COMPLETED:
         what = str(status)
     return [
-        f"- seed {r['seed']}, cell {r['cell']} ({plan.cell_label(int(r['cell']))}): "
-        f"**{what}**: {r.get('reason') or r.get('error') or ''}",
+        (
+            f"- seed {r['seed']}, cell {r['cell']} ({plan.cell_label(int(r['cell']))}): "
+            f"**{what}**: {r.get('reason') or r.get('error') or ''}"
+        ),
         "",
         "  ```",
         f"  {r.get('replay')}",

@@ -35,7 +35,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field, ValidationError, field_validator, model_validator
 
-from groundstation.campaign.conditions import CONDITIONS, CONDITION_KEYS
+from groundstation.campaign.conditions import CONDITION_KEYS, CONDITIONS
 from groundstation.errors import GroundStationError
 from groundstation.profile import Profile, _format_errors
 from groundstation.strict import StrictModel

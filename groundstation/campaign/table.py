@@ -77,6 +77,7 @@ def finish_row(
     """A worker's raw row plus what the plan knows, and the derived health columns."""
     row = dict(raw)
     row.pop("state_after", None)
+    row.pop("output_tail", None)
     row.update(conditions)
     row["cell"] = cell
     row["replay"] = replay
@@ -151,8 +152,10 @@ class ResultsTable:
                 raise CampaignSpecError(
                     self.path,
                     [
-                        "its columns are not this campaign's (another spec wrote it): "
-                        "use another --out folder",
+                        (
+                            "its columns are not this campaign's (another spec wrote it): "
+                            "use another --out folder"
+                        ),
                         f"columns: {', '.join(header)}",
                     ],
                 )

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
 
-            def terminate(signum, frame):  # SIGTERM / SIGHUP end it like Ctrl+C
+            def terminate(signum: int, frame: object) -> None:  # SIGTERM, SIGHUP: like Ctrl+C
                 raise KeyboardInterrupt
 
             for sig in (signal.SIGTERM, signal.SIGHUP):
