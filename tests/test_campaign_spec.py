@@ -9,7 +9,7 @@ import pytest
 
 from groundstation.campaign.plan import build_run_profile, plan_campaign, toml_value
 from groundstation.campaign.report import write_report
-from groundstation.campaign.spec import CampaignSpecError, load_spec, spec_from_dict
+from groundstation.campaign.spec import CampaignSpecError, load_spec
 from groundstation.campaign.stats import by_cell, wilson_interval
 from groundstation.campaign.status import RunStatus
 from groundstation.campaign.table import ResultsTable, finish_row

@@ -40,7 +40,7 @@ class CampaignResult:
     new_runs: int
     skipped: int  # already in the table at start
     wall_s: float
-    workers: int
+    workers: int  # distinct workers that ran the new runs
 
 
 def table_for(plan: CampaignPlan, out: Path) -> ResultsTable:
@@ -91,14 +91,6 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
         yield client
 
 
-def _worker_count(client: Any) -> int:
-    try:
-        info = client.scheduler_info()
-        return sum(int(w.get("nthreads", 1)) for w in info.get("workers", {}).values())
-    except Exception:  # noqa: BLE001 - only for the report
-        return 0
-
-
 def run_campaign(
     plan: CampaignPlan,
     out: Path,
@@ -121,11 +113,9 @@ def run_campaign(
     pending = [r for r in plan.runs if r.key not in done]
     _write_plan(plan, out)
     t0 = time.monotonic()
-    n_workers = 0
     if pending:
         progress = Progress(len(plan.runs), already=len(done))
         with dask_client(workers, scheduler) as client:
-            n_workers = _worker_count(client)
             by_key: dict[str, PlannedRun] = {}
             futures = []
             for run in pending:
@@ -155,6 +145,8 @@ def run_campaign(
                     f"{len(rows)} of {len(plan.runs)} runs are in {out / TABLE}; "
                     "run the same command again to finish the others"
                 ) from None
+    workers_used = {r.get("worker") for r in rows[len(done) :] if r.get("worker")}
+    n_workers = len(workers_used)
     order = {r.key: i for i, r in enumerate(plan.runs)}
     rows.sort(key=lambda r: order.get(r["key"], 0))
     return CampaignResult(rows, len(pending), len(done), time.monotonic() - t0, n_workers)
