@@ -1,6 +1,7 @@
 """Campaign specs, plans, the table and the report: everything but flying (fast)."""
 
 import csv
+import io
 import math
 import shlex
 from pathlib import Path
@@ -8,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from groundstation.campaign.plan import build_run_profile, plan_campaign, toml_value
+from groundstation.campaign.progress import Progress
 from groundstation.campaign.report import write_report
 from groundstation.campaign.spec import CampaignSpecError, load_spec
 from groundstation.campaign.stats import by_cell, wilson_interval
@@ -234,3 +236,24 @@ def test_flagged_runs_are_not_counted_as_failures_and_failures_come_with_replays
     assert f"seed {runs[1].seed}" not in failures
     flagged = text.split("## Runs not counted (1)")[1]
     assert f"seed {runs[1].seed}" in flagged and "12 lag skips" in flagged
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+@pytest.mark.parametrize("tty", [True, False])
+def test_progress_shows_runs_done_success_so_far_and_time_left(tmp_path, tty):
+    plan = plan_campaign(load_spec(_spec(tmp_path, SWEEP)))
+    stream = _Terminal() if tty else io.StringIO()
+    rows = [_row(plan, plan.runs[0]), _row(plan, plan.runs[1], outcome="landed")]
+    with Progress(len(plan.runs), already=2, stream=stream) as progress:
+        for row in rows:
+            progress.update(row, plan.cell_label(row["cell"]))
+    text = stream.getvalue()
+    assert "4/18" in text and "success 1/2 (50 %)" in text and "left ~" in text
+    if tty:
+        assert text.count("\r") == 3 and "[#" in text  # redrawn in place
+    else:
+        assert "\r" not in text and len(text.splitlines()) == 2  # a plain line per run

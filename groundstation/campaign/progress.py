@@ -20,40 +20,28 @@ class Progress:
         self.perched = 0
         self.flagged = 0
         self.t0 = time.monotonic()
-        self._bar: Any = None
-        self._task: Any = None
+        self._tty = False
 
     def __enter__(self) -> Self:
-        if self.stream.isatty():
-            from rich.console import Console
-            from rich.progress import (
-                BarColumn,
-                MofNCompleteColumn,
-                TextColumn,
-                TimeElapsedColumn,
-                TimeRemainingColumn,
-            )
-            from rich.progress import Progress as Bar
-
-            self._bar = Bar(
-                TextColumn("dry runs"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[success]}"),
-                TimeElapsedColumn(),
-                TextColumn("left"),
-                TimeRemainingColumn(),
-                console=Console(file=self.stream),
-            )
-            self._bar.__enter__()
-            self._task = self._bar.add_task(
-                "runs", total=self.total, completed=self.done, success=self._success()
-            )
+        self._tty = self.stream.isatty()
+        if self._tty:
+            self._draw()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.__exit__(None, None, None)
+        if self._tty:
+            print(file=self.stream, flush=True)
+
+    def _draw(self) -> None:
+        """One terminal line, redrawn in place: bar, runs done, success so far, time left."""
+        width = 30
+        filled = round(width * self.done / self.total) if self.total else width
+        bar = "#" * filled + "." * (width - filled)
+        line = (
+            f"dry runs [{bar}] {self.done}/{self.total} | {self._success()} "
+            f"| left ~{_duration(self.eta_s())}"
+        )
+        print("\r" + line + "\x1b[K", end="", file=self.stream, flush=True)
 
     def _success(self) -> str:
         if not self.counted:
@@ -74,8 +62,8 @@ class Progress:
             self.perched += perched(row)
         elif row.get("sim_ok") is False:
             self.flagged += 1
-        if self._bar is not None:
-            self._bar.update(self._task, completed=self.done, success=self._success())
+        if self._tty:
+            self._draw()
             return
         eta = self.eta_s()
         err = row.get("final_error_cm")

@@ -108,7 +108,7 @@ class CampaignSpec(StrictModel):
     def _keys(self) -> CampaignSpec:
         problems = check_keys(self)
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ValueError("\n".join(problems))
         return self
 
     @property
@@ -236,7 +236,7 @@ def _spec_errors(exc: ValidationError) -> list[str]:
     for line in _format_errors(exc, CampaignSpec):
         # Our own cross-key checks come back as one "Value error, a; b" on the whole spec.
         if " = a table: Value error, " in line and line.startswith(" = a table"):
-            problems.extend(line.split("Value error, ", 1)[1].split("; "))
+            problems.extend(line.split("Value error, ", 1)[1].split("\n"))
         else:
             problems.append(line.lstrip(" ="))
     return problems

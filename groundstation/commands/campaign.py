@@ -38,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import importlib.util
     import shutil
     import signal
 
@@ -54,7 +55,10 @@ def run(args: argparse.Namespace) -> int:
         print("--workers must be at least 1", file=sys.stderr)
         return 2
     if args.scheduler is not None and "://" not in args.scheduler:
-        print(f"--scheduler {args.scheduler!r}: expected an address like tcp://HOST:8786")
+        print(
+            f"--scheduler {args.scheduler!r}: expected an address like tcp://HOST:8786",
+            file=sys.stderr,
+        )
         return 2
     try:
         spec = load_spec(args.spec)
@@ -62,6 +66,14 @@ def run(args: argparse.Namespace) -> int:
         out = args.out or Path("campaigns") / spec.name
         if args.report_only:
             rows = existing_rows(plan, out)
+        elif importlib.util.find_spec("distributed") is None:
+            print(
+                "groundstation campaign runs on Dask, which is not installed: "
+                "pip install 'crazyflie-perching-groundstation[campaign]' "
+                "(from a checkout: pip install -e '.[campaign]')",
+                file=sys.stderr,
+            )
+            return 2
         else:
             print(
                 f"campaign {spec.name}: {len(plan.runs)} runs ({len(plan.cells)} cells x "
