@@ -16,6 +16,7 @@ fork (``threads`` in its state) and refuses to fork otherwise.
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import select
@@ -251,6 +252,8 @@ def template_main() -> int:
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # stray prints must not break the protocol
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the worker decides; Ctrl+C reaches us too
     warm_up()
+    gc.collect()
+    gc.freeze()  # the children's collector leaves the template's objects (and pages) alone
     pristine = process_state()
     out.write(json.dumps({"ready": pristine}) + "\n")
     for line in sys.stdin:
