@@ -51,6 +51,14 @@ def test_a_run_whose_process_dies_is_recorded_as_failed():
     assert row["status"] == RunStatus.FAILED and "SIGKILL" in row["error"]
 
 
+def test_runs_do_not_inherit_dasks_malloc_setting():
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_ for its workers, which made every frame-sized
+    # array a fresh mmap: 1.5x the CPU per frame (benchmark in docs/campaign.md).
+    env = isolation.template_env({"MALLOC_TRIM_THRESHOLD_": "65536", "PATH": "/bin"})
+    assert "MALLOC_TRIM_THRESHOLD_" not in env and env["PATH"] == "/bin"
+    assert env["OPENBLAS_NUM_THREADS"] == "1"
+
+
 @pytest.mark.slow
 def test_two_runs_in_one_worker_share_no_process_state():
     """Each run leaves worlds in the simulator registry and drivers in cflib's list (what the

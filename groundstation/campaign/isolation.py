@@ -25,7 +25,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from groundstation.campaign.status import RunStatus
@@ -41,6 +41,10 @@ START_TIMEOUT_S = 600.0
 #: Environment of a template: one BLAS thread (runs are side by side already) and no threads
 #: started at import, so the template can fork.
 TEMPLATE_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Dask's nanny sets this for its workers; a fixed trim threshold also switches off glibc's
+#: dynamic mmap threshold, so every frame-sized array became a fresh mmap (page faults on every
+#: frame): dry runs in Dask workers ran ~1.5x slower than the same runs outside. Not for runs.
+TEMPLATE_UNSET = ("MALLOC_TRIM_THRESHOLD_",)
 
 
 def process_state() -> dict[str, Any]:
@@ -273,6 +277,13 @@ def template_main() -> int:
     return 0
 
 
+def template_env(environ: Mapping[str, str]) -> dict[str, str]:
+    """The environment a template (and so every run) gets from its worker's."""
+    env = {k: v for k, v in environ.items() if k not in TEMPLATE_UNSET}
+    env.update(TEMPLATE_ENV)
+    return env
+
+
 class TemplateDied(RuntimeError):
     pass
 
@@ -281,12 +292,11 @@ class Template:
     """A worker's handle on one template process (one run at a time)."""
 
     def __init__(self) -> None:
-        env = {**os.environ, **TEMPLATE_ENV}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "groundstation.campaign.isolation"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            env=env,
+            env=template_env(os.environ),
             text=True,
             bufsize=1,
         )
