@@ -4,7 +4,8 @@ One Dask task per run (``isolation.run_isolated``), submitted in plan order; row
 to the table as the tasks finish, so a killed campaign loses only the runs in flight and a new
 start skips every run already in the table (same spec hash, cell and seed). Workers run one
 task at a time each (``threads_per_worker=1`` locally): a dry run is real-time work on one core,
-and two side by side in one core would starve each other's clocks.
+and two side by side in one core would starve each other's clocks. Local workers are threads
+of this process, each holding its own template process (the runs are forked from those).
 """
 
 from __future__ import annotations
@@ -81,7 +82,10 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[Any]:
         LocalCluster(  # type: ignore[no-untyped-call]
             n_workers=n,
             threads_per_worker=1,
-            processes=True,
+            # Workers as threads of this process: the runs are processes of their own anyway
+            # (isolation.py), and worker processes would only add their start-up (importing
+            # Dask and the package again) to every campaign.
+            processes=False,
             dashboard_address=None,
             memory_limit=0,  # the runs live in child processes Dask does not see
             silence_logs=logging.ERROR,
