@@ -137,7 +137,7 @@ def build_run_profile(argv: list[str], parser: argparse.ArgumentParser | None = 
 
 def _int_keys() -> set[str]:
     """Dotted profile keys whose values are integers (random draws are rounded for them)."""
-    from groundstation.campaign.spec import profile_leaf_keys
+    from groundstation.campaign.spec import _unwrap_model, profile_leaf_keys
 
     out = set()
     for key in profile_leaf_keys():
@@ -145,10 +145,7 @@ def _int_keys() -> set[str]:
         info = None
         for part in key.split("."):
             info = model.model_fields[part]
-            model = info.annotation
-            from groundstation.campaign.spec import _unwrap_model
-
-            model = _unwrap_model(model) or model
+            model = _unwrap_model(info.annotation) or info.annotation
         if info is not None and info.annotation is int:
             out.add(key)
     return out
@@ -161,9 +158,7 @@ def _draw(seed: int, key: str, low: float, high: float, integer: bool) -> float 
     return round(float(rng.uniform(low, high)), DECIMALS) + 0.0
 
 
-def run_argv(
-    spec: CampaignSpec, profile_text: str, sim_text: str | None, seed: int, values: dict[str, Any]
-) -> list[str]:
+def run_argv(spec: CampaignSpec, profile_text: str, sim_text: str | None, seed: int) -> list[str]:
     """The replay command of one run (after ``groundstation``)."""
     argv = ["fly", "--sim", "--headless", "--profile", profile_text]
     if sim_text is not None:
@@ -177,7 +172,7 @@ def plan_campaign(spec: CampaignSpec, path: Path | str | None = None) -> Campaig
     profile_text, _ = _profile_arg(spec, spec.profile, path)
     sim_text = _profile_arg(spec, spec.sim_profile, path)[0] if spec.sim_profile else None
     parser = _fly_parser()
-    head = run_argv(spec, profile_text, sim_text, 0, {})
+    head = run_argv(spec, profile_text, sim_text, 0)
     try:
         base = build_run_profile(head, parser)
     except ProfileError as exc:
@@ -200,7 +195,7 @@ def plan_campaign(spec: CampaignSpec, path: Path | str | None = None) -> Campaig
                 k: _draw(seed, k, lo, hi, k in int_keys) for k, (lo, hi) in spec.random.items()
             }
             values = {**spec.fixed, **cell, **drawn}
-            argv = run_argv(spec, profile_text, sim_text, seed, values)
+            argv = run_argv(spec, profile_text, sim_text, seed)
             for key, value in _overrides(values, seed, base).items():
                 argv += ["--set", f"{key}={toml_value(value)}"]
             try:
