@@ -354,10 +354,20 @@ def run_isolated(task: dict[str, Any]) -> dict[str, Any]:
         error = f"worker's template process failed: {exc}"
         row = {"key": task["key"], "seed": task["seed"], "status": RunStatus.FAILED}
         row.update(error=error, reason=error)
+    row["worker"] = _worker_name()
+    return row
+
+
+def _worker_name() -> str:
+    """The Dask worker's address (local workers are threads of one process), else host:pid."""
     import socket
 
-    row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
-    return row
+    try:
+        from distributed import get_worker
+
+        return str(get_worker().address)
+    except (ImportError, ValueError):
+        return f"{socket.gethostname()}:{os.getpid()}:{threading.get_ident()}"
 
 
 if __name__ == "__main__":

@@ -90,6 +90,11 @@ def draw_picture(plan: CampaignPlan, rows: list[dict[str, Any]], path: Path) -> 
     title += f" ({100 * lo:.0f}-{100 * hi:.0f} % at 95 %), {len(rows)} of {len(plan.runs)} runs"
     if everything.flagged:
         title += f", {everything.flagged} flagged (simulator behind)"
+    loads = [r[k] for r in rows for k in ("load_start", "load_end") if r.get(k) is not None]
+    if loads:
+        title += (
+            f"\nclock x{plan.spec.time_scale:g}, machine load {min(loads):.1f}-{max(loads):.1f}"
+        )
     fig.suptitle(title)
     _heat(ax[0][0], rate, xs, ys, x, y, labels, "perch success rate", 0.0, 1.0, "RdYlGn")
     err_labels = {
