@@ -108,7 +108,7 @@ def run_campaign(
 
     from distributed import as_completed
 
-    from groundstation.campaign.isolation import run_isolated
+    from groundstation.campaign.isolation import abort_all, run_isolated
 
     out.mkdir(parents=True, exist_ok=True)
     table = table_for(plan, out)
@@ -145,6 +145,7 @@ def run_campaign(
                             progress.update(row, plan.cell_label(run.cell))
             except KeyboardInterrupt:
                 client.cancel(futures)
+                abort_all()  # local workers' runs end now, not when they would have
                 raise CampaignInterrupted(
                     f"{len(rows)} of {len(plan.runs)} runs are in {out / TABLE}; "
                     "run the same command again to finish the others"

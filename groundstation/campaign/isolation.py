@@ -273,7 +273,10 @@ def template_main() -> int:
         else:
             limit_s = float(task["time_limit_s"])
             row = fork_and_run(execute_run, task, limit_s, pristine, abort_fd=sys.stdin.fileno())
-        out.write(json.dumps(row, default=str) + "\n")
+        try:
+            out.write(json.dumps(row, default=str) + "\n")
+        except BrokenPipeError:  # the worker is gone: nobody to answer
+            return 0
     return 0
 
 
@@ -300,10 +303,14 @@ class Template:
             text=True,
             bufsize=1,
         )
+        self.ready = False
+        with _templates_lock:
+            _templates.add(self)
         ready = self._read(START_TIMEOUT_S)
         if "ready" not in ready:
             raise TemplateDied(f"template process did not start: {ready}")
         self.pristine: dict[str, Any] = ready["ready"]
+        self.ready = True
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -328,7 +335,20 @@ class Template:
             raise TemplateDied(str(exc)) from exc
         return self._read(float(task["time_limit_s"]) + 2 * GRACE_S)
 
+    def abort(self) -> None:
+        """End the run in flight now (the template kills it when its stdin closes)."""
+        if not self.ready:  # still importing: nothing of value to wait for
+            self.proc.kill()
+            return
+        try:
+            if self.proc.stdin is not None:
+                self.proc.stdin.close()
+        except OSError:
+            pass
+
     def close(self) -> None:
+        with _templates_lock:
+            _templates.discard(self)
         if self.proc.poll() is None:
             try:
                 if self.proc.stdin is not None:
@@ -340,6 +360,16 @@ class Template:
 
 
 _local = threading.local()
+_templates_lock = threading.Lock()
+_templates: set[Template] = set()
+
+
+def abort_all() -> None:
+    """Ctrl+C in a campaign with local workers: end every run of this process now."""
+    with _templates_lock:
+        templates = list(_templates)
+    for template in templates:
+        template.abort()
 
 
 def run_isolated(task: dict[str, Any]) -> dict[str, Any]:
