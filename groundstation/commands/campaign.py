@@ -17,7 +17,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", type=Path, metavar="SPEC.toml", help="the campaign spec")
     where = parser.add_mutually_exclusive_group()
     where.add_argument(
-        "--workers", type=int, metavar="N", help="local workers, one run at a time each (default: one per core)"
+        "--workers",
+        type=int,
+        metavar="N",
+        help="local workers, one run at a time each (default: one per core)",
     )
     where.add_argument(
         "--scheduler",
