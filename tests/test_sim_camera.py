@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
+import threading
 
 import cv2
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 
 from groundstation.frames import target_in_camera
 from groundstation.profile import load_profile
+from groundstation.records import Frame
 from groundstation.sim import protocol as P
 from groundstation.sim.camera import SimCamera
 from groundstation.sim.settings import SimSettings
@@ -33,8 +36,23 @@ async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
     return out
 
 
+def record_captures(cam: SimCamera) -> list[tuple[Frame, int]]:
+    """Every frame the camera delivers (a slow consumer may miss some in the newest-frame slot),
+    with the count of capture slots skipped so far (rendering fell behind the clock)."""
+    produced: list[tuple[Frame, int]] = []
+    put = cam.slot.put
+
+    def spy(frame: Frame) -> None:
+        produced.append((frame, cam.frames_skipped))
+        put(frame)
+
+    cam.slot.put = spy  # type: ignore[method-assign]
+    return produced
+
+
 async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
     world, cam = make(camera_latency_ms=60.0)
+    produced = record_captures(cam)
     world.start()
     try:
         async with cam:
@@ -42,20 +60,82 @@ async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
             last = 0
             for _ in range(6):
                 f = await asyncio.wait_for(cam.next_frame(last), 5.0)
-                got.append((f, world.clock.now()))
+                # The physics had simulated the capture time before the frame was rendered, so
+                # the truth at that time is final (and still in the world's history now).
+                got.append((f, world.clock.now(), world.true_error_at(f.capture_time_s)))
                 last = f.index
     finally:
         world.stop()
     period = 1.0 / cam.frame_rate_hz
-    for f, received_at in got:
+    for f, received_at, truth_then in got:
         assert f.image.shape == (480, 640) and f.image.dtype == np.uint8
         assert received_at - f.capture_time_s >= 0.06  # never earlier than the latency
         assert f.truth is not None
-        assert f.truth.as_array() == pytest.approx(world.true_error_at(f.capture_time_s).as_array())
-    stamps = [f.capture_time_s for f, _ in got]
-    assert np.diff(stamps) == pytest.approx(period, abs=1e-6)
+        assert f.truth.as_array() == pytest.approx(truth_then.as_array())
+    # Captures sit on the frame-rate grid: one period apart, except where the renderer fell
+    # behind the clock (a loaded machine) and skipped to the newest slot, each skip counted.
+    assert [f.index for f, _ in produced] == list(range(1, len(produced) + 1))
+    assert cam.frames_missed == 0
+    stamps = [f.capture_time_s for f, _ in produced]
+    skipped = [n for _, n in produced]
+    slots = [1 + b - a for a, b in itertools.pairwise(skipped)]
+    assert np.diff(stamps) == pytest.approx(np.array(slots) * period, abs=1e-6)
+    assert [f.index for f, _, _ in got] == sorted({f.index for f, _, _ in got})
     # 1.2 m up, gear at +3.5 cm: the target is ~76.5 cm above the gear.
     assert got[-1][0].truth.z_cm == pytest.approx(76.5, abs=1.0)
+
+
+async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock():
+    # The physics thread is descheduled (as on a loaded machine) while a capture slot falls
+    # due: a frame must show, and carry the truth of, its capture time, not the last pose
+    # computed before it, so the camera waits for the physics to get there.
+    world, cam = make(camera_latency_ms=20.0)
+    scheduled = threading.Event()
+    scheduled.set()
+    idle = world.link.uplink.wait_for_put
+
+    def starved(timeout_wall_s: float) -> None:
+        scheduled.wait(5.0)
+        idle(timeout_wall_s)
+
+    world.link.uplink.wait_for_put = starved  # type: ignore[method-assign]
+    simulated_at_put: list[tuple[Frame, float]] = []
+    put = cam.slot.put
+
+    def spy(frame: Frame) -> None:
+        simulated_at_put.append((frame, world.time_s))
+        put(frame)
+
+    cam.slot.put = spy  # type: ignore[method-assign]
+    world.start()
+    try:
+        async with cam:
+            before = await frames(cam, 2)
+            scheduled.clear()
+            await asyncio.sleep(0.02)  # the physics thread ends its batch and stops
+            frozen_at_s = world.time_s
+            # Keep it stopped until the camera holds a capture slot the physics has not reached,
+            # due for delivery 50 ms ago.
+            period = 1.0 / cam.frame_rate_hz
+            async with asyncio.timeout(10.0):
+                while True:
+                    assert cam._next_capture_s is not None
+                    pending_s = cam._next_capture_s - period
+                    due_s = pending_s + cam.latency_s
+                    if pending_s > frozen_at_s and world.clock.now() > due_s + 0.05:
+                        break
+                    await asyncio.sleep(0.005)
+            scheduled.set()
+            await frames(cam, 3, before[-1].index)
+    finally:
+        scheduled.set()
+        world.stop()
+    for f, simulated_s in simulated_at_put:
+        assert simulated_s >= f.capture_time_s + cam.exposure_s / 2
+        assert f.truth is not None
+        assert f.truth.as_array() == pytest.approx(world.true_error_at(f.capture_time_s).as_array())
+    # That slot was captured (once the physics got there).
+    assert any(f.capture_time_s == pytest.approx(pending_s) for f, _ in simulated_at_put)
 
 
 async def test_drop_and_freeze_on_demand():

@@ -74,12 +74,16 @@ def test_memories_eeprom_config_and_no_decks(workdir):
     assert line_of(out, "bcFlow2") == "bcFlow2 0"
 
 
-def test_uploaded_poly4d_and_compressed_trajectories_are_flown(workdir):
+def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(workdir):
     out = run(workdir, "trajectories.py", "--uri", "sim://traj?")
-    x1, _, z1 = numbers(line_of(out, "after poly4d"))
-    x2, _, _ = numbers(line_of(out, "after compressed"))
+    x1, _, z1, _ = numbers(line_of(out, "after poly4d"))
+    x2, y2, z2, _ = numbers(line_of(out, "after compressed"))
     assert x1 == pytest.approx(0.5, abs=0.05) and z1 == pytest.approx(0.6, abs=0.05)
     assert x2 == pytest.approx(x1 + 0.3, abs=0.06)
+    # Half a turn left about a centre 0.25 m to the left: 0.5 m further left, facing back.
+    x3, y3, z3, yaw3 = numbers(line_of(out, "after spiral"))
+    assert (x3, y3, z3) == pytest.approx((x2, y2 + 0.5, z2 + 0.2), abs=0.05)
+    assert abs(yaw3) == pytest.approx(180.0, abs=5.0)
     assert numbers(line_of(out, "landed"))[2] < 0.05
     assert "end: on the floor" in out and "crashed" not in out
 

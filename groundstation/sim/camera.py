@@ -14,6 +14,7 @@ so the truth of a frozen frame is the truth *now*, not of what it shows).
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -22,15 +23,25 @@ from groundstation.frames import CameraMount, target_in_camera
 from groundstation.records import Frame
 from groundstation.video.source import FrameSource
 
+if TYPE_CHECKING:
+    from groundstation.profile import Profile
+    from groundstation.sim.world import SimWorld
+    from groundstation.vision.calibration import CameraCalibration
+    from groundstation.vision.render import SyntheticCamera
+    from groundstation.vision.target import NestedTarget
+
+# How often a capture waiting for the physics thread looks again (wall seconds).
+PHYSICS_POLL_S = 0.001
+
 
 class SimCamera(FrameSource):
     name = "sim"
 
     def __init__(
         self,
-        world,
-        calibration,
-        target,
+        world: SimWorld,
+        calibration: CameraCalibration,
+        target: NestedTarget,
         mount: CameraMount | None = None,
         *,
         frame_rate_hz: float = 30.0,
@@ -49,7 +60,10 @@ class SimCamera(FrameSource):
     ):
         super().__init__(clock or world.clock)
         s = world.settings
-        pick = lambda value, default: default if value is None else value
+
+        def pick(value: Any, default: Any) -> Any:
+            return default if value is None else value
+
         if frame_rate_hz <= 0:
             raise ValueError(f"frame_rate_hz must be > 0, got {frame_rate_hz}")
         self.world = world
@@ -71,7 +85,7 @@ class SimCamera(FrameSource):
         self._rng = rng if rng is not None else world.rng_camera
         self._drop_left = 0
         self._freeze_left = 0
-        self._renderer = None
+        self._renderer: SyntheticCamera | None = None
         self._last_image: np.ndarray | None = None
         self._next_capture_s: float | None = None
         self.frames_dropped = 0
@@ -80,11 +94,11 @@ class SimCamera(FrameSource):
         self.frozen_indices: list[int] = []
 
     @classmethod
-    def from_profile(cls, world, profile, **overrides) -> SimCamera:
+    def from_profile(cls, world: SimWorld, profile: Profile, **overrides: Any) -> SimCamera:
         from groundstation.vision.calibration import load_calibration
         from groundstation.vision.target import NestedTarget
 
-        kwargs = {"frame_rate_hz": profile.camera.frame_rate_hz}
+        kwargs: dict[str, Any] = {"frame_rate_hz": profile.camera.frame_rate_hz}
         kwargs.update(overrides)
         return cls(
             world,
@@ -176,21 +190,18 @@ class SimCamera(FrameSource):
 
     def _grab(self) -> tuple[np.ndarray, float] | None:
         period = 1.0 / self.frame_rate_hz
-        scale = max(float(getattr(self.clock, "scale", 1.0)), 1e-9)
         while not self._stop.is_set():
             assert self._next_capture_s is not None
-            t_capture = self._next_capture_s
-            self._next_capture_s += period
-            now = self.clock.now()
-            # Rendering slower than the clock: skip to the newest slot instead of lagging.
-            behind = now - self.latency_s - self._next_capture_s
-            if behind > period:
+            # Rendering slower than the clock: jump to the newest slot already due for delivery
+            # instead of lagging further behind; the slots passed over are counted.
+            behind = self.clock.now() - self.latency_s - self._next_capture_s
+            if behind >= period:
                 skipped = int(behind / period)
                 self._next_capture_s += skipped * period
                 self.frames_skipped += skipped
-            deliver_at = t_capture + self.latency_s
-            wait = deliver_at - now
-            if wait > 0 and self._stop.wait(wait / scale):
+            t_capture = self._next_capture_s
+            self._next_capture_s += period
+            if not self._wait_until(t_capture + self.latency_s, t_capture + self.exposure_s / 2):
                 return None
             fate = self._fate()
             if fate == "drop":
@@ -205,6 +216,24 @@ class SimCamera(FrameSource):
             self._last_image = image
             return image, t_capture
         return None
+
+    def _wait_until(self, deliver_at_s: float, simulated_until_s: float) -> bool:
+        """Block until clock time ``deliver_at_s`` and until the running world's physics has
+        simulated ``simulated_until_s`` (a loaded physics thread may trail the clock: a frame
+        must show, and carry the truth of, its capture time, never the last pose computed
+        before it). False if the camera was stopped meanwhile."""
+        scale = max(float(getattr(self.clock, "scale", 1.0)), 1e-9)
+        while True:
+            wait_s = (deliver_at_s - self.clock.now()) / scale
+            if wait_s <= 0:
+                break
+            if self._stop.wait(max(wait_s, PHYSICS_POLL_S / 10)):
+                return False
+        world = self.world
+        while world.running and world.time_s < simulated_until_s:
+            if self._stop.wait(PHYSICS_POLL_S):
+                return False
+        return not self._stop.is_set()
 
     def _make_frame(self, image: np.ndarray, capture_time_s: float) -> Frame:
         return Frame(
@@ -231,12 +260,14 @@ class SimCamera(FrameSource):
 
     def _target_centre_px(self, t_s: float) -> np.ndarray:
         _, t_ct = target_in_camera(self.world.pose_at(t_s), self.world.target_pose, self.mount)
-        return self.calibration.project_points(t_ct.reshape(1, 3))[0]
+        centre_px: np.ndarray = self.calibration.project_points(t_ct.reshape(1, 3))[0]
+        return centre_px
 
     def render_at(self, t_s: float) -> np.ndarray:
         """The image the camera integrates around clock time ``t_s`` (also usable directly)."""
         if self._renderer is None:
             self._open()
+        assert self._renderer is not None
         return self._renderer.render(
             self.world.pose_at(t_s),
             self.world.target_pose,

@@ -379,7 +379,29 @@ class HighLevelPlanner:
             return self._start_trajectory(
                 tid, bool(relative), bool(relative_yaw), bool(reversed_), timescale, now_s
             )
-        return P.ENOEXEC  # spiral: not simulated
+        if cmd == P.HL_SPIRAL:
+            mask, sideways, clockwise, angle, r0, rf, ascent, duration = P.unpack(
+                "<BBBfffff", body, "HL spiral"
+            )
+            if not self.in_group(mask):
+                return 0
+            if not duration > 0 or not all(map(math.isfinite, (angle, r0, rf, ascent))):
+                return P.EINVAL  # the firmware would divide by it and fly NaN setpoints
+            start = tr.at_rest(self.pos, self.yaw_rad)  # the spiral sets its own velocity
+            self.trajectory = tr.plan_spiral(
+                now_s,
+                start,
+                sideways=bool(sideways),
+                clockwise=bool(clockwise),
+                angle_rad=angle,
+                radius0_m=r0,
+                radius_f_m=rf,
+                ascent_m=ascent,
+                duration_s=duration,
+            )
+            self.state = PlannerState.FLYING
+            return 0
+        return P.ENOEXEC
 
     def _takeoff_or_land(
         self,

@@ -48,6 +48,7 @@ class Track:
 
     samples: int = 0
     airborne_s: float = 0.0
+    last_time_s: float | None = None  # simulated time of the last sample
     max_z_m: float = 0.0
     path_m: float = 0.0
     last: tuple[float, float, float] | None = None
@@ -84,8 +85,11 @@ class Reporter:
             track.path_m += math.dist(pos, track.last)
         track.last = pos
         track.samples += 1
-        if t.z_m > 0.02 and not t.attached:
-            track.airborne_s += REPORT_PERIOD_S
+        # Simulated time between samples: this thread may be starved on a loaded machine.
+        airborne = t.z_m > 0.02 and not t.attached
+        if airborne and track.last_time_s is not None:
+            track.airborne_s += max(0.0, t.time_s - track.last_time_s)
+        track.last_time_s = t.time_s if airborne else None
         track.max_z_m = max(track.max_z_m, t.z_m)
         for i in (0, 1):
             track.xy_min[i] = min(track.xy_min[i], pos[i])
@@ -120,6 +124,13 @@ class Reporter:
                 f"{state.name.lower()}, motors {'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
                 file=out,
             )
+            if world.stats.lag_skips:
+                print(
+                    f"[sim]   physics fell behind the clock {world.stats.lag_skips} times and "
+                    f"skipped {world.stats.lag_skipped_s:.2f} s: the machine is too loaded for "
+                    "real time, so this flight is not what a real drone would fly",
+                    file=out,
+                )
             for when, text in world.stats.events:
                 print(
                     f"[sim]   {when - (world.stats.started_sim_s or 0.0):7.2f} s  {text}", file=out

@@ -8,7 +8,8 @@ compressed trajectory stores a start point and pieces of Bezier control points (
 per axis: constant, linear, cubic, degree 7), millimetres and tenths of a degree as int16,
 durations in ms, ending at a zero duration. Take-off, landing and go-to plan one degree-7 piece
 from the current setpoint (position, velocity, acceleration) to rest with zero jerk at both
-ends. Uploaded memory layouts: a poly4d is 33 little-endian floats (8 x, 8 y, 8 z, 8 yaw,
+ends. A spiral is one such piece too, between the spiral's own position, velocity and
+acceleration at its two ends (``plan_spiral``). Uploaded memory layouts: a poly4d is 33 little-endian floats (8 x, 8 y, 8 z, 8 yaw,
 duration), 132 bytes.
 """
 
@@ -334,6 +335,63 @@ def plan_to(
     ]
     yaw = poly7_nojerk(duration_s, yaw0, start.yaw_rate_rps, 0.0, yaw1, end_yaw_rate_rps, 0.0)
     return Piecewise([Piece(max(duration_s, 0.0), polys[0], polys[1], polys[2], yaw)], t_begin_s)
+
+
+def plan_spiral(
+    t_begin_s: float,
+    start: TrajEval,
+    *,
+    sideways: bool,
+    clockwise: bool,
+    angle_rad: float,
+    radius0_m: float,
+    radius_f_m: float,
+    ascent_m: float,
+    duration_s: float,
+) -> Piecewise:
+    """The HL commander's spiral (planner.c): an arc of ``angle_rad`` (at most one turn) about a
+    centre beside the current setpoint, the radius changing linearly from ``radius0_m`` to
+    ``radius_f_m`` and the height by ``ascent_m``, the yaw turning with it: nose first, or
+    ``sideways`` (the nose towards the centre when turning clockwise, away from it otherwise).
+
+    As the firmware, only the two ends are exact: one degree-7 piece joins the spiral's
+    position, velocity and acceleration at the start (the current setpoint's position and yaw;
+    its velocity is the spiral's, not the setpoint's) to those at the end.
+    """
+    angle_rad = max(-2 * math.pi, min(2 * math.pi, angle_rad))
+    r0, rf = max(0.0, radius0_m), max(0.0, radius_f_m)
+    sense = 1.0 if clockwise else -1.0
+    omega = -sense * angle_rad / duration_s  # yaw (and radial angle) rate
+    dr = (rf - r0) / duration_s
+    dz = ascent_m / duration_s
+    yaw0 = _normalize_rad(start.yaw_rad)
+    yaw_f = yaw0 + omega * duration_s
+    # The drone sits at sense * r * e(yaw) from the centre: e points 90 degrees left of the
+    # nose when flying nose first, straight behind it when flying sideways.
+    offset = math.pi if sideways else math.pi / 2
+
+    def kinematics(r: float, yaw: float) -> tuple[Vec, Vec, Vec]:
+        e = (math.cos(yaw + offset), math.sin(yaw + offset))
+        n = (-e[1], e[0])  # de/dyaw
+        rel = (sense * r * e[0], sense * r * e[1], 0.0)
+        vel = (sense * (dr * e[0] + r * omega * n[0]), sense * (dr * e[1] + r * omega * n[1]), dz)
+        acc = (
+            sense * (2 * dr * omega * n[0] - r * omega**2 * e[0]),
+            sense * (2 * dr * omega * n[1] - r * omega**2 * e[1]),
+            0.0,
+        )
+        return rel, vel, acc
+
+    rel0, vel0, acc0 = kinematics(r0, yaw0)
+    rel_f, vel_f, acc_f = kinematics(rf, yaw_f)
+    centre = (start.pos[0] - rel0[0], start.pos[1] - rel0[1], start.pos[2])
+    end = (centre[0] + rel_f[0], centre[1] + rel_f[1], start.pos[2] + ascent_m)
+    polys = [
+        poly7_nojerk(duration_s, p0, v0, a0, p1, v1, a1)
+        for p0, v0, a0, p1, v1, a1 in zip(start.pos, vel0, acc0, end, vel_f, acc_f)
+    ]
+    yaw = poly7_nojerk(duration_s, yaw0, omega, 0.0, yaw_f, omega, 0.0)
+    return Piecewise([Piece(duration_s, polys[0], polys[1], polys[2], yaw)], t_begin_s)
 
 
 def at_rest(pos: Vec, yaw_rad: float, vel: Vec = (0.0, 0.0, 0.0)) -> TrajEval:

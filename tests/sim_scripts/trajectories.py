@@ -1,5 +1,7 @@
-"""Upload a poly4d and a compressed trajectory, fly both with the high-level commander."""
+"""Upload a poly4d and a compressed trajectory, fly both with the high-level commander, then
+a spiral."""
 
+import math
 import sys
 import time
 
@@ -29,7 +31,7 @@ if __name__ == "__main__":
         cf = scf.cf
         track = []
         conf = LogConfig(name="pos", period_in_ms=50)
-        for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z"):
+        for name in ("stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "stateEstimate.yaw"):
             conf.add_variable(name)
         conf.data_received_cb.add_callback(lambda t, d, c: track.append(tuple(d.values())))
         cf.log.add_config(conf)
@@ -59,6 +61,10 @@ if __name__ == "__main__":
         hl.start_trajectory(2, 1.0, relative_position=True)
         time.sleep(2.5)
         print("after compressed", " ".join(f"{v:.2f}" for v in track[-1]))
+        # Half a turn to the left, radius 0.25 m, 0.2 m up, in 3 s.
+        hl.spiral(math.pi, 0.25, 0.25, 0.2, 3.0)
+        time.sleep(3.5)
+        print("after spiral", " ".join(f"{v:.2f}" for v in track[-1]))
         hl.land(0.0, 1.5)
         time.sleep(2.0)
         hl.stop()

@@ -1,0 +1,99 @@
+"""The high-level commander's planned pieces (sim/trajectory.py): the spiral.
+
+The firmware plans a spiral as one degree-7 piece between the spiral's exact states at its two
+ends; these tests check those ends against the geometry of the arc, and that a simulated drone
+given the spiral command (the byte layout cflib sends) flies it.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from groundstation.sim import protocol as P
+from groundstation.sim import trajectory as tr
+from groundstation.sim.settings import SimSettings
+from groundstation.sim.world import SimWorld
+
+
+def spiral(**kw: float | bool) -> tr.Piecewise:
+    args: dict = {
+        "sideways": False,
+        "clockwise": False,
+        "angle_rad": math.pi / 2,
+        "radius0_m": 0.5,
+        "radius_f_m": 0.5,
+        "ascent_m": 0.0,
+        "duration_s": 4.0,
+    }
+    args.update(kw)
+    return tr.plan_spiral(10.0, tr.at_rest((1.0, 2.0, 1.0), 0.0), **args)
+
+
+def test_quarter_turn_left_nose_first_ends_on_the_arc_facing_along_it():
+    traj = spiral()
+    start, end = traj.eval(10.0), traj.eval(14.0)
+    # Turning left (counter-clockwise) about a centre 0.5 m to the left of the nose.
+    assert start.pos == pytest.approx((1.0, 2.0, 1.0))
+    assert end.pos == pytest.approx((1.5, 2.5, 1.0), abs=1e-9)
+    assert end.yaw_rad == pytest.approx(math.pi / 2)
+    speed = 0.5 * (math.pi / 2) / 4.0
+    assert start.vel == pytest.approx((speed, 0.0, 0.0), abs=1e-9)  # along the nose
+    assert end.vel == pytest.approx((0.0, speed, 0.0), abs=1e-9)
+    assert end.yaw_rate_rps == pytest.approx(math.pi / 8, rel=1e-3)
+    # Centripetal acceleration towards the centre (1.0, 2.5) at both ends.
+    assert start.acc == pytest.approx((0.0, speed**2 / 0.5, 0.0), abs=1e-9)
+    assert end.acc == pytest.approx((-(speed**2) / 0.5, 0.0, 0.0), abs=1e-9)
+    assert traj.finished(14.0) and not traj.finished(13.9)
+
+
+def test_clockwise_sideways_growing_and_climbing():
+    traj = spiral(clockwise=True, sideways=True, radius_f_m=1.0, ascent_m=0.4)
+    end = traj.eval(14.0)
+    # Clockwise and sideways: the nose points at the centre, 0.5 m ahead at (1.5, 2.0); a
+    # quarter turn to the right later the drone is 1.0 m from it, facing it, 0.4 m higher.
+    assert end.pos == pytest.approx((1.5, 3.0, 1.4), abs=1e-9)
+    assert end.yaw_rad == pytest.approx(-math.pi / 2)
+    assert end.vel[2] == pytest.approx(0.1)
+
+
+def test_angle_is_saturated_at_one_turn_and_a_turn_closes():
+    traj = spiral(angle_rad=3 * math.pi)
+    assert traj.eval(14.0).pos == pytest.approx((1.0, 2.0, 1.0), abs=1e-9)
+    assert traj.eval(14.0).yaw_rad == pytest.approx(2 * math.pi)
+    assert traj.eval(12.0).pos[1] > 2.5  # halfway round, on the far side of the centre
+
+
+def test_the_simulated_drone_flies_a_spiral_command():
+    world = SimWorld(SimSettings())
+    world.advance(0.1)
+    takeoff = struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0)
+    world.send_crtp(P.Port.SETPOINT_HL, 0, takeoff)
+    world.advance(3.0)
+    x0, y0 = world.drone.body.x, world.drone.body.y
+    # cflib's layout: group mask, sideways, clockwise, angle, r0, rF, ascent, duration.
+    half_turn = struct.pack("<BBBBfffff", P.HL_SPIRAL, 0, 0, 0, math.pi, 0.3, 0.3, 0.2, 4.0)
+    replies: list[bytes] = []
+    downlink = world.firmware._send
+
+    def record(header: int, data: bytes) -> bool:
+        replies.append(data)
+        return downlink(header, data)
+
+    world.firmware._send = record
+    world.send_crtp(P.Port.SETPOINT_HL, 0, half_turn)
+    world.advance(5.5)
+    assert bytes([P.HL_SPIRAL, 0, 0, 0]) in replies  # the command's first bytes, result 0
+    b = world.drone.body
+    assert math.hypot(b.x - x0, b.y - (y0 + 0.6)) < 0.05  # across the 0.3 m circle
+    assert b.z == pytest.approx(1.0, abs=0.03)
+    assert abs(abs(b.yaw_deg) - 180.0) < 5.0
+
+
+def test_a_spiral_of_no_duration_is_refused():
+    world = SimWorld(SimSettings())
+    world.advance(0.1)
+    bad = struct.pack("<BBBBfffff", P.HL_SPIRAL, 0, 0, 0, math.pi, 0.3, 0.3, 0.0, 0.0)
+    assert world.firmware.hl.handle(bad, world.time_s) == P.EINVAL
