@@ -36,18 +36,25 @@ async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
     return out
 
 
-def record_captures(cam: SimCamera) -> list[tuple[Frame, int]]:
+def record_captures(cam: SimCamera) -> list[tuple[Frame, int, int]]:
     """Every frame the camera delivers (a slow consumer may miss some in the newest-frame slot),
-    with the count of capture slots skipped so far (rendering fell behind the clock)."""
-    produced: list[tuple[Frame, int]] = []
+    with the capture slots lost so far: skipped (rendering fell behind the clock on a loaded
+    machine) and dropped (faults)."""
+    produced: list[tuple[Frame, int, int]] = []
     put = cam.slot.put
 
     def spy(frame: Frame) -> None:
-        produced.append((frame, cam.frames_skipped))
+        produced.append((frame, cam.frames_skipped, cam.frames_dropped))
         put(frame)
 
     cam.slot.put = spy  # type: ignore[method-assign]
     return produced
+
+
+def slots_between(produced: list[tuple[Frame, int, int]]) -> np.ndarray:
+    """Capture slots from each delivered frame to the next: 1 + those skipped or dropped."""
+    lost = [skipped + dropped for _, skipped, dropped in produced]
+    return np.array([1 + b - a for a, b in itertools.pairwise(lost)])
 
 
 async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
@@ -74,12 +81,10 @@ async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
         assert f.truth.as_array() == pytest.approx(truth_then.as_array())
     # Captures sit on the frame-rate grid: one period apart, except where the renderer fell
     # behind the clock (a loaded machine) and skipped to the newest slot, each skip counted.
-    assert [f.index for f, _ in produced] == list(range(1, len(produced) + 1))
+    assert [f.index for f, _, _ in produced] == list(range(1, len(produced) + 1))
     assert cam.frames_missed == 0
-    stamps = [f.capture_time_s for f, _ in produced]
-    skipped = [n for _, n in produced]
-    slots = [1 + b - a for a, b in itertools.pairwise(skipped)]
-    assert np.diff(stamps) == pytest.approx(np.array(slots) * period, abs=1e-6)
+    stamps = [f.capture_time_s for f, _, _ in produced]
+    assert np.diff(stamps) == pytest.approx(slots_between(produced) * period, abs=1e-6)
     assert [f.index for f, _, _ in got] == sorted({f.index for f, _, _ in got})
     # 1.2 m up, gear at +3.5 cm: the target is ~76.5 cm above the gear.
     assert got[-1][0].truth.z_cm == pytest.approx(76.5, abs=1.0)
@@ -140,6 +145,7 @@ async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock():
 
 async def test_drop_and_freeze_on_demand():
     world, cam = make()
+    produced = record_captures(cam)
     world.start()
     try:
         async with cam:
@@ -147,20 +153,27 @@ async def test_drop_and_freeze_on_demand():
             cam.drop_next(3)
             after_drop = await frames(cam, 3, before.index)
             cam.freeze_next(2)
-            frozen = await frames(cam, 4, after_drop[-1].index)
+            await frames(cam, 4, after_drop[-1].index)
     finally:
         world.stop()
     period = 1.0 / cam.frame_rate_hz
-    stamps = [before.capture_time_s] + [f.capture_time_s for f in after_drop]
-    gaps = np.round(np.diff(stamps) / period).astype(int).tolist()
-    assert sorted(gaps) == [1, 1, 4]  # three consecutive capture slots went missing
+    assert [f.index for f, _, _ in produced] == list(range(1, len(produced) + 1))
+    # Every capture slot is accounted for: delivered, skipped (a loaded machine) or dropped.
+    stamps = [f.capture_time_s for f, _, _ in produced]
+    assert np.diff(stamps) == pytest.approx(slots_between(produced) * period, abs=1e-6)
+    # Three consecutive capture slots were dropped, between two delivered frames.
     assert cam.frames_dropped == 3 and cam.frames_missed == 3
-    # Two frames repeat the image before them with fresh timestamps.
-    images = [after_drop[-1]] + frozen
+    dropped = np.diff([d for _, _, d in produced])
+    assert sorted(dropped.tolist())[-2:] == [0, 3]
+    (gap,) = np.flatnonzero(dropped)
+    assert produced[gap][0].index >= before.index
+    # Two consecutive frames repeat the image before them, with fresh timestamps.
+    images = [f for f, _, _ in produced]
     repeats = [
         i for i in range(1, len(images)) if np.array_equal(images[i].image, images[i - 1].image)
     ]
     assert len(repeats) == 2 and repeats[1] == repeats[0] + 1
+    assert images[repeats[0]].index > after_drop[-1].index
     assert cam.frames_frozen == 2 and cam.frozen_indices == [images[i].index for i in repeats]
     assert all(images[i].capture_time_s > images[i - 1].capture_time_s for i in repeats)
     # Sensor noise makes every rendered frame differ from the one before.
