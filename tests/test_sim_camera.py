@@ -27,7 +27,7 @@ def make(**sim) -> tuple[SimWorld, SimCamera]:
     return world, SimCamera.from_profile(world, profile)
 
 
-async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
+async def frames(cam: SimCamera, n: int, after: int = 0) -> list[Frame]:
     out, last = [], after
     for _ in range(n):
         f = await asyncio.wait_for(cam.next_frame(last), 5.0)
@@ -57,7 +57,7 @@ def slots_between(produced: list[tuple[Frame, int, int]]) -> np.ndarray:
     return np.array([1 + b - a for a, b in itertools.pairwise(lost)])
 
 
-async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
+async def test_frames_carry_the_truth_at_capture_time_and_arrive_late() -> None:
     world, cam = make(camera_latency_ms=60.0)
     produced = record_captures(cam)
     world.start()
@@ -87,10 +87,11 @@ async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
     assert np.diff(stamps) == pytest.approx(slots_between(produced) * period, abs=1e-6)
     assert [f.index for f, _, _ in got] == sorted({f.index for f, _, _ in got})
     # 1.2 m up, gear at +3.5 cm: the target is ~76.5 cm above the gear.
-    assert got[-1][0].truth.z_cm == pytest.approx(76.5, abs=1.0)
+    last_truth = got[-1][0].truth
+    assert last_truth is not None and last_truth.z_cm == pytest.approx(76.5, abs=1.0)
 
 
-async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock():
+async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock() -> None:
     # The physics thread is descheduled (as on a loaded machine) while a capture slot falls
     # due: a frame must show, and carry the truth of, its capture time, not the last pose
     # computed before it, so the camera waits for the physics to get there.
@@ -143,7 +144,7 @@ async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock():
     assert any(f.capture_time_s == pytest.approx(pending_s) for f, _ in simulated_at_put)
 
 
-async def test_drop_and_freeze_on_demand():
+async def test_drop_and_freeze_on_demand() -> None:
     world, cam = make()
     produced = record_captures(cam)
     world.start()
@@ -181,7 +182,7 @@ async def test_drop_and_freeze_on_demand():
     assert not np.array_equal(fresh.image, images[repeats[1]].image)
 
 
-def test_drop_and_freeze_rates_and_bursts():
+def test_drop_and_freeze_rates_and_bursts() -> None:
     _, cam = make(
         camera_drop_rate=0.2,
         camera_drop_burst_rate=0.02,
@@ -202,7 +203,7 @@ def test_drop_and_freeze_rates_and_bursts():
         cam.set_faults(drop_rate=1.5)
 
 
-def test_motion_blur_follows_image_motion():
+def test_motion_blur_follows_image_motion() -> None:
     world, cam = make()
     world.advance(0.5)
     still = cam.motion_blur_px(world.time_s - 0.05)
@@ -217,7 +218,7 @@ def test_motion_blur_follows_image_motion():
     assert np.hypot(*moving) == pytest.approx(expected, rel=0.35)
 
 
-def test_rendered_target_sits_where_the_true_pose_projects_it():
+def test_rendered_target_sits_where_the_true_pose_projects_it() -> None:
     world, cam = make(camera_noise_sigma=1.0)
     world.advance(0.5)
     t = world.time_s - 0.01
@@ -225,7 +226,7 @@ def test_rendered_target_sits_where_the_true_pose_projects_it():
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_1000)
     corners, ids, _ = cv2.aruco.ArucoDetector(dictionary).detectMarkers(image)
     assert ids is not None and 997 in ids.ravel()
-    found = corners[list(ids.ravel()).index(997)].reshape(4, 2).mean(axis=0)
+    found = corners[ids.ravel().tolist().index(997)].reshape(4, 2).mean(axis=0)
     _, t_ct = target_in_camera(world.pose_at(t), world.target_pose, cam.mount)
     expected = cam.calibration.project_points(t_ct.reshape(1, 3))[0]
     assert np.hypot(*(found - expected)) < 2.0

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def workdir(tmp_path_factory) -> Path:
+def workdir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return tmp_path_factory.mktemp("scripts")  # shared ./cache: later connects skip the TOCs
 
 
@@ -44,26 +44,32 @@ def numbers(line: str) -> list[float]:
     return [float(v) for v in re.findall(r"-?\d+\.\d+", line)]
 
 
+def found(pattern: str, text: str) -> str:
+    match = re.search(pattern, text)
+    assert match is not None, f"no {pattern!r} in:\n{text}"
+    return match.group(1)
+
+
 def line_of(out: str, prefix: str) -> str:
     lines = [ln for ln in out.splitlines() if ln.startswith(prefix)]
     assert lines, f"no line starting with {prefix!r} in:\n{out}"
     return lines[-1]
 
 
-def test_logging_parameters_and_unknown_names(workdir):
+def test_logging_parameters_and_unknown_names(workdir: Path) -> None:
     out = run(workdir, "log_and_params.py", "--uri", "sim://")
     log = line_of(out, "log ")
-    vbat = float(re.search(r"pm\.vbat=([\d.]+)", log).group(1))
+    vbat = float(found(r"pm\.vbat=([\d.]+)", log))
     assert 3.0 < vbat < 4.3
     groups = numbers(line_of(out, "toc").replace(" ", " 0.0 ")) or [0]
-    assert "toc" in out and int(re.search(r"toc (\d+)", out).group(1)) > 40
+    assert "toc" in out and int(found(r"toc (\d+)", out)) > 40
     assert line_of(out, "led.bitmask").endswith("129")
     assert "not in param TOC" in line_of(out, "unknown param:")
     assert line_of(out, "stored") == "stored [True]"
     assert groups
 
 
-def test_memories_eeprom_config_and_no_decks(workdir):
+def test_memories_eeprom_config_and_no_decks(workdir: Path) -> None:
     out = run(workdir, "memories.py", "--uri", "sim://mems?")
     types = [ln.split()[2] for ln in out.splitlines() if ln.startswith("mem ")]
     assert types == ["0x0", "0x12", "0x15", "0x19", "0x20"]  # EEPROM, trajectory, tester, decks
@@ -74,7 +80,7 @@ def test_memories_eeprom_config_and_no_decks(workdir):
     assert line_of(out, "bcFlow2") == "bcFlow2 0"
 
 
-def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(workdir):
+def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(workdir: Path) -> None:
     out = run(workdir, "trajectories.py", "--uri", "sim://traj?")
     x1, _, z1, _ = numbers(line_of(out, "after poly4d"))
     x2, y2, z2, _ = numbers(line_of(out, "after compressed"))
@@ -88,7 +94,7 @@ def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(work
     assert "end: on the floor" in out and "crashed" not in out
 
 
-def test_motion_and_position_commanders(workdir):
+def test_motion_and_position_commanders(workdir: Path) -> None:
     out = run(workdir, "commanders.py", "--uri", "sim://cmd?")
     assert "motion commander done" in out and "position commander done" in out
     x, y, z = numbers(line_of(out, "reached"))
@@ -97,7 +103,7 @@ def test_motion_and_position_commanders(workdir):
     assert "end: on the floor" in report and "max height 0.6" in report
 
 
-def test_extpos_is_fused_and_initial_position_applied_on_reset(workdir):
+def test_extpos_is_fused_and_initial_position_applied_on_reset(workdir: Path) -> None:
     out = run(workdir, "extpos.py", "--uri", "sim://ext?extpos_source=radio")
     reset = dict(re.findall(r"(\S+)=(-?[\d.]+)", line_of(out, "reset")))
     fed = dict(re.findall(r"(\S+)=(-?[\d.]+)", line_of(out, "fed")))
@@ -110,14 +116,14 @@ def test_extpos_is_fused_and_initial_position_applied_on_reset(workdir):
     assert float(unfed["kalman.varPX"]) > 10 * float(fed["kalman.varPX"])  # no feed: it grows
 
 
-def test_console_prints_the_lock_and_a_low_stop_is_a_hard_landing(workdir):
+def test_console_prints_the_lock_and_a_low_stop_is_a_hard_landing(workdir: Path) -> None:
     out = run(workdir, "console_lock.py", "--uri", "sim://console?")
     assert "console: SUP: Locked, reboot required" in out
     assert "hard landing" in out and "crashed" not in out
     assert line_of(out, "supervisor locked") == "supervisor locked True"
 
 
-def test_swarm_of_radio_uris_in_radio_mode(workdir):
+def test_swarm_of_radio_uris_in_radio_mode(workdir: Path) -> None:
     out = run(workdir, "swarm.py", "--radio", timeout_s=240)
     assert "swarm done 2" in out
     reports = [ln for ln in out.splitlines() if ln.startswith("[sim] sim://radio-")]
@@ -126,7 +132,9 @@ def test_swarm_of_radio_uris_in_radio_mode(workdir):
         assert "max height 0.5" in report and "end: on the floor" in report
 
 
-def test_scan_lists_the_default_world_and_bad_uris_are_refused(workdir, tmp_path):
+def test_scan_lists_the_default_world_and_bad_uris_are_refused(
+    workdir: Path, tmp_path: Path
+) -> None:
     script = tmp_path / "scan.py"
     script.write_text(
         "import cflib.crtp\ncflib.crtp.init_drivers()\n"

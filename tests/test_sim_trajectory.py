@@ -18,21 +18,29 @@ from groundstation.sim.settings import SimSettings
 from groundstation.sim.world import SimWorld
 
 
-def spiral(**kw: float | bool) -> tr.Piecewise:
-    args: dict = {
-        "sideways": False,
-        "clockwise": False,
-        "angle_rad": math.pi / 2,
-        "radius0_m": 0.5,
-        "radius_f_m": 0.5,
-        "ascent_m": 0.0,
-        "duration_s": 4.0,
-    }
-    args.update(kw)
-    return tr.plan_spiral(10.0, tr.at_rest((1.0, 2.0, 1.0), 0.0), **args)
+def spiral(
+    *,
+    sideways: bool = False,
+    clockwise: bool = False,
+    angle_rad: float = math.pi / 2,
+    radius_f_m: float = 0.5,
+    ascent_m: float = 0.0,
+) -> tr.Piecewise:
+    """A 4 s spiral from (1, 2, 1), yaw 0, starting at radius 0.5 m."""
+    return tr.plan_spiral(
+        10.0,
+        tr.at_rest((1.0, 2.0, 1.0), 0.0),
+        sideways=sideways,
+        clockwise=clockwise,
+        angle_rad=angle_rad,
+        radius0_m=0.5,
+        radius_f_m=radius_f_m,
+        ascent_m=ascent_m,
+        duration_s=4.0,
+    )
 
 
-def test_quarter_turn_left_nose_first_ends_on_the_arc_facing_along_it():
+def test_quarter_turn_left_nose_first_ends_on_the_arc_facing_along_it() -> None:
     traj = spiral()
     start, end = traj.eval(10.0), traj.eval(14.0)
     # Turning left (counter-clockwise) about a centre 0.5 m to the left of the nose.
@@ -49,7 +57,7 @@ def test_quarter_turn_left_nose_first_ends_on_the_arc_facing_along_it():
     assert traj.finished(14.0) and not traj.finished(13.9)
 
 
-def test_clockwise_sideways_growing_and_climbing():
+def test_clockwise_sideways_growing_and_climbing() -> None:
     traj = spiral(clockwise=True, sideways=True, radius_f_m=1.0, ascent_m=0.4)
     end = traj.eval(14.0)
     # Clockwise and sideways: the nose points at the centre, 0.5 m ahead at (1.5, 2.0); a
@@ -59,14 +67,14 @@ def test_clockwise_sideways_growing_and_climbing():
     assert end.vel[2] == pytest.approx(0.1)
 
 
-def test_angle_is_saturated_at_one_turn_and_a_turn_closes():
+def test_angle_is_saturated_at_one_turn_and_a_turn_closes() -> None:
     traj = spiral(angle_rad=3 * math.pi)
     assert traj.eval(14.0).pos == pytest.approx((1.0, 2.0, 1.0), abs=1e-9)
     assert traj.eval(14.0).yaw_rad == pytest.approx(2 * math.pi)
     assert traj.eval(12.0).pos[1] > 2.5  # halfway round, on the far side of the centre
 
 
-def test_the_simulated_drone_flies_a_spiral_command():
+def test_the_simulated_drone_flies_a_spiral_command() -> None:
     world = SimWorld(SimSettings())
     world.advance(0.1)
     takeoff = struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0)
@@ -92,7 +100,7 @@ def test_the_simulated_drone_flies_a_spiral_command():
     assert abs(abs(b.yaw_deg) - 180.0) < 5.0
 
 
-def test_a_spiral_of_no_duration_is_refused():
+def test_a_spiral_of_no_duration_is_refused() -> None:
     world = SimWorld(SimSettings())
     world.advance(0.1)
     bad = struct.pack("<BBBBfffff", P.HL_SPIRAL, 0, 0, 0, math.pi, 0.3, 0.3, 0.0, 0.0)

@@ -18,6 +18,8 @@ import logging
 import re
 import threading
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 import cflib.crtp
 from cflib.crtp.crtpdriver import CRTPDriver
@@ -26,6 +28,13 @@ from cflib.crtp.exceptions import WrongUriType
 
 from groundstation.sim.registry import DEFAULT_NAME, SCHEME, registered_uris
 from groundstation.sim.uri import world_for_uri
+
+if TYPE_CHECKING:
+    from groundstation.sim.faults import SimLink
+    from groundstation.sim.world import SimWorld
+
+StatsCallback = Callable[[dict[str, float]], None]
+ErrorCallback = Callable[[str], None]
 
 log = logging.getLogger(__name__)
 
@@ -45,28 +54,33 @@ def radio_world_uri(uri: str, query: str = "") -> str:
     return f"{SCHEME}{name}?{query}"
 
 
-class SimDriver(CRTPDriver):
+class SimDriver(CRTPDriver):  # type: ignore[misc]  # cflib has no type information
     """One connection to one SimWorld (cflib instantiates a driver per ``open_link``)."""
 
     def __init__(self) -> None:
         super().__init__()
         self.needs_resending = True
         self.uri = ""
-        self.world = None
-        self.link = None
-        self._stats_cb = None
-        self._error_cb = None
+        self.world: SimWorld | None = None
+        self.link: SimLink | None = None
+        self._stats_cb: StatsCallback | None = None
+        self._error_cb: ErrorCallback | None = None
         self._closed = threading.Event()
         self._monitor: threading.Thread | None = None
-        self._held_send_lock = None
-        self._cf_send_lock = None
-        self._cf_owner = None
+        self._held_send_lock: Any = None  # cflib's Crazyflie._send_lock while we hold it
+        self._cf_send_lock: Any = None
+        self._cf_owner: Any = None  # the cflib Crazyflie this link belongs to
         self._radio_free_at = -float("inf")
         self.link_error: str | None = None
 
     # ---- CRTPDriver API -------------------------------------------------------------------
 
-    def connect(self, uri, radio_link_statistics_callback, link_error_callback):
+    def connect(
+        self,
+        uri: str,
+        radio_link_statistics_callback: StatsCallback | None,
+        link_error_callback: ErrorCallback | None,
+    ) -> None:
         if isinstance(uri, str) and uri.startswith(RADIO_SCHEME) and _radio_as_sim is not None:
             world = world_for_uri(radio_world_uri(uri, _radio_as_sim))
         elif not isinstance(uri, str) or not uri.startswith(SCHEME):
@@ -88,15 +102,15 @@ class SimDriver(CRTPDriver):
             _active[id(world)] = self
         if previous is not None and previous is not self:
             previous._closed.set()  # a newer connection to the same drone wins the radio
-        self.link.attach()
+        world.link.attach()
         self._closed.clear()
         self._monitor = threading.Thread(target=self._monitor_loop, name="sim-radio", daemon=True)
         self._monitor.start()
 
-    def send_packet(self, pk) -> bool:
+    def send_packet(self, pk: CRTPPacket) -> bool:
         """Hand a packet to the radio; blocks while the radio is still retrying the previous
         one (the Crazyradio driver's out-queue holds one packet), as cflib's send does."""
-        if self._closed.is_set() or self.link is None:
+        if self._closed.is_set() or self.link is None or self.world is None:
             return False
         clock = self.world.clock
         scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
@@ -109,7 +123,7 @@ class SimDriver(CRTPDriver):
         _, self._radio_free_at = self.link.send_up(pk.header, bytes(pk.data))
         return True
 
-    def receive_packet(self, wait=0):
+    def receive_packet(self, wait: float | None = 0) -> CRTPPacket | None:
         if self.link is None:
             return None
         if self._closed.is_set():
@@ -135,7 +149,7 @@ class SimDriver(CRTPDriver):
             if wait is not None and wait >= 0 and time.monotonic() >= deadline:
                 return None
 
-    def close(self):
+    def close(self) -> None:
         self._closed.set()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
@@ -148,13 +162,13 @@ class SimDriver(CRTPDriver):
             monitor.join(timeout=1.0)
         self._guard_cflib_link_reset()  # last: cflib drops its reference right after this
 
-    def get_status(self):
+    def get_status(self) -> str:
         return "Simulated Crazyflie (groundstation.sim)"
 
-    def get_name(self):
+    def get_name(self) -> str:
         return "sim"
 
-    def scan_interface(self, address=None):
+    def scan_interface(self, address: int | None = None) -> list[list[str]]:
         """Every registered world, and the default one (always reachable: it is created on
         first connect, like a Crazyflie that is switched on)."""
         uris = registered_uris()
@@ -165,10 +179,10 @@ class SimDriver(CRTPDriver):
             uris.append(f"{RADIO_SCHEME}0/80/2M/{address if address else 0xE7E7E7E7E7:X}")
         return [[uri, "simulated Crazyflie"] for uri in uris]
 
-    def enum(self):
+    def enum(self) -> list[list[str]]:
         return self.scan_interface()
 
-    def get_help(self):
+    def get_help(self) -> str:
         return (
             "sim://, sim://default, sim://<name> (registered) or sim://<name>?<setting>=<value>&..."
             " (a new world with those SimSettings), see docs/simulator.md"
@@ -178,6 +192,8 @@ class SimDriver(CRTPDriver):
 
     def _monitor_loop(self) -> None:
         world, link = self.world, self.link
+        if world is None or link is None:
+            return
         clock = world.clock
         scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
         period_wall = min(max(STATS_PERIOD_CLOCK_S / scale, 0.002), 0.05)
@@ -197,7 +213,7 @@ class SimDriver(CRTPDriver):
             stats = link.stats()
             wall = time.monotonic()
             span = max(wall - last_wall, 1e-6)
-            report = {"link_quality": stats.quality_pct}
+            report: dict[str, float] = {"link_quality": stats.quality_pct}
             if stats.up:
                 report["uplink_rssi"] = abs(link.rssi_dbm)
             up = stats.up_sent - last.up_sent

@@ -564,9 +564,10 @@ class SimFirmware:
         if ch != P.LOG_CH_SETTINGS:
             return
         cmd = data[0]
-        reply = lambda block_id, err: self.send(
-            P.Port.LOGGING, P.LOG_CH_SETTINGS, bytes([cmd, block_id, err])
-        )
+
+        def reply(block_id: int, err: int) -> None:
+            self.send(P.Port.LOGGING, P.LOG_CH_SETTINGS, bytes([cmd, block_id, err]))
+
         if cmd == P.LOG_RESET:
             self.log_blocks.clear()
             reply(0, 0)
@@ -612,9 +613,10 @@ class SimFirmware:
                 return P.ENOMEM
             block = LogBlock(block_id, [])
         else:
-            block = self.log_blocks.get(block_id)
-            if block is None:
+            existing = self.log_blocks.get(block_id)
+            if existing is None:
                 return P.ENOENT
+            block = existing
         step = 3 if v2 else 2
         ops: list[tuple[int, int]] = []
         for i in range(0, len(body) - step + 1, step):

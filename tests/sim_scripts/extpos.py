@@ -12,7 +12,7 @@ from cflib.utils import uri_helper
 uri = uri_helper.uri_from_env(default="radio://0/80/2M/E7E7E7E7E7")
 
 
-def snapshot(scf, label):
+def snapshot(scf: SyncCrazyflie, label: str) -> None:
     conf = LogConfig(name="k", period_in_ms=20)
     for name in ("kalman.stateX", "kalman.stateY", "kalman.varPX", "locSrv.x"):
         conf.add_variable(name)

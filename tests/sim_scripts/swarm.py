@@ -4,11 +4,12 @@ import time
 
 import cflib.crtp
 from cflib.crazyflie.swarm import CachedCfFactory, Swarm
+from cflib.crazyflie.syncCrazyflie import SyncCrazyflie
 
 uris = ["radio://0/80/2M/E7E7E7E701", "radio://0/80/2M/E7E7E7E702"]
 
 
-def fly(scf):
+def fly(scf: SyncCrazyflie) -> None:
     hl = scf.cf.high_level_commander
     scf.cf.supervisor.send_arming_request(True)
     time.sleep(0.5)
