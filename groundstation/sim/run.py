@@ -30,6 +30,7 @@ import os
 import runpy
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -40,6 +41,16 @@ from groundstation.sim.uri import SimUriError, parse, settings_from
 from groundstation.sim.world import SimWorld
 
 REPORT_PERIOD_S = 0.05
+SETTLE_MAX_S = 4.0  # how long --report lets the firmware finish what the script left it doing
+# Supervisor states a drone passes through on its own (landing, reset, level-out, free fall).
+TRANSIENT_STATES = {
+    "PRE_FLIGHT_CHECKS_PASSED",
+    "ARMING",
+    "LANDED",
+    "RESET",
+    "WARNING_LEVEL_OUT",
+    "EXCEPT_FREE_FALL",
+}
 
 
 @dataclass
@@ -96,15 +107,21 @@ class Reporter:
             track.xy_max[i] = max(track.xy_max[i], pos[i])
 
     def print(self, out: TextIO) -> None:
+        worlds = [(uri, w) for uri in registered_uris() if isinstance(w := lookup(uri), SimWorld)]
+        at_exit = {uri: world.firmware.supervisor.state for uri, world in worlds}
+        # As a real drone's firmware, the simulated one goes on after the script ends (landed
+        # -> reset -> ready, or a stream that stopped -> level-out -> locked): report where it
+        # settles, not a snapshot of the way there.
+        deadline = time.monotonic() + SETTLE_MAX_S
+        while any(_transient(w) for _, w in worlds) and time.monotonic() < deadline:
+            time.sleep(REPORT_PERIOD_S)
         self._stop.set()
         self._thread.join(timeout=1.0)
-        for uri in registered_uris():
-            world = lookup(uri)
-            if not isinstance(world, SimWorld):
-                continue
+        for uri, world in worlds:
             track = self.tracks.get(uri, Track())
             t, fw = world.truth(), world.firmware
             state = fw.supervisor.state
+            then = "" if at_exit[uri] == state else f" ({at_exit[uri].name.lower()} at exit)"
             end = (
                 "crashed"
                 if world.crashed
@@ -121,7 +138,8 @@ class Reporter:
                 f"[sim] {uri}: {track.airborne_s:.1f} s airborne, max height {track.max_z_m:.2f}"
                 f" m, path {track.path_m:.2f} m, x/y span {span[0]:.2f} x {span[1]:.2f} m; "
                 f"end: {end} at ({t.x_m:.2f}, {t.y_m:.2f}, {t.z_m:.2f}), supervisor "
-                f"{state.name.lower()}, motors {'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
+                f"{state.name.lower()}{then}, motors "
+                f"{'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
                 file=out,
             )
             if world.stats.lag_skips:
@@ -137,6 +155,19 @@ class Reporter:
                 )
             for line in fw.console.history:
                 print(f"[sim]   console: {line.rstrip()}", file=out)
+
+
+def _transient(world: SimWorld) -> bool:
+    """The firmware is still on its way somewhere (see TRANSIENT_STATES): flying with the
+    motors off, a stream that stopped, or one of those states."""
+    fw = world.firmware
+    state = fw.supervisor.state.name
+    if state in TRANSIENT_STATES:
+        return True
+    if state == "FLYING":
+        stream_stopped = fw.commander.setpoint_age_s(world.clock.now()) > 0.3
+        return world.drone.body.thrust_cmd <= 0 or stream_stopped
+    return False
 
 
 def _parser() -> argparse.ArgumentParser:
