@@ -136,7 +136,7 @@ def test_position_setpoints_through_cflib_move_the_drone(make_world, toc_cache):
         t = world.truth()
         assert (t.x_m, t.y_m, t.z_m) == pytest.approx((0.3, 0.2, 0.7), abs=0.02)
         assert t.yaw_deg == pytest.approx(45.0, abs=3.0)
-        # Land cleanly before the link closes (close_link sends a zero-thrust setpoint).
+        # Stop cleanly before the link closes (or the watchdog locks the drone).
         cf.commander.send_stop_setpoint()
         cf.commander.send_notify_setpoint_stop()
 
@@ -295,9 +295,27 @@ def test_unknown_world_fails_with_a_clear_message(toc_cache):
     assert "no simulated world is registered as 'sim://no-such-world'" in failed[0]
 
 
-def test_close_link_while_flying_drops_the_drone(make_world, toc_cache):
-    """cflib's close_link sends a zero-thrust RPYT setpoint: a flying drone stops and falls."""
+def test_close_link_parting_setpoint_never_leaves_the_radio(make_world, toc_cache):
+    """cflib's close_link hands a zero-thrust setpoint to the driver and closes at once; the
+    Crazyradio driver empties its out-queue on close, so it never reaches the drone. A drone
+    hovering under the high-level commander goes on hovering; one flown by a stream levels
+    out, then locks and falls, on the supervisor's watchdog alone."""
     world, uri = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True)
     with connect(uri, toc_cache):
         pass
-    assert wait_until(lambda: world.drone.body.z < 0.5, 3.0)
+    received = world.firmware.packets_by_port.get(P.Port.COMMANDER, 0)
+    t_closed = world.clock.now()
+    assert wait_until(lambda: world.clock.now() - t_closed > 1.0, 3.0)
+    assert world.firmware.packets_by_port.get(P.Port.COMMANDER, 0) == received == 0
+    assert world.drone.body.z == pytest.approx(1.0, abs=0.05)
+    assert world.firmware.supervisor.state == State.FLYING
+
+    streamed, uri = make_world(start_position_m=(0.0, 0.0, 1.0), start_flying=True)
+    with connect(uri, toc_cache) as scf:
+        for _ in range(25):
+            scf.cf.commander.send_position_setpoint(0.0, 0.0, 1.0, 0.0)
+            time.sleep(0.02)
+    assert wait_until(lambda: streamed.firmware.supervisor.state == State.WARNING_LEVEL_OUT, 3.0)
+    assert streamed.drone.body.z > 0.8  # levelling out, still in the air
+    assert wait_until(lambda: streamed.firmware.supervisor.state == State.LOCKED, 4.0)
+    assert wait_until(lambda: streamed.drone.body.z < 0.05, 3.0)

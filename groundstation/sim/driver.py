@@ -39,6 +39,9 @@ ErrorCallback = Callable[[str], None]
 log = logging.getLogger(__name__)
 
 STATS_PERIOD_CLOCK_S = 0.05
+# One Crazyradio transaction (packet out, ack back): the radio thread sends a packet handed to
+# the driver at its next transaction, and never once ``close()`` has begun.
+RADIO_TRANSACTION_WALL_S = 0.001
 SEND_TIMEOUT_WALL_S = 2.0  # the Crazyradio driver's out-queue put timeout
 _active_lock = threading.Lock()
 _active: dict[int, SimDriver] = {}  # id(world) -> the driver currently attached
@@ -150,12 +153,19 @@ class SimDriver(CRTPDriver):  # type: ignore[misc]  # cflib has no type informat
                 return None
 
     def close(self) -> None:
+        """Close as the Crazyradio driver does: its radio thread stops and the out-queue is
+        emptied, so packets handed over within the last radio transaction never leave. That
+        is the fate of the zero-thrust setpoint ``Crazyflie.close_link`` sends just before it
+        closes (and why Bitcraze's examples sleep before closing after their last packet)."""
         self._closed.set()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
             if mine:
                 del _active[id(self.world)]
-        if mine and self.link is not None:
+        if mine and self.link is not None and self.world is not None:
+            clock = self.world.clock
+            scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
+            self.link.take_back_up_since(clock.now() - RADIO_TRANSACTION_WALL_S * scale)
             self.link.detach()
         monitor, self._monitor = self._monitor, None
         if monitor is not None and monitor is not threading.current_thread():

@@ -32,7 +32,7 @@ class DelayLine:
 
     def __init__(self, clock: Clock):
         self._clock = clock
-        self._heap: list[tuple[float, int, RawPacket]] = []
+        self._heap: list[tuple[float, int, float, RawPacket]] = []  # (due, seq, put at, item)
         self._cond = threading.Condition()
         self._seq = itertools.count()
         self._last_due_s = -math.inf
@@ -42,15 +42,26 @@ class DelayLine:
             # A radio link keeps order: jitter may delay a packet but never lets one overtake.
             due_s = max(due_s, self._last_due_s)
             self._last_due_s = due_s
-            heapq.heappush(self._heap, (due_s, next(self._seq), item))
+            heapq.heappush(self._heap, (due_s, next(self._seq), self._clock.now(), item))
             self._cond.notify_all()
+
+    def discard_put_since(self, since_s: float) -> int:
+        """Take back the items put at or after clock time ``since_s`` and not yet due."""
+        with self._cond:
+            kept = [entry for entry in self._heap if entry[2] < since_s]
+            dropped = len(self._heap) - len(kept)
+            if dropped:
+                heapq.heapify(kept)
+                self._heap = kept
+                self._last_due_s = max((entry[0] for entry in kept), default=-math.inf)
+            return dropped
 
     def pop_due(self, now_s: float) -> list[RawPacket]:
         """Every item due by ``now_s``, oldest first, without blocking."""
         out: list[RawPacket] = []
         with self._cond:
             while self._heap and self._heap[0][0] <= now_s:
-                out.append(heapq.heappop(self._heap)[2])
+                out.append(heapq.heappop(self._heap)[3])
         return out
 
     def get(self, timeout_wall_s: float | None) -> RawPacket | None:
@@ -61,7 +72,7 @@ class DelayLine:
             while True:
                 now = self._clock.now()
                 if self._heap and self._heap[0][0] <= now:
-                    return heapq.heappop(self._heap)[2]
+                    return heapq.heappop(self._heap)[3]
                 wait: float | None = None
                 if self._heap:
                     wait = max((self._heap[0][0] - now) / scale, 1e-4)
@@ -267,6 +278,13 @@ class SimLink:
             return False, done
         self.uplink.put((header, bytes(data)), due)
         return True, done
+
+    def take_back_up_since(self, since_s: float) -> int:
+        """Packets handed to the radio at or after ``since_s`` that it had not yet sent never
+        leave (a driver closing with packets in its out-queue); returns how many."""
+        dropped = self.uplink.discard_put_since(since_s)
+        self.up_sent -= dropped
+        return dropped
 
     def send_down(self, header: int, data: bytes) -> bool:
         """Firmware -> cflib. Returns False when the packet was lost (or nobody listens)."""
