@@ -124,17 +124,18 @@ def test_null_packets_carry_rssi_when_idle():
     assert header == NULL_HEADER and data[0] == 0x01 and abs(data[1] - 52) <= 4
 
 
-def test_packets_not_yet_sent_can_be_taken_back_and_order_is_kept() -> None:
+def test_the_last_packet_not_yet_sent_can_be_taken_back() -> None:
     link, clock = make_link(radio_latency_ms=10.0)
     link.send_up(0x3C, b"\x01")
     clock.advance(0.004)
+    assert not link.take_back_last_up(clock.now() - 0.001)  # handed over too long ago
     link.send_up(0x3C, b"\x02")
     link.send_up(0x3C, b"\x03")
-    assert link.take_back_up_since(clock.now() - 0.001) == 2  # the two handed over last
+    assert link.take_back_last_up(clock.now() - 0.001)  # only the newest one
     link.send_up(0x3C, b"\x04")
     clock.advance(0.011)
-    assert link.pop_up(clock.now()) == [(0x3C, b"\x01"), (0x3C, b"\x04")]
-    assert link.stats().up_sent == 2
+    assert link.pop_up(clock.now()) == [(0x3C, b"\x01"), (0x3C, b"\x02"), (0x3C, b"\x04")]
+    assert link.stats().up_sent == 3
 
 
 def test_nothing_flows_while_detached():

@@ -39,8 +39,9 @@ ErrorCallback = Callable[[str], None]
 log = logging.getLogger(__name__)
 
 STATS_PERIOD_CLOCK_S = 0.05
-# One Crazyradio transaction (packet out, ack back): the radio thread sends a packet handed to
-# the driver at its next transaction, and never once ``close()`` has begun.
+# One Crazyradio transaction (packet out, ack back). The Crazyradio driver's out-queue holds one
+# packet; its radio thread takes it and sends it at the next transaction, unless ``close()``
+# has begun by then.
 RADIO_TRANSACTION_WALL_S = 0.001
 SEND_TIMEOUT_WALL_S = 2.0  # the Crazyradio driver's out-queue put timeout
 _active_lock = threading.Lock()
@@ -154,9 +155,10 @@ class SimDriver(CRTPDriver):  # type: ignore[misc]  # cflib has no type informat
 
     def close(self) -> None:
         """Close as the Crazyradio driver does: its radio thread stops and the out-queue is
-        emptied, so packets handed over within the last radio transaction never leave. That
-        is the fate of the zero-thrust setpoint ``Crazyflie.close_link`` sends just before it
-        closes (and why Bitcraze's examples sleep before closing after their last packet)."""
+        emptied, so the last packet handed over, if less than a radio transaction ago, never
+        leaves. That is the fate of the zero-thrust setpoint ``Crazyflie.close_link`` sends
+        just before it closes (and of a script's last packet when it closes right after it:
+        Bitcraze's examples sleep before closing)."""
         self._closed.set()
         with _active_lock:
             mine = self.world is not None and _active.get(id(self.world)) is self
@@ -165,7 +167,7 @@ class SimDriver(CRTPDriver):  # type: ignore[misc]  # cflib has no type informat
         if mine and self.link is not None and self.world is not None:
             clock = self.world.clock
             scale = max(float(getattr(clock, "scale", 1.0)), 1e-9)
-            self.link.take_back_up_since(clock.now() - RADIO_TRANSACTION_WALL_S * scale)
+            self.link.take_back_last_up(clock.now() - RADIO_TRANSACTION_WALL_S * scale)
             self.link.detach()
         monitor, self._monitor = self._monitor, None
         if monitor is not None and monitor is not threading.current_thread():

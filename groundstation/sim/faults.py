@@ -45,16 +45,18 @@ class DelayLine:
             heapq.heappush(self._heap, (due_s, next(self._seq), self._clock.now(), item))
             self._cond.notify_all()
 
-    def discard_put_since(self, since_s: float) -> int:
-        """Take back the items put at or after clock time ``since_s`` and not yet due."""
+    def discard_last_if_put_since(self, since_s: float) -> bool:
+        """Take back the newest item if it was put at or after clock time ``since_s``."""
         with self._cond:
-            kept = [entry for entry in self._heap if entry[2] < since_s]
-            dropped = len(self._heap) - len(kept)
-            if dropped:
-                heapq.heapify(kept)
-                self._heap = kept
-                self._last_due_s = max((entry[0] for entry in kept), default=-math.inf)
-            return dropped
+            if not self._heap:
+                return False
+            newest = max(self._heap, key=lambda entry: entry[1])
+            if newest[2] < since_s:
+                return False
+            self._heap.remove(newest)
+            heapq.heapify(self._heap)
+            self._last_due_s = max((entry[0] for entry in self._heap), default=-math.inf)
+            return True
 
     def pop_due(self, now_s: float) -> list[RawPacket]:
         """Every item due by ``now_s``, oldest first, without blocking."""
@@ -279,11 +281,11 @@ class SimLink:
         self.uplink.put((header, bytes(data)), due)
         return True, done
 
-    def take_back_up_since(self, since_s: float) -> int:
-        """Packets handed to the radio at or after ``since_s`` that it had not yet sent never
-        leave (a driver closing with packets in its out-queue); returns how many."""
-        dropped = self.uplink.discard_put_since(since_s)
-        self.up_sent -= dropped
+    def take_back_last_up(self, since_s: float) -> bool:
+        """The newest packet handed to the radio, if at or after ``since_s`` and not yet
+        sent, never leaves (a driver closing with it still in its out-queue)."""
+        dropped = self.uplink.discard_last_if_put_since(since_s)
+        self.up_sent -= int(dropped)
         return dropped
 
     def send_down(self, header: int, data: bytes) -> bool:
