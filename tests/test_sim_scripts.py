@@ -92,6 +92,10 @@ def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(work
     assert abs(yaw3) == pytest.approx(180.0, abs=5.0)
     assert numbers(line_of(out, "landed"))[2] < 0.05
     assert "end: on the floor" in out and "crashed" not in out
+    # Landed by the high-level commander and closed right away: cflib's parting zero setpoint
+    # never leaves the radio, so the drone is not locked; it settles ready to fly again.
+    report = line_of(out, "[sim] sim://traj")
+    assert "supervisor ready_to_fly" in report and "console: SUP: Locked" not in out
 
 
 def test_motion_and_position_commanders(workdir: Path) -> None:

@@ -41,7 +41,7 @@ from groundstation.sim.uri import SimUriError, parse, settings_from
 from groundstation.sim.world import SimWorld
 
 REPORT_PERIOD_S = 0.05
-SETTLE_MAX_S = 4.0  # how long --report lets the firmware finish what the script left it doing
+SETTLE_MAX_S = 6.0  # how long --report lets the firmware finish (landed 2 s + reset 3 s + checks)
 # Supervisor states a drone passes through on its own (landing, reset, level-out, free fall).
 TRANSIENT_STATES = {
     "PRE_FLIGHT_CHECKS_PASSED",
