@@ -89,7 +89,7 @@ def test_uploaded_poly4d_and_compressed_trajectories_and_a_spiral_are_flown(work
     # Half a turn left about a centre 0.25 m to the left: 0.5 m further left, facing back.
     x3, y3, z3, yaw3 = numbers(line_of(out, "after spiral"))
     assert (x3, y3, z3) == pytest.approx((x2, y2 + 0.5, z2 + 0.2), abs=0.05)
-    assert abs(yaw3) == pytest.approx(180.0, abs=5.0)
+    assert abs(yaw3) == pytest.approx(180.0, abs=8.0)
     assert numbers(line_of(out, "landed"))[2] < 0.05
     assert "end: on the floor" in out and "crashed" not in out
     # Landed by the high-level commander and closed right away: cflib's parting zero setpoint

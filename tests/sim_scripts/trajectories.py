@@ -63,7 +63,7 @@ if __name__ == "__main__":
         print("after compressed", " ".join(f"{v:.2f}" for v in track[-1]))
         # Half a turn to the left, radius 0.25 m, 0.2 m up, in 3 s.
         hl.spiral(math.pi, 0.25, 0.25, 0.2, 3.0)
-        time.sleep(3.5)
+        time.sleep(4.5)
         print("after spiral", " ".join(f"{v:.2f}" for v in track[-1]))
         hl.land(0.0, 1.5)
         time.sleep(2.0)
