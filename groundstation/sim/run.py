@@ -41,9 +41,10 @@ from groundstation.sim.uri import SimUriError, parse, settings_from
 from groundstation.sim.world import SimWorld
 
 REPORT_PERIOD_S = 0.05
-SETTLE_MAX_S = 6.0  # how long --report lets the firmware finish (landed 2 s + reset 3 s + checks)
+SETTLE_MAX_S = 8.0  # how long --report lets the firmware finish (landed 2 s + reset 3 s + checks)
 # Supervisor states a drone passes through on its own (landing, reset, level-out, free fall).
 TRANSIENT_STATES = {
+    "PRE_FLIGHT_CHECKS_NOT_PASSED",  # after a reset (it stays there only while tumbled)
     "PRE_FLIGHT_CHECKS_PASSED",
     "ARMING",
     "LANDED",
@@ -142,11 +143,19 @@ class Reporter:
                 f"{'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
                 file=out,
             )
-            if world.stats.lag_skips:
+            stats = world.stats
+            if stats.lag_skips:
+                flying_s = stats.lag_skipped_flying_s
+                effect = (
+                    f"{flying_s:.2f} s of it with the motors on: this flight is not what a real "
+                    "drone would fly"
+                    if flying_s > 0
+                    else "all with the motors off"
+                )
                 print(
-                    f"[sim]   physics fell behind the clock {world.stats.lag_skips} times and "
-                    f"skipped {world.stats.lag_skipped_s:.2f} s: the machine is too loaded for "
-                    "real time, so this flight is not what a real drone would fly",
+                    f"[sim]   physics fell behind the clock {stats.lag_skips} times (the machine "
+                    f"is too loaded for real time) and skipped {stats.lag_skipped_s:.2f} s, "
+                    f"{effect}",
                     file=out,
                 )
             for when, text in world.stats.events:

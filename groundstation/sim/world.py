@@ -76,6 +76,7 @@ class WorldStats:
     steps: int = 0
     lag_skips: int = 0
     lag_skipped_s: float = 0.0  # clock time jumped over without simulating it
+    lag_skipped_flying_s: float = 0.0  # of which with the motors running
     busy_wall_s: float = 0.0  # wall time spent stepping
     started_wall_s: float | None = None
     started_sim_s: float | None = None
@@ -323,7 +324,10 @@ class SimWorld:
                 now = self.clock.now()
                 if now - self.time_s > self.settings.max_lag_s:
                     with self._lock:
-                        self.stats.lag_skipped_s += now - dt - self.time_s
+                        skipped_s = now - dt - self.time_s
+                        self.stats.lag_skipped_s += skipped_s
+                        if self.drone.body.thrust_cmd > 0:
+                            self.stats.lag_skipped_flying_s += skipped_s
                         self.time_s = now - dt
                     self.stats.lag_skips += 1
                 t0 = time.perf_counter()
