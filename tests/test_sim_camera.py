@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
+import threading
 
 import cv2
 import numpy as np
@@ -10,6 +12,7 @@ import pytest
 
 from groundstation.frames import target_in_camera
 from groundstation.profile import load_profile
+from groundstation.records import Frame
 from groundstation.sim import protocol as P
 from groundstation.sim.camera import SimCamera
 from groundstation.sim.settings import SimSettings
@@ -24,7 +27,7 @@ def make(**sim) -> tuple[SimWorld, SimCamera]:
     return world, SimCamera.from_profile(world, profile)
 
 
-async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
+async def frames(cam: SimCamera, n: int, after: int = 0) -> list[Frame]:
     out, last = [], after
     for _ in range(n):
         f = await asyncio.wait_for(cam.next_frame(last), 5.0)
@@ -33,8 +36,30 @@ async def frames(cam: SimCamera, n: int, after: int = 0) -> list:
     return out
 
 
-async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
+def record_captures(cam: SimCamera) -> list[tuple[Frame, int, int]]:
+    """Every frame the camera delivers (a slow consumer may miss some in the newest-frame slot),
+    with the capture slots lost so far: skipped (rendering fell behind the clock on a loaded
+    machine) and dropped (faults)."""
+    produced: list[tuple[Frame, int, int]] = []
+    put = cam.slot.put
+
+    def spy(frame: Frame) -> None:
+        produced.append((frame, cam.frames_skipped, cam.frames_dropped))
+        put(frame)
+
+    cam.slot.put = spy  # type: ignore[method-assign]
+    return produced
+
+
+def slots_between(produced: list[tuple[Frame, int, int]]) -> np.ndarray:
+    """Capture slots from each delivered frame to the next: 1 + those skipped or dropped."""
+    lost = [skipped + dropped for _, skipped, dropped in produced]
+    return np.array([1 + b - a for a, b in itertools.pairwise(lost)])
+
+
+async def test_frames_carry_the_truth_at_capture_time_and_arrive_late() -> None:
     world, cam = make(camera_latency_ms=60.0)
+    produced = record_captures(cam)
     world.start()
     try:
         async with cam:
@@ -42,24 +67,86 @@ async def test_frames_carry_the_truth_at_capture_time_and_arrive_late():
             last = 0
             for _ in range(6):
                 f = await asyncio.wait_for(cam.next_frame(last), 5.0)
-                got.append((f, world.clock.now()))
+                # The physics had simulated the capture time before the frame was rendered, so
+                # the truth at that time is final (and still in the world's history now).
+                got.append((f, world.clock.now(), world.true_error_at(f.capture_time_s)))
                 last = f.index
     finally:
         world.stop()
     period = 1.0 / cam.frame_rate_hz
-    for f, received_at in got:
+    for f, received_at, truth_then in got:
         assert f.image.shape == (480, 640) and f.image.dtype == np.uint8
         assert received_at - f.capture_time_s >= 0.06  # never earlier than the latency
         assert f.truth is not None
-        assert f.truth.as_array() == pytest.approx(world.true_error_at(f.capture_time_s).as_array())
-    stamps = [f.capture_time_s for f, _ in got]
-    assert np.diff(stamps) == pytest.approx(period, abs=1e-6)
+        assert f.truth.as_array() == pytest.approx(truth_then.as_array())
+    # Captures sit on the frame-rate grid: one period apart, except where the renderer fell
+    # behind the clock (a loaded machine) and skipped to the newest slot, each skip counted.
+    assert [f.index for f, _, _ in produced] == list(range(1, len(produced) + 1))
+    assert cam.frames_missed == 0
+    stamps = [f.capture_time_s for f, _, _ in produced]
+    assert np.diff(stamps) == pytest.approx(slots_between(produced) * period, abs=1e-6)
+    assert [f.index for f, _, _ in got] == sorted({f.index for f, _, _ in got})
     # 1.2 m up, gear at +3.5 cm: the target is ~76.5 cm above the gear.
-    assert got[-1][0].truth.z_cm == pytest.approx(76.5, abs=1.0)
+    last_truth = got[-1][0].truth
+    assert last_truth is not None and last_truth.z_cm == pytest.approx(76.5, abs=1.0)
 
 
-async def test_drop_and_freeze_on_demand():
+async def test_a_frame_waits_for_a_physics_thread_that_trails_the_clock() -> None:
+    # The physics thread is descheduled (as on a loaded machine) while a capture slot falls
+    # due: a frame must show, and carry the truth of, its capture time, not the last pose
+    # computed before it, so the camera waits for the physics to get there.
+    world, cam = make(camera_latency_ms=20.0)
+    scheduled = threading.Event()
+    scheduled.set()
+    idle = world.link.uplink.wait_for_put
+
+    def starved(timeout_wall_s: float) -> None:
+        scheduled.wait(5.0)
+        idle(timeout_wall_s)
+
+    world.link.uplink.wait_for_put = starved  # type: ignore[method-assign]
+    simulated_at_put: list[tuple[Frame, float]] = []
+    put = cam.slot.put
+
+    def spy(frame: Frame) -> None:
+        simulated_at_put.append((frame, world.time_s))
+        put(frame)
+
+    cam.slot.put = spy  # type: ignore[method-assign]
+    world.start()
+    try:
+        async with cam:
+            before = await frames(cam, 2)
+            scheduled.clear()
+            await asyncio.sleep(0.02)  # the physics thread ends its batch and stops
+            frozen_at_s = world.time_s
+            # Keep it stopped until the camera holds a capture slot the physics has not reached,
+            # due for delivery 50 ms ago.
+            period = 1.0 / cam.frame_rate_hz
+            async with asyncio.timeout(10.0):
+                while True:
+                    assert cam._next_capture_s is not None
+                    pending_s = cam._next_capture_s - period
+                    due_s = pending_s + cam.latency_s
+                    if pending_s > frozen_at_s and world.clock.now() > due_s + 0.05:
+                        break
+                    await asyncio.sleep(0.005)
+            scheduled.set()
+            await frames(cam, 3, before[-1].index)
+    finally:
+        scheduled.set()
+        world.stop()
+    for f, simulated_s in simulated_at_put:
+        assert simulated_s >= f.capture_time_s + cam.exposure_s / 2
+        assert f.truth is not None
+        assert f.truth.as_array() == pytest.approx(world.true_error_at(f.capture_time_s).as_array())
+    # That slot was captured (once the physics got there).
+    assert any(f.capture_time_s == pytest.approx(pending_s) for f, _ in simulated_at_put)
+
+
+async def test_drop_and_freeze_on_demand() -> None:
     world, cam = make()
+    produced = record_captures(cam)
     world.start()
     try:
         async with cam:
@@ -67,20 +154,27 @@ async def test_drop_and_freeze_on_demand():
             cam.drop_next(3)
             after_drop = await frames(cam, 3, before.index)
             cam.freeze_next(2)
-            frozen = await frames(cam, 4, after_drop[-1].index)
+            await frames(cam, 4, after_drop[-1].index)
     finally:
         world.stop()
     period = 1.0 / cam.frame_rate_hz
-    stamps = [before.capture_time_s] + [f.capture_time_s for f in after_drop]
-    gaps = np.round(np.diff(stamps) / period).astype(int).tolist()
-    assert sorted(gaps) == [1, 1, 4]  # three consecutive capture slots went missing
+    assert [f.index for f, _, _ in produced] == list(range(1, len(produced) + 1))
+    # Every capture slot is accounted for: delivered, skipped (a loaded machine) or dropped.
+    stamps = [f.capture_time_s for f, _, _ in produced]
+    assert np.diff(stamps) == pytest.approx(slots_between(produced) * period, abs=1e-6)
+    # Three consecutive capture slots were dropped, between two delivered frames.
     assert cam.frames_dropped == 3 and cam.frames_missed == 3
-    # Two frames repeat the image before them with fresh timestamps.
-    images = [after_drop[-1]] + frozen
+    dropped = np.diff([d for _, _, d in produced])
+    assert sorted(dropped.tolist())[-2:] == [0, 3]
+    (gap,) = np.flatnonzero(dropped)
+    assert produced[gap][0].index >= before.index
+    # Two consecutive frames repeat the image before them, with fresh timestamps.
+    images = [f for f, _, _ in produced]
     repeats = [
         i for i in range(1, len(images)) if np.array_equal(images[i].image, images[i - 1].image)
     ]
     assert len(repeats) == 2 and repeats[1] == repeats[0] + 1
+    assert images[repeats[0]].index > after_drop[-1].index
     assert cam.frames_frozen == 2 and cam.frozen_indices == [images[i].index for i in repeats]
     assert all(images[i].capture_time_s > images[i - 1].capture_time_s for i in repeats)
     # Sensor noise makes every rendered frame differ from the one before.
@@ -88,7 +182,7 @@ async def test_drop_and_freeze_on_demand():
     assert not np.array_equal(fresh.image, images[repeats[1]].image)
 
 
-def test_drop_and_freeze_rates_and_bursts():
+def test_drop_and_freeze_rates_and_bursts() -> None:
     _, cam = make(
         camera_drop_rate=0.2,
         camera_drop_burst_rate=0.02,
@@ -109,7 +203,7 @@ def test_drop_and_freeze_rates_and_bursts():
         cam.set_faults(drop_rate=1.5)
 
 
-def test_motion_blur_follows_image_motion():
+def test_motion_blur_follows_image_motion() -> None:
     world, cam = make()
     world.advance(0.5)
     still = cam.motion_blur_px(world.time_s - 0.05)
@@ -124,7 +218,7 @@ def test_motion_blur_follows_image_motion():
     assert np.hypot(*moving) == pytest.approx(expected, rel=0.35)
 
 
-def test_rendered_target_sits_where_the_true_pose_projects_it():
+def test_rendered_target_sits_where_the_true_pose_projects_it() -> None:
     world, cam = make(camera_noise_sigma=1.0)
     world.advance(0.5)
     t = world.time_s - 0.01
@@ -132,7 +226,7 @@ def test_rendered_target_sits_where_the_true_pose_projects_it():
     dictionary = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_1000)
     corners, ids, _ = cv2.aruco.ArucoDetector(dictionary).detectMarkers(image)
     assert ids is not None and 997 in ids.ravel()
-    found = corners[list(ids.ravel()).index(997)].reshape(4, 2).mean(axis=0)
+    found = corners[ids.ravel().tolist().index(997)].reshape(4, 2).mean(axis=0)
     _, t_ct = target_in_camera(world.pose_at(t), world.target_pose, cam.mount)
     expected = cam.calibration.project_points(t_ct.reshape(1, 3))[0]
     assert np.hypot(*(found - expected)) < 2.0

@@ -32,7 +32,7 @@ class DelayLine:
 
     def __init__(self, clock: Clock):
         self._clock = clock
-        self._heap: list[tuple[float, int, RawPacket]] = []
+        self._heap: list[tuple[float, int, float, RawPacket]] = []  # (due, seq, put at, item)
         self._cond = threading.Condition()
         self._seq = itertools.count()
         self._last_due_s = -math.inf
@@ -42,15 +42,28 @@ class DelayLine:
             # A radio link keeps order: jitter may delay a packet but never lets one overtake.
             due_s = max(due_s, self._last_due_s)
             self._last_due_s = due_s
-            heapq.heappush(self._heap, (due_s, next(self._seq), item))
+            heapq.heappush(self._heap, (due_s, next(self._seq), self._clock.now(), item))
             self._cond.notify_all()
+
+    def discard_last_if_put_since(self, since_s: float) -> bool:
+        """Take back the newest item if it was put at or after clock time ``since_s``."""
+        with self._cond:
+            if not self._heap:
+                return False
+            newest = max(self._heap, key=lambda entry: entry[1])
+            if newest[2] < since_s:
+                return False
+            self._heap.remove(newest)
+            heapq.heapify(self._heap)
+            self._last_due_s = max((entry[0] for entry in self._heap), default=-math.inf)
+            return True
 
     def pop_due(self, now_s: float) -> list[RawPacket]:
         """Every item due by ``now_s``, oldest first, without blocking."""
         out: list[RawPacket] = []
         with self._cond:
             while self._heap and self._heap[0][0] <= now_s:
-                out.append(heapq.heappop(self._heap)[2])
+                out.append(heapq.heappop(self._heap)[3])
         return out
 
     def get(self, timeout_wall_s: float | None) -> RawPacket | None:
@@ -61,7 +74,7 @@ class DelayLine:
             while True:
                 now = self._clock.now()
                 if self._heap and self._heap[0][0] <= now:
-                    return heapq.heappop(self._heap)[2]
+                    return heapq.heappop(self._heap)[3]
                 wait: float | None = None
                 if self._heap:
                     wait = max((self._heap[0][0] - now) / scale, 1e-4)
@@ -267,6 +280,13 @@ class SimLink:
             return False, done
         self.uplink.put((header, bytes(data)), due)
         return True, done
+
+    def take_back_last_up(self, since_s: float) -> bool:
+        """The newest packet handed to the radio, if at or after ``since_s`` and not yet
+        sent, never leaves (a driver closing with it still in its out-queue)."""
+        dropped = self.uplink.discard_last_if_put_since(since_s)
+        self.up_sent -= int(dropped)
+        return dropped
 
     def send_down(self, header: int, data: bytes) -> bool:
         """Firmware -> cflib. Returns False when the packet was lost (or nobody listens)."""

@@ -30,6 +30,7 @@ import os
 import runpy
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -40,6 +41,17 @@ from groundstation.sim.uri import SimUriError, parse, settings_from
 from groundstation.sim.world import SimWorld
 
 REPORT_PERIOD_S = 0.05
+SETTLE_MAX_S = 8.0  # how long --report lets the firmware finish (landed 2 s + reset 3 s + checks)
+# Supervisor states a drone passes through on its own (landing, reset, level-out, free fall).
+TRANSIENT_STATES = {
+    "PRE_FLIGHT_CHECKS_NOT_PASSED",  # after a reset (it stays there only while tumbled)
+    "PRE_FLIGHT_CHECKS_PASSED",
+    "ARMING",
+    "LANDED",
+    "RESET",
+    "WARNING_LEVEL_OUT",
+    "EXCEPT_FREE_FALL",
+}
 
 
 @dataclass
@@ -48,6 +60,7 @@ class Track:
 
     samples: int = 0
     airborne_s: float = 0.0
+    last_time_s: float | None = None  # simulated time of the last sample
     max_z_m: float = 0.0
     path_m: float = 0.0
     last: tuple[float, float, float] | None = None
@@ -84,23 +97,32 @@ class Reporter:
             track.path_m += math.dist(pos, track.last)
         track.last = pos
         track.samples += 1
-        if t.z_m > 0.02 and not t.attached:
-            track.airborne_s += REPORT_PERIOD_S
+        # Simulated time between samples: this thread may be starved on a loaded machine.
+        airborne = t.z_m > 0.02 and not t.attached
+        if airborne and track.last_time_s is not None:
+            track.airborne_s += max(0.0, t.time_s - track.last_time_s)
+        track.last_time_s = t.time_s if airborne else None
         track.max_z_m = max(track.max_z_m, t.z_m)
         for i in (0, 1):
             track.xy_min[i] = min(track.xy_min[i], pos[i])
             track.xy_max[i] = max(track.xy_max[i], pos[i])
 
     def print(self, out: TextIO) -> None:
+        worlds = [(uri, w) for uri in registered_uris() if isinstance(w := lookup(uri), SimWorld)]
+        at_exit = {uri: world.firmware.supervisor.state for uri, world in worlds}
+        # As a real drone's firmware, the simulated one goes on after the script ends (landed
+        # -> reset -> ready, or a stream that stopped -> level-out -> locked): report where it
+        # settles, not a snapshot of the way there.
+        deadline = time.monotonic() + SETTLE_MAX_S
+        while any(_transient(w) for _, w in worlds) and time.monotonic() < deadline:
+            time.sleep(REPORT_PERIOD_S)
         self._stop.set()
         self._thread.join(timeout=1.0)
-        for uri in registered_uris():
-            world = lookup(uri)
-            if not isinstance(world, SimWorld):
-                continue
+        for uri, world in worlds:
             track = self.tracks.get(uri, Track())
             t, fw = world.truth(), world.firmware
             state = fw.supervisor.state
+            then = "" if at_exit[uri] == state else f" ({at_exit[uri].name.lower()} at exit)"
             end = (
                 "crashed"
                 if world.crashed
@@ -117,15 +139,44 @@ class Reporter:
                 f"[sim] {uri}: {track.airborne_s:.1f} s airborne, max height {track.max_z_m:.2f}"
                 f" m, path {track.path_m:.2f} m, x/y span {span[0]:.2f} x {span[1]:.2f} m; "
                 f"end: {end} at ({t.x_m:.2f}, {t.y_m:.2f}, {t.z_m:.2f}), supervisor "
-                f"{state.name.lower()}, motors {'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
+                f"{state.name.lower()}{then}, motors "
+                f"{'on' if world.drone.body.thrust_cmd > 0 else 'off'}",
                 file=out,
             )
+            stats = world.stats
+            if stats.lag_skips:
+                flying_s = stats.lag_skipped_flying_s
+                effect = (
+                    f"{flying_s:.2f} s of it with the motors on: this flight is not what a real "
+                    "drone would fly"
+                    if flying_s > 0
+                    else "all with the motors off"
+                )
+                print(
+                    f"[sim]   physics fell behind the clock {stats.lag_skips} times (the machine "
+                    f"is too loaded for real time) and skipped {stats.lag_skipped_s:.2f} s, "
+                    f"{effect}",
+                    file=out,
+                )
             for when, text in world.stats.events:
                 print(
                     f"[sim]   {when - (world.stats.started_sim_s or 0.0):7.2f} s  {text}", file=out
                 )
             for line in fw.console.history:
                 print(f"[sim]   console: {line.rstrip()}", file=out)
+
+
+def _transient(world: SimWorld) -> bool:
+    """The firmware is still on its way somewhere (see TRANSIENT_STATES): flying with the
+    motors off, a stream that stopped, or one of those states."""
+    fw = world.firmware
+    state = fw.supervisor.state.name
+    if state in TRANSIENT_STATES:
+        return True
+    if state == "FLYING":
+        stream_stopped = fw.commander.setpoint_age_s(world.clock.now()) > 0.3
+        return world.drone.body.thrust_cmd <= 0 or stream_stopped
+    return False
 
 
 def _parser() -> argparse.ArgumentParser:
