@@ -213,8 +213,11 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
 
 
 async def bench(args: argparse.Namespace) -> list[dict]:
+    from groundstation.sim.driver import install_sim_driver
     from groundstation.sim.registry import register_world
     from groundstation.sim.world import SimWorld
+
+    install_sim_driver()  # the radio knows only cflib: sim:// needs the simulator's driver
 
     profile = load_profile(args.profile) if args.profile else load_profile()
     clock = ScaledClock(args.time_scale) if args.time_scale != 1.0 else MonotonicClock()

@@ -72,8 +72,11 @@ async def fly(args: argparse.Namespace) -> int:
     settings = profile.radio.model_copy(update={"uri": args.uri})
     world = None
     if args.uri.startswith("sim://"):
+        from groundstation.sim.driver import install_sim_driver
         from groundstation.sim.registry import register_world
         from groundstation.sim.world import SimWorld
+
+        install_sim_driver()  # cflib then reaches the simulated Crazyflie for sim:// URIs
 
         scale = profile.sim.time_scale if args.time_scale is None else args.time_scale
         clock = ScaledClock(scale) if scale != 1.0 else MonotonicClock()

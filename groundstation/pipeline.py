@@ -235,8 +235,11 @@ class Pipeline:
         self.planner = Planner(p.planner)
         if self.simulate:
             from groundstation.sim.camera import SimCamera
+            from groundstation.sim.driver import install_sim_driver
             from groundstation.sim.registry import register_world
             from groundstation.sim.world import SimWorld
+
+            install_sim_driver()  # the radio knows only cflib: sim:// needs the sim's driver
 
             self.world = SimWorld.from_profile(p, clock=self.clock, seed=self.seed)
             self.uri = register_world(self.world)

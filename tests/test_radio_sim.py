@@ -14,6 +14,7 @@ import struct
 
 import numpy as np
 import pytest
+from radio_kit import SCALE, near, rig_maker
 
 from groundstation.clock import ScaledClock
 from groundstation.radio import (
@@ -24,53 +25,14 @@ from groundstation.radio import (
     LinkLost,
     NotConnected,
     Radio,
-    RadioSettings,
 )
 from groundstation.records import AttitudeSetpoint, PositionSetpoint
-from groundstation.sim.registry import register_world
-from groundstation.sim.settings import SimSettings
-from groundstation.sim.world import SimWorld
-
-SCALE = 4.0
-
-
-class Rig:
-    def __init__(self, name: str, tmp_path, clock: ScaledClock | None = None, **sim):
-        self.clock = clock or ScaledClock(SCALE)
-        self.world = SimWorld(SimSettings(seed=3, **sim), clock=self.clock)
-        self.uri = register_world(self.world, name)
-        self.settings = RadioSettings(toc_cache_dir=tmp_path / "toc", connect_timeout_s=10.0)
-
-    def radio(self, **settings) -> Radio:
-        s = self.settings.model_copy(update=settings) if settings else self.settings
-        return Radio(self.uri, s, self.clock)
-
-    def truth(self):
-        return self.world.truth()
-
-    async def until(self, predicate, timeout_s: float, what: str) -> float:
-        """Wait (clock seconds) for ``predicate``; returns the clock time it became true."""
-        deadline = self.clock.now() + timeout_s
-        while not predicate():
-            if self.clock.now() > deadline:
-                raise AssertionError(f"not within {timeout_s} s: {what}")
-            await self.clock.sleep(0.02)
-        return self.clock.now()
 
 
 @pytest.fixture
 def rig_factory(tmp_path, request):
-    rigs: list[Rig] = []
-    base = re.sub(r"[^A-Za-z0-9_-]", "-", request.node.name)
-
-    def make(clock: ScaledClock | None = None, **sim) -> Rig:
-        rig = Rig(f"{base}-{len(rigs)}", tmp_path, clock, **sim)
-        rigs.append(rig)
-        return rig
-
-    yield make
-    for rig in rigs:
-        rig.world.close()
+    with rig_maker(tmp_path, request.node.name) as make:
+        yield make
 
 
 @pytest.fixture
@@ -82,13 +44,6 @@ def rig(rig_factory):
 def hovering(rig_factory):
     """A drone that boots hovering at 0.6 m (as if the HL commander had taken off)."""
     return rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 0.6))
-
-
-def near(state, x, y, z, tol_m):
-    return (
-        state is not None
-        and np.hypot(np.hypot(state.x_m - x, state.y_m - y), state.z_m - z) < tol_m
-    )
 
 
 # ---- connect, telemetry, TOC cache ---------------------------------------------------------
@@ -312,8 +267,9 @@ async def test_emergency_stop_cuts_the_motors_and_locks(hovering):
 
 
 async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(hovering):
+    # With the ride-out off (tests/test_radio_outages.py has it on), a loss is the caller's.
     rig = hovering
-    async with rig.radio() as radio:
+    async with rig.radio(reconnect_window_s=0.0) as radio:
         hold = PositionSetpoint(0.0, 0.0, 0.6, 0.0)
         radio.set_setpoint(hold)
         await rig.clock.sleep(0.5)

@@ -28,14 +28,37 @@ class ConnectionFailed(RadioError):
 
 
 class LinkLost(RadioError):
-    """No packet from the drone for ``link_timeout_s``, or cflib reported the link gone."""
+    """No packet from the drone for ``link_timeout_s``, or cflib reported the link gone.
 
-    def __init__(self, uri: str, silent_s: float | None = None, reason: str = ""):
+    ``final`` once the radio gave up (the ride-out window passed, or cflib dropped the link
+    with the ride-out off): the drone then levels out and its watchdog stops the motors, at
+    the latest at ``motors_off_by_s`` (clock time, 2 s after the last setpoint it can have
+    received); only ``reconnect()`` gets the link back.
+    """
+
+    def __init__(
+        self,
+        uri: str,
+        silent_s: float | None = None,
+        reason: str = "",
+        *,
+        final: bool = False,
+        motors_off_by_s: float | None = None,
+    ):
         self.uri = uri
         self.silent_s = silent_s
         self.reason = reason
+        self.final = final
+        self.motors_off_by_s = motors_off_by_s
         detail = reason or (f"no packet for {silent_s:.2f} s" if silent_s is not None else "lost")
-        super().__init__(f"{uri}: link lost ({detail})")
+        if final:
+            by = f" by t={motors_off_by_s:.2f} s" if motors_off_by_s is not None else ""
+            super().__init__(
+                f"{uri}: link lost for good ({detail}): the drone levels out, then its "
+                f"watchdog stops the motors{by}"
+            )
+        else:
+            super().__init__(f"{uri}: link lost ({detail})")
 
 
 class CommandTimeout(RadioError):

@@ -6,6 +6,11 @@ streamed setpoint at ``rate_hz`` (clock time, absolute schedule so the average r
 one late tick does not shift the rest), and one-off jobs (stop, notify-stop, high-level
 commands, emergency stop) that run between ticks. A job that clears the setpoint does so
 atomically with being queued, so no streamed setpoint can follow a stop.
+
+While the link is being opened again after an outage the sender is *held*: it keeps the newest
+setpoint and the queued jobs and sends nothing until released (a new link answered), then runs
+the jobs and streams at once. A setpoint may carry a *lead-in*, a packet sent back to back
+before its first send (the legacy commander's thrust unlock).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from groundstation.clock import Clock
 from groundstation.records import AttitudeSetpoint, PositionSetpoint
@@ -53,7 +59,9 @@ class SetpointSender:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._setpoint: Setpoint | None = None
-        self._jobs: deque[tuple[Callable[[], Any], Future]] = deque()
+        self._lead_in: Callable[[], None] | None = None
+        self._held = False
+        self._jobs: deque[tuple[Callable[[], Any], Future[Any]]] = deque()
         self._thread: threading.Thread | None = None
         # Clock times of streamed sends (for the achieved rate and its jitter).
         self.sent_times_s: deque[float] = deque(maxlen=history)
@@ -69,25 +77,48 @@ class SetpointSender:
         with self._lock:
             return self._setpoint
 
-    def set(self, setpoint: Setpoint | None) -> None:
-        """Replace the streamed setpoint (None stops streaming). Never blocks on the radio."""
+    def set(self, setpoint: Setpoint | None, lead_in: Callable[[], None] | None = None) -> None:
+        """Replace the streamed setpoint (None stops streaming). Never blocks on the radio.
+
+        ``lead_in`` runs on the sender thread right before the next send; a pending lead-in
+        stays pending across later setpoints until it has run or the stream stops."""
         with self._lock:
             starting = self._setpoint is None and setpoint is not None
             self._setpoint = setpoint
-        if starting:
+            if lead_in is not None:
+                self._lead_in = lead_in
+            elif setpoint is None:
+                self._lead_in = None
+        if starting or lead_in is not None:
             self._wake.set()
+
+    def hold(self) -> None:
+        """Send nothing (keep the setpoint and queued jobs) until :meth:`release`."""
+        with self._lock:
+            self._held = True
+
+    def release(self) -> None:
+        with self._lock:
+            self._held = False
+        self._wake.set()
+
+    @property
+    def held(self) -> bool:
+        with self._lock:
+            return self._held
 
     def submit(
         self, job: Callable[[], Any], *, clear_setpoint: bool = False, urgent: bool = False
-    ) -> Future:
+    ) -> Future[Any]:
         """Queue ``job`` for the sender thread; ``urgent`` jumps the queue (emergency stop)."""
-        future: Future = Future()
+        future: Future[Any] = Future()
         with self._lock:
             if self._stop.is_set() or self._thread is None:
                 future.set_exception(RuntimeError(f"{self._name} is not running"))
                 return future
             if clear_setpoint:
                 self._setpoint = None
+                self._lead_in = None
             if urgent:
                 self._jobs.appendleft((job, future))
             else:
@@ -106,6 +137,7 @@ class SetpointSender:
         """Stop streaming and the thread; queued jobs not yet run fail."""
         with self._lock:
             self._setpoint = None
+            self._lead_in = None
             self._stop.set()
         self._wake.set()
         if self._thread is not None:
@@ -130,7 +162,7 @@ class SetpointSender:
         recent = [t for t in times if now_s - window_s < t <= now_s]
         return len(recent) / window_s
 
-    def intervals_s(self) -> np.ndarray:
+    def intervals_s(self) -> NDArray[np.float64]:
         """Clock intervals between consecutive streamed sends."""
         times = np.asarray(self.sent_times_s, dtype=float)
         return np.diff(times) if times.size > 1 else np.zeros(0)
@@ -143,7 +175,7 @@ class SetpointSender:
     def _run_jobs(self) -> None:
         while True:
             with self._lock:
-                if not self._jobs:
+                if not self._jobs or (self._held and not self._stop.is_set()):
                     return
                 job, future = self._jobs.popleft()
             if not future.set_running_or_notify_cancel():
@@ -162,7 +194,7 @@ class SetpointSender:
             self._wake.clear()
             self._run_jobs()
             with self._lock:
-                setpoint = self._setpoint
+                setpoint = None if self._held else self._setpoint
             now_s = self.clock.now()
             if setpoint is None:
                 next_s = None
@@ -171,7 +203,11 @@ class SetpointSender:
             if next_s is None:
                 next_s = now_s
             if now_s >= next_s:
+                with self._lock:
+                    lead_in, self._lead_in = self._lead_in, None
                 try:
+                    if lead_in is not None:
+                        lead_in()
                     self._send(setpoint)
                 except Exception as exc:  # noqa: BLE001 - keep streaming; the link monitor reports the link
                     self.send_errors += 1

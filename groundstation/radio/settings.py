@@ -8,10 +8,15 @@ requests on wall-clock timers, so that one is wall seconds.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Self
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from groundstation.strict import StrictModel
+
+#: The firmware stops the motors this long after the last setpoint it received
+#: (COMMANDER_WDT_TIMEOUT_SHUTDOWN); the ride-out window must end before it.
+FIRMWARE_CUTOFF_S = 2.0
 
 
 class RadioSettings(StrictModel):
@@ -38,6 +43,16 @@ class RadioSettings(StrictModel):
         "TOC download.",
     )
     link_timeout_s: float = Field(0.5, gt=0, le=1.0, description="No packet for this long = lost.")
+    reconnect_window_s: float = Field(
+        1.7,
+        ge=0,
+        le=1.8,
+        description="How long after the last packet from the drone the radio keeps trying to "
+        "get the link back by itself (reconnecting with the TOC cache and streaming the last "
+        "setpoint again at once). It must end before the firmware's 2 s motor cut-off, with "
+        "time left for the resumed setpoint to arrive; 0 turns the ride-out off (a lost link "
+        "then stays lost until reconnect()).",
+    )
     command_timeout_s: float = Field(
         2.0, gt=0, description="Extra time a command may take beyond its own duration."
     )
@@ -72,3 +87,15 @@ class RadioSettings(StrictModel):
         description="Height above the land target under which a drone counts as landed when "
         "the supervisor does not say so.",
     )
+
+    @model_validator(mode="after")
+    def _window_after_the_loss_is_seen(self) -> Self:
+        window_s = self.reconnect_window_s
+        if window_s != 0 and not window_s > self.link_timeout_s:
+            raise ValueError(
+                f"radio.reconnect_window_s ({window_s:g} s) must be longer than "
+                f"radio.link_timeout_s ({self.link_timeout_s:g} s), or 0 to turn the ride-out "
+                "off: the window counts from the last packet, and a loss is only seen after "
+                "link_timeout_s"
+            )
+        return self

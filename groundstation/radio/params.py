@@ -1,0 +1,99 @@
+"""The params facet: firmware parameters written and confirmed (cflib's ``cf.param``).
+
+A write counts only once the drone echoed the new value. cflib downloads every parameter's
+value after the TOC (``fully_connected``); a write waits for that, so it is checked against
+the drone's own table.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from groundstation.radio.connection import Connection
+from groundstation.radio.context import RadioContext
+from groundstation.radio.errors import ParamError
+from groundstation.vocabulary import EventLevel
+
+HIGH_LEVEL_PARAM = "commander.enHighLevel"
+
+
+class Params:
+    """``radio.params``: ``await radio.params.set(name, value)``."""
+
+    def __init__(self, ctx: RadioContext, connection: Connection) -> None:
+        self._ctx = ctx
+        self._connection = connection
+        self._high_level_checked = False
+
+    def new_connection(self) -> None:
+        """A fresh connect() (a ride-out reconnect to the same drone keeps what was checked)."""
+        self._high_level_checked = False
+
+    async def set(self, name: str, value: float) -> None:
+        """Write a firmware parameter and wait for the drone to confirm it."""
+        ctx = self._ctx
+        await self._connection.ready(f"set {name}")
+        session = self._connection.session
+        if session is None:
+            raise self._connection.lost_error()
+        cf = session.cf
+        try:
+            async with asyncio.timeout(ctx.settings.connect_timeout_s):
+                await asyncio.shield(session.fully_connected)
+        except TimeoutError:
+            raise ParamError(ctx.uri, name, "parameter values were never all received") from None
+        if cf.param.toc.get_element_by_complete_name(name) is None:
+            raise ParamError(ctx.uri, name, "not in the parameter TOC")
+        group, short = name.split(".", 1)
+        confirmed: asyncio.Future[str] = asyncio.get_running_loop().create_future()
+
+        def settle(value_s: str) -> None:
+            if not confirmed.done():
+                confirmed.set_result(value_s)
+
+        def on_update(_complete_name: str, value_s: str) -> None:  # cflib thread
+            ctx.threadsafe(settle, value_s)
+
+        cf.param.add_update_callback(group=group, name=short, cb=on_update)
+        try:
+            try:
+                await asyncio.to_thread(cf.param.set_value, name, value)
+            except (KeyError, AttributeError) as exc:
+                raise ParamError(ctx.uri, name, str(exc)) from exc
+            try:
+                async with asyncio.timeout(ctx.wall(ctx.settings.command_timeout_s)):
+                    await confirmed
+            except TimeoutError:
+                raise ParamError(
+                    ctx.uri,
+                    name,
+                    f"write of {value!r} not confirmed within "
+                    f"{ctx.settings.command_timeout_s:.1f} s",
+                ) from None
+        finally:
+            cf.param.remove_update_callback(group=group, name=short, cb=on_update)
+
+    async def ensure_high_level(self) -> None:
+        """Firmware older than 2023 ships the high-level commander off (commander.enHighLevel).
+
+        Checked once per connection, before the first high-level command; newer firmware has no
+        such parameter and nothing is sent.
+        """
+        if self._high_level_checked:
+            return
+        self._high_level_checked = True
+        session = self._connection.session
+        if session is None:
+            return
+        cf = session.cf
+        if cf.param.toc.get_element_by_complete_name(HIGH_LEVEL_PARAM) is None:
+            return
+        try:
+            async with asyncio.timeout(self._ctx.wall(self._ctx.settings.command_timeout_s)):
+                await asyncio.shield(session.fully_connected)
+            current = cf.param.values.get("commander", {}).get("enHighLevel")
+            if current is not None and int(float(current)) == 1:
+                return
+            await self.set(HIGH_LEVEL_PARAM, 1)
+        except (TimeoutError, ParamError) as exc:
+            self._ctx.event(EventLevel.WARNING, f"could not enable the high-level commander: {exc}")
