@@ -1,6 +1,5 @@
 """The radio: cflib's Crazyflie with an asyncio face, as facets over one link (docs/radio.md)."""
 
-from groundstation.radio.connection import LinkStatus, LossReport
 from groundstation.radio.errors import (
     ArmRejected,
     CommandTimeout,
@@ -13,6 +12,7 @@ from groundstation.radio.errors import (
     RadioError,
 )
 from groundstation.radio.interface import RadioInterface
+from groundstation.radio.link_health import LinkStatus, LossReport
 from groundstation.radio.modes import CommanderMode
 from groundstation.radio.radio import Radio, RadioStats
 from groundstation.radio.settings import RadioSettings

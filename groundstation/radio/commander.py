@@ -19,7 +19,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation.radio.connection import Connection, LinkStatus
+from groundstation.radio.connection import Connection
 from groundstation.radio.context import RadioContext
 from groundstation.radio.errors import (
     ArmRejected,
@@ -28,15 +28,15 @@ from groundstation.radio.errors import (
     NotConnected,
     RadioError,
 )
+from groundstation.radio.link_health import LinkStatus
 from groundstation.radio.log_blocks import Telemetry
 from groundstation.radio.modes import (
-    STOPPED,
     STREAMED,
     CommanderAction,
     CommanderEvent,
     CommanderMode,
     Transition,
-    motors_driven,
+    is_flying,
     next_mode,
 )
 from groundstation.radio.params import Params
@@ -58,6 +58,7 @@ class Commander:
     ) -> None:
         self._ctx = ctx
         self._connection = connection
+        self._health = connection.health
         self._telemetry = telemetry
         self._params = params
         self.mode = CommanderMode.IDLE
@@ -125,22 +126,13 @@ class Commander:
     # ---- what the motors do -------------------------------------------------------------------
 
     def is_flying(self) -> bool:
-        """In the air, or perched: motors driven, or the supervisor says so above the floor.
-
-        The supervisor's flying bit lingers for 2 s after the motors stop, so right after a
-        completed landing (or a stop on the floor) it alone does not count; after
-        :meth:`stop_motors` or :meth:`emergency_stop` (until the next setpoint or takeoff) the
-        drone is not flying, so a safe close never "lands" a perched drone off the ceiling.
-        """
-        if self.mode in STOPPED:
-            return False
-        driven = motors_driven(self.mode)
-        sup = self._telemetry.supervisor_state
-        state = self._telemetry.state
-        above_floor = state is None or state.z_m > self._ctx.settings.landed_height_m
-        if sup is not None and sup.flying and (driven or above_floor):
-            return True
-        return driven and state is not None and above_floor
+        """In the air or perched (:func:`groundstation.radio.modes.is_flying`)."""
+        return is_flying(
+            self.mode,
+            self._telemetry.supervisor_state,
+            self._telemetry.state,
+            self._ctx.settings.landed_height_m,
+        )
 
     # ---- commands -----------------------------------------------------------------------------
 
@@ -153,9 +145,9 @@ class Commander:
         the newest setpoint waits and goes out as soon as the link is back; once the link is
         lost for good this raises LinkLost.
         """
-        self._connection.require_connected("set a setpoint")
-        if self._connection.status == LinkStatus.LOST:
-            raise self._connection.lost_error()  # given up: nothing reaches the drone any more
+        self._health.require_connected("set a setpoint")
+        if self._health.status == LinkStatus.LOST:
+            raise self._health.lost_error()  # given up: nothing reaches the drone any more
         sender = self.sender
         if sender is None:
             raise NotConnected(self._ctx.uri, "set a setpoint")
@@ -177,7 +169,7 @@ class Commander:
 
     async def arm(self) -> None:
         """Arm the supervisor (a Crazyflie 2.1 usually auto-arms) and release the thrust lock."""
-        await self._connection.ready("arm")
+        await self._health.ready("arm")
         sup = await self._telemetry.fresh_supervisor("read the supervisor")
         uri = self._ctx.uri
         if sup.locked:
@@ -215,7 +207,7 @@ class Commander:
 
     async def stop_motors(self) -> None:
         """Stop setpoint, then notify-setpoint-stop: motors off, firmware not locked."""
-        self._connection.require_connected("stop the motors")
+        self._health.require_connected("stop the motors")
         remain_ms = self._ctx.settings.notify_remain_valid_ms
 
         def stop(cf: Any) -> None:
@@ -231,7 +223,7 @@ class Commander:
         ``notify_remain_valid_ms``) so the high-level commander has time to take over before
         the firmware's watchdog counts the silence.
         """
-        self._connection.require_connected("notify setpoint stop")
+        self._health.require_connected("notify setpoint stop")
         remain_ms = (
             self._ctx.settings.notify_remain_valid_ms
             if remain_valid_ms is None
@@ -245,7 +237,7 @@ class Commander:
 
     async def takeoff(self, height_m: float, duration_s: float, *, wait: bool = True) -> None:
         """High-level takeoff to ``height_m`` (absolute) in ``duration_s``; waits until there."""
-        await self._connection.ready("take off")
+        await self._health.ready("take off")
         self._check_not_locked("take off")
         await self._params.ensure_high_level()
         await self._command(
@@ -272,7 +264,7 @@ class Commander:
         self, height_m: float = 0.0, duration_s: float = 3.0, *, wait: bool = True
     ) -> None:
         """High-level land to ``height_m`` in ``duration_s``; waits until landed, then idles it."""
-        await self._connection.ready("land")
+        await self._health.ready("land")
         await self._params.ensure_high_level()
         await self._command(
             CommanderEvent.LAND,
@@ -299,7 +291,7 @@ class Commander:
 
     async def emergency_stop(self) -> None:
         """Cut the motors now (supervisor emergency stop; the firmware then needs a restart)."""
-        self._connection.require_connected("emergency stop")
+        self._health.require_connected("emergency stop")
         await self._command(
             CommanderEvent.EMERGENCY_STOP,
             "emergency stop",
@@ -311,13 +303,13 @@ class Commander:
     async def make_safe(self, action: ExitAction) -> None:
         """Before the link closes: land (or stop the motors) if flying, hand priority back if
         streaming; after a ride-out that failed, say that the firmware's watchdog takes over."""
-        connection = self._connection
-        if connection.riding_out:
+        health = self._health
+        if health.riding_out:
             try:
-                await connection.ready("close safely")
+                await health.ready("close safely")
             except RadioError:
                 pass  # lost for good: handled below
-        if connection.usable:
+        if health.usable:
             if self.is_flying():
                 if action == "stop_motors":
                     await self.stop_motors()
@@ -374,7 +366,7 @@ class Commander:
                 lambda: job(connection.crazyflie), clear_setpoint=clear_setpoint, urgent=urgent
             )
         )
-        gone = asyncio.ensure_future(connection.wait_gone())
+        gone = asyncio.ensure_future(self._health.wait_gone())
         timeout_s = self._ctx.settings.command_timeout_s
         try:
             done, _ = await asyncio.wait(
@@ -392,7 +384,7 @@ class Commander:
             except RuntimeError as exc:  # the sender stopped before the job ran
                 raise NotConnected(self._ctx.uri, name) from exc
         if gone in done:
-            raise connection.lost_error()
+            raise self._health.lost_error()
         raise CommandTimeout(self._ctx.uri, name, timeout_s, "the radio did not take the packet")
 
     async def _wait_for(
@@ -407,7 +399,7 @@ class Commander:
         deadline_s = clock.now() + timeout_s
         step_s = min(0.02, self._ctx.settings.link_timeout_s / 5)
         while True:
-            self._connection.check_link(name)
+            self._health.check_link(name)
             if predicate():
                 return
             if clock.now() >= deadline_s:

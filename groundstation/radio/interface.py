@@ -15,7 +15,7 @@ from typing import Protocol, Self, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from groundstation.radio.connection import LinkStatus, LossReport
+from groundstation.radio.link_health import LinkStatus, LossReport
 from groundstation.radio.modes import CommanderMode
 from groundstation.records import (
     AttitudeSetpoint,

@@ -19,6 +19,8 @@ import enum
 from collections.abc import Iterable
 from dataclasses import dataclass
 
+from groundstation.records import DroneState, SupervisorState
+
 
 class CommanderMode(enum.StrEnum):
     """What the ground station last told the firmware to do with the motors."""
@@ -155,3 +157,25 @@ def next_mode(mode: CommanderMode, event: CommanderEvent) -> Transition:
 def motors_driven(mode: CommanderMode) -> bool:
     """True while what the ground station commanded keeps the motors running."""
     return mode in MOTORS_DRIVEN
+
+
+def is_flying(
+    mode: CommanderMode,
+    supervisor: SupervisorState | None,
+    state: DroneState | None,
+    landed_height_m: float,
+) -> bool:
+    """In the air, or perched: motors driven, or the supervisor says so above the floor.
+
+    The supervisor's flying bit lingers for 2 s after the motors stop, so right after a
+    completed landing (or a stop on the floor) it alone does not count; after a stop or an
+    emergency stop (until the next setpoint or takeoff) the drone is not flying, so a safe
+    close never "lands" a perched drone off the ceiling.
+    """
+    if mode in STOPPED:
+        return False
+    driven = motors_driven(mode)
+    above_floor = state is None or state.z_m > landed_height_m
+    if supervisor is not None and supervisor.flying and (driven or above_floor):
+        return True
+    return driven and state is not None and above_floor

@@ -32,10 +32,10 @@ class Params:
     async def set(self, name: str, value: float) -> None:
         """Write a firmware parameter and wait for the drone to confirm it."""
         ctx = self._ctx
-        await self._connection.ready(f"set {name}")
+        await self._connection.health.ready(f"set {name}")
         session = self._connection.session
         if session is None:
-            raise self._connection.lost_error()
+            raise self._connection.health.lost_error()
         cf = session.cf
         try:
             async with asyncio.timeout(ctx.settings.connect_timeout_s):

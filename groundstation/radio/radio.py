@@ -34,9 +34,10 @@ from numpy.typing import NDArray
 from groundstation.clock import Clock, MonotonicClock
 from groundstation.radio import drivers
 from groundstation.radio.commander import Commander, ExitAction
-from groundstation.radio.connection import Connection, LinkStatus, LossReport
+from groundstation.radio.connection import Connection
 from groundstation.radio.context import Publisher, RadioContext, RadioStats
 from groundstation.radio.errors import RadioError
+from groundstation.radio.link_health import LinkStatus, LossReport
 from groundstation.radio.log_blocks import Telemetry
 from groundstation.radio.modes import CommanderMode
 from groundstation.radio.params import Params
@@ -163,19 +164,19 @@ class Radio:
 
     @property
     def link_lost(self) -> asyncio.Event:
-        return self.connection.link_lost
+        return self.connection.health.link_lost
 
     @property
     def link_restored(self) -> asyncio.Event:
-        return self.connection.link_restored
+        return self.connection.health.link_restored
 
     @property
     def link_status(self) -> LinkStatus:
-        return self.connection.status
+        return self.connection.health.status
 
     @property
     def loss(self) -> LossReport | None:
-        return self.connection.loss
+        return self.connection.health.loss
 
     # ---- telemetry ------------------------------------------------------------------------------
 

@@ -10,8 +10,10 @@ resend timers and stops its threads, and never sends cflib's parting zero-thrust
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import enum
 import logging
+import queue
 import threading
 import time
 from collections.abc import Callable
@@ -194,6 +196,12 @@ class Session:
             try:
                 if link is not None:
                     link.close()
+                    # cflib's receive thread may sit in the driver's queue for up to 1 s:
+                    # wake it, so close_link's join does not wait that long.
+                    inbox = getattr(link, "in_queue", None)
+                    if inbox is not None:
+                        with contextlib.suppress(queue.Full):
+                            inbox.put_nowait(None)
             finally:
                 cf.close_link()
 

@@ -1,0 +1,1 @@
+"""Test-only stand-ins that satisfy the project's interfaces (never used by the real path)."""
