@@ -96,12 +96,31 @@ def test_losing_the_link_for_good_only_matters_while_the_motors_are_driven():
         assert next_mode(mode, E.CONNECTED).mode == M.IDLE
 
 
-def test_the_docs_table_names_every_mode_and_event():
+def _markdown_row(rule) -> str:
+    if rule.from_modes == frozenset(CommanderMode):
+        frm = "any other"
+    else:
+        names = ", ".join(f"`{m.value}`" for m in CommanderMode if m in rule.from_modes)
+        frm = f"streamed ({names})" if rule.from_modes == STREAMED else names
+    to = "(stays)" if rule.to is None else f"`{rule.to.value}`"
+    sends = ", ".join(
+        a.name.lower().replace("_", " ") for a in CommanderAction if a and a in rule.actions
+    )
+    return f"| `{rule.event.value}` | {frm} | {to} | {sends} |"
+
+
+def test_the_docs_show_the_table_as_it_is():
     from pathlib import Path
 
     text = (Path(__file__).resolve().parent.parent / "docs" / "radio.md").read_text()
-    for name in [*CommanderMode, *CommanderEvent]:
-        assert f"`{name.value}`" in text, name
+    lines = set(text.splitlines())
+    for rule in RULES:
+        assert _markdown_row(rule).replace("|  |", "| |") in {
+            line.replace("|  |", "| |") for line in lines
+        }, _markdown_row(rule)
+    for mode in CommanderMode:
+        driven = "yes" if motors_driven(mode) else "no"
+        assert any(line.startswith(f"| `{mode.value}` | {driven}") for line in lines), mode
 
 
 # ---- the same behaviour from the real radio and the fake ---------------------------------

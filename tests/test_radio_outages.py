@@ -89,7 +89,7 @@ async def test_a_short_outage_is_ridden_out_by_reconnecting(hover_rig, outage_s)
             await rig.clock.sleep(1.0)
         # The stream came back before the firmware's 2 s cut-off (and after the outage itself).
         assert outage_s - 0.05 <= probe.max_setpoint_age_s < 2.0, probe.max_setpoint_age_s
-        assert t_back - t_out < outage_s + 1.0
+        assert t_back - t_out < outage_s + 3.0  # no hang (telemetry back takes a moment)
         assert not probe.locked and not rig.truth().crashed
         assert radio.supervisor_state.flying and not radio.supervisor_state.locked
         # Level-out holds the height: nothing sags beyond the position loop's own noise.
@@ -152,17 +152,20 @@ async def test_a_long_outage_is_lost_for_good_with_what_the_drone_does(hover_rig
         radio.set_setpoint(HOLD)
 
 
-async def test_a_command_during_an_outage_goes_out_once_the_link_is_back(hover_rig):
-    # The pipeline's answer to a lost link is to land: that land must not fail at once.
+async def test_a_land_during_an_outage_goes_out_as_soon_as_a_new_link_answers(hover_rig):
+    # The pipeline's answer to a lost link is to stop streaming and land: that land must not
+    # fail at once, and must reach the drone before the watchdog's cut-off although nothing
+    # is streamed meanwhile (so it cannot wait for the telemetry to be back).
     rig = hover_rig()
     async with rig.radio() as radio:
         await _hovering(rig, radio)
-        rig.world.link.start_outage(1.0)
-        await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
-        radio.set_setpoint(None)
-        await asyncio.wait_for(radio.land(0.0, 2.0), timeout=8.0)
+        with FirmwareProbe(rig) as probe:
+            rig.world.link.start_outage(1.5)
+            await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
+            radio.set_setpoint(None)
+            await asyncio.wait_for(radio.land(0.0, 2.0), timeout=8.0)
+        assert probe.max_setpoint_age_s < 2.0 and not probe.locked
         assert rig.truth().z_m < 0.06 and not rig.truth().crashed
-        assert not rig.world.firmware.supervisor.locked
         assert radio.mode == CommanderMode.IDLE
 
 

@@ -309,7 +309,7 @@ class Commander:
                 await health.ready("close safely")
             except RadioError:
                 pass  # lost for good: handled below
-        if health.usable:
+        if health.can_send:
             if self.is_flying():
                 if action == "stop_motors":
                     await self.stop_motors()

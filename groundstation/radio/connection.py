@@ -244,6 +244,7 @@ class Connection:
     def _on_answer(self, session: Session) -> None:
         if session is self.session and self.health.status == LinkStatus.RECONNECTING:
             self._require_stream().resume_stream()  # feed the firmware's watchdog at once
+            self.health.answering(True)  # and let waiting commands (a land) go out on it
 
     def _on_dropped(self, session: Session, message: str) -> None:
         if session is self.session and self.health.status in (LinkStatus.UP, LinkStatus.SILENT):
@@ -275,10 +276,13 @@ class Connection:
                 self._put_link_state()
 
     def _window_passed(self) -> bool:
-        """The window passed, judged only while the ground station itself has been running."""
+        """The window passed, judged while the ground station itself has been running (a
+        stall delays the verdict by at most the grace, so nothing waits on it for ever)."""
         now_s = self._ctx.clock.now()
-        catching_up = self._watch is not None and self._watch.catching_up(now_s)
-        return self.health.window_passed(now_s) and not catching_up
+        past_s = self.health.past_window_s(now_s)
+        if past_s is None or self._watch is None:
+            return past_s is not None
+        return not self._watch.catching_up(now_s) or past_s > self._watch.grace_s
 
     def _dropped(self, reason: str) -> None:
         if self.health.dropped(reason) and (self._ride_out is None or self._ride_out.done()):
@@ -298,6 +302,7 @@ class Connection:
         cap_wall_s = self._ctx.settings.connect_timeout_s
         while True:
             stream.hold_stream()  # nothing to send into until a new link answers
+            self.health.answering(False)
             await self._drop_session()
             if self._window_passed():
                 window = self.health.window_text()

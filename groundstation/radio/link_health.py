@@ -62,8 +62,9 @@ class LinkHealth:
         self.last_rx_s: float | None = None  # clock time of the last packet from the drone
         self._loss_last_rx_s: float | None = None  # ... before the current outage
         self._loss_reason = ""
+        self.carrying = False  # a new link answers during a ride-out: commands may go out
         self._gone = asyncio.Event()  # LOST
-        self._settled = asyncio.Event()  # not in the middle of an outage
+        self._settled = asyncio.Event()  # commands need not wait (up, lost, or carrying)
 
     # ---- questions ----------------------------------------------------------------------------
 
@@ -76,6 +77,11 @@ class LinkHealth:
         return self.status == LinkStatus.UP
 
     @property
+    def can_send(self) -> bool:
+        """Up, or a link opened during a ride-out answers (its telemetry is not back yet)."""
+        return self.usable or (self.status == LinkStatus.RECONNECTING and self.carrying)
+
+    @property
     def riding_out(self) -> bool:
         outage = self.status in (LinkStatus.SILENT, LinkStatus.RECONNECTING)
         return outage and self._window_s > 0
@@ -84,10 +90,13 @@ class LinkHealth:
     def _window_s(self) -> float:
         return self._ctx.settings.reconnect_window_s
 
-    def window_passed(self, now_s: float) -> bool:
-        """No packet for ``reconnect_window_s`` (never true with the ride-out off)."""
+    def past_window_s(self, now_s: float) -> float | None:
+        """How far past ``reconnect_window_s`` without a packet (None: not past; never with
+        the ride-out off)."""
         last_s = self._loss_last_rx_s if self.last_rx_s is None else self.last_rx_s
-        return self._window_s > 0 and last_s is not None and now_s - last_s > self._window_s
+        if self._window_s <= 0 or last_s is None or now_s - last_s <= self._window_s:
+            return None
+        return now_s - last_s - self._window_s
 
     def require_connected(self, action: str) -> None:
         if not self.connected:
@@ -104,7 +113,7 @@ class LinkHealth:
         """Return once the link is up; wait out a ride-out; LinkLost once it is given up."""
         while True:
             self.check_link(action)
-            if self.usable:
+            if self.can_send:
                 return
             if not self.riding_out:
                 raise self.lost_error()
@@ -142,6 +151,15 @@ class LinkHealth:
     def disconnected(self) -> None:
         self.status = LinkStatus.DISCONNECTED
         self._settled.set()
+
+    def answering(self, yes: bool) -> None:
+        """A link opened during the ride-out answers (or that attempt failed)."""
+        if self.status == LinkStatus.RECONNECTING:
+            self.carrying = yes
+            if yes:
+                self._settled.set()
+            else:
+                self._settled.clear()
 
     def went_silent(self, reason: str) -> None:
         self._lose(LinkStatus.SILENT, reason)
@@ -200,6 +218,7 @@ class LinkHealth:
     def _lose(self, status: LinkStatus, reason: str) -> None:
         was_up = self.status == LinkStatus.UP
         self.status = status
+        self.carrying = False
         if status in (LinkStatus.SILENT, LinkStatus.RECONNECTING):
             self._settled.clear()
         else:

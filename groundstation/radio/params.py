@@ -79,12 +79,10 @@ class Params:
         Checked once per connection, before the first high-level command; newer firmware has no
         such parameter and nothing is sent.
         """
-        if self._high_level_checked:
-            return
-        self._high_level_checked = True
         session = self._connection.session
-        if session is None:
-            return
+        if self._high_level_checked or session is None or not session.connected.done():
+            return  # checked already, or a ride-out link still loading its TOC: not now
+        self._high_level_checked = True
         cf = session.cf
         if cf.param.toc.get_element_by_complete_name(HIGH_LEVEL_PARAM) is None:
             return

@@ -32,9 +32,13 @@ class SilenceWatch:
         self._last_check_s = started_s
         self._resumed_s = started_s  # since when the checks have come on schedule
 
+    @property
+    def grace_s(self) -> float:
+        return RESUME_GRACE_CHECKS * self.check_s
+
     def catching_up(self, now_s: float) -> bool:
         """True shortly after a stall: silence seen now may be the ground station's own."""
-        return now_s - self._resumed_s < RESUME_GRACE_CHECKS * self.check_s
+        return now_s - self._resumed_s < self.grace_s
 
     def check(self, now_s: float, last_rx_s: float | None) -> Verdict:
         if now_s - self._last_check_s > STALL_CHECK_PERIODS * self.check_s:
