@@ -105,7 +105,9 @@ async def test_connect_survives_a_lost_handshake_packet(rig_factory):
 
 
 async def test_scan_lists_registered_worlds(rig):
+    # The rig installed the simulator's driver, as the composition layer does.
     assert rig.uri in await Radio.scan()
+    assert not any(uri.startswith("sim://") for uri in await Radio.scan(include_sim=False))
 
 
 # ---- setpoints and the simulated drone following them --------------------------------------

@@ -221,8 +221,12 @@ class Connection:
         self._last_cf = session.cf
         return session
 
-    async def _drop_session(self) -> None:
-        """Close the current session; the close finishes even if the caller is cancelled."""
+    async def _drop_session(self, wait: bool = True) -> None:
+        """Close the current session; the close finishes even if the caller is cancelled.
+
+        ``wait=False`` (a ride-out) goes on at once: closing costs up to a few tenths of a
+        second (cflib joins its receive thread), time the next link attempt must not lose.
+        ``teardown`` waits for every close still running."""
         session, self.session = self.session, None
         if session is None:
             return
@@ -230,7 +234,8 @@ class Connection:
         task = asyncio.ensure_future(session.close())
         self._closing.add(task)
         task.add_done_callback(self._closing.discard)
-        await asyncio.shield(task)
+        if wait:
+            await asyncio.shield(task)
 
     def _put_link_state(self) -> None:
         self._telemetry.put_link(self.link_state())
