@@ -169,7 +169,12 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
             t_start = clock.now()
             await stream(radio, duration_s)
             canary_stop.set()
-            elapsed_s = clock.now() - t_start
+            t_end = clock.now()
+            elapsed_s = t_end - t_start
+            # Only the sends of the measured window: stopping the load below can take long on
+            # a busy machine, and the sender streams on meanwhile.
+            sent_s = np.asarray(radio.sender.sent_times_s, dtype=float)
+            sent_s = sent_s[(sent_s >= t_start) & (sent_s <= t_end)]
             wall_s = time.monotonic() - wall_before
             frames = (camera.frames_captured if camera else 0) - marks[3]
             perceived = len(perception_ms)
@@ -186,13 +191,13 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
                 await task
             if hog is not None:
                 await asyncio.to_thread(hog.join)
-    intervals_ms = 1000.0 * radio.sender.intervals_s()
+    intervals_ms = 1000.0 * np.diff(sent_s)
     step_s = world.settings.physics_step_s
     return {
         "condition": condition,
         "duration_s": elapsed_s,
-        "setpoints_sent": int(intervals_ms.size + 1),
-        "setpoint_rate_hz": (intervals_ms.size + 1) / elapsed_s,
+        "setpoints_sent": int(sent_s.size),
+        "setpoint_rate_hz": sent_s.size / elapsed_s,
         "interval_p50_ms": float(np.percentile(intervals_ms, 50)),
         "interval_p99_ms": float(np.percentile(intervals_ms, 99)),
         "interval_max_ms": float(intervals_ms.max()),
