@@ -25,8 +25,8 @@ CANCEL_RETURNS_WITHIN_S = 1.5  # wall: ~0.5 s on a quiet machine; slack for a lo
 
 
 @pytest.fixture
-def rig(tmp_path, request):
-    with rig_maker(tmp_path, request.node.name) as make:
+def rig(request):
+    with rig_maker(request.node.name) as make:
         rig = make()
         rig.world.start()  # the simulator's own threads are not the radio's
         yield rig
@@ -98,9 +98,9 @@ async def test_cancel_during_the_platform_handshake(rig):
         assert radio.state is not None
 
 
-async def test_cancel_during_the_toc_download(rig):
-    rig.world.link.set_latency(40.0, 0.0)  # no TOC cache yet: ~100 items, one round trip each
-    radio = _radio(rig)
+async def test_cancel_during_the_toc_download(rig, tmp_path):
+    rig.world.link.set_latency(40.0, 0.0)  # no TOC cache: hundreds of items, a round trip each
+    radio = _radio(rig, toc_cache_dir=tmp_path / "empty")
     assert await _cancel_in(radio, ConnectStage.TOC, rig) < CANCEL_RETURNS_WITHIN_S
     assert radio.stats.toc_info_requests > 0 and radio.stats.connects == 0
 

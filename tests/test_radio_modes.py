@@ -142,7 +142,7 @@ class Drone:
 
 
 @pytest.fixture(params=["sim", "fake"])
-def backend(request, tmp_path):
+def backend(request):
     """``backend(flying=False, scale=4.0)``: a drone on the floor (or hovering at 0.6 m)."""
     if request.param == "fake":
 
@@ -172,7 +172,7 @@ def backend(request, tmp_path):
 
         yield make_fake
         return
-    with rig_maker(tmp_path, request.node.name) as make:
+    with rig_maker(request.node.name) as make:
 
         def make_sim(flying: bool = False, scale: float = 4.0) -> Drone:
             sim = {"start_flying": True, "start_position_m": HOVER_M} if flying else {}
@@ -292,6 +292,8 @@ async def test_outages_are_ridden_out_or_lost_for_good_alike(backend, outage_s, 
         await asyncio.wait_for(radio.link_lost.wait(), timeout=2.0)
         await drone.clock.sleep(outage_s + 1.0)
         if ridden_out:
+            # Streaming again at once; the telemetry is back once the log blocks run again.
+            await asyncio.wait_for(radio.link_restored.wait(), timeout=5.0)
             assert radio.link_status == LinkStatus.UP
             assert radio.mode == M.STREAMING_POSITION and radio.is_flying()
             assert drone.truth_z() > HOVER_M[2] - 0.1

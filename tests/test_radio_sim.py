@@ -30,8 +30,8 @@ from groundstation.records import AttitudeSetpoint, PositionSetpoint
 
 
 @pytest.fixture
-def rig_factory(tmp_path, request):
-    with rig_maker(tmp_path, request.node.name) as make:
+def rig_factory(request):
+    with rig_maker(request.node.name) as make:
         yield make
 
 
@@ -74,7 +74,8 @@ async def test_connect_through_cflib_and_stream_telemetry(rig):
     assert not radio.connected
 
 
-async def test_toc_cache_makes_the_second_connect_download_nothing(rig):
+async def test_toc_cache_makes_the_second_connect_download_nothing(rig_factory, tmp_path):
+    rig = rig_factory(toc_cache_dir=tmp_path / "toc")  # empty: the first connect downloads
     async with rig.radio() as first:
         pass
     async with rig.radio() as second:
@@ -97,7 +98,7 @@ async def test_connect_survives_a_lost_handshake_packet(rig_factory):
         rig.world.link.set_loss_rate(0.0)
 
     healer = asyncio.create_task(heal())
-    async with rig.radio(connect_timeout_s=6.0) as radio:
+    async with rig.radio() as radio:
         assert radio.connected and radio.state is not None
         assert radio.stats.connect_retries >= 1
         assert radio.stats.connects == 1
@@ -295,7 +296,7 @@ async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(ho
 
 async def test_permanent_loss_raises_link_lost_and_reconnect_fails_typed(hovering):
     rig = hovering
-    radio = rig.radio(connect_timeout_s=1.0)
+    radio = rig.radio()
     async with radio:
         radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
         await rig.clock.sleep(0.3)

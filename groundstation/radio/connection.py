@@ -67,7 +67,7 @@ class Connection:
         self._last_cf: Any = None
         self._watch: SilenceWatch | None = None
         self._monitor: asyncio.Task[None] | None = None
-        self._ride_out: asyncio.Task[None] | None = None
+        self._ride_out: asyncio.Task[bool] | None = None
         self._closing: set[asyncio.Task[None]] = set()
 
     def bind_stream(self, stream: StreamControl) -> None:
@@ -155,24 +155,35 @@ class Connection:
         stats.toc_item_requests_per_connect.append(toc_items)
 
     async def reconnect(self, timeout_s: float | None = None, retry_every_s: float = 0.25) -> None:
-        """Drop the current link (without landing: this is for after a loss) and connect again.
+        """Get the link back by hand (without landing: this is for after a loss).
 
-        With ``timeout_s`` (clock seconds) failed attempts are retried until it runs out. The
-        setpoint that was being streamed is streamed again at once (none after a loss for
-        good: the radio stopped streaming then, and the firmware has stopped the motors)."""
+        While connected, new links are opened under the running stream, as a ride-out does:
+        the streamed setpoint goes out again at the first answer (none after a loss for good:
+        the radio stopped streaming then, and the firmware has stopped the motors). Otherwise
+        the radio connects again. With ``timeout_s`` (clock seconds) failed attempts are
+        retried until it runs out (while connected, without it: until ``connect_timeout_s``);
+        then ConnectionFailed, and the radio is disconnected."""
+        clock = self._ctx.clock
+        deadline_s = None if timeout_s is None else clock.now() + timeout_s
+        if self.connected:
+            if self._ride_out is not None:
+                self._ride_out.cancel()
+                await asyncio.wait([self._ride_out])
+            self.health.reconnecting("reconnect requested")
+            if await self._ride_out_outage(True, deadline_s, retry_every_s):
+                return
+            await self.teardown(close_streams=False)
+            raise ConnectionFailed(self._ctx.uri, f"no connection within {timeout_s} s")
         stream = self._require_stream()
         resume = stream.streamed_setpoint()
-        if self.connected:
-            await self.teardown(close_streams=False)
-        deadline_s = None if timeout_s is None else self._ctx.clock.now() + timeout_s
         while True:
             try:
                 await self.connect()
                 break
             except ConnectionFailed:
-                if deadline_s is None or self._ctx.clock.now() + retry_every_s > deadline_s:
+                if deadline_s is None or clock.now() + retry_every_s > deadline_s:
                     raise
-                await self._ctx.clock.sleep(retry_every_s)
+                await clock.sleep(retry_every_s)
         if resume is not None:
             stream.restore_setpoint(resume)
 
@@ -299,44 +310,56 @@ class Connection:
 
     # ---- riding out a dropped link ------------------------------------------------------------
 
-    async def _ride_out_outage(self) -> None:
-        """Open new links until one carries telemetry again, or the window passes."""
+    async def _ride_out_outage(
+        self, by_hand: bool = False, deadline_s: float | None = None, retry_s: float = RETRY_S
+    ) -> bool:
+        """Open new links until one carries telemetry again (True), or the window passes (an
+        automatic ride-out: lost for good), or, by hand, ``deadline_s`` (clock) passes."""
         stream = self._require_stream()
         cache_dir = self._cache_dir()
         started_wall_s = time.monotonic()
         cap_wall_s = self._ctx.settings.connect_timeout_s
+        clock = self._ctx.clock
         while True:
             stream.hold_stream()  # nothing to send into until a new link answers
             self.health.answering(False)
             await self._drop_session()
-            if self._window_passed():
+            if deadline_s is not None and clock.now() > deadline_s:
+                return False
+            if not by_hand and self._window_passed():
                 window = self.health.window_text()
                 self._give_up(f"reconnecting did not bring it back within the {window}")
-                return
+                return False
             if time.monotonic() - started_wall_s > cap_wall_s:
-                self._give_up(f"no connection after {cap_wall_s:.1f} s of reconnecting")
-                return
+                if not by_hand:
+                    self._give_up(f"no connection after {cap_wall_s:.1f} s of reconnecting")
+                return False
             self._ctx.stats.reconnect_attempts += 1
             try:
-                if await self._reopen(self._new_session(cache_dir)):
+                if await self._reopen(self._new_session(cache_dir), by_hand):
                     self.health.restored(reconnected=True)
-                    return
+                    return True
             except (ConnectionFailed, GaveUp, TimeoutError):
                 pass  # this link did not come up; the window decides whether to try again
-            await self._ctx.clock.sleep(RETRY_S)
+            await clock.sleep(retry_s)
 
-    async def _reopen(self, session: Session) -> bool:
-        """One link: open, handshake (TOC from the cache), log blocks; bounded by the window."""
+    async def _reopen(self, session: Session, by_hand: bool = False) -> bool:
+        """One link: open, handshake (TOC from the cache), log blocks; bounded by the window
+        (a reconnect by hand lets an attempt run its course, as a connect does)."""
         loop = asyncio.get_running_loop()
+
+        def give_up() -> bool:
+            return not by_hand and self._window_passed()
+
         toc_items_before = self._ctx.stats.toc_item_requests
         await session.open()
         deadline_wall_s = loop.time() + self._ctx.settings.connect_timeout_s
-        if not await session.handshake(deadline_wall_s, give_up=self._window_passed):
+        if not await session.handshake(deadline_wall_s, give_up=give_up):
             return False
         start = asyncio.ensure_future(self._start_telemetry(session, toc_items_before))
         try:
             while not start.done():
-                if self._window_passed() or session.dropped is not None:
+                if give_up() or session.dropped is not None:
                     raise GaveUp
                 await asyncio.wait({start}, timeout=0.05)
             start.result()

@@ -152,6 +152,12 @@ class LinkHealth:
         self.status = LinkStatus.DISCONNECTED
         self._settled.set()
 
+    def reconnecting(self, reason: str) -> None:
+        """A reconnect by hand, from any connected state: the loss so far is forgotten."""
+        self._lose(LinkStatus.RECONNECTING, reason)
+        self.loss = None
+        self._gone.clear()
+
     def answering(self, yes: bool) -> None:
         """A link opened during the ride-out answers (or that attempt failed)."""
         if self.status == LinkStatus.RECONNECTING:
