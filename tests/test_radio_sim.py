@@ -14,6 +14,7 @@ import struct
 
 import numpy as np
 import pytest
+from radio_kit import SCALE, near, rig_maker
 
 from groundstation.clock import ScaledClock
 from groundstation.radio import (
@@ -24,53 +25,14 @@ from groundstation.radio import (
     LinkLost,
     NotConnected,
     Radio,
-    RadioSettings,
 )
 from groundstation.records import AttitudeSetpoint, PositionSetpoint
-from groundstation.sim.registry import register_world
-from groundstation.sim.settings import SimSettings
-from groundstation.sim.world import SimWorld
-
-SCALE = 4.0
-
-
-class Rig:
-    def __init__(self, name: str, tmp_path, clock: ScaledClock | None = None, **sim):
-        self.clock = clock or ScaledClock(SCALE)
-        self.world = SimWorld(SimSettings(seed=3, **sim), clock=self.clock)
-        self.uri = register_world(self.world, name)
-        self.settings = RadioSettings(toc_cache_dir=tmp_path / "toc", connect_timeout_s=10.0)
-
-    def radio(self, **settings) -> Radio:
-        s = self.settings.model_copy(update=settings) if settings else self.settings
-        return Radio(self.uri, s, self.clock)
-
-    def truth(self):
-        return self.world.truth()
-
-    async def until(self, predicate, timeout_s: float, what: str) -> float:
-        """Wait (clock seconds) for ``predicate``; returns the clock time it became true."""
-        deadline = self.clock.now() + timeout_s
-        while not predicate():
-            if self.clock.now() > deadline:
-                raise AssertionError(f"not within {timeout_s} s: {what}")
-            await self.clock.sleep(0.02)
-        return self.clock.now()
 
 
 @pytest.fixture
-def rig_factory(tmp_path, request):
-    rigs: list[Rig] = []
-    base = re.sub(r"[^A-Za-z0-9_-]", "-", request.node.name)
-
-    def make(clock: ScaledClock | None = None, **sim) -> Rig:
-        rig = Rig(f"{base}-{len(rigs)}", tmp_path, clock, **sim)
-        rigs.append(rig)
-        return rig
-
-    yield make
-    for rig in rigs:
-        rig.world.close()
+def rig_factory(request):
+    with rig_maker(request.node.name) as make:
+        yield make
 
 
 @pytest.fixture
@@ -82,13 +44,6 @@ def rig(rig_factory):
 def hovering(rig_factory):
     """A drone that boots hovering at 0.6 m (as if the HL commander had taken off)."""
     return rig_factory(start_flying=True, start_position_m=(0.0, 0.0, 0.6))
-
-
-def near(state, x, y, z, tol_m):
-    return (
-        state is not None
-        and np.hypot(np.hypot(state.x_m - x, state.y_m - y), state.z_m - z) < tol_m
-    )
 
 
 # ---- connect, telemetry, TOC cache ---------------------------------------------------------
@@ -119,7 +74,8 @@ async def test_connect_through_cflib_and_stream_telemetry(rig):
     assert not radio.connected
 
 
-async def test_toc_cache_makes_the_second_connect_download_nothing(rig):
+async def test_toc_cache_makes_the_second_connect_download_nothing(rig_factory, tmp_path):
+    rig = rig_factory(toc_cache_dir=tmp_path / "toc")  # empty: the first connect downloads
     async with rig.radio() as first:
         pass
     async with rig.radio() as second:
@@ -142,7 +98,7 @@ async def test_connect_survives_a_lost_handshake_packet(rig_factory):
         rig.world.link.set_loss_rate(0.0)
 
     healer = asyncio.create_task(heal())
-    async with rig.radio(connect_timeout_s=6.0) as radio:
+    async with rig.radio() as radio:
         assert radio.connected and radio.state is not None
         assert radio.stats.connect_retries >= 1
         assert radio.stats.connects == 1
@@ -150,7 +106,9 @@ async def test_connect_survives_a_lost_handshake_packet(rig_factory):
 
 
 async def test_scan_lists_registered_worlds(rig):
+    # The rig installed the simulator's driver, as the composition layer does.
     assert rig.uri in await Radio.scan()
+    assert not any(uri.startswith("sim://") for uri in await Radio.scan(include_sim=False))
 
 
 # ---- setpoints and the simulated drone following them --------------------------------------
@@ -312,8 +270,9 @@ async def test_emergency_stop_cuts_the_motors_and_locks(hovering):
 
 
 async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(hovering):
+    # With the ride-out off (tests/test_radio_outages.py has it on), a loss is the caller's.
     rig = hovering
-    async with rig.radio() as radio:
+    async with rig.radio(reconnect_window_s=0.0) as radio:
         hold = PositionSetpoint(0.0, 0.0, 0.6, 0.0)
         radio.set_setpoint(hold)
         await rig.clock.sleep(0.5)
@@ -337,7 +296,7 @@ async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(ho
 
 async def test_permanent_loss_raises_link_lost_and_reconnect_fails_typed(hovering):
     rig = hovering
-    radio = rig.radio(connect_timeout_s=1.0)
+    radio = rig.radio()
     async with radio:
         radio.set_setpoint(PositionSetpoint(0.0, 0.0, 0.6, 0.0))
         await rig.clock.sleep(0.3)

@@ -1,4 +1,4 @@
-"""The radio: cflib's Crazyflie with an asyncio face (see docs/radio.md)."""
+"""The radio: cflib's Crazyflie with an asyncio face, as facets over one link (docs/radio.md)."""
 
 from groundstation.radio.errors import (
     ArmRejected,
@@ -11,20 +11,27 @@ from groundstation.radio.errors import (
     ParamError,
     RadioError,
 )
+from groundstation.radio.interface import RadioInterface
+from groundstation.radio.link_health import LinkStatus, LossReport
+from groundstation.radio.modes import CommanderMode
 from groundstation.radio.radio import Radio, RadioStats
 from groundstation.radio.settings import RadioSettings
 
 __all__ = [
     "ArmRejected",
     "CommandTimeout",
+    "CommanderMode",
     "ConnectionFailed",
     "FirmwareLocked",
     "LinkLost",
+    "LinkStatus",
     "LogConfigError",
+    "LossReport",
     "NotConnected",
     "ParamError",
     "Radio",
     "RadioError",
+    "RadioInterface",
     "RadioSettings",
     "RadioStats",
 ]
