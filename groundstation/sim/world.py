@@ -16,6 +16,7 @@ from __future__ import annotations
 import bisect
 import logging
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -107,6 +108,22 @@ class Wind:
                 scale = 0.3 if i == 2 else 1.0  # gusts are mostly horizontal indoors
                 self.v[i] += -(self.v[i] - self.mean[i]) * a + scale * k * self._n.next()
         return self.v[0], self.v[1], self.v[2]
+
+
+#: CPython hands the GIL between busy threads every 5 ms of wall time by default.
+_WALL_SWITCH_S = 0.005
+
+
+def _scale_thread_switching(scale: float) -> None:
+    """Keep thread hand-overs as frequent in clock time as on the wall.
+
+    The physics thread is busy; cflib's threads and the setpoint sender wait for the GIL up to
+    one switch interval. On a clock running ``scale`` times the wall, 5 ms of wall is
+    ``5 * scale`` ms of simulated time, a whole 50 Hz setpoint period at scale 4: the simulated
+    drone would see a sparser stream than the real one does. Only ever shortened.
+    """
+    if scale > 1.0:
+        sys.setswitchinterval(min(sys.getswitchinterval(), _WALL_SWITCH_S / scale))
 
 
 class SimWorld:
@@ -298,6 +315,7 @@ class SimWorld:
                 self.time_s = now  # time stood still while stopped
         self.stats.started_wall_s = time.monotonic()
         self.stats.started_sim_s = self.time_s
+        _scale_thread_switching(getattr(self.clock, "scale", 1.0))
         self._stop.clear()
         self._thread = threading.Thread(
             target=self._run, name=f"sim-world-{self.name or ''}", daemon=True
