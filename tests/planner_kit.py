@@ -98,6 +98,11 @@ class World:
             return 2
         return 1 if large else (3 if small else None)
 
+    def flying(self) -> bool:
+        """The firmware's supervisor bit: motors running (here: commanded since the start, or
+        started in the air). Standing on the floor before the first command it is False."""
+        return self.motors_on and (bool(self.commands) or self.pos_m[2] > 0.0)
+
     # ---- inputs ----
     def _update_camera(self) -> None:
         period_s = 1.0 / self.frame_rate_hz
@@ -162,7 +167,7 @@ class World:
             self.battery_low,
         )
         supervisor = records.SupervisorState(
-            self.now_s, True, True, False, True, self.motors_on, False, False, self.crashed
+            self.now_s, True, True, False, True, self.flying(), False, False, self.crashed
         )
         return PlannerInputs(self.now_s, drone, est, battery, supervisor, self.link_ok)
 
@@ -207,7 +212,9 @@ class World:
             self.vel_mps[:] = 0.0
             self.vel_mps[2] = (z - self.pos_m[2]) / dt_s
             self.pos_m[2] = z
-        self.pos_m[2] = max(self.pos_m[2], 0.0)
+        if self.pos_m[2] < 0.0:  # the floor stops it (and its vertical speed)
+            self.pos_m[2] = 0.0
+            self.vel_mps[2] = max(self.vel_mps[2], 0.0)
 
     def _follow(self, sp_m: np.ndarray, sp_yaw_deg: float, dt_s: float) -> None:
         old = self.pos_m.copy()

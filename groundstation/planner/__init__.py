@@ -1,4 +1,9 @@
-"""The perching planner: the paper's seven phases as a pure, clock-injected state machine."""
+"""The perching planner: the paper's seven phases as a pure, clock-injected state machine.
+
+``Planner`` (machine.py) is the thin driver; each phase is an object in ``phases/``, the
+safety rules are one pure function (``safety.py``), and the guard (``guard.py``) is the last
+check on every setpoint. ``docs/planner.md`` describes the whole.
+"""
 
 from groundstation.planner.inputs import PlannerInputs
 from groundstation.planner.machine import Planner, PlannerError

@@ -2,10 +2,13 @@
 
 ``PlannerInputs`` is a plain snapshot assembled by the pipeline; the planner never reads a clock
 or a channel itself, which is what makes every transition testable with a hand-advanced time.
+Every number the planner acts on is checked finite here: NaN compares false, so one NaN in an
+estimate or a state would otherwise pass every gate and reach a setpoint.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from groundstation import records
@@ -24,13 +27,37 @@ class PlannerInputs:
     link_ok: bool = True
 
 
+def finite_state(d: records.DroneState) -> bool:
+    """Every field of a state estimate (its time included) is a finite number."""
+    return all(
+        math.isfinite(v)
+        for v in (
+            d.time_s,
+            d.x_m,
+            d.y_m,
+            d.z_m,
+            d.vx_mps,
+            d.vy_mps,
+            d.vz_mps,
+            d.roll_deg,
+            d.pitch_deg,
+            d.yaw_deg,
+        )
+    )
+
+
+def finite_error(e: PoseError) -> bool:
+    return all(math.isfinite(v) for v in (e.x_cm, e.y_cm, e.z_cm, e.psi_deg))
+
+
 @dataclass(frozen=True, slots=True)
 class EstimateView:
     """The planner's verdict on this tick's estimate.
 
-    ``usable``: a merged error exists, a track is valid (stage) and its frame is younger than
-    ``max_estimate_age_s``. ``new_frame``: first tick that sees this frame. ``measured``: a
-    marker was actually detected in that frame (not only coasted through).
+    ``usable``: a merged error exists, is finite, a track is valid (stage) and its frame is
+    younger than ``max_estimate_age_s``. ``new_frame``: first tick that sees this frame.
+    ``measured``: a marker was actually detected in that frame (not only coasted through).
+    ``finite``: false when the error or its capture time is NaN or infinite (never usable).
     """
 
     error: PoseError | None
@@ -39,10 +66,16 @@ class EstimateView:
     usable: bool
     new_frame: bool
     measured: bool
+    finite: bool = True
 
     @classmethod
     def none(cls) -> EstimateView:
         return cls(None, None, None, False, False, False)
+
+    @property
+    def usable_error(self) -> PoseError | None:
+        """The error when the estimate is usable, else None (what phases act on)."""
+        return self.error if self.usable else None
 
 
 def read_estimate(
@@ -60,7 +93,10 @@ def read_estimate(
     measured = (not tracks) or any(
         t.status == records.TrackStatus.MEASURED for t in tracks.values()
     )
-    usable = estimate.merged is not None and estimate.stage is not None and age_s <= max_age_s
+    finite = math.isfinite(age_s) and (estimate.merged is None or finite_error(estimate.merged))
+    usable = (
+        estimate.merged is not None and estimate.stage is not None and age_s <= max_age_s and finite
+    )
     view = EstimateView(
         error=estimate.merged,
         age_s=age_s,
@@ -68,5 +104,6 @@ def read_estimate(
         usable=usable,
         new_frame=key != previous_key,
         measured=measured,
+        finite=finite,
     )
     return view, key

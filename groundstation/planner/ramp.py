@@ -9,15 +9,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from groundstation.frames import wrap_deg
 
+#: A point in W (x, y, z metres): the setpoint and goal type of the whole planner.
+Vec3 = npt.NDArray[np.float64]
 
-def step_toward(
-    current_m: np.ndarray, goal_m: np.ndarray, max_xy_m: float, max_z_m: float
-) -> np.ndarray:
+
+def step_toward(current_m: Vec3, goal_m: Vec3, max_xy_m: float, max_z_m: float) -> Vec3:
     """One step of ``current`` toward ``goal``: at most ``max_xy_m`` across, ``max_z_m`` up/down."""
-    out = np.array(current_m, dtype=float)
+    out: Vec3 = np.array(current_m, dtype=float)
     d_xy = np.asarray(goal_m[:2], float) - out[:2]
     dist_xy = float(math.hypot(d_xy[0], d_xy[1]))
     if dist_xy <= max_xy_m:
@@ -37,5 +39,5 @@ def step_yaw_toward(current_deg: float, goal_deg: float, max_step_deg: float) ->
     return wrap_deg(current_deg + math.copysign(max_step_deg, d))
 
 
-def at_goal(current_m: np.ndarray, goal_m: np.ndarray, eps_m: float = 1e-9) -> bool:
+def at_goal(current_m: Vec3, goal_m: Vec3, eps_m: float = 1e-9) -> bool:
     return bool(np.all(np.abs(np.asarray(current_m) - np.asarray(goal_m)) <= eps_m))

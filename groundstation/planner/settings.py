@@ -9,6 +9,8 @@ where each value acts.
 
 from __future__ import annotations
 
+import itertools
+
 from pydantic import Field, model_validator
 
 from groundstation.strict import StrictModel
@@ -233,6 +235,13 @@ class PlannerSettings(StrictModel):
     landed_height_m: float = Field(
         0.05, gt=0, description="Within this of the floor and still = landed."
     )
+    landed_max_speed_mps: float = Field(
+        0.10,
+        gt=0,
+        le=1.0,
+        description="Landed also needs the vertical speed below this (still): a drone "
+        "descending through the floor height is not on the floor yet.",
+    )
     landed_settle_s: float = Field(0.3, ge=0)
     land_timeout_margin_s: float = Field(
         3.0, ge=0, description="Motors stop this long after the Land duration regardless."
@@ -240,44 +249,105 @@ class PlannerSettings(StrictModel):
 
     @model_validator(mode="after")
     def _consistent(self) -> PlannerSettings:
-        problems = []
-        top_m = self.ceiling_height_m - self.min_ceiling_clearance_m
-        if self.approach_position_m is not None and self.approach_position_m[2] > top_m + 1e-9:
-            problems.append(
-                f"planner.approach_position_m z = {self.approach_position_m[2]} is above "
-                f"ceiling_height_m - min_ceiling_clearance_m = {top_m:.3f}"
-            )
-        if self.ascend_setpoint_margin_cm >= self.perch_start_distance_cm:
-            problems.append(
-                f"planner.ascend_setpoint_margin_cm = {self.ascend_setpoint_margin_cm} must be "
-                f"below perch_start_distance_cm = {self.perch_start_distance_cm}"
-            )
-        if self.perch_contact_distance_cm >= self.perch_start_distance_cm:
-            problems.append(
-                f"planner.perch_contact_distance_cm = {self.perch_contact_distance_cm} must be "
-                f"below perch_start_distance_cm = {self.perch_start_distance_cm}"
-            )
-        if not self.perch_gate_cm <= self.ascend_gate_near_cm <= self.ascend_gate_cm:
-            problems.append(
-                "planner gates must satisfy perch_gate_cm <= ascend_gate_near_cm <= "
-                f"ascend_gate_cm, got {self.perch_gate_cm}, {self.ascend_gate_near_cm}, "
-                f"{self.ascend_gate_cm}"
-            )
-        if self.align_gate_cm > self.ascend_gate_near_cm:
-            problems.append(
-                f"planner.align_gate_cm = {self.align_gate_cm} must not exceed "
-                f"ascend_gate_near_cm = {self.ascend_gate_near_cm} (it would re-align at once)"
-            )
-        if self.align_gate_deg > self.ascend_gate_deg:
-            problems.append(
-                f"planner.align_gate_deg = {self.align_gate_deg} must not exceed "
-                f"ascend_gate_deg = {self.ascend_gate_deg}"
-            )
-        if self.ramp_down_end_thrust >= self.perch_thrust:
-            problems.append(
-                f"planner.ramp_down_end_thrust = {self.ramp_down_end_thrust} must be below "
-                f"perch_thrust = {self.perch_thrust}"
-            )
+        problems = consistency_problems(self)
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+
+def _ordered(*values: float) -> bool:
+    """``values`` strictly increasing; False for any NaN (every comparison with NaN is)."""
+    return all(a < b for a, b in itertools.pairwise(values))
+
+
+def _at_most(a: float, b: float) -> bool:
+    return a <= b  # False for NaN
+
+
+def consistency_problems(s: PlannerSettings) -> list[str]:
+    """Cross-field rules, each a message naming its keys. Written so that NaN fails them."""
+    problems = []
+    top_m = s.ceiling_height_m - s.min_ceiling_clearance_m
+    if not _ordered(s.floor_height_m, top_m):
+        problems.append(
+            f"planner.floor_height_m = {s.floor_height_m} must be below ceiling_height_m - "
+            f"min_ceiling_clearance_m = {top_m:.3f} (no room to fly)"
+        )
+    if s.approach_position_m is not None:
+        z_m = s.approach_position_m[2]
+        if not _at_most(z_m, top_m + 1e-9):
+            problems.append(
+                f"planner.approach_position_m z = {z_m} is above "
+                f"ceiling_height_m - min_ceiling_clearance_m = {top_m:.3f}"
+            )
+        if not _ordered(s.floor_height_m, z_m):
+            problems.append(
+                f"planner.approach_position_m z = {z_m} must be above floor_height_m = "
+                f"{s.floor_height_m}"
+            )
+    if not _at_most(s.search_climb_step_m, top_m - s.floor_height_m):
+        problems.append(
+            f"planner.search_climb_step_m = {s.search_climb_step_m} is more than the flyable "
+            f"height floor_height_m .. ceiling_height_m - min_ceiling_clearance_m "
+            f"({top_m - s.floor_height_m:.3f} m)"
+        )
+    if not _ordered(s.ascend_setpoint_margin_cm, s.perch_start_distance_cm):
+        problems.append(
+            f"planner.ascend_setpoint_margin_cm = {s.ascend_setpoint_margin_cm} must be "
+            f"below perch_start_distance_cm = {s.perch_start_distance_cm}"
+        )
+    if not _ordered(s.perch_contact_distance_cm, s.perch_start_distance_cm):
+        problems.append(
+            f"planner.perch_contact_distance_cm = {s.perch_contact_distance_cm} must be "
+            f"below perch_start_distance_cm = {s.perch_start_distance_cm}"
+        )
+    if not _at_most(s.perch_start_distance_cm, s.ascend_near_distance_cm):
+        problems.append(
+            f"planner.perch_start_distance_cm = {s.perch_start_distance_cm} must not exceed "
+            f"ascend_near_distance_cm = {s.ascend_near_distance_cm} (the push starts in the "
+            "near zone, under its tighter gate)"
+        )
+    if not (
+        _at_most(s.perch_gate_cm, s.ascend_gate_near_cm)
+        and _at_most(s.ascend_gate_near_cm, s.ascend_gate_cm)
+    ):
+        problems.append(
+            "planner gates must satisfy perch_gate_cm <= ascend_gate_near_cm <= "
+            f"ascend_gate_cm, got {s.perch_gate_cm}, {s.ascend_gate_near_cm}, "
+            f"{s.ascend_gate_cm}"
+        )
+    if not _at_most(s.align_gate_cm, s.ascend_gate_near_cm):
+        problems.append(
+            f"planner.align_gate_cm = {s.align_gate_cm} must not exceed "
+            f"ascend_gate_near_cm = {s.ascend_gate_near_cm} (it would re-align at once)"
+        )
+    if not _at_most(s.align_gate_deg, s.ascend_gate_deg):
+        problems.append(
+            f"planner.align_gate_deg = {s.align_gate_deg} must not exceed "
+            f"ascend_gate_deg = {s.ascend_gate_deg}"
+        )
+    if not _ordered(-1, s.ramp_down_end_thrust, s.perch_thrust, THRUST_MAX + 1):
+        problems.append(
+            f"planner thrusts must satisfy 0 <= ramp_down_end_thrust < perch_thrust <= "
+            f"{THRUST_MAX} (the firmware's thrust command), got {s.ramp_down_end_thrust}, "
+            f"{s.perch_thrust}"
+        )
+    timeouts = {
+        "approach_timeout_s": s.approach_timeout_s,
+        "search_time_s": s.search_time_s,
+        "max_estimate_age_s": s.max_estimate_age_s,
+        "lost_target_hold_s": s.lost_target_hold_s,
+        "target_filter_reset_s": s.target_filter_reset_s,
+        "pose_estimation_timeout_s": s.pose_estimation_timeout_s,
+        "perch_push_s": s.perch_push_s,
+        "ramp_down_s": s.ramp_down_s,
+        "completion_max_state_age_s": s.completion_max_state_age_s,
+        "perch_time_limit_s": s.perch_time_limit_s,
+        "max_state_age_s": s.max_state_age_s,
+        "hold_timeout_s": s.hold_timeout_s,
+        "land_min_duration_s": s.land_min_duration_s,
+    }
+    for name, value in timeouts.items():
+        if not _ordered(0.0, value):
+            problems.append(f"planner.{name} = {value} must be a time > 0 s")
+    return problems

@@ -10,6 +10,18 @@ from groundstation.vocabulary import OUTCOME_OF, Phase
 
 TERMINAL_PHASES = frozenset(OUTCOME_OF)
 
+#: Phases flown with position setpoints (the streamed setpoint follows a goal).
+POSITION_PHASES = frozenset(
+    {
+        Phase.APPROACH,
+        Phase.SEARCH,
+        Phase.POSE_ESTIMATION,
+        Phase.ALIGNMENT,
+        Phase.ASCEND,
+        Phase.HOLD,
+    }
+)
+
 #: Phases flown under attitude control: a land/hold request waits for the attempt's outcome.
 PUSH_PHASES = frozenset({Phase.PERCH_EXECUTION, Phase.COMPLETION})
 

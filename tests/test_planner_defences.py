@@ -1,0 +1,406 @@
+"""The planner defends itself: bad settings refused, non-finite inputs and setpoints never
+reach the command, LANDED needs evidence of the floor (issue 12, item 1, planner side).
+
+Each test here failed on the planner before these defences: NaN estimates became NaN
+setpoints, an infinite z climbed the setpoint, a wrong floor height cut the motors in the
+air, a NaN voltage never counted as low, and settings built without validation flew.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from planner_kit import World, in_phase, run_until, step
+
+from groundstation import records
+from groundstation.planner import Phase, Planner, PlannerError, PlannerInputs, PlannerSettings
+from groundstation.planner.floor import FloorEvidence
+from groundstation.planner.guard import Room, SetpointGuard
+from groundstation.planner.requests import Requests
+from groundstation.planner.safety import Facts, judge
+from groundstation.planner.settings import consistency_problems
+from groundstation.vocabulary import EventLevel
+
+DT_S = 1.0 / 50.0
+NAN, INF = math.nan, math.inf
+
+
+def drive_to(phase: Phase, world: World | None = None, **settings) -> tuple[World, Planner]:
+    world = world or World()
+    planner = Planner(PlannerSettings(**settings))
+    run_until(world, planner, in_phase(phase))
+    return world, planner
+
+
+def events(planner: Planner) -> list[records.Event]:
+    return [e for e in planner.drain_events() if isinstance(e, records.Event)]
+
+
+def setpoints(world: World) -> list[records.PositionSetpoint]:
+    return [c for c in world.commands if isinstance(c, records.PositionSetpoint)]
+
+
+def finite_setpoint(c: records.PositionSetpoint) -> bool:
+    return all(math.isfinite(v) for v in (c.x_m, c.y_m, c.z_m, c.yaw_deg))
+
+
+# ---- settings: cross-field checks NaN cannot pass, and a planner that re-checks them -------
+
+
+@pytest.mark.parametrize(
+    "changes, keys",
+    [
+        ({"floor_height_m": 1.5}, ("floor_height_m", "approach_position_m")),
+        (
+            {"floor_height_m": 1.8, "approach_position_m": None},
+            ("floor_height_m", "min_ceiling_clearance_m"),
+        ),
+        ({"search_climb_step_m": 1.8}, ("search_climb_step_m",)),
+        ({"perch_start_distance_cm": 30.0}, ("perch_start_distance_cm", "ascend_near_distance_cm")),
+    ],
+    ids=["floor-above-approach", "no-room", "climb-step", "push-outside-near-zone"],
+)
+def test_inconsistent_settings_are_refused_with_the_keys_named(changes, keys):
+    with pytest.raises(ValueError) as info:
+        PlannerSettings(**changes)
+    assert all(k in str(info.value) for k in keys), str(info.value)
+
+
+@pytest.mark.parametrize(
+    "key",
+    ["floor_height_m", "ceiling_height_m", "min_ceiling_clearance_m", "perch_start_distance_cm"],
+)
+def test_cross_field_checks_cannot_be_passed_by_nan(key):
+    """Settings built without field validation (model_construct): the cross-field rules still
+    refuse NaN, because every rule is written so that a NaN comparison fails it."""
+    s = PlannerSettings.model_construct(**{key: NAN})
+    problems = consistency_problems(s)
+    assert problems and any(key in p for p in problems), problems
+
+
+TIMEOUTS = [
+    "approach_timeout_s",
+    "search_time_s",
+    "max_estimate_age_s",
+    "lost_target_hold_s",
+    "target_filter_reset_s",
+    "pose_estimation_timeout_s",
+    "perch_push_s",
+    "ramp_down_s",
+    "completion_max_state_age_s",
+    "perch_time_limit_s",
+    "max_state_age_s",
+    "hold_timeout_s",
+    "land_min_duration_s",
+]
+
+
+@pytest.mark.parametrize("key", TIMEOUTS)
+@pytest.mark.parametrize("value", [0.0, -1.0, NAN, INF], ids=["0", "-1", "nan", "inf"])
+def test_every_timeout_must_be_a_positive_finite_time(key, value):
+    with pytest.raises(ValueError, match=key):
+        PlannerSettings(**{key: value})
+    with pytest.raises(PlannerError, match=key):
+        Planner(PlannerSettings.model_construct(**{key: value}))
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"approach_position_m": (0.0, 0.0, NAN)},  # climbed to z = 5.84 m in a 2 m room
+        {"approach_position_m": (0.0, 0.0, 5.84)},
+        {"floor_height_m": -INF},  # landed forever
+        {"floor_height_m": 1.5},  # cut the motors at 1.5 m
+        {"perch_thrust": 70000},  # not a firmware thrust command
+    ],
+    ids=["approach-nan", "approach-out-of-room", "floor-minus-inf", "floor-1.5", "thrust"],
+)
+def test_a_planner_refuses_settings_that_skipped_validation(changes):
+    s = PlannerSettings.model_construct(**changes)
+    key = next(iter(changes))
+    with pytest.raises(PlannerError, match=key):
+        Planner(s)
+
+
+def test_a_planner_refuses_a_non_finite_time():
+    world, planner = drive_to(Phase.SEARCH)
+    with pytest.raises(PlannerError, match="finite inputs.now_s"):
+        planner.step(dataclasses.replace(world.inputs(), now_s=NAN))
+    with pytest.raises(PlannerError, match="finite state estimate"):
+        Planner().start(PlannerInputs(0.0, records.DroneState(0.0, 0, 0, NAN, 0, 0, 0, 0, 0, 0)))
+
+
+# ---- non-finite inputs never reach the command --------------------------------------------
+
+
+class CorruptWorld(World):
+    """The estimate's error and/or the state estimate's fields are replaced on request."""
+
+    error_override: dict | None = None
+    state_override: dict | None = None
+
+    def inputs(self) -> PlannerInputs:
+        inp = super().inputs()
+        est, drone = inp.estimate, inp.drone
+        if self.error_override and est is not None and est.merged is not None:
+            est = dataclasses.replace(
+                est, merged=dataclasses.replace(est.merged, **self.error_override)
+            )
+        if self.state_override and drone is not None:
+            drone = dataclasses.replace(drone, **self.state_override)
+        return dataclasses.replace(inp, estimate=est, drone=drone)
+
+
+@pytest.mark.parametrize("phase", [Phase.POSE_ESTIMATION, Phase.ALIGNMENT, Phase.ASCEND])
+@pytest.mark.parametrize(
+    "override", [{"x_cm": NAN}, {"z_cm": INF}, {"psi_deg": NAN}], ids=["x-nan", "z-inf", "psi"]
+)
+def test_a_non_finite_estimate_is_a_lost_target_not_a_setpoint(phase, override):
+    world = CorruptWorld()
+    world, planner = drive_to(phase, world, lost_target_hold_s=0.5)
+    planner.drain_events()
+    world.error_override = override
+    n = len(world.commands)
+    run_until(world, planner, in_phase(Phase.SEARCH), max_s=2.0)
+    assert "target lost 0.5 s" in planner.reason
+    assert all(finite_setpoint(c) for c in setpoints(world)[n:])
+    texts = [e.text for e in events(planner)]
+    assert sum("estimate not finite" in t for t in texts) == 1  # said once, not every tick
+    world.error_override = None
+    run_until(world, planner, in_phase(Phase.POSE_ESTIMATION), max_s=10.0)
+    assert "estimates finite again" in [e.text for e in events(planner)]
+
+
+@pytest.mark.parametrize(
+    "override", [{"z_m": INF}, {"x_m": NAN}, {"time_s": NAN}, {"vz_mps": -INF}], ids=str
+)
+def test_a_non_finite_state_holds_the_setpoint_then_lands(override):
+    s = PlannerSettings()
+    world = CorruptWorld()
+    world, planner = drive_to(Phase.ASCEND, world)
+    step(world, planner, 10)
+    planner.drain_events()
+    held = setpoints(world)[-1]
+    world.state_override = override
+    t0 = world.now_s
+    ticks = run_until(world, planner, in_phase(Phase.LANDING), max_s=3.0)
+    assert world.now_s - t0 == pytest.approx(s.max_state_age_s, abs=2 * DT_S)
+    assert planner.reason.startswith("state estimate 1.0")
+    during = [t.command for t in ticks[:-1]]
+    assert all(c == held for c in during)  # held where it was, not climbing
+    assert any("state estimate not finite" in e.text for e in events(planner))
+    land = ticks[-1].command
+    assert isinstance(land, records.Land) and math.isfinite(land.duration_s)
+
+
+def test_a_nan_voltage_counts_as_low():
+    world, planner = drive_to(Phase.ALIGNMENT, low_battery_debounce_s=0.5)
+    world.battery_v = NAN
+    t0 = world.now_s
+    run_until(world, planner, in_phase(Phase.LANDING), max_s=2.0)
+    assert world.now_s - t0 == pytest.approx(0.5, abs=2 * DT_S)
+    assert planner.reason.startswith("low battery: nan V")
+
+
+# ---- the setpoint guard ------------------------------------------------------------------
+
+ROOM = Room(floor_m=0.0, bottom_m=-0.05, top_m=1.98, ceiling_m=2.0)
+
+
+def _v(*xyz: float) -> np.ndarray:
+    return np.array(xyz, dtype=float)
+
+
+@pytest.mark.parametrize(
+    "goal, candidate, problem",
+    [
+        (_v(0, 0, NAN), _v(0, 0, 1.205), "goal not finite"),
+        (_v(0, 0, 5.84), _v(0, 0, 1.205), "goal z 5.84 m above the ceiling"),
+        (_v(0, 0, -1.0), _v(0, 0, 1.195), "goal z -1.00 m below the floor"),
+        (_v(0, 0, 1.5), _v(INF, 0, 1.205), "setpoint not finite"),
+    ],
+    ids=["nan", "above", "below", "setpoint-inf"],
+)
+def test_the_guard_holds_a_bad_goal_or_setpoint_and_times_it(goal, candidate, problem):
+    guard, notes = SetpointGuard(), []
+    current = (_v(0, 0, 1.2), 10.0)
+    for i in range(3):
+        sp, yaw = guard.check(1.0 + i * DT_S, (goal, 0.0), current, (candidate, 10.0), ROOM, notes)
+        np.testing.assert_array_equal(sp, current[0])
+        assert yaw == 10.0
+    assert len(notes) == 1 and notes[0].text.startswith(problem)
+    what, for_s = guard.bad_for_s(1.0 + 2 * DT_S)
+    assert what.startswith(problem) and for_s == pytest.approx(2 * DT_S)
+    good = _v(0, 0, 1.21)
+    sp, _ = guard.check(1.1, (good, 0.0), current, (good, 10.0), ROOM, notes)
+    np.testing.assert_array_equal(sp, good)
+    assert guard.bad_for_s(1.1) is None and notes[-1].level == EventLevel.INFO
+
+
+def test_the_guard_clamps_below_the_ceiling_margin_with_one_event():
+    guard, notes = SetpointGuard(), []
+    goal = (_v(0, 0, 1.995), 0.0)
+    for z in (1.97, 1.985, 1.99):
+        sp, _ = guard.check(1.0, goal, (_v(0, 0, z - 0.01), 0.0), (_v(0, 0, z), 0.0), ROOM, notes)
+        assert sp[2] == pytest.approx(min(z, 1.98))
+    assert len(notes) == 1 and "clamped to 1.980 m" in notes[0].text
+
+
+def test_a_goal_above_the_configured_ceiling_is_held_then_lands():
+    """The configured ceiling is 8 cm below the real surface: the ascent's goal (from the
+    camera) comes out above it. Before, the setpoint followed it above ceiling_height_m; now
+    the setpoint is held where it was, and the safety rules land after max_state_age_s."""
+    s = PlannerSettings(ceiling_height_m=1.92)
+    world = World(ceiling_m=2.0)
+    planner = Planner(s)
+    run_until(world, planner, lambda p, w: p.done, max_s=60.0)
+    assert max(c.z_m for c in setpoints(world)) <= s.ceiling_height_m - 0.05
+    log = planner.drain_events()
+    texts = [e.text for e in log if isinstance(e, records.Event)]
+    assert sum("above the ceiling (1.92 m): setpoint held" in t for t in texts) == 1
+    landing = next(e for e in log if isinstance(e, records.PhaseChange) and e.phase == "landing")
+    assert landing.reason.startswith("goal z 1.9") and landing.reason.endswith("for 1.0 s: land")
+    assert planner.outcome == "landed" and world.pos_m[2] == pytest.approx(0.0, abs=0.05)
+    assert not world.attached
+
+
+def test_a_bad_setpoint_that_persists_lands():
+    """The safety rule: setpoints held for bad values for max_state_age_s -> land."""
+    s = PlannerSettings()
+    facts = Facts(
+        now_s=10.0,
+        supervisor=None,
+        link_ok=True,
+        state_age_s=0.0,
+        state_missing=False,
+        battery_low=None,
+        bad_setpoint=("goal not finite (0.0, 0.0, nan m, 0.0 deg)", s.max_state_age_s),
+        perch_clock_s=None,
+        held_from=None,
+    )
+    verdict = judge(Phase.ALIGNMENT, facts, Requests(), s)
+    assert verdict.transition is not None and verdict.transition.to is Phase.LANDING
+    assert verdict.transition.reason == "goal not finite (0.0, 0.0, nan m, 0.0 deg) for 1.0 s: land"
+    younger = dataclasses.replace(facts, bad_setpoint=(facts.bad_setpoint[0], 0.5))
+    assert judge(Phase.ALIGNMENT, younger, Requests(), s).transition is None
+
+
+# ---- the safety rules are a pure function ----------------------------------------------------
+
+
+def _facts(**changes) -> Facts:
+    base = Facts(
+        now_s=10.0,
+        supervisor=None,
+        link_ok=True,
+        state_age_s=0.0,
+        state_missing=False,
+        battery_low=None,
+        bad_setpoint=None,
+        perch_clock_s=None,
+        held_from=None,
+    )
+    return dataclasses.replace(base, **changes)
+
+
+def test_judge_puts_a_crash_before_everything_and_changes_nothing_itself():
+    s = PlannerSettings()
+    crashed = records.SupervisorState(10.0, True, True, False, True, True, False, False, True)
+    requests = Requests(land="operator land", hold="operator hold")
+    facts = _facts(supervisor=crashed, link_ok=False, state_age_s=INF, battery_low="low")
+    verdict = judge(Phase.ASCEND, facts, requests, s)
+    assert verdict.transition.to is Phase.CRASHED and verdict.requests == requests
+
+
+def test_judge_defers_a_land_request_during_the_push_and_latches_it():
+    s = PlannerSettings()
+    verdict = judge(Phase.COMPLETION, _facts(), Requests(land="operator land"), s)
+    assert verdict.transition is None
+    assert verdict.requests == Requests(deferred_land="operator land")
+    assert [n.text for n in verdict.notes] == ["operator land: land after this perch attempt ends"]
+    again = judge(Phase.COMPLETION, _facts(battery_low="low battery"), verdict.requests, s)
+    assert again.transition is None and again.notes == ()  # deferred once
+
+
+def test_judge_ignores_requests_while_landing():
+    s = PlannerSettings()
+    verdict = judge(Phase.LANDING, _facts(), Requests(hold="h", land="l", resume=True), s)
+    assert verdict.transition is None and verdict.requests == Requests()
+    assert [n.text for n in verdict.notes] == [
+        "h: ignored while landing",
+        "l: ignored while landing",
+        "resume ignored: landing",
+    ]
+
+
+# ---- LANDED needs evidence of the floor ----------------------------------------------------
+
+
+def _land_and_finish(world: World, planner: Planner) -> float:
+    """Land from search; returns the world's z when the motors were stopped."""
+    planner.request_land("test land")
+    while not planner.done:
+        tick = step(world, planner)
+        if isinstance(tick.command, records.StopMotors):
+            return float(world.pos_m[2])
+    raise AssertionError("not done")
+
+
+def test_a_floor_height_above_where_the_drone_stood_is_not_trusted():
+    """floor_height_m = 1.5 (a valid profile with approach at 1.6 m) while the drone stood at
+    z = 0: before, Land(1.5) and the motors cut at 1.5 m; now it lands on the standing height."""
+    world, planner = drive_to(
+        Phase.SEARCH, World(visible=False), floor_height_m=1.5, approach_position_m=(0, 0, 1.6)
+    )
+    texts = [e.text for e in events(planner)]
+    assert any(t.startswith("planner.floor_height_m = 1.5 is above where the drone") for t in texts)
+    z_at_stop_m = _land_and_finish(world, planner)
+    land = [c for c in world.commands if isinstance(c, records.Land)]
+    assert land[0].height_m == pytest.approx(0.0)
+    assert z_at_stop_m == pytest.approx(0.0, abs=0.01)
+    assert planner.outcome == "landed" and planner.reason.startswith("on the floor")
+
+
+def test_landed_needs_the_drone_still_not_passing_the_floor_height():
+    """A slow descent (0.12 m/s) takes longer through the last landed_height_m than the
+    settle time: before, LANDED and motors off while still descending; now once still."""
+    world, planner = drive_to(Phase.SEARCH, World(visible=False), land_speed_mps=0.12)
+    z_at_stop_m = _land_and_finish(world, planner)
+    assert z_at_stop_m == 0.0 and world.vel_mps[2] == 0.0
+    assert planner.reason.startswith("on the floor")
+
+
+def test_a_stale_state_is_no_evidence_of_the_floor():
+    world, planner = drive_to(Phase.SEARCH, World(visible=False))
+    planner.request_land()
+    step(world, planner)
+    world.state_delay_s = 1.5  # > max_state_age_s: the landing checks no longer trust it
+    run_until(world, planner, lambda p, w: p.done, max_s=15.0)
+    assert planner.reason.startswith("land time elapsed")
+
+
+def test_floor_evidence_uses_only_standing_heights():
+    ev, notes = FloorEvidence(), []
+    flying = records.SupervisorState(0.0, True, True, False, True, True, False, False, False)
+    standing = dataclasses.replace(flying, flying=False)
+    d = records.DroneState(0.0, 0, 0, 0.7, 0, 0, 0, 0, 0, 0)
+    ev.observe(d, flying, 0.0, 0.05, notes)
+    assert ev.standing_z_m is None and ev.floor_m(1.5, 0.05) == 1.5  # no evidence: trusted
+    ev.observe(dataclasses.replace(d, z_m=0.02), standing, 1.5, 0.05, notes)
+    assert ev.floor_m(1.5, 0.05) == pytest.approx(0.02) and len(notes) == 1
+    assert ev.floor_m(0.0, 0.05) == 0.0  # a table top above the floor contradicts nothing
+    assert ev.floor_m(-INF, 0.05) == pytest.approx(0.02)  # never a non-finite landing target
+    ev2 = FloorEvidence()
+    ev2.start_z_m = 0.3
+    assert ev2.floor_m(NAN, 0.05) == 0.3
+
+
+def test_push_thrust_is_bounded_to_the_firmware_command():
+    from groundstation.planner.flight import Flight
+
+    assert Flight.push_command(70000.4).thrust == 65535
+    assert Flight.push_command(-5).thrust == 0
+    assert Flight.push_command(NAN).thrust == 0
