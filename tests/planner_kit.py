@@ -13,13 +13,15 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from groundstation import records
 from groundstation.frames import Pose, PoseError, ceiling_target_pose, true_error, wrap_deg
-from groundstation.planner import Planner, PlannerInputs
+from groundstation.planner import Phase, Planner, PlannerInputs
 
 GRAVITY_MPS2 = 9.81
 GEAR_B_M = np.array([0.0, 0.0, 0.035])
@@ -63,16 +65,17 @@ class World:
     _frame_index: int = 0
     _last_frame_s: float = -1.0
     _estimate: records.EstimateRecord | None = None
-    commands: list = field(default_factory=list)
+    commands: list[records.Command] = field(default_factory=list)
 
     # ---- geometry ----
     def target(self) -> Pose:
         return ceiling_target_pose(*self.target_xy_m, self.ceiling_m, self.target_yaw_deg)
 
     def drone_pose(self) -> Pose:
-        return Pose.from_xyz_rpy(*self.pos_m, 0.0, 0.0, self.yaw_deg)
+        x_m, y_m, z_m = (float(v) for v in self.pos_m)
+        return Pose.from_xyz_rpy(x_m, y_m, z_m, 0.0, 0.0, self.yaw_deg)
 
-    def truth(self):
+    def truth(self) -> PoseError:
         return true_error(self.drone_pose(), self.target(), GEAR_B_M)
 
     def gear_z_m(self) -> float:
@@ -152,13 +155,9 @@ class World:
             )
         drone = None
         if not self.drone_state_missing:
+            (x_m, y_m, z_m), (vx, vy, vz) = map(float, self.pos_m), map(float, self.vel_mps)
             drone = records.DroneState(
-                self.now_s - self.state_delay_s,
-                *map(float, self.pos_m),
-                *map(float, self.vel_mps),
-                0.0,
-                0.0,
-                self.yaw_deg,
+                self.now_s - self.state_delay_s, x_m, y_m, z_m, vx, vy, vz, 0.0, 0.0, self.yaw_deg
             )
         battery = records.BatteryState(
             self.now_s,
@@ -178,7 +177,7 @@ class World:
             return self.magnet_works[max(i, 0)]
         return self.magnet_works
 
-    def apply(self, command, dt_s: float) -> None:
+    def apply(self, command: records.Command | None, dt_s: float) -> None:
         """Advance the drone by ``dt_s`` under ``command`` (None = the previous one)."""
         if command is not None:
             self.commands.append(command)
@@ -264,8 +263,8 @@ class DelayedNoisyWorld(World):
         drop_rate: float,
         gust_mps: float = 0.0,
         wind_drift_mps: tuple[float, float] = (0.0, 0.0),
-        **kw,
-    ):
+        **kw: Any,
+    ) -> None:
         super().__init__(**kw)
         self.rng = np.random.default_rng(seed)
         self.noise_cm, self.noise_deg, self.drop_rate = noise_cm, noise_deg, drop_rate
@@ -277,7 +276,7 @@ class DelayedNoisyWorld(World):
         self._frame_count = 0
         self._next_frame_s = 0.0
 
-    def apply(self, command, dt_s: float) -> None:
+    def apply(self, command: records.Command | None, dt_s: float) -> None:
         """As World.apply, plus a steady drift and a horizontal gust (Ornstein-Uhlenbeck with a
         1 s correlation time and ``gust_mps`` standard deviation)."""
         super().apply(command, dt_s)
@@ -318,7 +317,7 @@ def fly(
     world: World,
     planner: Planner,
     until_s: float,
-    stop_when=None,
+    stop_when: Callable[[Planner, World, records.PlannerTick], bool] | None = None,
 ) -> list[records.PlannerTick]:
     """Run the closed loop at the planner rate from ``world.now_s`` (start() if not started)."""
     dt_s = 1.0 / planner.settings.rate_hz
@@ -342,14 +341,20 @@ def fly(
 def step(world: World, planner: Planner, n: int = 1) -> records.PlannerTick:
     """``n`` closed-loop ticks; returns the last."""
     dt_s = 1.0 / planner.settings.rate_hz
-    tick = None
-    for _ in range(n):
+    tick = planner.step(world.inputs())
+    world.apply(tick.command, dt_s)
+    for _ in range(n - 1):
         tick = planner.step(world.inputs())
         world.apply(tick.command, dt_s)
     return tick
 
 
-def run_until(world: World, planner: Planner, predicate, max_s: float = 120.0):
+def run_until(
+    world: World,
+    planner: Planner,
+    predicate: Callable[[Planner, World], bool],
+    max_s: float = 120.0,
+) -> list[records.PlannerTick]:
     """Closed-loop ticks until ``predicate(planner, world)``; returns the ticks (fails on timeout)."""
     dt_s = 1.0 / planner.settings.rate_hz
     ticks = []
@@ -369,5 +374,5 @@ def run_until(world: World, planner: Planner, predicate, max_s: float = 120.0):
     return ticks
 
 
-def in_phase(phase):
+def in_phase(phase: Phase) -> Callable[[Planner, World], bool]:
     return lambda planner, world: planner.phase == phase

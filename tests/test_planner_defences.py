@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -19,16 +20,18 @@ from groundstation import records
 from groundstation.planner import Phase, Planner, PlannerError, PlannerInputs, PlannerSettings
 from groundstation.planner.floor import FloorEvidence
 from groundstation.planner.guard import Room, SetpointGuard
+from groundstation.planner.ramp import Vec3
 from groundstation.planner.requests import Requests
 from groundstation.planner.safety import Facts, judge
 from groundstation.planner.settings import consistency_problems
+from groundstation.planner.transition import Note
 from groundstation.vocabulary import EventLevel
 
 DT_S = 1.0 / 50.0
 NAN, INF = math.nan, math.inf
 
 
-def drive_to(phase: Phase, world: World | None = None, **settings) -> tuple[World, Planner]:
+def drive_to(phase: Phase, world: World | None = None, **settings: Any) -> tuple[World, Planner]:
     world = world or World()
     planner = Planner(PlannerSettings(**settings))
     run_until(world, planner, in_phase(phase))
@@ -63,7 +66,9 @@ def finite_setpoint(c: records.PositionSetpoint) -> bool:
     ],
     ids=["floor-above-approach", "no-room", "climb-step", "push-outside-near-zone"],
 )
-def test_inconsistent_settings_are_refused_with_the_keys_named(changes, keys):
+def test_inconsistent_settings_are_refused_with_the_keys_named(
+    changes: dict[str, Any], keys: tuple[str, ...]
+) -> None:
     with pytest.raises(ValueError) as info:
         PlannerSettings(**changes)
     assert all(k in str(info.value) for k in keys), str(info.value)
@@ -73,10 +78,11 @@ def test_inconsistent_settings_are_refused_with_the_keys_named(changes, keys):
     "key",
     ["floor_height_m", "ceiling_height_m", "min_ceiling_clearance_m", "perch_start_distance_cm"],
 )
-def test_cross_field_checks_cannot_be_passed_by_nan(key):
+def test_cross_field_checks_cannot_be_passed_by_nan(key: str) -> None:
     """Settings built without field validation (model_construct): the cross-field rules still
     refuse NaN, because every rule is written so that a NaN comparison fails it."""
-    s = PlannerSettings.model_construct(**{key: NAN})
+    changes: dict[str, Any] = {key: NAN}
+    s = PlannerSettings.model_construct(None, **changes)
     problems = consistency_problems(s)
     assert problems and any(key in p for p in problems), problems
 
@@ -100,11 +106,12 @@ TIMEOUTS = [
 
 @pytest.mark.parametrize("key", TIMEOUTS)
 @pytest.mark.parametrize("value", [0.0, -1.0, NAN, INF], ids=["0", "-1", "nan", "inf"])
-def test_every_timeout_must_be_a_positive_finite_time(key, value):
+def test_every_timeout_must_be_a_positive_finite_time(key: str, value: float) -> None:
+    changes: dict[str, Any] = {key: value}
     with pytest.raises(ValueError, match=key):
-        PlannerSettings(**{key: value})
+        PlannerSettings(**changes)
     with pytest.raises(PlannerError, match=key):
-        Planner(PlannerSettings.model_construct(**{key: value}))
+        Planner(PlannerSettings.model_construct(None, **changes))
 
 
 @pytest.mark.parametrize(
@@ -118,14 +125,14 @@ def test_every_timeout_must_be_a_positive_finite_time(key, value):
     ],
     ids=["approach-nan", "approach-out-of-room", "floor-minus-inf", "floor-1.5", "thrust"],
 )
-def test_a_planner_refuses_settings_that_skipped_validation(changes):
-    s = PlannerSettings.model_construct(**changes)
+def test_a_planner_refuses_settings_that_skipped_validation(changes: dict[str, Any]) -> None:
+    s = PlannerSettings.model_construct(None, **changes)
     key = next(iter(changes))
     with pytest.raises(PlannerError, match=key):
         Planner(s)
 
 
-def test_a_planner_refuses_a_non_finite_time():
+def test_a_planner_refuses_a_non_finite_time() -> None:
     world, planner = drive_to(Phase.SEARCH)
     with pytest.raises(PlannerError, match="finite inputs.now_s"):
         planner.step(dataclasses.replace(world.inputs(), now_s=NAN))
@@ -139,8 +146,8 @@ def test_a_planner_refuses_a_non_finite_time():
 class CorruptWorld(World):
     """The estimate's error and/or the state estimate's fields are replaced on request."""
 
-    error_override: dict | None = None
-    state_override: dict | None = None
+    error_override: dict[str, float] | None = None
+    state_override: dict[str, float] | None = None
 
     def inputs(self) -> PlannerInputs:
         inp = super().inputs()
@@ -158,9 +165,11 @@ class CorruptWorld(World):
 @pytest.mark.parametrize(
     "override", [{"x_cm": NAN}, {"z_cm": INF}, {"psi_deg": NAN}], ids=["x-nan", "z-inf", "psi"]
 )
-def test_a_non_finite_estimate_is_a_lost_target_not_a_setpoint(phase, override):
+def test_a_non_finite_estimate_is_a_lost_target_not_a_setpoint(
+    phase: Phase, override: dict[str, float]
+) -> None:
     world = CorruptWorld()
-    world, planner = drive_to(phase, world, lost_target_hold_s=0.5)
+    _, planner = drive_to(phase, world, lost_target_hold_s=0.5)
     planner.drain_events()
     world.error_override = override
     n = len(world.commands)
@@ -177,10 +186,10 @@ def test_a_non_finite_estimate_is_a_lost_target_not_a_setpoint(phase, override):
 @pytest.mark.parametrize(
     "override", [{"z_m": INF}, {"x_m": NAN}, {"time_s": NAN}, {"vz_mps": -INF}], ids=str
 )
-def test_a_non_finite_state_holds_the_setpoint_then_lands(override):
+def test_a_non_finite_state_holds_the_setpoint_then_lands(override: dict[str, float]) -> None:
     s = PlannerSettings()
     world = CorruptWorld()
-    world, planner = drive_to(Phase.ASCEND, world)
+    _, planner = drive_to(Phase.ASCEND, world)
     step(world, planner, 10)
     planner.drain_events()
     held = setpoints(world)[-1]
@@ -196,7 +205,7 @@ def test_a_non_finite_state_holds_the_setpoint_then_lands(override):
     assert isinstance(land, records.Land) and math.isfinite(land.duration_s)
 
 
-def test_a_nan_voltage_counts_as_low():
+def test_a_nan_voltage_counts_as_low() -> None:
     world, planner = drive_to(Phase.ALIGNMENT, low_battery_debounce_s=0.5)
     world.battery_v = NAN
     t0 = world.now_s
@@ -210,7 +219,7 @@ def test_a_nan_voltage_counts_as_low():
 ROOM = Room(floor_m=0.0, bottom_m=-0.05, top_m=1.98, ceiling_m=2.0)
 
 
-def _v(*xyz: float) -> np.ndarray:
+def _v(*xyz: float) -> Vec3:
     return np.array(xyz, dtype=float)
 
 
@@ -224,15 +233,19 @@ def _v(*xyz: float) -> np.ndarray:
     ],
     ids=["nan", "above", "below", "setpoint-inf"],
 )
-def test_the_guard_holds_a_bad_goal_or_setpoint_and_times_it(goal, candidate, problem):
-    guard, notes = SetpointGuard(), []
+def test_the_guard_holds_a_bad_goal_or_setpoint_and_times_it(
+    goal: Vec3, candidate: Vec3, problem: str
+) -> None:
+    guard, notes = SetpointGuard(), list[Note]()
     current = (_v(0, 0, 1.2), 10.0)
     for i in range(3):
         sp, yaw = guard.check(1.0 + i * DT_S, (goal, 0.0), current, (candidate, 10.0), ROOM, notes)
         np.testing.assert_array_equal(sp, current[0])
         assert yaw == 10.0
     assert len(notes) == 1 and notes[0].text.startswith(problem)
-    what, for_s = guard.bad_for_s(1.0 + 2 * DT_S)
+    held = guard.bad_for_s(1.0 + 2 * DT_S)
+    assert held is not None
+    what, for_s = held
     assert what.startswith(problem) and for_s == pytest.approx(2 * DT_S)
     good = _v(0, 0, 1.21)
     sp, _ = guard.check(1.1, (good, 0.0), current, (good, 10.0), ROOM, notes)
@@ -240,8 +253,8 @@ def test_the_guard_holds_a_bad_goal_or_setpoint_and_times_it(goal, candidate, pr
     assert guard.bad_for_s(1.1) is None and notes[-1].level == EventLevel.INFO
 
 
-def test_the_guard_clamps_below_the_ceiling_margin_with_one_event():
-    guard, notes = SetpointGuard(), []
+def test_the_guard_clamps_below_the_ceiling_margin_with_one_event() -> None:
+    guard, notes = SetpointGuard(), list[Note]()
     goal = (_v(0, 0, 1.995), 0.0)
     for z in (1.97, 1.985, 1.99):
         sp, _ = guard.check(1.0, goal, (_v(0, 0, z - 0.01), 0.0), (_v(0, 0, z), 0.0), ROOM, notes)
@@ -249,7 +262,7 @@ def test_the_guard_clamps_below_the_ceiling_margin_with_one_event():
     assert len(notes) == 1 and "clamped to 1.980 m" in notes[0].text
 
 
-def test_a_goal_above_the_configured_ceiling_is_held_then_lands():
+def test_a_goal_above_the_configured_ceiling_is_held_then_lands() -> None:
     """The configured ceiling is 8 cm below the real surface: the ascent's goal (from the
     camera) comes out above it. Before, the setpoint followed it above ceiling_height_m; now
     the setpoint is held where it was, and the safety rules land after max_state_age_s."""
@@ -267,31 +280,7 @@ def test_a_goal_above_the_configured_ceiling_is_held_then_lands():
     assert not world.attached
 
 
-def test_a_bad_setpoint_that_persists_lands():
-    """The safety rule: setpoints held for bad values for max_state_age_s -> land."""
-    s = PlannerSettings()
-    facts = Facts(
-        now_s=10.0,
-        supervisor=None,
-        link_ok=True,
-        state_age_s=0.0,
-        state_missing=False,
-        battery_low=None,
-        bad_setpoint=("goal not finite (0.0, 0.0, nan m, 0.0 deg)", s.max_state_age_s),
-        perch_clock_s=None,
-        held_from=None,
-    )
-    verdict = judge(Phase.ALIGNMENT, facts, Requests(), s)
-    assert verdict.transition is not None and verdict.transition.to is Phase.LANDING
-    assert verdict.transition.reason == "goal not finite (0.0, 0.0, nan m, 0.0 deg) for 1.0 s: land"
-    younger = dataclasses.replace(facts, bad_setpoint=(facts.bad_setpoint[0], 0.5))
-    assert judge(Phase.ALIGNMENT, younger, Requests(), s).transition is None
-
-
-# ---- the safety rules are a pure function ----------------------------------------------------
-
-
-def _facts(**changes) -> Facts:
+def _facts(**changes: Any) -> Facts:
     base = Facts(
         now_s=10.0,
         supervisor=None,
@@ -306,16 +295,32 @@ def _facts(**changes) -> Facts:
     return dataclasses.replace(base, **changes)
 
 
-def test_judge_puts_a_crash_before_everything_and_changes_nothing_itself():
+def test_a_bad_setpoint_that_persists_lands() -> None:
+    """The safety rule: setpoints held for bad values for max_state_age_s -> land."""
+    s = PlannerSettings()
+    what = "goal not finite (0.0, 0.0, nan m, 0.0 deg)"
+    facts = _facts(bad_setpoint=(what, s.max_state_age_s))
+    verdict = judge(Phase.ALIGNMENT, facts, Requests(), s)
+    assert verdict.transition is not None and verdict.transition.to is Phase.LANDING
+    assert verdict.transition.reason == "goal not finite (0.0, 0.0, nan m, 0.0 deg) for 1.0 s: land"
+    younger = _facts(bad_setpoint=(what, 0.5))
+    assert judge(Phase.ALIGNMENT, younger, Requests(), s).transition is None
+
+
+# ---- the safety rules are a pure function ----------------------------------------------------
+
+
+def test_judge_puts_a_crash_before_everything_and_changes_nothing_itself() -> None:
     s = PlannerSettings()
     crashed = records.SupervisorState(10.0, True, True, False, True, True, False, False, True)
     requests = Requests(land="operator land", hold="operator hold")
     facts = _facts(supervisor=crashed, link_ok=False, state_age_s=INF, battery_low="low")
     verdict = judge(Phase.ASCEND, facts, requests, s)
-    assert verdict.transition.to is Phase.CRASHED and verdict.requests == requests
+    assert verdict.transition is not None and verdict.transition.to is Phase.CRASHED
+    assert verdict.requests == requests
 
 
-def test_judge_defers_a_land_request_during_the_push_and_latches_it():
+def test_judge_defers_a_land_request_during_the_push_and_latches_it() -> None:
     s = PlannerSettings()
     verdict = judge(Phase.COMPLETION, _facts(), Requests(land="operator land"), s)
     assert verdict.transition is None
@@ -325,7 +330,7 @@ def test_judge_defers_a_land_request_during_the_push_and_latches_it():
     assert again.transition is None and again.notes == ()  # deferred once
 
 
-def test_judge_ignores_requests_while_landing():
+def test_judge_ignores_requests_while_landing() -> None:
     s = PlannerSettings()
     verdict = judge(Phase.LANDING, _facts(), Requests(hold="h", land="l", resume=True), s)
     assert verdict.transition is None and verdict.requests == Requests()
@@ -349,7 +354,7 @@ def _land_and_finish(world: World, planner: Planner) -> float:
     raise AssertionError("not done")
 
 
-def test_a_floor_height_above_where_the_drone_stood_is_not_trusted():
+def test_a_floor_height_above_where_the_drone_stood_is_not_trusted() -> None:
     """floor_height_m = 1.5 (a valid profile with approach at 1.6 m) while the drone stood at
     z = 0: before, Land(1.5) and the motors cut at 1.5 m; now it lands on the standing height."""
     world, planner = drive_to(
@@ -364,7 +369,7 @@ def test_a_floor_height_above_where_the_drone_stood_is_not_trusted():
     assert planner.outcome == "landed" and planner.reason.startswith("on the floor")
 
 
-def test_landed_needs_the_drone_still_not_passing_the_floor_height():
+def test_landed_needs_the_drone_still_not_passing_the_floor_height() -> None:
     """A slow descent (0.12 m/s) takes longer through the last landed_height_m than the
     settle time: before, LANDED and motors off while still descending; now once still."""
     world, planner = drive_to(Phase.SEARCH, World(visible=False), land_speed_mps=0.12)
@@ -373,7 +378,7 @@ def test_landed_needs_the_drone_still_not_passing_the_floor_height():
     assert planner.reason.startswith("on the floor")
 
 
-def test_a_stale_state_is_no_evidence_of_the_floor():
+def test_a_stale_state_is_no_evidence_of_the_floor() -> None:
     world, planner = drive_to(Phase.SEARCH, World(visible=False))
     planner.request_land()
     step(world, planner)
@@ -382,8 +387,8 @@ def test_a_stale_state_is_no_evidence_of_the_floor():
     assert planner.reason.startswith("land time elapsed")
 
 
-def test_floor_evidence_uses_only_standing_heights():
-    ev, notes = FloorEvidence(), []
+def test_floor_evidence_uses_only_standing_heights() -> None:
+    ev, notes = FloorEvidence(), list[Note]()
     flying = records.SupervisorState(0.0, True, True, False, True, True, False, False, False)
     standing = dataclasses.replace(flying, flying=False)
     d = records.DroneState(0.0, 0, 0, 0.7, 0, 0, 0, 0, 0, 0)
@@ -398,7 +403,7 @@ def test_floor_evidence_uses_only_standing_heights():
     assert ev2.floor_m(NAN, 0.05) == 0.3
 
 
-def test_push_thrust_is_bounded_to_the_firmware_command():
+def test_push_thrust_is_bounded_to_the_firmware_command() -> None:
     from groundstation.planner.flight import Flight
 
     assert Flight.push_command(70000.4).thrust == 65535
