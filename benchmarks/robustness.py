@@ -372,10 +372,30 @@ def _occlude_border(fraction: float) -> Callable[[Shot, np.ndarray], np.ndarray]
         side = int(shot.rng.integers(4))
         out_m = 0.06
         bands = [
-            [[-h - out_m, h - depth], [h + out_m, h - depth], [h + out_m, h + out_m], [-h - out_m, h + out_m]],
-            [[h - depth, -h - out_m], [h + out_m, -h - out_m], [h + out_m, h + out_m], [h - depth, h + out_m]],
-            [[-h - out_m, -h - out_m], [h + out_m, -h - out_m], [h + out_m, -h + depth], [-h - out_m, -h + depth]],
-            [[-h - out_m, -h - out_m], [-h + depth, -h - out_m], [-h + depth, h + out_m], [-h - out_m, h + out_m]],
+            [
+                [-h - out_m, h - depth],
+                [h + out_m, h - depth],
+                [h + out_m, h + out_m],
+                [-h - out_m, h + out_m],
+            ],
+            [
+                [h - depth, -h - out_m],
+                [h + out_m, -h - out_m],
+                [h + out_m, h + out_m],
+                [h - depth, h + out_m],
+            ],
+            [
+                [-h - out_m, -h - out_m],
+                [h + out_m, -h - out_m],
+                [h + out_m, -h + depth],
+                [-h - out_m, -h + depth],
+            ],
+            [
+                [-h - out_m, -h - out_m],
+                [-h + depth, -h - out_m],
+                [-h + depth, h + out_m],
+                [-h - out_m, h + out_m],
+            ],
         ]
         poly = np.column_stack([np.array(bands[side]), np.zeros(4)])
         return _fill_polygon(shot, radiance, poly)
@@ -539,7 +559,9 @@ class NaiveBaseline:
     def __init__(self, scene: Scene) -> None:
         self.scene = scene
         self.markers = list(scene.target.markers)
-        self.detectors = [cv2.aruco.ArucoDetector(aruco_dictionary(m.dictionary)) for m in self.markers]
+        self.detectors = [
+            cv2.aruco.ArucoDetector(aruco_dictionary(m.dictionary)) for m in self.markers
+        ]
 
     def run(self, gray: np.ndarray) -> int:
         n = 0
@@ -552,7 +574,10 @@ class NaiveBaseline:
                     xy = _undistort(self.scene.calibration, c)
                     if np.isfinite(xy).all():
                         cv2.solvePnP(
-                            m.local_object_points_m(), xy, np.eye(3), None,
+                            m.local_object_points_m(),
+                            xy,
+                            np.eye(3),
+                            None,
                             flags=cv2.SOLVEPNP_IPPE_SQUARE,
                         )
                         n += 1
@@ -629,12 +654,22 @@ def run_cell(
 
         def at(ts: float) -> Pose:
             amp = 0.6 + 0.02 * distance_cm
-            lat = base + vel * (ts - frames / FPS / 2) + amp * np.sin(2 * math.pi * 0.4 * ts + phase[:2])
+            lat = (
+                base
+                + vel * (ts - frames / FPS / 2)
+                + amp * np.sin(2 * math.pi * 0.4 * ts + phase[:2])
+            )
             # Keep the drift bounded: bounce back inside the reach.
             lat = np.clip(lat, -reach, reach)
             roll = cond.attitude_deg[0] + 0.6 * math.sin(2 * math.pi * 0.9 * ts + phase[2])
             pitch = cond.attitude_deg[1] + 0.6 * math.sin(2 * math.pi * 0.7 * ts + phase[3])
-            return scene.drone(distance_cm, (float(lat[0]), float(lat[1])), psi0 + cond.yaw_rate_dps * ts, roll, pitch)
+            return scene.drone(
+                distance_cm,
+                (float(lat[0]), float(lat[1])),
+                psi0 + cond.yaw_rate_dps * ts,
+                roll,
+                pitch,
+            )
 
         drone = at(t)
         shot = Shot(scene, drone, rng, bg, colour_bg, at(t + 0.5 / FPS) if cond.interlace else None)
@@ -647,7 +682,10 @@ def run_cell(
         frame = records.Frame(img, t, k)
 
         results: dict[str, tuple[dict[str, np.ndarray], dict[str, PoseError]]] = {}
-        for method, perception in (("ours_track", perception_track), ("ours_reset", perception_reset)):
+        for method, perception in (
+            ("ours_track", perception_track),
+            ("ours_reset", perception_reset),
+        ):
             if method == "ours_reset":
                 perception.reset()
             t0 = time.perf_counter()
@@ -748,7 +786,9 @@ def print_table(cells: list[dict[str, Any]]) -> None:
             def col(x: dict[str, Any]) -> str:
                 return f"{_f(x['rate'])} {_f(x['median_cm']):>6s} {x['far']:>3d}"
 
-            met = "".join("y" if r["verdict"][m]["met"] else "N" for m in ("ours_track", "ours_reset"))
+            met = "".join(
+                "y" if r["verdict"][m]["met"] else "N" for m in ("ours_track", "ours_reset")
+            )
             print(
                 f"{c['condition'][:34]:34s} {c['distance_cm']:4d} | {col(r['ours_track']):>18s} | "
                 f"{col(r['ours_reset']):>18s} | {col(r['cv_best']):>18s} | {met}"
@@ -808,7 +848,12 @@ def main(argv: list[str] | None = None) -> int:
     distances = [int(d) for d in args.distances.split(",")]
 
     def perception() -> Perception:
-        p = Perception(calibration=scene.calibration, target=scene.target, mount=scene.mount, gear_b_m=scene.gear)
+        p = Perception(
+            calibration=scene.calibration,
+            target=scene.target,
+            mount=scene.mount,
+            gear_b_m=scene.gear,
+        )
         p.warm_up()
         return p
 
@@ -823,14 +868,26 @@ def main(argv: list[str] | None = None) -> int:
     for ci, cond in enumerate(conds):
         for di, d in enumerate(distances):
             cell = run_cell(
-                scene, backgrounds, cond, d, frames, args.seed * 1000 + ci * 10 + di,
-                p_track, p_reset, variants, naive,
+                scene,
+                backgrounds,
+                cond,
+                d,
+                frames,
+                args.seed * 1000 + ci * 10 + di,
+                p_track,
+                p_reset,
+                variants,
+                naive,
             )
             cells.append(cell)
             print(
                 f"{cond.name:34s} {d:4d} cm  "
                 + "  ".join(
-                    f"{n}: " + "".join("y" if cell['markers'][n]['verdict'][m]['met'] else "N" for m in ("ours_track", "ours_reset"))
+                    f"{n}: "
+                    + "".join(
+                        "y" if cell["markers"][n]["verdict"][m]["met"] else "N"
+                        for m in ("ours_track", "ours_reset")
+                    )
                     for n in cell["markers"]
                 ),
                 file=sys.stderr,
@@ -844,11 +901,18 @@ def main(argv: list[str] | None = None) -> int:
     for m in summary["misses"]:
         print("  " + m)
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    print(f"\nload average {load}, {time.perf_counter() - t_start:.0f} s, {platform.processor() or platform.machine()}")
+    print(
+        f"\nload average {load}, {time.perf_counter() - t_start:.0f} s, {platform.processor() or platform.machine()}"
+    )
     if args.json:
         args.json.write_text(
             json.dumps(
-                {"frames_per_cell": frames, "load_average": load, "summary": summary, "cells": cells},
+                {
+                    "frames_per_cell": frames,
+                    "load_average": load,
+                    "summary": summary,
+                    "cells": cells,
+                },
                 indent=1,
             )
         )

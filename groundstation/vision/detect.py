@@ -29,6 +29,7 @@ exactly as with the full dictionary. Two copies of one marker are both rejected.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -58,6 +59,11 @@ __all__ = [
 _MIN_PX_PER_CELL = 1.6
 #: Margin (px) a predicted marker must keep from the image border to be worth tracking.
 _BORDER_PX = 2.0
+
+#: Smallest marker side (px) the half-resolution search level looks for (2x that at full).
+_PYRAMID_MIN_SIDE_PX = 9.0
+#: Frames of search budget that may be banked for a burst of searches.
+_BANKED_FRAMES = 3.0
 
 #: cornerSubPix criteria for the "subpix" refinement (and the fallback of "edges").
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.005)
@@ -98,7 +104,14 @@ class Hint:
 class DetectResult:
     detections: dict[str, Detection] = field(default_factory=dict)
     rejected: list[str] = field(default_factory=list)  # why a configured marker was dropped
-    searched: bool = False  # the whole-frame pass ran
+    searched: bool = False  # a whole-frame pass ran (at any pyramid level)
+    #: (pyramid level, seconds) of each whole-frame pass of this frame (0 = full resolution).
+    search_passes: list[tuple[int, float]] = field(default_factory=list)
+    #: An expected marker was missing but its search did not fit the budget (run later).
+    deferred: bool = False
+    #: Markers expected in view (tracked, hinted or placed by another marker) but not found
+    #: by tracking or windows: what triggered a search while tracking.
+    expected_missing: tuple[str, ...] = ()
 
 
 def predefined_dictionary(name: str) -> cv2.aruco.Dictionary:
@@ -206,14 +219,21 @@ class MarkerDetector:
             else cv2.aruco.CORNER_REFINE_NONE
         )
 
-        search = self._base_parameters()
-        search.adaptiveThreshWinSizeMin = settings.search_window_min_px
-        search.adaptiveThreshWinSizeMax = settings.search_window_max_px
-        search.adaptiveThreshWinSizeStep = settings.search_window_step_px
-        self._search_params = search
-        self._search = cv2.aruco.ArucoDetector(self._dicts[0], search)
-        self._search.setDictionaries(self._dicts)
-        self._search_size: tuple[int, int] | None = None
+        # Whole-frame search, one detector per pyramid level (0: full resolution, 1: half).
+        self._search_params: list[cv2.aruco.DetectorParameters] = []
+        self._search_levels: list[cv2.aruco.ArucoDetector] = []
+        for _level in range(2):
+            search = self._base_parameters()
+            search.adaptiveThreshWinSizeMin = settings.search_window_min_px
+            search.adaptiveThreshWinSizeMax = settings.search_window_max_px
+            search.adaptiveThreshWinSizeStep = settings.search_window_step_px
+            detector = cv2.aruco.ArucoDetector(self._dicts[0], search)
+            detector.setDictionaries(self._dicts)
+            self._search_params.append(search)
+            self._search_levels.append(detector)
+        self._search_size: list[tuple[int, int] | None] = [None, None]
+        #: Modelled search time (ms) banked for searches while tracking (token bucket).
+        self._search_credit_ms = self._credit_cap_ms
 
         # One detector per marker for windows; its parameters follow the window's scale.
         self._window_params = [self._base_parameters() for _ in markers]
@@ -234,28 +254,57 @@ class MarkerDetector:
     def can_track(self) -> bool:
         return self._refinement == "edges" and self.settings.track_roi
 
+    @property
+    def _credit_cap_ms(self) -> float:
+        return _BANKED_FRAMES * self.settings.search_budget_ms
+
     def reset(self) -> None:
-        """Forget what earlier frames taught (the blur width of the last code reads)."""
+        """Forget what earlier frames taught (the blur width of the last code reads) and
+        refill the search budget."""
         self._read_sigma_px.clear()
+        self._search_credit_ms = self._credit_cap_ms
+
+    def search_cost_ms(self, gray: np.ndarray, level: int) -> float:
+        """Modelled cost of a whole-frame pass (``search_cost_ms_per_mpx`` x megapixels).
+
+        WHY a model and not the clock: which searches run must not depend on how loaded the
+        machine is, or a replayed flight would not reproduce the live one.
+        """
+        mpx = gray.shape[0] * gray.shape[1] / 1e6 / (4.0 if level == 1 else 1.0)
+        return self.settings.search_cost_ms_per_mpx * mpx
 
     # ---- whole frame -------------------------------------------------------------------
 
-    def search(self, gray: np.ndarray) -> tuple[dict[str, np.ndarray], list[str]]:
-        """One multi-dictionary pass over the frame: ``({name: corners}, rejections)``."""
+    def search(self, gray: np.ndarray, level: int = 0) -> tuple[dict[str, np.ndarray], list[str]]:
+        """One multi-dictionary pass over the frame: ``({name: corners}, rejections)``.
+
+        ``level`` 1 searches the frame downscaled by two (a quarter of the pixels: about a
+        quarter of the cost, and the downscale averages noise away), for markers of at least
+        ``2 * _PYRAMID_MIN_SIDE_PX`` px; corners are returned in full-resolution pixels either way.
+        """
         h, w = gray.shape[:2]
-        if self._search_size != (w, h):
-            self._search_params.minMarkerPerimeterRate = (
-                4.0 * self.settings.min_marker_side_px / max(w, h)
-            )
-            self._search.setDetectorParameters(self._search_params)
-            self._search_size = (w, h)
-        corners, ids, _rejected, dict_indices = self._search.detectMarkersMultiDict(gray)
+        if level == 1:
+            image = cv2.resize(gray, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+            min_side = _PYRAMID_MIN_SIDE_PX
+        else:
+            image = gray
+            min_side = self.settings.min_marker_side_px
+        sh, sw = image.shape[:2]
+        detector = self._search_levels[level]
+        if self._search_size[level] != (sw, sh):
+            params = self._search_params[level]
+            params.minMarkerPerimeterRate = 4.0 * min_side / max(sw, sh)
+            detector.setDetectorParameters(params)
+            self._search_size[level] = (sw, sh)
+        corners, ids, _rejected, dict_indices = detector.detectMarkersMultiDict(image)
         found: dict[str, list[np.ndarray]] = {}
         if ids is not None:
             for c, di in zip(corners, np.asarray(dict_indices).ravel()):
-                found.setdefault(self.markers[int(di)].name, []).append(
-                    np.asarray(c, np.float64).reshape(4, 2)
-                )
+                quad = np.asarray(c, np.float64).reshape(4, 2)
+                if level == 1:
+                    # Pixel i of the half image covers full pixels 2i and 2i + 1.
+                    quad = 2.0 * quad + 0.5
+                found.setdefault(self.markers[int(di)].name, []).append(quad)
         accepted: dict[str, np.ndarray] = {}
         problems: list[str] = []
         for name, quads in found.items():
@@ -324,7 +373,9 @@ class MarkerDetector:
         if self._edges is None:
             return None
         i = self._index_of[name]
-        fit = self._edges.refine(gray, quad_px, self._cells[i])
+        fit = self._edges.refine(
+            gray, quad_px, self._cells[i], cells_white=self.markers[i].cells_white
+        )
         if fit is None or not self._edges.code_matches(gray, fit, self.markers[i].cells_white):
             return None
         return fit
@@ -335,7 +386,10 @@ class MarkerDetector:
         """Refine detector corners at full resolution (edges, else cornerSubPix)."""
         if self._refinement == "edges":
             assert self._edges is not None
-            fit = self._edges.refine(gray, corners_px, self._cells[self._index_of[name]])
+            i = self._index_of[name]
+            fit = self._edges.refine(
+                gray, corners_px, self._cells[i], cells_white=self.markers[i].cells_white
+            )
             if fit is not None:
                 return Detection(name, fit.corners_px, via, fit.corners_n, "edges")
             return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
@@ -425,15 +479,25 @@ class MarkerDetector:
 
         In order of cost: markers seen last frame are tracked; a marker not tracked but
         predicted by another marker found in this frame is tracked from that prediction;
-        remaining hinted markers are looked for in their window. Only if nothing was found
-        so (or there are no hints, or ``track_roi`` is off) is the whole frame searched,
-        once, for every marker; markers the search missed are then still tried at the
-        position the found ones predict, and a nested marker still missing is identified by
-        reading its code there (``via == "read"``, no pose of its own).
+        remaining hinted markers are looked for in their window. Then the whole frame is
+        searched (half resolution first, then full resolution if still needed):
+
+        * always when nothing was found so (acquisition: there is nothing better to do);
+        * while tracking, whenever a marker that is expected in view (hinted, or placed
+          inside the image by a marker found in this frame) is still missing, as long as the
+          modelled cost fits the search budget (``search_budget_ms`` per frame, up to three
+          frames' worth banked). A search that does not fit is deferred (``deferred``) and
+          tried on a later frame, so tracking one marker never hides the other for long.
+
+        Markers the search missed are then still tried at the position the found ones
+        predict, and a nested marker still missing is identified by reading its code there
+        (``via == "read"``, no pose of its own).
         """
         result = DetectResult()
         found = result.detections
         size = (gray.shape[1], gray.shape[0])
+        budget = self.settings.search_budget_ms
+        self._search_credit_ms = min(self._credit_cap_ms, self._search_credit_ms + budget)
         hints = dict(hints or {}) if self.settings.track_roi else {}
         if self.can_track:
             for name, hint in hints.items():
@@ -452,16 +516,80 @@ class MarkerDetector:
                 result.rejected.append(problem)
             if corners is not None:
                 found[name] = self.finish(gray, name, corners, "window")
+        refine_nested = self.can_track or self._refinement == "edges"
         if not found:
-            corners_by_name, problems = self.search(gray)
-            result.searched = True
-            result.rejected.extend(problems)
-            for name, corners in corners_by_name.items():
-                found[name] = self.finish(gray, name, corners, "search")
-        if self.can_track or self._refinement == "edges":
+            # Acquisition: the pyramid level, then full resolution if nothing was found.
+            for level in self._levels():
+                self._search_into(gray, level, result)
+                if refine_nested:
+                    self._track_predicted(gray, found, size)
+                if found:
+                    break
+        else:
+            missing = self._expected_missing(found, hints, size)
+            result.expected_missing = tuple(missing)
+            for level in self._levels():
+                if not missing:
+                    break
+                cost = self.search_cost_ms(gray, level)
+                if self._search_credit_ms < cost:
+                    result.deferred = True
+                    break
+                self._search_credit_ms -= cost
+                self._search_into(gray, level, result, only=missing)
+                if refine_nested:
+                    self._track_predicted(gray, found, size)
+                missing = [n for n in missing if n not in found]
+        if refine_nested:
             self._track_predicted(gray, found, size)
             self._read_predicted(gray, found, size)
         return result
+
+    def _levels(self) -> tuple[int, ...]:
+        return (1, 0) if self.settings.search_pyramid else (0,)
+
+    def _search_into(
+        self,
+        gray: np.ndarray,
+        level: int,
+        result: DetectResult,
+        only: Sequence[str] | None = None,
+    ) -> None:
+        """One whole-frame pass; adds the markers it finds (of ``only``, if given)."""
+        t0 = time.perf_counter()
+        corners_by_name, problems = self.search(gray, level)
+        result.searched = True
+        result.rejected.extend(p for p in problems if only is None or p.split(":")[0] in only)
+        for name, corners in corners_by_name.items():
+            if name in result.detections or (only is not None and name not in only):
+                continue
+            result.detections[name] = self.finish(gray, name, corners, "search")
+        result.search_passes.append((level, time.perf_counter() - t0))
+
+    def _expected_missing(
+        self, found: Mapping[str, Detection], hints: Mapping[str, Hint], size: tuple[int, int]
+    ) -> list[str]:
+        """Markers that should be in view but were not found by tracking or windows."""
+        if not self.settings.search_when_missing:
+            return []
+        missing = []
+        for marker in self.markers:
+            name = marker.name
+            if name in found:
+                continue
+            if name in hints:
+                missing.append(name)
+                continue
+            for seen in found.values():
+                if seen.refined == "predicted" or seen.corners_n is None or self._edges is None:
+                    continue
+                if not self.could_read(name, seen):
+                    continue
+                _, quad = self._predicted_quad(seen, name)
+                if self.usable_quad(name, quad, size):
+                    missing.append(name)
+                    break
+        return missing
 
     def _read_predicted(
         self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]

@@ -36,9 +36,18 @@ import numpy as np
 from numba import njit
 
 from groundstation.vision.lens import Lens, _project, _undistort
+from groundstation.vision.small_linalg import homography_4pt
 
 #: Corners that move more than this (px) in one pass are refined once more.
-_RECENTRE_PX = 0.3
+_RECENTRE_PX = 0.05
+#: Grey levels at which a sample counts as clipped (the sensor's or the encoder's limits).
+_CLIP_LO = 1.5
+_CLIP_HI = 253.5
+#: Below this cell size (px) sides with white cells behind the border are located with the
+#: blurred-border model (the profile's half-length, half a cell, no longer clears the blur).
+_MODEL_BELOW_CELL_PX = 8.0
+#: Least robust scale (px) of the line fits: below it the biweight would reject noise.
+_RESIDUAL_FLOOR_PX = 0.03
 #: Longest half-profile (px) of the first pass and of the re-centred passes.
 _FIRST_REACH_PX = 8.0
 _REACH_PX = 4.0
@@ -50,6 +59,17 @@ class EdgeFit(NamedTuple):
     dark: float  # grey level of the black border
     light: float  # grey level of the paper around it
     passes: int
+    #: Worst side's RMS distance (px) of its edge points to its robust line.
+    residual_px: float = math.nan
+    #: Fewest edge points that carry weight on one side, as a fraction of its profiles
+    #: (low when part of a side is occluded or glared).
+    inliers: float = math.nan
+    #: Fraction of profiles with clipped samples (located by the censored edge model).
+    clipped: float = 0.0
+    #: Blur sigma (px) measured across the edges.
+    blur_px: float = math.nan
+    #: Inlier fraction of each side (TL-TR, TR-BR, BR-BL, BL-TL).
+    side_inliers: tuple[float, float, float, float] = (math.nan,) * 4
 
 
 def quad_side_px(corners_px: np.ndarray) -> float:
@@ -79,12 +99,190 @@ def _bilinear(gray: np.ndarray, x: float, y: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _edge_points(gray, base, plus, n, reach, orient):  # pragma: no cover - compiled
-    """Edge point per profile (px), its validity, and the dark/light levels.
+def _robust_linear(t, v, use, floor):  # pragma: no cover - compiled
+    """Least-squares ``v = a + b t`` over ``use``, refit once without outliers: (a, b, ok).
+
+    WHY linear in t and not one median per side: under vignetting or an illumination
+    gradient the paper's level changes along a side by 10-20 %; an edge located against a
+    level that is off by a fraction q of the contrast moves by about q times the profile's
+    half-length.
+    """
+    m = t.shape[0]
+    keep = use.copy()
+    a = math.nan
+    b = 0.0
+    for rnd in range(2):
+        c = 0
+        st = 0.0
+        sv = 0.0
+        for i in range(m):
+            if keep[i]:
+                c += 1
+                st += t[i]
+                sv += v[i]
+        if c < 2:
+            return a, b, False
+        mt = st / c
+        mv = sv / c
+        stt = 0.0
+        stv = 0.0
+        for i in range(m):
+            if keep[i]:
+                stt += (t[i] - mt) ** 2
+                stv += (t[i] - mt) * (v[i] - mv)
+        b = stv / stt if c >= 4 and stt > 1e-9 else 0.0
+        a = mv - b * mt
+        if rnd == 1:
+            break
+        res = np.empty(c)
+        j = 0
+        for i in range(m):
+            if keep[i]:
+                res[j] = abs(v[i] - a - b * t[i])
+                j += 1
+        limit = max(3.0 * 1.4826 * np.median(res), floor)
+        changed = False
+        for i in range(m):
+            if keep[i] and abs(v[i] - a - b * t[i]) > limit:
+                keep[i] = False
+                changed = True
+        if not changed:
+            break
+    return a, b, True
+
+
+@njit(cache=True, nogil=True)
+def _norm_cdf(u):  # pragma: no cover - compiled
+    return 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))
+
+
+@njit(cache=True, nogil=True)
+def _model_side(
+    prof, s_grid, rows, s_init, white_inner, cell_px, dark0, light0, lo, hi, iterations
+):  # pragma: no cover - compiled
+    """Edge offsets of one side's profiles from a blurred-border model fitted to the samples
+    that are not clipped: (offsets, ok, sigma).
+
+    WHY: two cases where locating the edge by area is biased. With the paper clipped at
+    white (overexposure, a glare) the profile is flattened on its light side and the area
+    moves the edge into the black border (the marker looks smaller, the range longer: 2-5 cm
+    at 1-1.5 m). With cells of a few pixels, a white code cell right behind the one-cell
+    border lightens the inside end of the profile through the blur, which moves the edge
+    outward. The model is the border as printed, blurred:
+    ``I = D + A [Phi((s - s_i) / sigma) + w_i (1 - Phi((s - s_i + cell) / sigma))]``
+    with the ink level D, the (unclipped) contrast A and the blur sigma shared by the side,
+    one offset s_i per profile, w_i = 1 where the cell behind the border is white; samples at
+    the clip levels are left out (censored). Levenberg-Marquardt on the block-arrow normal
+    equations (Schur complement on the three shared parameters).
+    """
+    n = rows.shape[0]
+    k = s_grid.shape[0]
+    s_i = s_init.copy()
+    d = dark0
+    a = max(light0 - dark0, 8.0)
+    log_sig = 0.0
+    lam = 1e-3
+    inv_sqrt2pi = 1.0 / math.sqrt(2.0 * math.pi)
+
+    def cost(d, a, log_sig, s_i):
+        sig = math.exp(log_sig)
+        acc = 0.0
+        for r in range(n):
+            w = white_inner[r]
+            for j in range(k):
+                obs = prof[rows[r], j]
+                if obs <= lo or obs >= hi:
+                    continue
+                u = (s_grid[j] - s_i[r]) / sig
+                mdl = _norm_cdf(u)
+                if w:
+                    mdl += 1.0 - _norm_cdf(u + cell_px / sig)
+                e = obs - d - a * mdl
+                acc += e * e
+        return acc
+
+    current = cost(d, a, log_sig, s_i)
+    for _ in range(iterations):
+        sig = math.exp(log_sig)
+        hqq = np.zeros((3, 3))
+        gq = np.zeros(3)
+        hqs = np.zeros((n, 3))
+        hss = np.zeros(n)
+        gs = np.zeros(n)
+        jq = np.empty(3)
+        for r in range(n):
+            w = white_inner[r]
+            for j in range(k):
+                obs = prof[rows[r], j]
+                if obs <= lo or obs >= hi:
+                    continue
+                u = (s_grid[j] - s_i[r]) / sig
+                mdl = _norm_cdf(u)
+                pdf = inv_sqrt2pi * math.exp(-0.5 * u * u)
+                dmdl_du = pdf  # d(model)/du; the inner edge enters with u + cell / sigma
+                dmdl_dsig = -pdf * u / sig
+                if w:
+                    v = u + cell_px / sig
+                    mdl += 1.0 - _norm_cdf(v)
+                    pv = inv_sqrt2pi * math.exp(-0.5 * v * v)
+                    dmdl_du -= pv
+                    dmdl_dsig += pv * v / sig
+                e = obs - d - a * mdl
+                jq[0] = 1.0
+                jq[1] = mdl
+                jq[2] = a * dmdl_dsig * sig  # per unit of log sigma
+                js = -a * dmdl_du / sig
+                for x in range(3):
+                    gq[x] += jq[x] * e
+                    hqs[r, x] += jq[x] * js
+                    for y in range(3):
+                        hqq[x, y] += jq[x] * jq[y]
+                hss[r] += js * js
+                gs[r] += js * e
+        schur = hqq.copy()
+        rhs = gq.copy()
+        for x in range(3):
+            schur[x, x] = schur[x, x] * (1.0 + lam) + 1e-9
+        for r in range(n):
+            h = hss[r] * (1.0 + lam) + 1e-9
+            for x in range(3):
+                rhs[x] -= hqs[r, x] * gs[r] / h
+                for y in range(3):
+                    schur[x, y] -= hqs[r, x] * hqs[r, y] / h
+        dq = np.linalg.solve(schur, rhs)
+        ds = np.empty(n)
+        for r in range(n):
+            h = hss[r] * (1.0 + lam) + 1e-9
+            ds[r] = (gs[r] - hqs[r, 0] * dq[0] - hqs[r, 1] * dq[1] - hqs[r, 2] * dq[2]) / h
+        nd, na, nl = d + dq[0], a + dq[1], min(max(log_sig + dq[2], -2.5), 1.6)
+        ns = s_i + ds
+        trial = cost(nd, na, nl, ns)
+        if trial < current:
+            step = 0.0
+            for r in range(n):
+                step = max(step, abs(ds[r]))
+            d, a, log_sig, s_i = nd, na, nl, ns
+            current = trial
+            lam = max(lam * 0.3, 1e-7)
+            if step < 1e-3 and abs(dq[2]) < 1e-3:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    ok = a > 8.0 and math.isfinite(current)
+    return s_i, ok, math.exp(log_sig)
+
+
+@njit(cache=True, nogil=True)
+def _edge_points(gray, base, plus, n, reach, orient, inner_black, cell_px):  # pragma: no cover
+    """Edge point per profile (px), its validity, the dark/light levels per side, and per
+    side: clipped profiles, blur width estimate (px).
 
     ``base`` (4n, 2) are points on the current sides (n per side), ``plus`` the same points
-    nudged along the side (for the tangent). Profiles run from ``-reach`` (inside) to
-    ``+reach`` (outside) in 0.5 px steps.
+    nudged along the side (for the tangent), ``inner_black`` (4n,) whether the code cell
+    just inside the border at each profile is black. Profiles run from ``-reach`` (inside)
+    to ``+reach`` (outside) in 0.5 px steps.
     """
     h, w = gray.shape
     m = base.shape[0]
@@ -113,99 +311,256 @@ def _edge_points(gray, base, plus, n, reach, orient):  # pragma: no cover - comp
                 inside[i] = False
                 break
             prof[i, j] = _bilinear(gray, x, y)
+    # Levels: the mean of the two outermost samples at each end (a symmetric pair about the
+    # edge, which is all the area estimate needs), fitted linearly along each side. The
+    # ink level is fitted to the profiles whose inner neighbour cell is black: with small
+    # cells the blur of a white code cell right behind the border lightens the inside end.
     levels = np.full((4, 2), np.nan)
-    buf = np.empty(n)
-    for e in range(4):
-        for end in range(2):
-            col = 0 if end == 0 else k - 1
-            c = 0
-            for i in range(e * n, (e + 1) * n):
+    dark_fit = np.full((4, 2), np.nan)
+    light_fit = np.full((4, 2), np.nan)
+    t = np.empty(n)
+    dv = np.empty(n)
+    lv = np.empty(n)
+    use_d = np.zeros(n, np.bool_)
+    use_l = np.zeros(n, np.bool_)
+    own_dark = np.zeros(4, np.bool_)
+    for rnd in range(2):
+        for e in range(4):
+            if rnd == 1 and own_dark[e]:
+                continue
+            nb = 0
+            for q in range(n):
+                i = e * n + q
+                t[q] = q / max(n - 1, 1)
+                use_l[q] = inside[i]
                 if inside[i]:
-                    buf[c] = prof[i, col]
-                    c += 1
-            if c >= 3:
-                levels[e, end] = np.median(buf[:c])
+                    dv[q] = 0.5 * (prof[i, 0] + prof[i, 1])
+                    lv[q] = 0.5 * (prof[i, k - 1] + prof[i, k - 2])
+                    if inner_black[i]:
+                        nb += 1
+                else:
+                    dv[q] = 0.0
+                    lv[q] = 0.0
+            if rnd == 0 and nb < 3:
+                continue  # second round: from the neighbouring sides' ink level
+            for q in range(n):
+                use_d[q] = use_l[q] and (inner_black[e * n + q] or nb < 3)
+            ad, bd, okd = _robust_linear(t, dv, use_d, 3.0)
+            al, bl, okl = _robust_linear(t, lv, use_l, 3.0)
+            if rnd == 1:
+                # A side with white code cells all along it: its ink level runs between the
+                # neighbouring sides' levels at the shared corners, when they have their own.
+                prev, nxt = (e + 3) % 4, (e + 1) % 4
+                if own_dark[prev] and own_dark[nxt]:
+                    d0 = dark_fit[prev, 0] + dark_fit[prev, 1]
+                    d1 = dark_fit[nxt, 0]
+                    ad, bd, okd = d0, d1 - d0, True
+            if okd and okl:
+                dark_fit[e, 0], dark_fit[e, 1] = ad, bd
+                light_fit[e, 0], light_fit[e, 1] = al, bl
+                levels[e, 0] = ad + 0.5 * bd
+                levels[e, 1] = al + 0.5 * bl
+                own_dark[e] = rnd == 0
     edge = np.empty((m, 2))
     good = np.zeros(m, np.bool_)
+    s_edge = np.zeros(m)
+    clipped = np.zeros(4)
+    width = np.full(4, np.nan)
+    is_clipped = np.zeros(m, np.bool_)
     for i in range(m):
         e = i // n
-        dark, light = levels[e, 0], levels[e, 1]
-        contrast = light - dark
+        q = i - e * n
         edge[i, 0] = base[i, 0]
         edge[i, 1] = base[i, 1]
-        if not inside[i] or not contrast >= 8.0:
+        if not inside[i] or not math.isfinite(dark_fit[e, 0]):
+            continue
+        tq = q / max(n - 1, 1)
+        dark = dark_fit[e, 0] + dark_fit[e, 1] * tq
+        light = light_fit[e, 0] + light_fit[e, 1] * tq
+        contrast = light - dark
+        if not contrast >= 8.0:
             continue
         area = 0.0
         for j in range(k):
             f = (prof[i, j] - dark) / contrast
             area += f if 0 < j < k - 1 else 0.5 * f
         area *= 0.5
-        s_edge = reach - area
-        f0 = (prof[i, 0] - dark) / contrast
-        f1 = (prof[i, k - 1] - dark) / contrast
-        if abs(f0) < 0.15 and abs(f1 - 1.0) < 0.15 and abs(s_edge) < reach - 0.5:
+        s_edge[i] = reach - area
+        f0 = (0.5 * (prof[i, 0] + prof[i, 1]) - dark) / contrast
+        f1 = (0.5 * (prof[i, k - 1] + prof[i, k - 2]) - dark) / contrast
+        tol0 = 0.15 if inner_black[i] else 0.3
+        for j in range(k):
+            if prof[i, j] >= _CLIP_HI or prof[i, j] <= _CLIP_LO:
+                is_clipped[i] = True
+        if abs(f0) < tol0 and abs(f1 - 1.0) < 0.15 and abs(s_edge[i]) < reach - 0.5:
             good[i] = True
-            edge[i, 0] = base[i, 0] + s_edge * normal[i, 0]
-            edge[i, 1] = base[i, 1] + s_edge * normal[i, 1]
-    return edge, good, levels
+            if is_clipped[i]:
+                clipped[e] += 1.0
+    # Blur: the profile's width between 20 % and 80 % of the contrast (about 1.68 sigma for
+    # a Gaussian blur), median per side.
+    buf = np.empty(n)
+    for e in range(4):
+        c = 0
+        for q in range(n):
+            i = e * n + q
+            if not good[i] or is_clipped[i]:
+                continue
+            tq = q / max(n - 1, 1)
+            dark = dark_fit[e, 0] + dark_fit[e, 1] * tq
+            contrast = light_fit[e, 0] + light_fit[e, 1] * tq - dark
+            lo_s = math.nan
+            hi_s = math.nan
+            for j in range(1, k):
+                f_a = (prof[i, j - 1] - dark) / contrast
+                f_b = (prof[i, j] - dark) / contrast
+                if math.isnan(lo_s) and f_a < 0.2 <= f_b:
+                    lo_s = 0.5 * (j - 1 + (0.2 - f_a) / (f_b - f_a))
+                if math.isnan(hi_s) and f_a < 0.8 <= f_b:
+                    hi_s = 0.5 * (j - 1 + (0.8 - f_a) / (f_b - f_a))
+            if math.isfinite(lo_s) and math.isfinite(hi_s):
+                buf[c] = hi_s - lo_s
+                c += 1
+        if c >= 3:
+            width[e] = np.median(buf[:c]) / 1.683
+    # The blurred-border model instead of the area with cells too small for the profile to
+    # reach the ink level past the blur of a white code cell behind the border.
+    s_grid = np.empty(k)
+    for j in range(k):
+        s_grid[j] = -reach + 0.5 * j
+    small_cells = cell_px < _MODEL_BELOW_CELL_PX
+    for e in range(4):
+        any_white = False
+        for q in range(n):
+            if good[e * n + q] and not inner_black[e * n + q]:
+                any_white = True
+        if clipped[e] >= 1.0 or not (small_cells and any_white):
+            continue  # clipped sides: the area, corrected with the inner edges (_one_pass)
+        rows = np.empty(n, np.int64)
+        init = np.empty(n)
+        white = np.zeros(n, np.bool_)
+        c = 0
+        for q in range(n):
+            i = e * n + q
+            if good[i]:
+                rows[c] = i
+                init[c] = s_edge[i]
+                white[c] = not inner_black[i]
+                c += 1
+        if c < 3:
+            continue
+        offs, ok, sig = _model_side(
+            prof,
+            s_grid,
+            rows[:c],
+            init[:c],
+            white[:c],
+            cell_px,
+            levels[e, 0],
+            levels[e, 1],
+            _CLIP_LO,
+            _CLIP_HI,
+            12,
+        )
+        width[e] = sig
+        for r in range(c):
+            i = rows[r]
+            if ok and abs(offs[r]) < reach - 0.5:
+                s_edge[i] = offs[r]
+            else:
+                good[i] = False
+    for i in range(m):
+        if good[i]:
+            edge[i, 0] = base[i, 0] + s_edge[i] * normal[i, 0]
+            edge[i, 1] = base[i, 1] + s_edge[i] * normal[i, 1]
+    for e in range(4):
+        clipped[e] /= n
+    return edge, good, levels, clipped, width
 
 
 @njit(cache=True, nogil=True)
-def _fit_corners(points, good, n):  # pragma: no cover - compiled
-    """Lines through each side's good points (TLS, one 3-sigma pass) -> 4 corners, ok."""
+def _fit_corners(points, good, n, floor):  # pragma: no cover - compiled
+    """Robust lines through each side's good points -> 4 corners, ok, per-side (RMS residual,
+    inlier count).
+
+    Total least squares re-weighted with Tukey's biweight (4.685 robust sigmas, the sigma
+    from the median absolute residual, at least ``floor``): points off the line by an
+    occluder, a glare or a notch in the print get no weight, however many there are, as long
+    as the visible majority of the side is straight.
+    """
     normals = np.empty((4, 2))
     offs = np.empty(4)
     corners = np.full((4, 2), np.nan)
+    stats = np.zeros((4, 2))
+    wts = np.empty(n)
+    res = np.empty(n)
     for e in range(4):
-        use = np.zeros(n, np.bool_)
+        c = 0
         for i in range(n):
             p = e * n + i
-            use[i] = good[p] and math.isfinite(points[p, 0]) and math.isfinite(points[p, 1])
+            ok = good[p] and math.isfinite(points[p, 0]) and math.isfinite(points[p, 1])
+            wts[i] = 1.0 if ok else 0.0
+            c += int(ok)
+        if c < 3:
+            return corners, False, stats
         nx = 0.0
         ny = 0.0
         mx = 0.0
         my = 0.0
-        for _ in range(2):
-            c = 0
+        for it in range(6):
+            sw = 0.0
             mx = 0.0
             my = 0.0
             for i in range(n):
-                if use[i]:
-                    mx += points[e * n + i, 0]
-                    my += points[e * n + i, 1]
-                    c += 1
-            if c < 3:
-                return corners, False
-            mx /= c
-            my /= c
+                if wts[i] > 0.0:
+                    sw += wts[i]
+                    mx += wts[i] * points[e * n + i, 0]
+                    my += wts[i] * points[e * n + i, 1]
+            if not sw > 0.0:
+                return corners, False, stats
+            mx /= sw
+            my /= sw
             sxx = 0.0
             syy = 0.0
             sxy = 0.0
             for i in range(n):
-                if use[i]:
+                if wts[i] > 0.0:
                     dx = points[e * n + i, 0] - mx
                     dy = points[e * n + i, 1] - my
-                    sxx += dx * dx
-                    syy += dy * dy
-                    sxy += dx * dy
+                    sxx += wts[i] * dx * dx
+                    syy += wts[i] * dy * dy
+                    sxy += wts[i] * dx * dy
             theta = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # direction of largest spread
             nx = -math.sin(theta)
             ny = math.cos(theta)
-            ss = 0.0
-            for i in range(n):
-                if use[i]:
-                    r = (points[e * n + i, 0] - mx) * nx + (points[e * n + i, 1] - my) * ny
-                    ss += r * r
-            limit = 3.0 * math.sqrt(ss / c) + 1e-12
-            changed = False
-            for i in range(n):
-                if use[i]:
-                    r = (points[e * n + i, 0] - mx) * nx + (points[e * n + i, 1] - my) * ny
-                    if abs(r) > limit:
-                        use[i] = False
-                        changed = True
-            if not changed:
+            if it == 5:
                 break
+            c = 0
+            for i in range(n):
+                p = e * n + i
+                if good[p] and math.isfinite(points[p, 0]) and math.isfinite(points[p, 1]):
+                    res[c] = abs((points[p, 0] - mx) * nx + (points[p, 1] - my) * ny)
+                    c += 1
+            scale = max(1.4826 * np.median(res[:c]), floor)
+            limit = 4.685 * scale
+            for i in range(n):
+                p = e * n + i
+                if good[p] and math.isfinite(points[p, 0]) and math.isfinite(points[p, 1]):
+                    r = ((points[p, 0] - mx) * nx + (points[p, 1] - my) * ny) / limit
+                    wts[i] = (1.0 - r * r) ** 2 if abs(r) < 1.0 else 0.0
+                else:
+                    wts[i] = 0.0
+        # Residual RMS and count of the points that carry weight.
+        ss = 0.0
+        cnt = 0
+        for i in range(n):
+            if wts[i] > 0.25:
+                r = (points[e * n + i, 0] - mx) * nx + (points[e * n + i, 1] - my) * ny
+                ss += r * r
+                cnt += 1
+        if cnt < 3:
+            return corners, False, stats
+        stats[e, 0] = math.sqrt(ss / cnt)
+        stats[e, 1] = cnt
         normals[e, 0] = nx
         normals[e, 1] = ny
         offs[e] = nx * mx + ny * my
@@ -213,10 +568,10 @@ def _fit_corners(points, good, n):  # pragma: no cover - compiled
         a = (i + 3) % 4  # corner i joins side i-1 (corner i-1 -> i) and side i
         det = normals[a, 0] * normals[i, 1] - normals[a, 1] * normals[i, 0]
         if abs(det) < 1e-6:
-            return corners, False
+            return corners, False, stats
         corners[i, 0] = (offs[a] * normals[i, 1] - offs[i] * normals[a, 1]) / det
         corners[i, 1] = (normals[a, 0] * offs[i] - normals[i, 0] * offs[a]) / det
-    return corners, True
+    return corners, True, stats
 
 
 @njit(cache=True, nogil=True)
@@ -238,10 +593,141 @@ def _cell_means(gray, px, samples_per_cell):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _inner_black(cells_white, e, t):  # pragma: no cover - compiled
+    """Whether the cell just inside the border at fraction ``t`` along side ``e`` is black."""
+    n = cells_white.shape[0]
+    c = min(max(int(t * n), 0), n - 1)
+    if c == 0 or c == n - 1:
+        return True  # a corner cell of the border
+    if e == 0:
+        return not cells_white[1, c]
+    if e == 1:
+        return not cells_white[c, n - 2]
+    if e == 2:
+        return not cells_white[n - 2, n - 1 - c]
+    return not cells_white[n - 1 - c, 1]
+
+
+@njit(cache=True, nogil=True)
+def _inner_edge_shift(gray, cn, cells_white, k, d, r_max, fisheye, reach):  # pragma: no cover
+    """Mean displacement (px) of the border's inner edges into the black border, measured
+    against where the outer corners put them, and the number of profiles.
+
+    Located like the outer edges (by area, over the same half-length), where a white code
+    cell lies behind the border. WHY: clipping (and print gain, ringing) moves every
+    black-white edge toward the black by about the same amount b, whatever the edge; the
+    outer edges then come out b too far in and the inner ones b too far out, so the border
+    looks 2b thinner: the inner edges measure b (see ``_one_pass``).
+    """
+    n = cells_white.shape[0]
+    fn = float(n)
+    src = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
+    h = homography_4pt(src, cn)
+    total = 0.0
+    count = 0
+    kk = round(4.0 * reach) + 1
+    pts = np.empty((3, 2))
+    for e in range(4):
+        for c in range(1, n - 1):
+            if e == 0:
+                white = cells_white[1, c]
+            elif e == 1:
+                white = cells_white[c, n - 2]
+            elif e == 2:
+                white = cells_white[n - 2, c]
+            else:
+                white = cells_white[c, 1]
+            if not white:
+                continue
+            for sub in (0.3, 0.7):
+                along = c + sub
+                # A point on the inner edge and one a little toward the outer edge.
+                for j, off in enumerate((0.0, 0.01)):
+                    if e == 0:
+                        x, y = along, 1.0 - off
+                    elif e == 1:
+                        x, y = fn - 1.0 + off, along
+                    elif e == 2:
+                        x, y = along, fn - 1.0 + off
+                    else:
+                        x, y = 1.0 - off, along
+                    w = h[6] * x + h[7] * y + 1.0
+                    pts[j, 0] = (h[0] * x + h[1] * y + h[2]) / w
+                    pts[j, 1] = (h[3] * x + h[4] * y + h[5]) / w
+                px = _project(pts[:2], k, d, r_max, fisheye)
+                ox = px[1, 0] - px[0, 0]
+                oy = px[1, 1] - px[0, 1]
+                norm = math.sqrt(ox * ox + oy * oy)
+                if not norm > 0.0:
+                    continue
+                ox /= norm
+                oy /= norm
+                prof = np.empty(kk)
+                ok = True
+                for j in range(kk):
+                    sj = -reach + 0.5 * j  # from inside the white cell to inside the border
+                    xx = px[0, 0] + sj * ox
+                    yy = px[0, 1] + sj * oy
+                    if not (0.0 <= xx <= gray.shape[1] - 1.0 and 0.0 <= yy <= gray.shape[0] - 1.0):
+                        ok = False
+                        break
+                    prof[j] = _bilinear(gray, xx, yy)
+                if not ok:
+                    continue
+                white_end = 0.5 * (prof[0] + prof[1])
+                black_end = 0.5 * (prof[kk - 1] + prof[kk - 2])
+                contrast = white_end - black_end
+                if not contrast >= 8.0:
+                    continue
+                area = 0.0
+                for j in range(kk):
+                    f = (prof[j] - black_end) / contrast
+                    area += f if 0 < j < kk - 1 else 0.5 * f
+                area *= 0.5
+                shift = area - reach  # > 0: the edge lies further out than predicted
+                if abs(shift) < reach - 0.5:
+                    total += shift
+                    count += 1
+    return (total / count if count > 0 else 0.0), count
+
+
+@njit(cache=True, nogil=True)
+def _shift_sides(cn, shift_n):  # pragma: no cover - compiled
+    """Corners of the quad whose four sides are moved outward by ``shift_n`` (normalised)."""
+    mx = 0.25 * (cn[0, 0] + cn[1, 0] + cn[2, 0] + cn[3, 0])
+    my = 0.25 * (cn[0, 1] + cn[1, 1] + cn[2, 1] + cn[3, 1])
+    normals = np.empty((4, 2))
+    offs = np.empty(4)
+    for e in range(4):
+        f = (e + 1) % 4
+        tx = cn[f, 0] - cn[e, 0]
+        ty = cn[f, 1] - cn[e, 1]
+        norm = math.sqrt(tx * tx + ty * ty)
+        nx, ny = ty / norm, -tx / norm
+        if (cn[e, 0] - mx) * nx + (cn[e, 1] - my) * ny < 0.0:
+            nx, ny = -nx, -ny
+        normals[e, 0], normals[e, 1] = nx, ny
+        offs[e] = nx * cn[e, 0] + ny * cn[e, 1] + shift_n
+    out = np.empty((4, 2))
+    for i in range(4):
+        a = (i + 3) % 4
+        det = normals[a, 0] * normals[i, 1] - normals[a, 1] * normals[i, 0]
+        out[i, 0] = (offs[a] * normals[i, 1] - offs[i] * normals[a, 1]) / det
+        out[i, 1] = (normals[a, 0] * offs[i] - normals[i, 0] * offs[a]) / det
+    return out
+
+
+@njit(cache=True, nogil=True)
 def _one_pass(
-    gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
+    gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_reach
 ):  # pragma: no cover
-    """One refinement pass: (new_px, new_n, dark, light, ok)."""
+    """One refinement pass: (new_px, new_n, dark, light, ok, quality).
+
+    ``quality`` (8,): worst side RMS residual (px), fewest inliers on a side (fraction of its
+    profiles), clipped fraction, blur sigma (px, median of the sides), then the four sides'
+    RMS residuals are not kept; slots 4-7 hold each side's inlier fraction.
+    """
+    cells = cells_white.shape[0]
     side = 0.0
     for i in range(4):
         j = (i + 1) % 4
@@ -252,6 +738,7 @@ def _one_pass(
     n = int(min(16.0, max(6.0, side // 2)))
     t0 = min(0.3, (reach + 2.0) / max(side, 1.0))
     pts = np.empty((8 * n, 2))
+    inner = np.empty(4 * n, np.bool_)
     for e in range(4):
         f = (e + 1) % 4
         dx = cn[f, 0] - cn[e, 0]
@@ -262,6 +749,7 @@ def _one_pass(
             pts[e * n + i, 1] = cn[e, 1] + t * dy
             pts[4 * n + e * n + i, 0] = cn[e, 0] + (t + 1e-4) * dx
             pts[4 * n + e * n + i, 1] = cn[e, 1] + (t + 1e-4) * dy
+            inner[e * n + i] = _inner_black(cells_white, e, t)
     mapped = _project(pts, k, d, r_max, fisheye)
     base = mapped[: 4 * n]
     plus = mapped[4 * n :]
@@ -270,24 +758,60 @@ def _one_pass(
         j = (i + 1) % 4
         area2 += c_px[i, 0] * c_px[j, 1] - c_px[j, 0] * c_px[i, 1]
     orient = 1.0 if area2 > 0 else -1.0
-    edge_px, good, levels = _edge_points(gray, base, plus, n, reach, orient)
+    edge_px, good, levels, clipped, width = _edge_points(
+        gray, base, plus, n, reach, orient, inner, cell
+    )
     new_px = np.full((4, 2), np.nan)
+    quality = np.full(8, np.nan)
     dark = 0.0
     light = 0.0
     for e in range(4):
         dark += levels[e, 0] / 4.0
         light += levels[e, 1] / 4.0
     edge_n = _undistort(edge_px, k, d, r_max, fisheye, tangential)
-    new_n, ok = _fit_corners(edge_n, good, n)
+    # Pixels per normalised unit along the sides (for the residual floor and the report).
+    side_n = 0.0
+    for i in range(4):
+        j = (i + 1) % 4
+        side_n += math.sqrt((cn[j, 0] - cn[i, 0]) ** 2 + (cn[j, 1] - cn[i, 1]) ** 2)
+    px_per_n = 4.0 * side / max(side_n, 1e-12)
+    new_n, ok, stats = _fit_corners(edge_n, good, n, _RESIDUAL_FLOOR_PX / px_per_n)
     if not ok:
-        return new_px, new_n, dark, light, False
+        return new_px, new_n, dark, light, False, quality
+    clip = 0.0
+    for e in range(4):
+        clip += clipped[e] / 4.0
+    dilation = 0.0
+    if clip > 0.25:
+        # Clipped whites: every edge is located too far into the black by about b; the
+        # border's inner edges measure it (_inner_edge_shift), the sides move out by b.
+        shift, count = _inner_edge_shift(gray, new_n, cells_white, k, d, r_max, fisheye, reach)
+        if count >= 6:
+            dilation = shift / (2.0 * (1.0 - 1.0 / cells))
+            new_n = _shift_sides(new_n, dilation / px_per_n)
     new_px = _project(new_n, k, d, r_max, fisheye)
     limit = max(2.5, 0.6 * cell)
     for i in range(4):
         for c in range(2):
             if not (abs(new_px[i, c] - c_px[i, c]) <= limit):
-                return new_px, new_n, dark, light, False
-    return new_px, new_n, dark, light, True
+                return new_px, new_n, dark, light, False, quality
+    worst = 0.0
+    fewest = 1.0
+    for e in range(4):
+        worst = max(worst, stats[e, 0] * px_per_n)
+        fewest = min(fewest, stats[e, 1] / n)
+        quality[4 + e] = stats[e, 1] / n
+    widths = np.empty(4)
+    c = 0
+    for e in range(4):
+        if math.isfinite(width[e]):
+            widths[c] = width[e]
+            c += 1
+    quality[0] = worst
+    quality[1] = fewest
+    quality[2] = clip
+    quality[3] = np.median(widths[:c]) if c > 0 else math.nan
+    return new_px, new_n, dark, light, True, quality
 
 
 @njit(cache=True, nogil=True)
@@ -302,17 +826,19 @@ def cells_px(c_px, cells):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _refine(
-    gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_passes
+    gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_passes
 ):  # pragma: no cover
     """Up to ``max_passes`` passes, re-centred while the corners still move."""
+    cells = cells_white.shape[0]
     dark = light = math.nan
     widened = False
     passes = 0
+    quality = np.full(8, np.nan)
     while passes < max_passes:
         passes += 1
         max_reach = _FIRST_REACH_PX if widened else _REACH_PX
-        new_px, new_n, dark, light, ok = _one_pass(
-            gray, c_px, cn, cells, k, d, r_max, fisheye, tangential, max_reach
+        new_px, new_n, dark, light, ok, quality = _one_pass(
+            gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_reach
         )
         if not ok:
             # The marker may have moved further than a short profile reaches: one wider try
@@ -320,7 +846,7 @@ def _refine(
             if passes == 1 and cells_px(c_px, cells) > 2.0 * _REACH_PX:
                 widened = True
                 continue
-            return c_px, cn, dark, light, passes, False
+            return c_px, cn, dark, light, passes, False, quality
         widened = False
         moved = 0.0
         for i in range(4):
@@ -330,9 +856,9 @@ def _refine(
         # Re-centre only where it matters: an off-centre window biases the area estimate
         # through the blur tail it cuts off, which is negligible for long profiles.
         reach = min(max_reach, max(1.5, 0.5 * cells_px(c_px, cells)))
-        if moved < max(_RECENTRE_PX, 0.15 * reach):
+        if moved < max(_RECENTRE_PX, 0.02 * reach):
             break
-    return c_px, cn, dark, light, passes, True
+    return c_px, cn, dark, light, passes, True, quality
 
 
 @njit(cache=True, nogil=True)
@@ -383,7 +909,7 @@ def _code_mismatches(gray, cn, cells_white, dark, light, k, d, r_max, fisheye): 
 class EdgeRefiner:
     """Edge-based corner refinement and code check for one lens (stateless, thread-safe)."""
 
-    def __init__(self, lens: Lens, max_passes: int = 3) -> None:
+    def __init__(self, lens: Lens, max_passes: int = 5) -> None:
         self.lens = lens
         self.max_passes = max_passes
 
@@ -393,11 +919,14 @@ class EdgeRefiner:
         corners_px: np.ndarray,
         cells: int,
         corners_n: np.ndarray | None = None,
+        cells_white: np.ndarray | None = None,
     ) -> EdgeFit | None:
         """Refined corners, or None when the edges are not clean enough to trust.
 
         ``gray`` must be a 2-D uint8 array; ``corners_n`` may pass the ideal normalised
-        coordinates of ``corners_px`` if they are known already.
+        coordinates of ``corners_px`` if they are known already; ``cells_white`` (the
+        marker's cells, border included) tells which profiles have a white code cell right
+        behind the border (used for the ink level with small cells).
         """
         lens = self.lens
         c_px = np.ascontiguousarray(corners_px, np.float64).reshape(4, 2)
@@ -408,11 +937,16 @@ class EdgeRefiner:
         )
         if not np.isfinite(cn).all():
             return None
-        new_px, new_n, dark, light, passes, ok = _refine(
+        pattern = (
+            np.zeros((int(cells), int(cells)), np.bool_)
+            if cells_white is None
+            else np.ascontiguousarray(cells_white, np.bool_)
+        )
+        new_px, new_n, dark, light, passes, ok, q = _refine(
             gray,
             c_px,
             cn,
-            int(cells),
+            pattern,
             lens.k,
             lens.d,
             lens.r_max,
@@ -422,7 +956,18 @@ class EdgeRefiner:
         )
         if not ok:
             return None
-        return EdgeFit(new_px, new_n, dark, light, passes)
+        return EdgeFit(
+            new_px,
+            new_n,
+            dark,
+            light,
+            passes,
+            float(q[0]),
+            float(q[1]),
+            float(q[2]),
+            float(q[3]),
+            (float(q[4]), float(q[5]), float(q[6]), float(q[7])),
+        )
 
     def code_matches(self, gray: np.ndarray, fit: EdgeFit, cells_white: np.ndarray) -> bool:
         """True if every cell (border included) reads as ``cells_white`` says.

@@ -18,7 +18,6 @@ import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from groundstation import records
@@ -30,6 +29,7 @@ from groundstation.frames import (
 )
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
+from groundstation.vision.image import FrameFormatError, to_gray
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import (
     MarkerPose,
@@ -43,7 +43,7 @@ from groundstation.vision.target import NestedTarget
 if TYPE_CHECKING:
     from groundstation.profile import Profile
 
-__all__ = ["CalibrationError", "Perception", "PerceptionStats"]
+__all__ = ["CalibrationError", "FrameFormatError", "Perception", "PerceptionStats"]
 
 #: A marker missed for more frames than this is looked for by whole-frame search only.
 _MAX_MISSED_FRAMES = 2
@@ -56,7 +56,17 @@ class PerceptionStats:
     """Counters since the last reset (diagnostics and the benchmark's breakdown)."""
 
     frames: int = 0
+    #: Frames with at least one whole-frame search pass, and passes per pyramid level.
     searches: int = 0
+    search_passes: dict[int, int] = field(default_factory=dict)
+    #: Measured seconds of all whole-frame passes (tune ``search_cost_ms_per_mpx`` with it).
+    search_time_s: float = 0.0
+    #: Frames in which an expected marker was missing but its search did not fit the budget.
+    searches_deferred: int = 0
+    #: Frames in which a marker expected in view was missing after tracking and windows.
+    expected_missing: int = 0
+    #: The configured budget (modelled ms of whole-frame search per frame while tracking).
+    search_budget_ms: float = 0.0
     #: Seconds the last frame spent detecting (incl. corner refinement) and solving poses.
     last_detect_s: float = 0.0
     last_pose_s: float = 0.0
@@ -66,6 +76,17 @@ class PerceptionStats:
     #: Frames in which the detector identified each marker, before the pose gate (a marker
     #: too small for an accurate pose, or only "read", counts here but not in ``found``).
     detected: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def search_rate(self) -> float:
+        """Fraction of frames with a whole-frame search."""
+        return self.searches / self.frames if self.frames else 0.0
+
+    @property
+    def search_ms_per_pass(self) -> float:
+        """Measured mean duration of one whole-frame pass (ms)."""
+        n = sum(self.search_passes.values())
+        return 1e3 * self.search_time_s / n if n else 0.0
 
 
 @dataclass
@@ -166,7 +187,7 @@ class Perception:
         with self._lock:
             self._tracks: dict[str, _Track] = {}
             self._predicted: dict[str, np.ndarray] = {}
-            self.stats = PerceptionStats()
+            self.stats = PerceptionStats(search_budget_ms=self.settings.search_budget_ms)
             self.last_problems: tuple[str, ...] = ()
             #: The detector's output of the last frame, before the pose gate.
             self.last_detections: tuple[Detection, ...] = ()
@@ -177,14 +198,17 @@ class Perception:
     def process(
         self, frame: records.Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
     ) -> records.FrameDetections:
-        """Markers, poses and errors in one frame; raises CalibrationError on a size mismatch.
+        """Markers, poses and errors in one frame.
+
+        Raises ``CalibrationError`` on a size mismatch and its ``FrameFormatError`` for an
+        array type or layout the pipeline cannot take (``vision.image`` lists the rules).
 
         ``roll_deg`` and ``pitch_deg`` are the drone's attitude at the frame's capture time:
         they define "up" for the error and the expected facing of the target.
         """
         start = time.perf_counter()
-        self.calibration.check_frame(frame.image)
-        gray = _to_gray(frame.image)
+        gray = to_gray(frame.image)
+        self.calibration.check_frame(gray)
         with self._lock:
             measurements, problems = self._process(gray, frame.capture_time_s, roll_deg, pitch_deg)
             self.last_problems = tuple(problems)
@@ -208,6 +232,11 @@ class Perception:
         t1 = time.perf_counter()
         stats.last_detect_s = t1 - t0
         stats.searches += int(result.searched)
+        for level, seconds in result.search_passes:
+            stats.search_passes[level] = stats.search_passes.get(level, 0) + 1
+            stats.search_time_s += seconds
+        stats.searches_deferred += int(result.deferred)
+        stats.expected_missing += int(bool(result.expected_missing))
         problems = list(result.rejected)
         self.last_detections = tuple(result.detections.values())
         for name in result.detections:
@@ -348,22 +377,3 @@ class Perception:
             if name not in hints or not hints[name].tracked:
                 hints[name] = Hint(quad, tracked=False)
         return hints
-
-
-def _to_gray(image: np.ndarray) -> np.ndarray:
-    """8-bit single-channel view of a frame (BGR/BGRA converted; 16-bit scaled down)."""
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
-    if img.dtype != np.uint8:
-        if np.issubdtype(img.dtype, np.integer):
-            info = np.iinfo(img.dtype)
-            img = (img.astype(np.float64) * (255.0 / info.max)).astype(np.uint8)
-        else:
-            img = np.clip(np.nan_to_num(img.astype(np.float64)), 0, 255).astype(np.uint8)
-    if img.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        img = cv2.cvtColor(img, code)
-    if img.ndim != 2:
-        raise CalibrationError(f"frame must be a grey or colour image, got shape {np.shape(image)}")
-    return np.ascontiguousarray(img)

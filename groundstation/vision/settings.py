@@ -177,13 +177,43 @@ class DetectionSettings(StrictModel):
         "OpenCV's contour line fit; 'none'.",
     )
     search_window_min_px: int = Field(
-        5, ge=3, description="Smallest adaptive-threshold window (odd) of the full-frame search."
+        3,
+        ge=3,
+        description="Smallest adaptive-threshold window (odd) of the full-frame search (OpenCV's "
+        "3: a 19 px marker on a bright ceiling separates only at 3 px).",
     )
     search_window_max_px: int = Field(
         25, ge=3, description="Largest adaptive-threshold window (odd) of the full-frame search."
     )
     search_window_step_px: int = Field(
         10, ge=2, description="Step between the full-frame search's threshold windows (even)."
+    )
+    search_pyramid: bool = Field(
+        True,
+        description="Search the whole frame at half resolution first (a quarter of the cost; "
+        "finds every marker of >= 18 px), then at full resolution only if still needed.",
+    )
+    search_when_missing: bool = Field(
+        True,
+        description="While tracking, search the whole frame whenever a marker expected in view "
+        "(seen lately, or placed inside the image by the other marker) is missing, within "
+        "search_budget_ms; off: search only when nothing at all is found.",
+    )
+    search_budget_ms: float = Field(
+        6.0,
+        ge=0,
+        le=1000,
+        description="Modelled whole-frame search time allowed per frame while tracking (up to "
+        "3 frames' worth is banked for a burst); a search that does not fit waits for a later "
+        "frame. Acquisition (nothing found) always searches.",
+    )
+    search_cost_ms_per_mpx: float = Field(
+        30.0,
+        gt=0,
+        le=10000,
+        description="The budget's cost model: ms per megapixel of one whole-frame pass on one "
+        "core (a model, not the clock, so that a replay makes the same choices as the flight). "
+        "PerceptionStats reports the measured figure to tune it.",
     )
     min_marker_side_px: float = Field(
         8.0, ge=4, description="Smallest marker side the full-frame search looks for."
