@@ -36,6 +36,19 @@ class Frame:
 
 
 @dataclass(frozen=True, slots=True)
+class MeasurementQuality:
+    """What the corner fit saw of one marker: the inputs of its measured uncertainty."""
+
+    corner_sigma_px: float  # 1-sigma corner error the covariance was propagated from
+    side_px: float  # mean side length in the image
+    residual_px: float  # worst side's RMS distance of edge points to their robust line
+    inliers: float  # fewest edge points with weight on one side, fraction of its profiles
+    clipped: float  # fraction of edge profiles with clipped samples
+    blur_px: float  # blur sigma measured across the edges (NaN if not measured)
+    refined: str  # "edges", "subpix", "contour", "none" ("partial": from the visible sides)
+
+
+@dataclass(frozen=True, slots=True)
 class MarkerMeasurement:
     """One detected marker, its OpenCV pose and the drone-to-target error it implies."""
 
@@ -50,6 +63,10 @@ class MarkerMeasurement:
     error: PoseError  # unfiltered drone-to-target error from this marker alone
     vision_tilt_deg: float  # diagnostic: tilt that PnP recovered vs gravity-up
     capture_time_s: float
+    #: Measured 4x4 covariance of ``error`` in (x_cm, y_cm, z_cm, psi_deg) order, propagated
+    #: from the corner uncertainty through the pose (None: not measured, e.g. an old log).
+    covariance: np.ndarray | None = None
+    quality: MeasurementQuality | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,7 +14,9 @@ from groundstation.records import TrackStatus
 DT_S = 1.0 / 30.0
 
 
-def measurement(marker: str, error: PoseError, t_s: float) -> records.MarkerMeasurement:
+def measurement(
+    marker: str, error: PoseError, t_s: float, std: tuple[float, ...] | None = None
+) -> records.MarkerMeasurement:
     return records.MarkerMeasurement(
         marker=marker,
         dictionary="DICT_4X4_1000" if marker == "large" else "DICT_ARUCO_ORIGINAL",
@@ -26,6 +28,7 @@ def measurement(marker: str, error: PoseError, t_s: float) -> records.MarkerMeas
         error=error,
         vision_tilt_deg=0.0,
         capture_time_s=t_s,
+        covariance=None if std is None else np.diag(np.square(std)),
     )
 
 
@@ -47,7 +50,7 @@ def frame(k: int, large: bool, small: bool, small_bias_cm: float = 1.0) -> recor
 
 
 def test_update_produces_a_full_record():
-    est = Estimator(EstimationSettings())
+    est = Estimator(EstimationSettings(merge_rule="paper"))
     rec = None
     for k in range(30):
         rec = est.update(frame(k, True, True))
@@ -61,6 +64,58 @@ def test_update_produces_a_full_record():
     w = EstimationSettings().weights.x
     expected_x = w * rec.tracks["large"].filtered.x_cm + (1 - w) * rec.tracks["small"].filtered.x_cm
     assert rec.merged.x_cm == pytest.approx(expected_x)
+
+
+def test_a_doubtful_marker_counts_less_in_the_filter_and_the_merge():
+    """With measured covariances the small marker, ten times less certain on x, has the
+    larger filter variance there, so the merged x follows the large marker, unlike the
+    paper's fixed weight (0.275 for the large marker on x)."""
+    est = Estimator(EstimationSettings())
+    rec = None
+    for k in range(40):
+        t = k * DT_S
+        e = truth_at(t)
+        small = PoseError(e.x_cm + 2.0, e.y_cm, e.z_cm, e.psi_deg)
+        rec = est.update(
+            records.FrameDetections(
+                frame_index=k,
+                capture_time_s=t,
+                measurements=(
+                    measurement("large", e, t, (0.05, 0.05, 0.1, 0.1)),
+                    measurement("small", small, t, (0.5, 0.05, 0.1, 0.1)),
+                ),
+                truth=e,
+            )
+        )
+    assert rec is not None and rec.stage == 2 and rec.merged is not None
+    large_x = rec.tracks["large"].filtered.x_cm
+    small_x = rec.tracks["small"].filtered.x_cm
+    share = (rec.merged.x_cm - small_x) / (large_x - small_x)
+    assert share > 0.75
+    assert EstimationSettings().weights.x < 0.3  # the fixed rule leans on the small one
+    var_l, var_s = est.tracks["large"].variances, est.tracks["small"].variances
+    assert var_l is not None and var_s is not None
+    assert var_s[0] > 3 * var_l[0] and var_s[1] == pytest.approx(var_l[1], rel=0.2)
+
+
+def test_measured_covariance_sets_the_kalman_r_with_floors():
+    from groundstation.estimation.kalman import MarkerTrack
+
+    s = EstimationSettings(min_measurement_std_cm=0.1, attitude_std_deg=0.0)
+    track = MarkerTrack("large", s)
+    cov = np.diag([0.2**2, 0.3**2, 0.4**2, 0.5**2])  # x, y, z, psi
+    r = track.measurement_noise(PoseError(0.0, 0.0, 50.0, 0.0), cov)
+    # State order psi, x, y, z; floors added.
+    assert np.allclose(np.diag(r), [0.5**2 + 0.1**2, 0.2**2 + 0.01, 0.3**2 + 0.01, 0.4**2 + 0.01])
+    assert np.allclose(track.measurement_noise(PoseError(0, 0, 50, 0), None), s.k1 * np.eye(4))
+    fixed = MarkerTrack("large", EstimationSettings(measurement_noise="fixed"))
+    assert np.allclose(
+        fixed.measurement_noise(PoseError(0, 0, 50, 0), cov), fixed.settings.k1 * np.eye(4)
+    )
+    # The levelling error grows with range: 0.3 deg at 100 cm is ~0.52 cm on x and y.
+    tilt = MarkerTrack("large", EstimationSettings(attitude_std_deg=0.3))
+    r100 = tilt.measurement_noise(PoseError(0.0, 0.0, 100.0, 0.0), cov)
+    assert r100[1, 1] - r[1, 1] == pytest.approx((100 * np.radians(0.3)) ** 2, rel=0.05)
 
 
 def test_stages_follow_valid_tracks_including_coasting():

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from groundstation import records
 from groundstation.estimation.kalman import MarkerTrack
-from groundstation.estimation.merge import StagedMerger
+from groundstation.estimation.merge import StagedMerger, Variances
 from groundstation.estimation.settings import EstimationSettings
 from groundstation.frames import PoseError
 
@@ -40,6 +40,15 @@ class Estimator:
         self.merger.reset()
         self.last = None
 
+    def _variances(self) -> Variances:
+        """Both tracks' filter variances when the merge weighs by uncertainty."""
+        if self.settings.merge_rule != "uncertainty":
+            return None
+        large, small = (self.tracks[n].variances for n in self.marker_names)
+        if large is None or small is None:
+            return None
+        return large, small
+
     def _filtered(self) -> tuple[PoseError | None, PoseError | None]:
         large, small = (self.tracks[n] for n in self.marker_names)
         return large.estimate, small.estimate
@@ -51,8 +60,10 @@ class Estimator:
         states: dict[str, records.TrackState] = {}
         for name, track in self.tracks.items():
             m = found.get(name)
-            states[name] = track.step(m.error if m is not None else None, t_s)
-        stage, merged = self.merger.update(*self._filtered())
+            states[name] = (
+                track.step(m.error, t_s, m.covariance) if m is not None else track.step(None, t_s)
+            )
+        stage, merged = self.merger.update(*self._filtered(), self._variances())
         record = records.EstimateRecord(
             frame_index=detections.frame_index,
             capture_time_s=t_s,
@@ -70,7 +81,7 @@ class Estimator:
         if last is None:
             return None
         large, small = (self.tracks[n].predict_to(now_s) for n in self.marker_names)
-        merged = self.merger.apply(large, small)
+        merged = self.merger.apply(large, small, self._variances())
         if merged is None:
             return None
         stage = 2 if large is not None and small is not None else (1 if large is not None else 3)

@@ -93,11 +93,11 @@ class MarkerTrack:
     @property
     def state(self) -> np.ndarray:
         """A copy of the state vector (psi, psi_dot, x, x_dot, y, y_dot, z, z_dot)."""
-        return self._kf.x.reshape(8).copy()
+        return np.array(self._kf.x, dtype=float).reshape(8)
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._kf.P.copy()
+        return np.array(self._kf.P, dtype=float)
 
     @property
     def estimate(self) -> PoseError | None:
@@ -119,7 +119,7 @@ class MarkerTrack:
         kf = self._kf
         kf.x = np.array([[z.psi_deg], [0.0], [z.x_cm], [0.0], [z.y_cm], [0.0], [z.z_cm], [0.0]])
         p = np.zeros(8)
-        p[_POS] = s.k1
+        p[_POS] = np.diag(kf.R)
         p[_VEL] = s.initial_velocity_std_cm_s**2
         kf.P = np.diag(p)
         self._initialised = True
@@ -151,11 +151,47 @@ class MarkerTrack:
         else:
             self.status = TrackStatus.COASTING
 
-    def step(self, measurement: PoseError | None, t_s: float) -> TrackState:
+    def measurement_noise(
+        self, measurement: PoseError, covariance: np.ndarray | None = None
+    ) -> np.ndarray:
+        """R in state order (psi, x, y, z) for one measurement.
+
+        With ``measurement_noise = "measured"`` and a covariance (x, y, z cm, psi deg order,
+        from vision): that covariance, plus the floors and the levelling error (range times
+        ``attitude_std_deg`` on x and y); otherwise the paper's ``k1 * I4``.
+        """
+        s = self.settings
+        if s.measurement_noise != "measured" or covariance is None:
+            return s.k1 * np.eye(4)
+        c = np.asarray(covariance, dtype=float).reshape(4, 4)
+        if not np.all(np.isfinite(c)):
+            return s.k1 * np.eye(4)
+        order = [3, 0, 1, 2]  # (x, y, z, psi) -> (psi, x, y, z)
+        r: np.ndarray = np.array(c[np.ix_(order, order)], dtype=float)
+        level_cm = abs(measurement.z_cm) * math.radians(s.attitude_std_deg)
+        r[0, 0] += s.min_measurement_std_deg**2
+        for i in (1, 2):
+            r[i, i] += s.min_measurement_std_cm**2 + level_cm**2
+        r[3, 3] += s.min_measurement_std_cm**2
+        symmetric: np.ndarray = 0.5 * (r + r.T)
+        return symmetric
+
+    @property
+    def variances(self) -> np.ndarray | None:
+        """Filter variances of the error (x, y, z cm^2, psi deg^2), or None when lost."""
+        if not self.valid:
+            return None
+        p = self._kf.P
+        return np.array([p[2, 2], p[4, 4], p[6, 6], p[0, 0]], dtype=float)
+
+    def step(
+        self, measurement: PoseError | None, t_s: float, covariance: np.ndarray | None = None
+    ) -> TrackState:
         """Advance to the frame captured at ``t_s`` with this marker's measurement (or None).
 
-        Frames must arrive in capture order; a frame older than the last one is ignored (its
-        measurement would be applied at the wrong time).
+        ``covariance`` is the measurement's own (x, y, z, psi) covariance, if vision measured
+        one (see ``measurement_noise``). Frames must arrive in capture order; a frame older
+        than the last one is ignored (its measurement would be applied at the wrong time).
         """
         if self.time_s is not None and t_s < self.time_s:
             return self.track_state(measurement)
@@ -164,6 +200,7 @@ class MarkerTrack:
             if measurement is None:
                 self.status = TrackStatus.LOST
             else:
+                self._kf.R = self.measurement_noise(measurement, covariance)
                 self._start(measurement, t_s)
             return self.track_state(measurement)
 
@@ -175,6 +212,7 @@ class MarkerTrack:
             return self.track_state(measurement)
 
         kf = self._kf
+        kf.R = self.measurement_noise(measurement, covariance)
         # Measurement in state order (psi, x, y, z), not PoseError's (x, y, z, psi).
         z = np.array([measurement.psi_deg, measurement.x_cm, measurement.y_cm, measurement.z_cm])
         # Wrap the heading innovation: express the measured heading next to the predicted one.

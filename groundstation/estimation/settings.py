@@ -24,7 +24,36 @@ class MergeWeights(StrictModel):
 
 
 class EstimationSettings(StrictModel):
-    k1: float = Field(0.2, gt=0, description="Measurement noise R = k1 * I4 (cm^2 and deg^2).")
+    k1: float = Field(
+        0.2,
+        gt=0,
+        description="Measurement noise R = k1 * I4 (cm^2 and deg^2) when measurement_noise is "
+        "'fixed', or for a measurement that carries no covariance.",
+    )
+    measurement_noise: Literal["fixed", "measured"] = Field(
+        "measured",
+        description="'measured': R is each measurement's own covariance (vision propagates its "
+        "corner uncertainty through the pose) plus the floors below, so a doubtful pose counts "
+        "less; 'fixed': the paper's R = k1 * I4.",
+    )
+    min_measurement_std_cm: float = Field(
+        0.05, gt=0, le=100, description="Floor added to each measured position std (cm)."
+    )
+    min_measurement_std_deg: float = Field(
+        0.1, gt=0, le=90, description="Floor added to each measured heading std (deg)."
+    )
+    attitude_std_deg: float = Field(
+        0.3,
+        ge=0,
+        le=10,
+        description="Error of the roll/pitch that levels each measurement: it moves the lateral "
+        "error by about range x this angle, which the vision covariance cannot know.",
+    )
+    merge_rule: Literal["paper", "uncertainty"] = Field(
+        "uncertainty",
+        description="Stage-2 weights: 'uncertainty' weighs each marker's filtered error by the "
+        "inverse of its filter variance per axis; 'paper': the fixed weights below.",
+    )
     k2: float = Field(
         1.0,
         gt=0,

@@ -90,6 +90,8 @@ class Detection:
     #: "edges", "subpix", "contour", "none", or "predicted" (a "read": the corners are where
     #: the other marker puts this one, so they carry no pose information of their own)
     refined: str = "none"
+    #: The edge fit behind "edges" corners (residuals, inliers, clipping, blur).
+    fit: EdgeFit | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -391,7 +393,7 @@ class MarkerDetector:
                 gray, corners_px, self._cells[i], cells_white=self.markers[i].cells_white
             )
             if fit is not None:
-                return Detection(name, fit.corners_px, via, fit.corners_n, "edges")
+                return Detection(name, fit.corners_px, via, fit.corners_n, "edges", fit)
             return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
         if self._refinement == "subpix":
             return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
@@ -505,7 +507,7 @@ class MarkerDetector:
                     fit = self.track(gray, name, hint.corners_px)
                     if fit is not None:
                         found[name] = Detection(
-                            name, fit.corners_px, "track", fit.corners_n, "edges"
+                            name, fit.corners_px, "track", fit.corners_n, "edges", fit
                         )
             self._track_predicted(gray, found, size)
         for name, hint in hints.items():
@@ -656,6 +658,6 @@ class MarkerDetector:
                 fit = self.track(gray, marker.name, quad)
                 if fit is not None:
                     found[marker.name] = Detection(
-                        marker.name, fit.corners_px, "nested", fit.corners_n, "edges"
+                        marker.name, fit.corners_px, "nested", fit.corners_n, "edges", fit
                     )
                     break

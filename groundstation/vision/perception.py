@@ -12,18 +12,21 @@ whole-frame search.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from groundstation import records
 from groundstation.frames import (
     CameraMount,
     error_from_camera_pose,
+    level_from_body,
     target_origin_in_camera,
     vision_tilt_deg,
 )
@@ -35,7 +38,9 @@ from groundstation.vision.pose import (
     MarkerPose,
     PoseRejected,
     expected_target_normal_c,
+    pose_covariance,
     solve_marker_pose,
+    solve_points_pose,
 )
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget
@@ -49,6 +54,15 @@ __all__ = ["CalibrationError", "FrameFormatError", "Perception", "PerceptionStat
 _MAX_MISSED_FRAMES = 2
 #: Fraction of last frame's corner motion added to the prediction.
 _VELOCITY_GAIN = 0.5
+#: What the corner model does not know (cm, cm, cm, deg): added to each marker's covariance
+#: before the two markers are compared.
+_MODEL_STD = np.array([0.3, 0.3, 0.5, 0.5])
+#: Chi-square (4 degrees of freedom, 0.999) beyond which two markers disagree.
+_AGREEMENT_CHI2 = 18.47
+#: Corner noise floors (px): what the fit's residuals cannot show (renderer-scale model
+#: error), and the refinements without residuals.
+_CORNER_FLOOR_PX = 0.02
+_CORNER_SIGMA_PX = {"subpix": 0.25, "contour": 0.4, "none": 0.5}
 
 
 @dataclass
@@ -243,6 +257,7 @@ class Perception:
             stats.detected[name] = stats.detected.get(name, 0) + 1
         expected = expected_target_normal_c(self.mount, roll_deg, pitch_deg)
         poses: dict[str, tuple[Detection, MarkerPose]] = {}
+        failed: dict[str, Detection] = {}
         for name, det in result.detections.items():
             cell_px = quad_side_px(det.corners_px) / self._markers[name].cells
             if det.refined == "predicted":
@@ -269,35 +284,190 @@ class Perception:
                 )
             except PoseRejected as exc:
                 problems.append(f"{name}: {exc}")
+                failed[name] = det
                 continue
             poses[name] = (det, pose)
+        # A marker whose own pose failed (an occluded side makes its corners no square):
+        # its visible corners with the other marker's.
+        partial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, det in failed.items():
+            got = self._partial_pose(name, det, poses, expected)
+            if got is not None:
+                poses[name] = (det, got[0])
+                partial[name] = (got[1], got[2])
+                problems.append(f"{name}: pose from its visible corners and the other marker's")
         problems.extend(self._check_nesting(poses))
         stats.last_pose_s = time.perf_counter() - t1
         stats.rejected += len(problems)
-        measurements = []
-        for name, (det, pose) in poses.items():
-            marker = self._markers[name]
-            p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
-            measurements.append(
-                records.MarkerMeasurement(
-                    marker=name,
-                    dictionary=marker.dictionary,
-                    id=marker.id,
-                    corners_px=det.corners_px,
-                    rvec=pose.rvec,
-                    tvec_m=pose.tvec_m,
-                    reprojection_error_px=pose.reprojection_error_px,
-                    error=error_from_camera_pose(
-                        pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
-                    ),
-                    vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
-                    capture_time_s=capture_time_s,
-                )
+        measured = {
+            name: self._measure(
+                name, det, pose, partial.get(name), capture_time_s, roll_deg, pitch_deg
             )
+            for name, (det, pose) in poses.items()
+        }
+        disagreement = self._check_agreement(measured)
+        for name in [n for n in poses if n not in measured and n not in partial]:
+            # Rejected as the doubtful one of two that disagree: its visible part may agree.
+            det = poses[name][0]
+            got = self._partial_pose(name, det, {n: poses[n] for n in measured}, expected)
+            if got is not None:
+                m = self._measure(
+                    name, det, got[0], (got[1], got[2]), capture_time_s, roll_deg, pitch_deg
+                )
+                if not self._check_agreement({**measured, name: m}):
+                    measured[name] = m
+                    poses[name] = (det, got[0])
+                    disagreement.append(f"{name}: pose from its visible corners instead")
+        problems.extend(disagreement)
+        stats.rejected += len(disagreement)
+        measurements = []
+        for name, m in measured.items():
+            det, _ = poses[name]
+            measurements.append(m)
             stats.found[name] = stats.found.get(name, 0) + 1
             stats.via[det.via] = stats.via.get(det.via, 0) + 1
-        self._update_tracks(poses)
+        self._update_tracks({n: poses[n] for n in measured})
         return measurements, problems
+
+    def _measure(
+        self,
+        name: str,
+        det: Detection,
+        pose: MarkerPose,
+        points: tuple[np.ndarray, np.ndarray] | None,
+        capture_time_s: float,
+        roll_deg: float,
+        pitch_deg: float,
+    ) -> records.MarkerMeasurement:
+        """The measurement of one posed marker, with its propagated covariance.
+
+        ``points`` (object points, normalised image points) when the pose came from part of
+        the marker and the other marker's corners. A pose whose corners fit worse than
+        their uncertainty says (an occluded side, a bent print) gets its corner sigma
+        raised to what the residual shows, so it counts less.
+        """
+        marker = self._markers[name]
+        p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
+        quality = corner_quality(det)
+        if points is None:
+            obj = self._local[name]
+            corners_n = (
+                det.corners_n if det.corners_n is not None else self.lens.undistort(det.corners_px)
+            )
+            dof = 2.0  # 8 coordinates, 6 pose parameters
+            count = 4.0
+        else:
+            obj, corners_n = points
+            quality = dataclasses.replace(quality, refined="partial")
+            count = float(len(obj))
+            dof = 2.0 * count - 6.0
+        # Expected RMS corner residual is sigma * sqrt(dof / (2 n)).
+        expected_rms = quality.corner_sigma_px * math.sqrt(dof / (2.0 * count))
+        if pose.reprojection_error_px > 2.0 * expected_rms:
+            sigma = pose.reprojection_error_px * math.sqrt(2.0 * count / dof)
+            quality = dataclasses.replace(
+                quality, corner_sigma_px=max(quality.corner_sigma_px, sigma)
+            )
+        cov6 = pose_covariance(pose, obj, corners_n, quality.corner_sigma_px, self.lens)
+        return records.MarkerMeasurement(
+            marker=name,
+            dictionary=marker.dictionary,
+            id=marker.id,
+            corners_px=det.corners_px,
+            rvec=pose.rvec,
+            tvec_m=pose.tvec_m,
+            reprojection_error_px=pose.reprojection_error_px,
+            error=error_from_camera_pose(
+                pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
+            ),
+            vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
+            capture_time_s=capture_time_s,
+            covariance=error_covariance(
+                pose.rotation, cov6, marker.offset_m, self.mount, roll_deg, pitch_deg
+            ),
+            quality=quality,
+        )
+
+    def _partial_pose(
+        self,
+        name: str,
+        det: Detection,
+        poses: dict[str, tuple[Detection, MarkerPose]],
+        expected_normal_c: np.ndarray,
+    ) -> tuple[MarkerPose, np.ndarray, np.ndarray] | None:
+        """Pose of marker ``name`` from two of its corners (one whole side) and another
+        posed marker's four corners: the best of the four "one side hidden" hypotheses.
+
+        WHY: an object over one side of the large marker (a prop guard, a mount, a shadow
+        edge) moves that side's edge, and the four corners no longer make a square: its own
+        pose is rejected, or biased by centimetres. The two corners of the opposite side and
+        the small marker's corners still fix the pose, with the large marker's baseline.
+        Returns (pose, object points, normalised image points) or None.
+        """
+        if det.refined != "edges" or det.corners_n is None:
+            return None
+        others = [
+            (n, d, p)
+            for n, (d, p) in poses.items()
+            if n != name and d.refined == "edges" and d.corners_n is not None
+        ]
+        if not others:
+            return None
+        other_name, other_det, other_pose = others[0]
+        marker = self._markers[name]
+        other = self._markers[other_name]
+        own = self._local[name]
+        other_pts = other.object_points_m - marker.offset_m
+        rot0 = other_pose.rotation
+        t0 = other_pose.tvec_m + rot0 @ (marker.offset_m - other.offset_m)
+        best: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        for j in range(4):
+            keep = [i for i in range(4) if i not in (j, (j + 1) % 4)]
+            obj = np.vstack([own[keep], other_pts])
+            xy = np.vstack([det.corners_n[keep], other_det.corners_n])
+            rot, t, rms = solve_points_pose(obj, xy, rot0, t0, self.lens)
+            if best is None or rms < best[0]:
+                best = (rms, rot, t, obj, xy)
+        assert best is not None
+        rms, rot, t, obj, xy = best
+        limit = 0.5 * self.settings.max_reprojection_error_px
+        if not (rms <= limit and t[2] > 0):
+            return None
+        normal = np.asarray(expected_normal_c, float)
+        cos = float(rot[:, 2] @ normal / max(float(np.linalg.norm(normal)), 1e-12))
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+        if tilt > self.settings.max_tilt_from_up_deg:
+            return None
+        rvec = cv2.Rodrigues(rot)[0].reshape(3)
+        return MarkerPose(rvec, t, rot, rms, math.inf, tilt), obj, xy
+
+    def _check_agreement(self, measured: dict[str, records.MarkerMeasurement]) -> list[str]:
+        """Drop the less certain of two markers whose errors disagree beyond their
+        uncertainties (chi-square on the 4-vector difference; ``MODEL_STD`` added to each
+        covariance for what the corner model does not know)."""
+        if len(measured) < 2:
+            return []
+        (na, a), (nb, b) = list(measured.items())[:2]
+        if a.covariance is None or b.covariance is None:
+            return []
+        diff = a.error.as_array() - b.error.as_array()
+        diff[3] = (diff[3] + 180.0) % 360.0 - 180.0
+        s_mat = a.covariance + b.covariance + np.diag(np.square(_MODEL_STD))
+        try:
+            d2 = float(diff @ np.linalg.solve(s_mat, diff))
+        except np.linalg.LinAlgError:
+            return []
+        if not d2 > _AGREEMENT_CHI2:
+            return []
+        worse = na if np.trace(a.covariance[:3, :3]) >= np.trace(b.covariance[:3, :3]) else nb
+        other = nb if worse == na else na
+        del measured[worse]
+        message = (
+            f"{worse}: disagrees with {other!r} beyond both uncertainties (chi-square "
+            f"{d2:.1f} > {_AGREEMENT_CHI2:g}; position differs by "
+            f"{float(np.linalg.norm(diff[:3])):.2f} cm), rejected as the less certain"
+        )
+        return [message]
 
     def _check_nesting(self, poses: dict[str, tuple[Detection, MarkerPose]]) -> list[str]:
         """Drop a nested marker that is not where the large marker's pose puts it.
@@ -377,3 +547,68 @@ class Perception:
             if name not in hints or not hints[name].tracked:
                 hints[name] = Hint(quad, tracked=False)
         return hints
+
+
+def corner_quality(det: Detection) -> records.MeasurementQuality:
+    """A 1-sigma corner error for ``det`` from what its edge fit measured.
+
+    The fit's own scatter (worst side's RMS residual over the square root of its inlier
+    count, doubled for the end of a line fitted over the middle of a side), plus model terms
+    that residuals cannot show: a floor, blur wider than a pixel (the edge model is less
+    exact), clipped profiles (located through the dilation correction) and occluded or
+    glared stretches of a side (fewer inliers: the robust fit may have kept a wrong part).
+    """
+    side = quad_side_px(det.corners_px)
+    fit = det.fit
+    if det.refined != "edges" or fit is None:
+        sigma = _CORNER_SIGMA_PX.get(det.refined, 0.5)
+        return records.MeasurementQuality(
+            sigma, side, math.nan, math.nan, math.nan, math.nan, det.refined
+        )
+    profiles = min(16.0, max(6.0, side // 2))
+    count = max(3.0, fit.inliers * profiles) if math.isfinite(fit.inliers) else 3.0
+    residual = fit.residual_px if math.isfinite(fit.residual_px) else 0.1
+    blur = fit.blur_px if math.isfinite(fit.blur_px) else 1.5
+    missing = 1.0 - fit.inliers if math.isfinite(fit.inliers) else 0.5
+    variance = (
+        (2.0 * residual / math.sqrt(count)) ** 2
+        + _CORNER_FLOOR_PX**2
+        + (0.03 * max(0.0, blur - 1.0)) ** 2
+        + (0.1 * fit.clipped) ** 2
+        + (0.3 * missing) ** 2
+    )
+    return records.MeasurementQuality(
+        math.sqrt(variance), side, residual, fit.inliers, fit.clipped, fit.blur_px, "edges"
+    )
+
+
+def _cross(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def error_covariance(
+    r_cm: np.ndarray,
+    cov6: np.ndarray,
+    offset_m: np.ndarray,
+    mount: CameraMount,
+    roll_deg: float,
+    pitch_deg: float,
+) -> np.ndarray | None:
+    """4x4 covariance of the drone-to-target error (x, y, z cm, psi deg) from the 6x6
+    covariance of the marker pose (omega, t), to first order through the same conversion as
+    ``frames.error_from_camera_pose``; None if the pose covariance is not finite."""
+    if not np.isfinite(cov6).all():
+        return None
+    q = level_from_body(roll_deg, pitch_deg) @ mount.rotation_bc
+    a = 100.0 * q
+    ro = r_cm @ np.asarray(offset_m, float).reshape(3)
+    jac = np.zeros((4, 6))
+    jac[:3, :3] = a @ _cross(ro)
+    jac[:3, 3:] = a
+    x_l = q @ r_cm[:, 0]
+    den = x_l[0] ** 2 + x_l[1] ** 2
+    if den > 1e-12:
+        g = np.array([-x_l[1], x_l[0], 0.0]) / den
+        jac[3, :3] = math.degrees(1.0) * (g @ (-q @ _cross(r_cm[:, 0])))
+    cov = jac @ cov6 @ jac.T
+    return 0.5 * (cov + cov.T)

@@ -149,7 +149,7 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
     for _ in range(iterations):
         jtj = np.zeros((6, 6))
         jtr = np.zeros(6)
-        for i in range(4):
+        for i in range(obj.shape[0]):
             px = r[0, 0] * obj[i, 0] + r[0, 1] * obj[i, 1] + r[0, 2] * obj[i, 2]
             py = r[1, 0] * obj[i, 0] + r[1, 1] * obj[i, 1] + r[1, 2] * obj[i, 2]
             pz = r[2, 0] * obj[i, 0] + r[2, 1] * obj[i, 1] + r[2, 2] * obj[i, 2]
@@ -196,14 +196,14 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
         if theta < 1e-10 and abs(step[3]) + abs(step[4]) + abs(step[5]) < 1e-11:
             break
     acc = 0.0
-    for i in range(4):
+    for i in range(obj.shape[0]):
         x = r[0, 0] * obj[i, 0] + r[0, 1] * obj[i, 1] + r[0, 2] * obj[i, 2] + t[0]
         y = r[1, 0] * obj[i, 0] + r[1, 1] * obj[i, 1] + r[1, 2] * obj[i, 2] + t[1]
         z = r[2, 0] * obj[i, 0] + r[2, 1] * obj[i, 1] + r[2, 2] * obj[i, 2] + t[2]
         if z <= 0.0:
             return rot, tvec, math.inf
         acc += (x / z - xy[i, 0]) ** 2 + (y / z - xy[i, 1]) ** 2
-    return r, t, math.sqrt(acc / 4.0)
+    return r, t, math.sqrt(acc / obj.shape[0])
 
 
 @njit(cache=True, nogil=True)
@@ -443,3 +443,87 @@ def solve_marker_pose(
             f"marker normal {tilt:.1f} deg from the attitude's down > max_tilt_from_up_deg {max_tilt_deg:g}"
         )
     return MarkerPose(rv, tv, rot, err, other_err, tilt)
+
+
+@njit(cache=True, nogil=True)
+def _information(obj, rot, tvec, weights):  # pragma: no cover - compiled
+    """J^T W J of the normalised reprojection of ``obj`` at (rot, tvec), for the rotation
+    update omega (R <- exp(omega) R) and t: the inverse covariance of (omega, t) per unit
+    of normalised corner variance."""
+    jtj = np.zeros((6, 6))
+    jx = np.empty(6)
+    jy = np.empty(6)
+    for i in range(obj.shape[0]):
+        px = rot[0, 0] * obj[i, 0] + rot[0, 1] * obj[i, 1] + rot[0, 2] * obj[i, 2]
+        py = rot[1, 0] * obj[i, 0] + rot[1, 1] * obj[i, 1] + rot[1, 2] * obj[i, 2]
+        pz = rot[2, 0] * obj[i, 0] + rot[2, 1] * obj[i, 1] + rot[2, 2] * obj[i, 2]
+        x, y, z = px + tvec[0], py + tvec[1], pz + tvec[2]
+        iz = 1.0 / z
+        a0, a2 = iz, -x * iz * iz
+        b1, b2 = iz, -y * iz * iz
+        jx[0], jx[1], jx[2], jx[3], jx[4], jx[5] = a2 * py, a0 * pz - a2 * px, -a0 * py, a0, 0.0, a2
+        jy[0], jy[1], jy[2], jy[3], jy[4], jy[5] = (
+            -b1 * pz + b2 * py,
+            -b2 * px,
+            b1 * px,
+            0.0,
+            b1,
+            b2,
+        )
+        for u in range(6):
+            for v in range(6):
+                jtj[u, v] += weights[i] * (jx[u] * jx[v] + jy[u] * jy[v])
+    return jtj
+
+
+def pose_covariance(
+    pose: MarkerPose,
+    object_points_m: np.ndarray,
+    corners_n: np.ndarray,
+    corner_sigma_px: float,
+    lens: Lens,
+) -> np.ndarray:
+    """6x6 covariance of (omega, t) (rad, m) of a pose from corners with ``corner_sigma_px``.
+
+    First-order propagation through the reprojection (Gauss-Newton's J^T J at the
+    solution), each corner's pixel sigma turned into normalised units with the lens's local
+    scale there. WHY: the same corner error means far more range error on a small, distant
+    or steeply viewed marker; the Jacobian knows that, a fixed noise figure does not.
+    """
+    obj = np.ascontiguousarray(object_points_m, np.float64).reshape(-1, 3)
+    xy = np.ascontiguousarray(corners_n, np.float64).reshape(-1, 2)
+    step = 1e-4
+    px0 = lens.project(xy)
+    px1 = lens.project(xy + np.array([step, 0.0]))
+    px2 = lens.project(xy + np.array([0.0, step]))
+    scale = 0.5 * (np.linalg.norm(px1 - px0, axis=1) + np.linalg.norm(px2 - px0, axis=1)) / step
+    sigma_n = corner_sigma_px / np.where(np.isfinite(scale) & (scale > 0), scale, np.nan)
+    if not np.isfinite(sigma_n).all():
+        return np.full((6, 6), np.nan)
+    info = _information(obj, pose.rotation, pose.tvec_m, 1.0 / sigma_n**2)
+    try:
+        cov = np.linalg.inv(info + 1e-18 * np.eye(6))
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.nan)
+    return 0.5 * (cov + cov.T)
+
+
+def solve_points_pose(
+    object_points_m: np.ndarray,
+    normalized: np.ndarray,
+    rotation: np.ndarray,
+    tvec_m: np.ndarray,
+    lens: Lens,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Gauss-Newton pose from N >= 4 points of the target plane, from a starting pose:
+    (rotation, tvec, RMS reprojection error in px). For a pose from part of a marker plus
+    the other marker's corners (``Perception``'s occlusion fallback)."""
+    obj = np.ascontiguousarray(object_points_m, np.float64).reshape(-1, 3)
+    xy = np.ascontiguousarray(normalized, np.float64).reshape(-1, 2)
+    rot, t, _ = _refine_pose(
+        obj, xy, np.ascontiguousarray(rotation, np.float64), np.asarray(tvec_m, np.float64), 10
+    )
+    proj = lens.project_points(obj @ rot.T + t)
+    px = lens.project(xy)
+    rms = float(np.sqrt(np.mean(np.sum((proj - px) ** 2, axis=1))))
+    return rot, t, rms if math.isfinite(rms) else math.inf
