@@ -94,3 +94,38 @@ def to_gray(image: np.ndarray) -> np.ndarray:
         code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
         img = cv2.cvtColor(np.ascontiguousarray(img), code)
     return np.ascontiguousarray(img)
+
+
+#: Interlaced-video handling (``camera.interlace`` in the profile).
+INTERLACE_MODES = ("progressive", "top_field", "bottom_field")
+
+
+def single_field(gray: np.ndarray, field: str) -> np.ndarray:
+    """One field of an interlaced frame, its missing lines filled by the mean of their
+    neighbours, at the frame's full size and geometry.
+
+    WHY: an analog FPV camera sends 50 or 60 fields per second, each carrying every other
+    line, captured 1/50-1/60 s apart; a moving drone's two fields disagree by pixels
+    (combing), which the edge fit would average into a wrong corner. One field is one
+    instant: half the vertical resolution, but every edge where it was. Row ``2i`` (top) or
+    ``2i + 1`` (bottom) of the output is row ``i`` of the field, so the calibration's pixel
+    geometry is unchanged.
+    """
+    if field == "progressive":
+        return gray
+    if field not in INTERLACE_MODES:
+        raise ValueError(f"interlace {field!r}: expected one of {', '.join(INTERLACE_MODES)}")
+    h = gray.shape[0]
+    first = 0 if field == "top_field" else 1
+    rows = gray[first::2].astype(np.uint16)
+    out = np.empty_like(gray)
+    out[first::2] = gray[first::2]
+    between = ((rows[:-1] + rows[1:] + 1) >> 1).astype(np.uint8)
+    other = 1 - first
+    # Lines of the other field: between two field lines, or the nearest one at the edges.
+    targets = np.arange(other, h, 2)
+    for_interp = (targets - first) // 2  # index of the field line just above
+    inside = (targets > first) & (for_interp < len(between))
+    out[targets[inside]] = between[for_interp[inside]]
+    out[targets[~inside]] = gray[first::2][np.clip(for_interp[~inside], 0, len(rows) - 1)]
+    return out

@@ -32,7 +32,7 @@ from groundstation.frames import (
 )
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
-from groundstation.vision.image import FrameFormatError, to_gray
+from groundstation.vision.image import INTERLACE_MODES, FrameFormatError, single_field, to_gray
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import (
     MarkerPose,
@@ -126,6 +126,7 @@ class Perception:
         mount: CameraMount | None = None,
         gear_b_m: np.ndarray | tuple[float, float, float] | None = None,
         detection: DetectionSettings | None = None,
+        interlace: str = "progressive",
     ) -> None:
         if profile is not None:
             target = target or NestedTarget.from_settings(profile.target)
@@ -133,6 +134,7 @@ class Perception:
             mount = mount or profile.camera.mount.camera_mount()
             gear_b_m = gear_b_m if gear_b_m is not None else profile.gear.position_m
             detection = detection or profile.detection
+            interlace = profile.camera.interlace
         if calibration is None:
             raise ValueError("Perception needs a profile or a calibration")
         self.target = target or NestedTarget.default()
@@ -142,6 +144,12 @@ class Perception:
             gear_b_m if gear_b_m is not None else (0.0, 0.0, 0.0), float
         ).reshape(3)
         self.settings = detection or DetectionSettings()
+        if interlace not in INTERLACE_MODES:
+            raise ValueError(
+                f"interlace {interlace!r}: expected one of {', '.join(INTERLACE_MODES)}"
+            )
+        #: Interlaced video: which field to detect in (``vision.image.single_field``).
+        self.interlace = interlace
         self.lens = Lens(calibration)
         self.detector = MarkerDetector(self.target.markers, self.settings, self.lens)
         self._markers = {m.name: m for m in self.target.markers}
@@ -223,6 +231,8 @@ class Perception:
         start = time.perf_counter()
         gray = to_gray(frame.image)
         self.calibration.check_frame(gray)
+        if self.interlace != "progressive":
+            gray = single_field(gray, self.interlace)
         with self._lock:
             measurements, problems = self._process(gray, frame.capture_time_s, roll_deg, pitch_deg)
             self.last_problems = tuple(problems)

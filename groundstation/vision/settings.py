@@ -146,6 +146,12 @@ class CameraSettings(StrictModel):
         30.0, gt=0, le=240, description="Frames per second the camera delivers."
     )
     mount: MountSettings = Field(default_factory=MountSettings)
+    interlace: Literal["progressive", "top_field", "bottom_field"] = Field(
+        "progressive",
+        description="Interlaced analog video (an FPV camera into a USB grabber): detect in one "
+        "field ('top_field': even lines, 'bottom_field': odd lines), the other field's lines "
+        "interpolated, so that a moving drone's two fields do not comb its marker edges.",
+    )
 
 
 class DetectionSettings(StrictModel):
