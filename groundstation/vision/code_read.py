@@ -73,7 +73,7 @@ class CodeRead(NamedTuple):
 
 
 @njit(cache=True, nogil=True)
-def _phi(t, table):  # pragma: no cover - compiled
+def _phi(t: float, table: np.ndarray) -> float:  # pragma: no cover - compiled
     s = (t - _PHI_MIN) * _PHI_SCALE
     if s <= 0.0:
         return 0.0
@@ -81,11 +81,11 @@ def _phi(t, table):  # pragma: no cover - compiled
     if i >= table.shape[0] - 1:
         return 1.0
     f = s - i
-    return table[i] * (1.0 - f) + table[i + 1] * f
+    return float(table[i] * (1.0 - f) + table[i + 1] * f)
 
 
 @njit(cache=True, nogil=True)
-def _invert_into(a, out):  # pragma: no cover - compiled
+def _invert_into(a: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
     """Gauss-Jordan inverse of a small symmetric positive definite matrix into ``out``
     (no pivoting needed); False if it is singular. ``a`` is overwritten."""
     k = a.shape[0]
@@ -110,7 +110,9 @@ def _invert_into(a, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _kron_apply(left, mat, right, tmp, out):  # pragma: no cover - compiled
+def _kron_apply(
+    left: np.ndarray, mat: np.ndarray, right: np.ndarray, tmp: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
     """(left (x) right) applied to vec(mat), row-major: out = left @ mat @ right^T."""
     k = mat.shape[0]
     for r in range(k):
@@ -128,7 +130,7 @@ def _kron_apply(left, mat, right, tmp, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _dot(a, b):  # pragma: no cover - compiled
+def _dot(a: np.ndarray, b: np.ndarray) -> float:  # pragma: no cover - compiled
     acc = 0.0
     for i in range(a.shape[0]):
         for j in range(a.shape[1]):
@@ -137,7 +139,7 @@ def _dot(a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _cell_to_pixel(corners, n):  # pragma: no cover - compiled
+def _cell_to_pixel(corners: np.ndarray, n: int) -> np.ndarray:  # pragma: no cover - compiled
     """3x3 homography from cell coordinates (x = column, y = row, 0..n) to pixels."""
     fn = float(n)
     src = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
@@ -149,7 +151,9 @@ def _cell_to_pixel(corners, n):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _blur_into(pos, sigma_u, table, out):  # pragma: no cover - compiled
+def _blur_into(
+    pos: np.ndarray, sigma_u: float, table: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
     """(samples, cells) fraction of a Gaussian at each sample position on each cell.
 
     Cells are [j - _RINGS, j - _RINGS + 1]; the blur beyond the first and last cells is
@@ -165,7 +169,7 @@ def _blur_into(pos, sigma_u, table, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _gram_into(b, out):  # pragma: no cover - compiled
+def _gram_into(b: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
     m, k = b.shape
     for r in range(k):
         for c in range(r, k):
@@ -177,7 +181,9 @@ def _gram_into(b, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _sandwich_into(by, mat, bx, tmp, out):  # pragma: no cover - compiled
+def _sandwich_into(
+    by: np.ndarray, mat: np.ndarray, bx: np.ndarray, tmp: np.ndarray, out: np.ndarray
+) -> None:  # pragma: no cover - compiled
     """out = by^T @ mat @ bx (tmp holds mat @ bx)."""
     _m, k = by.shape
     for i in range(mat.shape[0]):
@@ -195,7 +201,9 @@ def _sandwich_into(by, mat, bx, tmp, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _read(gray, corners, known, sigmas, table):  # pragma: no cover - compiled
+def _read(
+    gray: np.ndarray, corners: np.ndarray, known: np.ndarray, sigmas: np.ndarray, table: np.ndarray
+) -> tuple[np.ndarray, float, float]:  # pragma: no cover - compiled
     """Best fit over ``sigmas``: (solution [dark, contrast, code cells row-major], rms, sigma).
 
     ``known`` (cells, cells) is 0 for ink, 1 for paper, -1 for the code cells (the marker's
@@ -357,8 +365,15 @@ def _read(gray, corners, known, sigmas, table):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _matches(
-    gray, corners, known, code, sigmas, table, min_contrast, max_rms_fraction
-):  # pragma: no cover
+    gray: np.ndarray,
+    corners: np.ndarray,
+    known: np.ndarray,
+    code: np.ndarray,
+    sigmas: np.ndarray,
+    table: np.ndarray,
+    min_contrast: float,
+    max_rms_fraction: float,
+) -> tuple[bool, float]:  # pragma: no cover
     """(the read is the code bit for bit with a sound fit, blur width of the fit)."""
     sol, rms, sigma = _read(gray, corners, known, sigmas, table)
     contrast = sol[1]

@@ -72,11 +72,19 @@ _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.005)
 class MarkerSpec(Protocol):
     """What the detector needs to know of a marker (``vision.target.TargetMarker`` fits)."""
 
-    name: str
-    dictionary: str
-    id: int
-    cells_white: np.ndarray  # (n, n) bool incl. the black border, row 0 at the top
-    object_points_m: np.ndarray  # (4, 3) corners in the target frame T, OpenCV order
+    @property
+    def name(self) -> str: ...
+    @property
+    def dictionary(self) -> str: ...
+    @property
+    def id(self) -> int: ...
+    @property
+    def cells_white(self) -> np.ndarray:
+        """(n, n) bool incl. the black border, row 0 at the top."""
+
+    @property
+    def object_points_m(self) -> np.ndarray:
+        """(4, 3) corners in the target frame T, OpenCV order."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,7 +144,15 @@ def single_code_dictionary(name: str, marker_id: int) -> cv2.aruco.Dictionary:
 
 
 @njit(cache=True, nogil=True)
-def _planar_map(src, dst, pts, k, d, r_max, fisheye):  # pragma: no cover - compiled
+def _planar_map(
+    src: np.ndarray,
+    dst: np.ndarray,
+    pts: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """Points ``pts`` of the plane mapped by the homography taking ``src`` (4, 2) to ``dst``
     (4, 2, ideal normalised), then through the lens: (normalised (4, 2), pixels (4, 2)).
 
@@ -154,7 +170,9 @@ def _planar_map(src, dst, pts, k, d, r_max, fisheye):  # pragma: no cover - comp
 
 
 @njit(cache=True, nogil=True)
-def _readable_cell_px(quad, cells, min_cell_px, border_px, width, height):  # pragma: no cover
+def _readable_cell_px(
+    quad: np.ndarray, cells: int, min_cell_px: float, border_px: float, width: int, height: int
+) -> float:  # pragma: no cover
     """Cell size (px) of a predicted quad whose one-cell margin lies inside the image and
     whose cells are at least ``min_cell_px``; 0 otherwise (also for NaN corners)."""
     side = 0.0
@@ -242,7 +260,7 @@ class MarkerDetector:
         self._window = [
             cv2.aruco.ArucoDetector(d, p) for d, p in zip(self._dicts, self._window_params)
         ]
-        self._window_key: list[tuple | None] = [None] * len(markers)
+        self._window_key: list[tuple[int, int, int, bool] | None] = [None] * len(markers)
 
     def _base_parameters(self) -> cv2.aruco.DetectorParameters:
         p = cv2.aruco.DetectorParameters()
@@ -273,7 +291,7 @@ class MarkerDetector:
         machine is, or a replayed flight would not reproduce the live one.
         """
         mpx = gray.shape[0] * gray.shape[1] / 1e6 / (4.0 if level == 1 else 1.0)
-        return self.settings.search_cost_ms_per_mpx * mpx
+        return float(self.settings.search_cost_ms_per_mpx * mpx)
 
     # ---- whole frame -------------------------------------------------------------------
 

@@ -95,11 +95,13 @@ def _bilinear(gray: np.ndarray, x: float, y: float) -> float:
     x1, y1 = min(x0 + 1, w - 1), min(y0 + 1, h - 1)
     top = gray[y0, x0] * (1.0 - fx) + gray[y0, x1] * fx
     bottom = gray[y1, x0] * (1.0 - fx) + gray[y1, x1] * fx
-    return top * (1.0 - fy) + bottom * fy
+    return float(top * (1.0 - fy) + bottom * fy)
 
 
 @njit(cache=True, nogil=True)
-def _robust_linear(t, v, use, floor):  # pragma: no cover - compiled
+def _robust_linear(
+    t: np.ndarray, v: np.ndarray, use: np.ndarray, floor: float
+) -> tuple[float, float, bool]:  # pragma: no cover - compiled
     """Least-squares ``v = a + b t`` over ``use``, refit once without outliers: (a, b, ok).
 
     WHY linear in t and not one median per side: under vignetting or an illumination
@@ -152,14 +154,24 @@ def _robust_linear(t, v, use, floor):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _norm_cdf(u):  # pragma: no cover - compiled
+def _norm_cdf(u: float) -> float:  # pragma: no cover - compiled
     return 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))
 
 
 @njit(cache=True, nogil=True)
 def _model_side(
-    prof, s_grid, rows, s_init, white_inner, cell_px, dark0, light0, lo, hi, iterations
-):  # pragma: no cover - compiled
+    prof: np.ndarray,
+    s_grid: np.ndarray,
+    rows: np.ndarray,
+    s_init: np.ndarray,
+    white_inner: np.ndarray,
+    cell_px: float,
+    dark0: float,
+    light0: float,
+    lo: float,
+    hi: float,
+    iterations: int,
+) -> tuple[np.ndarray, bool, float]:  # pragma: no cover - compiled
     """Edge offsets of one side's profiles from a blurred-border model fitted to the samples
     that are not clipped: (offsets, ok, sigma).
 
@@ -184,7 +196,7 @@ def _model_side(
     lam = 1e-3
     inv_sqrt2pi = 1.0 / math.sqrt(2.0 * math.pi)
 
-    def cost(d, a, log_sig, s_i):
+    def cost(d: float, a: float, log_sig: float, s_i: np.ndarray) -> float:
         sig = math.exp(log_sig)
         acc = 0.0
         for r in range(n):
@@ -275,7 +287,16 @@ def _model_side(
 
 
 @njit(cache=True, nogil=True)
-def _edge_points(gray, base, plus, n, reach, orient, inner_black, cell_px):  # pragma: no cover
+def _edge_points(
+    gray: np.ndarray,
+    base: np.ndarray,
+    plus: np.ndarray,
+    n: int,
+    reach: float,
+    orient: float,
+    inner_black: np.ndarray,
+    cell_px: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """Edge point per profile (px), its validity, the dark/light levels per side, and per
     side: clipped profiles, blur width estimate (px).
 
@@ -478,7 +499,9 @@ def _edge_points(gray, base, plus, n, reach, orient, inner_black, cell_px):  # p
 
 
 @njit(cache=True, nogil=True)
-def _fit_corners(points, good, n, floor):  # pragma: no cover - compiled
+def _fit_corners(
+    points: np.ndarray, good: np.ndarray, n: int, floor: float
+) -> tuple[np.ndarray, bool, np.ndarray]:  # pragma: no cover - compiled
     """Robust lines through each side's good points -> 4 corners, ok, per-side (RMS residual,
     inlier count).
 
@@ -575,7 +598,9 @@ def _fit_corners(points, good, n, floor):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _cell_means(gray, px, samples_per_cell):  # pragma: no cover - compiled
+def _cell_means(
+    gray: np.ndarray, px: np.ndarray, samples_per_cell: int
+) -> np.ndarray:  # pragma: no cover - compiled
     h, w = gray.shape
     cells = px.shape[0] // samples_per_cell
     out = np.empty(cells)
@@ -593,7 +618,7 @@ def _cell_means(gray, px, samples_per_cell):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _inner_black(cells_white, e, t):  # pragma: no cover - compiled
+def _inner_black(cells_white: np.ndarray, e: int, t: float) -> bool:  # pragma: no cover - compiled
     """Whether the cell just inside the border at fraction ``t`` along side ``e`` is black."""
     n = cells_white.shape[0]
     c = min(max(int(t * n), 0), n - 1)
@@ -609,7 +634,16 @@ def _inner_black(cells_white, e, t):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _inner_edge_shift(gray, cn, cells_white, k, d, r_max, fisheye, reach):  # pragma: no cover
+def _inner_edge_shift(
+    gray: np.ndarray,
+    cn: np.ndarray,
+    cells_white: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+    reach: float,
+) -> tuple[float, int]:  # pragma: no cover
     """Mean displacement (px) of the border's inner edges into the black border, measured
     against where the outer corners put them, and the number of profiles.
 
@@ -692,7 +726,7 @@ def _inner_edge_shift(gray, cn, cells_white, k, d, r_max, fisheye, reach):  # pr
 
 
 @njit(cache=True, nogil=True)
-def _shift_sides(cn, shift_n):  # pragma: no cover - compiled
+def _shift_sides(cn: np.ndarray, shift_n: float) -> np.ndarray:  # pragma: no cover - compiled
     """Corners of the quad whose four sides are moved outward by ``shift_n`` (normalised)."""
     mx = 0.25 * (cn[0, 0] + cn[1, 0] + cn[2, 0] + cn[3, 0])
     my = 0.25 * (cn[0, 1] + cn[1, 1] + cn[2, 1] + cn[3, 1])
@@ -719,8 +753,17 @@ def _shift_sides(cn, shift_n):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _one_pass(
-    gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_reach
-):  # pragma: no cover
+    gray: np.ndarray,
+    c_px: np.ndarray,
+    cn: np.ndarray,
+    cells_white: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+    tangential: bool,
+    max_reach: float,
+) -> tuple[np.ndarray, np.ndarray, float, float, bool, np.ndarray]:  # pragma: no cover
     """One refinement pass: (new_px, new_n, dark, light, ok, quality).
 
     ``quality`` (8,): worst side RMS residual (px), fewest inliers on a side (fraction of its
@@ -815,7 +858,7 @@ def _one_pass(
 
 
 @njit(cache=True, nogil=True)
-def cells_px(c_px, cells):  # pragma: no cover - compiled
+def cells_px(c_px: np.ndarray, cells: int) -> float:  # pragma: no cover - compiled
     """Cell size (px) of a quad with ``cells`` cells per side."""
     side = 0.0
     for i in range(4):
@@ -826,8 +869,17 @@ def cells_px(c_px, cells):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _refine(
-    gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_passes
-):  # pragma: no cover
+    gray: np.ndarray,
+    c_px: np.ndarray,
+    cn: np.ndarray,
+    cells_white: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+    tangential: bool,
+    max_passes: int,
+) -> tuple[np.ndarray, np.ndarray, float, float, int, bool, np.ndarray]:  # pragma: no cover
     """Up to ``max_passes`` passes, re-centred while the corners still move."""
     cells = cells_white.shape[0]
     dark = light = math.nan
@@ -862,7 +914,17 @@ def _refine(
 
 
 @njit(cache=True, nogil=True)
-def _code_mismatches(gray, cn, cells_white, dark, light, k, d, r_max, fisheye):  # pragma: no cover
+def _code_mismatches(
+    gray: np.ndarray,
+    cn: np.ndarray,
+    cells_white: np.ndarray,
+    dark: float,
+    light: float,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> int:  # pragma: no cover
     """Cells that do not read as ``cells_white`` (-1 if a sample falls outside the image)."""
     n = cells_white.shape[0]
     fn = float(n)

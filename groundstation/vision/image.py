@@ -64,9 +64,10 @@ def _levels_u8(img: np.ndarray) -> np.ndarray:
                 f"frame of {_describe(img)} has {int(f.size - finite.sum())} NaN or infinite "
                 "pixel(s)"
             )
-        lo, hi = float(f.min()), float(f.max())
-        scale = 255.0 if lo >= 0.0 and hi <= 1.0 else 1.0
-        return np.clip(f * scale + 0.5, 0.0, 255.0).astype(np.uint8)
+        f_lo, f_hi = float(f.min()), float(f.max())
+        scale = 255.0 if f_lo >= 0.0 and f_hi <= 1.0 else 1.0
+        out: np.ndarray = np.clip(f * scale + 0.5, 0.0, 255.0).astype(np.uint8)
+        return out
     raise FrameFormatError(
         f"frame of {_describe(img)}: the pipeline takes unsigned/signed integer, bool or float "
         "images"

@@ -24,7 +24,9 @@ from groundstation.vision.calibration import CameraCalibration
 
 
 @njit(cache=True, nogil=True)
-def _pinhole_distort(x, y, d):  # pragma: no cover - compiled
+def _pinhole_distort(
+    x: float, y: float, d: np.ndarray
+) -> tuple[float, float]:  # pragma: no cover - compiled
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
@@ -35,9 +37,9 @@ def _pinhole_distort(x, y, d):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _pinhole_radial(r, d):  # pragma: no cover - compiled
+def _pinhole_radial(r: float, d: np.ndarray) -> float:  # pragma: no cover - compiled
     r2 = r * r
-    return (
+    return float(
         r
         * (1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2)
         / (1.0 + d[5] * r2 + d[6] * r2 * r2 + d[7] * r2 * r2 * r2)
@@ -45,13 +47,15 @@ def _pinhole_radial(r, d):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _fisheye_radial(theta, d):  # pragma: no cover - compiled
+def _fisheye_radial(theta: float, d: np.ndarray) -> float:  # pragma: no cover - compiled
     t2 = theta * theta
-    return theta * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3]))))
+    return float(theta * (1.0 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3])))))
 
 
 @njit(cache=True, nogil=True)
-def _invert_radial(target, r_max, d, fisheye):  # pragma: no cover - compiled
+def _invert_radial(
+    target: float, r_max: float, d: np.ndarray, fisheye: bool
+) -> float:  # pragma: no cover - compiled
     """Undistorted radius whose distorted radius is ``target`` (monotonic on [0, r_max])."""
     lo = 0.0
     hi = r_max
@@ -83,7 +87,9 @@ def _invert_radial(target, r_max, d, fisheye):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _project(xy, k, d, r_max, fisheye):  # pragma: no cover - compiled
+def _project(
+    xy: np.ndarray, k: np.ndarray, d: np.ndarray, r_max: float, fisheye: bool
+) -> np.ndarray:  # pragma: no cover - compiled
     n = xy.shape[0]
     out = np.empty((n, 2))
     for i in range(n):
@@ -115,7 +121,9 @@ def _project(xy, k, d, r_max, fisheye):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _undistort(px, k, d, r_max, fisheye, tangential):  # pragma: no cover - compiled
+def _undistort(
+    px: np.ndarray, k: np.ndarray, d: np.ndarray, r_max: float, fisheye: bool, tangential: bool
+) -> np.ndarray:  # pragma: no cover - compiled
     n = px.shape[0]
     out = np.empty((n, 2))
     for i in range(n):

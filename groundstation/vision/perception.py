@@ -434,7 +434,7 @@ class Perception:
         for j in range(4):
             keep = [i for i in range(4) if i not in (j, (j + 1) % 4)]
             obj = np.vstack([own[keep], other_pts])
-            xy = np.vstack([det.corners_n[keep], other_det.corners_n])
+            xy = np.vstack([det.corners_n[keep], np.asarray(other_det.corners_n)])
             rot, t, rms = solve_points_pose(obj, xy, rot0, t0, self.lens)
             if best is None or rms < best[0]:
                 best = (rms, rot, t, obj, xy)
@@ -621,4 +621,5 @@ def error_covariance(
         g = np.array([-x_l[1], x_l[0], 0.0]) / den
         jac[3, :3] = math.degrees(1.0) * (g @ (-q @ _cross(r_cm[:, 0])))
     cov = jac @ cov6 @ jac.T
-    return 0.5 * (cov + cov.T)
+    symmetric: np.ndarray = 0.5 * (cov + cov.T)
+    return symmetric

@@ -56,11 +56,21 @@ def expected_target_normal_c(
 ) -> np.ndarray:
     """Where z_T of a level ceiling target points in C: gravity-down seen from the camera."""
     down_b = level_from_body(roll_deg, pitch_deg).T @ np.array([0.0, 0.0, -1.0])
-    return mount.rotation_bc.T @ down_b
+    normal: np.ndarray = mount.rotation_bc.T @ down_b
+    return normal
 
 
 @njit(cache=True, nogil=True)
-def _rms_px(obj, rot, tvec, corners, k, d, r_max, fisheye):  # pragma: no cover - compiled
+def _rms_px(
+    obj: np.ndarray,
+    rot: np.ndarray,
+    tvec: np.ndarray,
+    corners: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> float:  # pragma: no cover - compiled
     """RMS distance (px) between the corners and the marker projected at (rot, tvec)."""
     xy = np.empty((4, 2))
     for i in range(4):
@@ -80,7 +90,7 @@ def _rms_px(obj, rot, tvec, corners, k, d, r_max, fisheye):  # pragma: no cover 
 
 
 @njit(cache=True, nogil=True)
-def _exp_so3(wx, wy, wz):  # pragma: no cover - compiled
+def _exp_so3(wx: float, wy: float, wz: float) -> np.ndarray:  # pragma: no cover - compiled
     """Rotation matrix of a rotation vector (Rodrigues' formula, as cv2.Rodrigues)."""
     theta = math.sqrt(wx * wx + wy * wy + wz * wz)
     if theta < 1e-15:
@@ -98,7 +108,7 @@ def _exp_so3(wx, wy, wz):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _solve_normal(a, b):  # pragma: no cover - compiled
+def _solve_normal(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Cholesky solve of the 6x6 normal equations (NaN if not positive definite).
 
     WHY not np.linalg.solve: its LAPACK call costs ~1 us per step, more than the solve, and
@@ -133,7 +143,9 @@ def _solve_normal(a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
+def _refine_pose(
+    obj: np.ndarray, xy: np.ndarray, rot: np.ndarray, tvec: np.ndarray, iterations: int
+) -> tuple[np.ndarray, np.ndarray, float]:  # pragma: no cover - compiled
     """Gauss-Newton on the normalised reprojection error of the four corners.
 
     WHY: IPPE's two poses are analytic (from the homography's first-order behaviour at the
@@ -207,7 +219,9 @@ def _refine_pose(obj, xy, rot, tvec, iterations):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _ippe_square(obj, xy):  # pragma: no cover - compiled
+def _ippe_square(
+    obj: np.ndarray, xy: np.ndarray
+) -> tuple[int, np.ndarray, np.ndarray]:  # pragma: no cover - compiled
     """The two poses (rotations (2, 3, 3), translations (2, 3)) of a square marker from its
     four corners in ideal normalised coordinates; n = 0 if degenerate, -1 if ``obj`` is not the
     IPPE_SQUARE layout ((-s/2, s/2, 0), (s/2, s/2, 0), (s/2, -s/2, 0), (-s/2, -s/2, 0)).
@@ -341,7 +355,18 @@ def _ippe_square(obj, xy):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def _polish(obj, xy, corners, rots0, ts0, expected, k, d, r_max, fisheye):  # pragma: no cover
+def _polish(
+    obj: np.ndarray,
+    xy: np.ndarray,
+    corners: np.ndarray,
+    rots0: np.ndarray,
+    ts0: np.ndarray,
+    expected: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """Refine each IPPE solution; return rotations, translations, px errors, tilts (deg).
 
     One compiled call instead of ~20 small array operations per solution. ``expected`` of
@@ -446,7 +471,9 @@ def solve_marker_pose(
 
 
 @njit(cache=True, nogil=True)
-def _information(obj, rot, tvec, weights):  # pragma: no cover - compiled
+def _information(
+    obj: np.ndarray, rot: np.ndarray, tvec: np.ndarray, weights: np.ndarray
+) -> np.ndarray:  # pragma: no cover - compiled
     """J^T W J of the normalised reprojection of ``obj`` at (rot, tvec), for the rotation
     update omega (R <- exp(omega) R) and t: the inverse covariance of (omega, t) per unit
     of normalised corner variance."""

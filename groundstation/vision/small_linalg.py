@@ -11,7 +11,7 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
-def solve_small(a, b):  # pragma: no cover - compiled
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Gaussian elimination with partial pivoting of a small system (NaN if singular)."""
     n = a.shape[0]
     m = a.copy()
@@ -44,7 +44,7 @@ def solve_small(a, b):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def homography_4pt(src, dst):  # pragma: no cover - compiled
+def homography_4pt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """The 8 free entries (h33 = 1) of the homography taking the 4 points ``src`` to ``dst``
     (both (4, 2)), row-major; NaN if the points are degenerate."""
     a = np.zeros((8, 8))

@@ -93,7 +93,8 @@ class TargetMarker:
 
     def local_object_points_m(self) -> np.ndarray:
         """Corners about the marker's own centre: what ``solvePnP`` gets for this marker."""
-        return self.object_points_m - self.offset_m
+        local: np.ndarray = self.object_points_m - self.offset_m
+        return local
 
     def cell_bounds_m(self, row: int, col: int) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of one cell in T."""
