@@ -189,6 +189,12 @@ def _readable_cell_px(
     return cell
 
 
+def _fit_is_sound(fit: EdgeFit) -> bool:
+    """An edge fit good enough to stand on its own where the code check could not run:
+    straight sides (RMS residual <= 0.25 px) with most profiles kept on every side."""
+    return bool(fit.residual_px <= 0.25 and fit.inliers >= 0.6)
+
+
 def _odd(value: float, lo: int = 3) -> int:
     v = max(lo, round(value))
     return v if v % 2 else v + 1
@@ -644,7 +650,17 @@ class MarkerDetector:
                 ):
                     continue
                 if self.read_code(gray, name, quad):
-                    found[name] = Detection(name, quad, "read", quad_n, "predicted")
+                    # Identified by its code: its own edges may still be located (cells too
+                    # small for the per-cell code check are not too small for the edge fit).
+                    fit = self._edges.refine(
+                        gray, quad, self._cells[i], quad_n, cells_white=marker.cells_white
+                    )
+                    if fit is not None and _fit_is_sound(fit):
+                        found[name] = Detection(
+                            name, fit.corners_px, "read", fit.corners_n, "edges", fit
+                        )
+                    else:
+                        found[name] = Detection(name, quad, "read", quad_n, "predicted")
                     break
 
     def read_code(self, gray: np.ndarray, name: str, quad_px: np.ndarray) -> bool:

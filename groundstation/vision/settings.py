@@ -240,12 +240,13 @@ class DetectionSettings(StrictModel):
         "edges bent by a wide lens near the image border still pass.",
     )
     min_pose_cell_px: float = Field(
-        3.5,
+        1.8,
         ge=0,
         le=50,
-        description="Ignore a marker whose code cells are smaller than this in the image (px): "
-        "its edges then blur into the code and its range is off by up to ~2 %. 3.5 px keeps "
-        "the small 25 mm marker to ~34 cm and the large 150 mm one to ~2.4 m on the default lens.",
+        description="Ignore a marker whose code cells are smaller than this in the image (px). "
+        "Smaller markers still give a pose, with the larger covariance their size implies (the "
+        "filter and the merge weigh it accordingly); 1.8 px keeps the small 25 mm marker to "
+        "~65 cm on the default lens, where its edge fit is still better than a centimetre.",
     )
     nested_read_min_cell_px: float = Field(
         1.2,
