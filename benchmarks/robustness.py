@@ -51,8 +51,8 @@ import numpy as np
 from groundstation import records
 from groundstation.frames import (
     CameraMount,
-    PoseError,
     Pose,
+    PoseError,
     ceiling_target_pose,
     error_from_camera_pose,
     matrix_to_rpy,
@@ -229,6 +229,9 @@ class Condition:
     colour: bool = False  # deliver a BGR frame
     chroma: bool = False  # chroma bleed / colour misregistration (colour frames)
     interlace: bool = False
+    #: The camera option ours runs with (``camera.interlace``): what a user of an analog
+    #: camera sets; OpenCV sees the same frames.
+    field_option: str = "progressive"
     yaw_rate_dps: float = 10.0
     attitude_deg: tuple[float, float] = (0.0, 0.0)
     lateral_speed_cm_s: float = 4.0
@@ -430,7 +433,13 @@ CONDITIONS: list[Condition] = [
     Condition("JPEG q30", "compression", post=_jpeg(30)),
     Condition("sensor noise sigma 8", "sensor", noise_sigma=8.0),
     Condition("analog composite", "analog", post=_analog),
-    Condition("interlace (moving, 60 fields/s)", "analog", interlace=True, lateral_speed_cm_s=40.0),
+    Condition(
+        "interlace (moving, 60 fields/s)",
+        "analog",
+        interlace=True,
+        lateral_speed_cm_s=40.0,
+        field_option="top_field",
+    ),
     Condition("sync jitter 1 px", "analog", post=_sync_jitter(1.0)),
     Condition("sync jitter 2 px", "analog", post=_sync_jitter(2.0)),
     Condition("chroma bleed (BGR)", "analog", colour=True, chroma=True),
@@ -627,11 +636,11 @@ def run_cell(
     distance_cm: float,
     frames: int,
     seed: int,
-    perception_track: Perception,
-    perception_reset: Perception,
+    perceptions: Callable[[str], tuple[Perception, Perception]],
     variants: list[OpenCvVariant],
     naive: NaiveBaseline,
 ) -> dict[str, Any]:
+    perception_track, perception_reset = perceptions(cond.field_option)
     rng = np.random.default_rng(seed)
     names = [m.name for m in scene.target.markers]
     tallies = {m: {n: Tally() for n in names} for m in METHODS}
@@ -717,11 +726,20 @@ def run_cell(
                 tal.detected += int(ok)
                 if n in poses:
                     tal.errors_cm.append(float(np.linalg.norm(poses[n].as_array()[:3] - truth)))
+    st = perception_track.stats
     cell: dict[str, Any] = {
         "condition": cond.name,
         "group": cond.group,
         "distance_cm": distance_cm,
         "background": name_bg,
+        "tracking_search": {
+            "budget_ms": st.search_budget_ms,
+            "search_rate": round(st.search_rate, 3),
+            "expected_missing_frames": st.expected_missing,
+            "deferred_frames": st.searches_deferred,
+            "passes": {str(k): v for k, v in st.search_passes.items()},
+            "ms_per_pass": round(st.search_ms_per_pass, 3),
+        },
         "ms": {m: round(float(np.median(v)), 3) for m, v in ms.items()},
         "markers": {},
     }
@@ -813,8 +831,17 @@ def summarise(cells: list[dict[str, Any]]) -> dict[str, Any]:
             for m in METHODS:
                 tot[m]["far"] += r[m]["far"]
                 tot[m]["frames"] += r[m]["frames"]
+    rates = [c["tracking_search"]["search_rate"] for c in cells]
     return {
         "cells": len(cells),
+        "tracking_search_rate_median": float(np.median(rates)) if rates else None,
+        "tracking_search_rate_max": float(np.max(rates)) if rates else None,
+        "search_budget_ms": cells[0]["tracking_search"]["budget_ms"] if cells else None,
+        "measured_ms_per_search_pass_median": float(
+            np.median([c["tracking_search"]["ms_per_pass"] for c in cells])
+        )
+        if cells
+        else None,
         "cells_marker_mode_missing_a_goal": len(misses),
         "misses": misses,
         "median_ms_per_frame": {k: round(v, 3) for k, v in ms.items()},
@@ -837,7 +864,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     frames = 12 if args.quick else args.frames
     if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})
+        os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
     cv2.setNumThreads(1)
     scene = make_scene()
     backgrounds = Backgrounds.load()

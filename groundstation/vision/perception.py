@@ -62,6 +62,8 @@ _AGREEMENT_CHI2 = 18.47
 #: Corner noise floors (px): what the fit's residuals cannot show (renderer-scale model
 #: error), and the refinements without residuals.
 _CORNER_FLOOR_PX = 0.02
+#: A pose's RMS corner residual above this (and 3x what its sigma predicts) is a misfit.
+_MISFIT_PX = 0.15
 _CORNER_SIGMA_PX = {"subpix": 0.25, "contour": 0.4, "none": 0.5}
 
 
@@ -373,7 +375,9 @@ class Perception:
             dof = 2.0 * count - 6.0
         # Expected RMS corner residual is sigma * sqrt(dof / (2 n)).
         expected_rms = quality.corner_sigma_px * math.sqrt(dof / (2.0 * count))
-        if pose.reprojection_error_px > 2.0 * expected_rms:
+        # Only a clear misfit (an occluded side, a bent print), not the scatter of a residual
+        # with two degrees of freedom, raises the sigma.
+        if pose.reprojection_error_px > max(3.0 * expected_rms, _MISFIT_PX):
             sigma = pose.reprojection_error_px * math.sqrt(2.0 * count / dof)
             quality = dataclasses.replace(
                 quality, corner_sigma_px=max(quality.corner_sigma_px, sigma)
