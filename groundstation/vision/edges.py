@@ -296,6 +296,7 @@ def _edge_points(
     orient: float,
     inner_black: np.ndarray,
     cell_px: float,
+    long_window: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """Edge point per profile (px), its validity, the dark/light levels per side, and per
     side: clipped profiles, blur width estimate (px).
@@ -382,6 +383,10 @@ def _edge_points(
                 levels[e, 0] = ad + 0.5 * bd
                 levels[e, 1] = al + 0.5 * bl
                 own_dark[e] = rnd == 0
+    black_count = np.zeros(4, np.int64)
+    for i in range(m):
+        if inside[i] and inner_black[i]:
+            black_count[i // n] += 1
     edge = np.empty((m, 2))
     good = np.zeros(m, np.bool_)
     s_edge = np.zeros(m)
@@ -410,6 +415,8 @@ def _edge_points(
         f0 = (0.5 * (prof[i, 0] + prof[i, 1]) - dark) / contrast
         f1 = (0.5 * (prof[i, k - 1] + prof[i, k - 2]) - dark) / contrast
         tol0 = 0.15 if inner_black[i] else 0.3
+        if long_window and not inner_black[i] and black_count[e] >= 3:
+            continue  # the profile reaches into the white cell behind the border
         for j in range(k):
             if prof[i, j] >= _CLIP_HI or prof[i, j] <= _CLIP_LO:
                 is_clipped[i] = True
@@ -763,6 +770,7 @@ def _one_pass(
     fisheye: bool,
     tangential: bool,
     max_reach: float,
+    blur_reach: float,
 ) -> tuple[np.ndarray, np.ndarray, float, float, bool, np.ndarray]:  # pragma: no cover
     """One refinement pass: (new_px, new_n, dark, light, ok, quality).
 
@@ -777,8 +785,14 @@ def _one_pass(
         side += math.sqrt((c_px[j, 0] - c_px[i, 0]) ** 2 + (c_px[j, 1] - c_px[i, 1]) ** 2)
     side /= 4.0
     cell = side / cells
-    reach = round(2.0 * min(max_reach, max(1.5, 0.5 * cell))) / 2.0
-    n = int(min(16.0, max(6.0, side // 2)))
+    # Half a cell (the border is one cell wide) up to ``max_reach``; longer, up to 0.9 cell,
+    # when the measured blur needs it (``blur_reach``): inside a ramp wider than the profile
+    # the area says nothing about where the edge is.
+    normal = min(max_reach, max(1.5, 0.5 * cell))
+    reach = round(2.0 * max(normal, min(blur_reach, 0.9 * cell))) / 2.0
+    long_window = reach > 0.6 * cell
+    # One profile per 1.5 px of side (up to 32): line jitter and noise average over rows.
+    n = int(min(32.0, max(6.0, side / 1.5)))
     t0 = min(0.3, (reach + 2.0) / max(side, 1.0))
     pts = np.empty((8 * n, 2))
     inner = np.empty(4 * n, np.bool_)
@@ -802,7 +816,7 @@ def _one_pass(
         area2 += c_px[i, 0] * c_px[j, 1] - c_px[j, 0] * c_px[i, 1]
     orient = 1.0 if area2 > 0 else -1.0
     edge_px, good, levels, clipped, width = _edge_points(
-        gray, base, plus, n, reach, orient, inner, cell
+        gray, base, plus, n, reach, orient, inner, cell, long_window
     )
     new_px = np.full((4, 2), np.nan)
     quality = np.full(8, np.nan)
@@ -886,11 +900,12 @@ def _refine(
     widened = False
     passes = 0
     quality = np.full(8, np.nan)
+    blur_reach = 0.0
     while passes < max_passes:
         passes += 1
         max_reach = _FIRST_REACH_PX if widened else _REACH_PX
         new_px, new_n, dark, light, ok, quality = _one_pass(
-            gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_reach
+            gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_reach, blur_reach
         )
         if not ok:
             # The marker may have moved further than a short profile reaches: one wider try
@@ -907,7 +922,19 @@ def _refine(
         c_px, cn = new_px, new_n
         # Re-centre only where it matters: an off-centre window biases the area estimate
         # through the blur tail it cuts off, which is negligible for long profiles.
-        reach = min(max_reach, max(1.5, 0.5 * cells_px(c_px, cells)))
+        cell = cells_px(c_px, cells)
+        reach = max(min(max_reach, max(1.5, 0.5 * cell)), min(blur_reach, 0.9 * cell))
+        # A blur wider than the profiles: lengthen them (next pass) to clear the ramp.
+        # (Small cells are located with the blurred-border model instead.)
+        needed = 2.5 * quality[3] + 1.0
+        if (
+            cell >= _MODEL_BELOW_CELL_PX
+            and math.isfinite(needed)
+            and needed > reach + 0.5
+            and reach < 0.9 * cell - 0.5
+        ):
+            blur_reach = needed
+            continue
         if moved < max(_RECENTRE_PX, 0.02 * reach):
             break
     return c_px, cn, dark, light, passes, True, quality
@@ -971,7 +998,7 @@ def _code_mismatches(
 class EdgeRefiner:
     """Edge-based corner refinement and code check for one lens (stateless, thread-safe)."""
 
-    def __init__(self, lens: Lens, max_passes: int = 5) -> None:
+    def __init__(self, lens: Lens, max_passes: int = 6) -> None:
         self.lens = lens
         self.max_passes = max_passes
 
