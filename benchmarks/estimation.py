@@ -201,10 +201,12 @@ def rendered_detections(profile, poses, target, times, truth, dropped, seed):
         seed=seed,
         noise_seed=seed,
     )
-    perception = (
-        Perception.from_profile(profile)
-        if hasattr(Perception, "from_profile")
-        else Perception(profile)
+    perception = Perception(
+        calibration=calibration,
+        target=camera.target,
+        mount=camera.mount,
+        gear_b_m=np.asarray(profile.gear.position_m, float),
+        detection=profile.detection,
     )
     rng = np.random.default_rng(seed + 1)
     out = []

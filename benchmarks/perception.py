@@ -130,6 +130,28 @@ def make_scene(calibration_path: Path, supersample: int) -> Scene:
     )
 
 
+def _variances(by: dict, rule: str):
+    """Both measurements' own variances per axis, when the profile merges by uncertainty
+    (the merged, unfiltered error of one frame: the measurement covariance is its variance)."""
+    if rule != "uncertainty" or "large" not in by or "small" not in by:
+        return None
+    covs = [by[n].covariance for n in ("large", "small")]
+    if any(c is None for c in covs):
+        return None
+    return tuple(np.diag(c) for c in covs)
+
+
+def make_perception(scene: Scene, detection: DetectionSettings | None = None) -> Perception:
+    """Perception from its parts, as the composition layer builds it."""
+    return Perception(
+        calibration=scene.camera.calibration,
+        target=scene.camera.target,
+        mount=scene.camera.mount,
+        gear_b_m=scene.gear,
+        detection=detection or scene.profile.detection,
+    )
+
+
 def wrap(a):
     return (np.asarray(a) + 180.0) % 360.0 - 180.0
 
@@ -174,6 +196,7 @@ def accuracy_row(
             by["large"].error if "large" in by else None,
             by["small"].error if "small" in by else None,
             weights,
+            _variances(by, scene.profile.estimation.merge_rule),
         )
         stages.append(stage)
         if err is not None:
@@ -216,7 +239,7 @@ def run_accuracy(frames: int, supersample: int, quick: bool) -> dict:
         ("standard", PROFILES_DIR / "calibration/fpv_wide_640x480_rational.yaml", "table1"),
     ):
         scene = make_scene(path, supersample)
-        perception = Perception(scene.profile, calibration=scene.camera.calibration)
+        perception = make_perception(scene)
         rows = []
         plan = [(f"T1 ({x},{y},{z})", (x, y, z, 0, 0, 0)) for x, y, z in TABLE_I]
         if poses is None:
@@ -295,7 +318,7 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
     before the pose gate) and accepted (a measurement the pipeline gets), by the shipped
     ``Perception``, and detected by the naive baseline, on the same frames."""
     scene = make_scene(PROFILES_DIR / "calibration/fpv_wide_640x480.yaml", supersample)
-    perception = Perception(scene.profile, calibration=scene.camera.calibration)
+    perception = make_perception(scene)
     baseline = Baseline(scene)
     lens_z = scene.profile.camera.mount.position_m[2]
     offset_cm = (scene.gear[2] - lens_z) * 100.0  # e_z = lens distance - (gear above lens)
@@ -399,7 +422,7 @@ def run_speed(repeats: int, quick: bool) -> dict:
         pinned = cpus[-1]
         os.sched_setaffinity(0, {pinned})
     scene = make_scene(PROFILES_DIR / "calibration/fpv_wide_640x480.yaml", 1)
-    perception = Perception(scene.profile, calibration=scene.camera.calibration)
+    perception = make_perception(scene)
     baseline = Baseline(scene)
     seq = approach_sequence(scene, 100 if quick else 300, seed=7)
     # Warm-up outside the timing: the first call loads the compiled kernels from numba's
@@ -481,10 +504,8 @@ def run_corners(frames: int, supersample: int) -> dict:
         ("small", 30),
     ):
         for method in ("edges", "subpix"):
-            per = Perception(
-                scene.profile,
-                calibration=scene.camera.calibration,
-                detection=DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0),
+            per = make_perception(
+                scene, DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0)
             )
             rng = np.random.default_rng(900 + d)
             phase = rng.uniform(0, 2 * math.pi, 6)

@@ -874,17 +874,25 @@ def main(argv: list[str] | None = None) -> int:
         conds = [c for c in CONDITIONS if any(k in c.name.lower() for k in keys)]
     distances = [int(d) for d in args.distances.split(",")]
 
-    def perception() -> Perception:
-        p = Perception(
-            calibration=scene.calibration,
-            target=scene.target,
-            mount=scene.mount,
-            gear_b_m=scene.gear,
-        )
-        p.warm_up()
-        return p
+    cache: dict[str, tuple[Perception, Perception]] = {}
 
-    p_track, p_reset = perception(), perception()
+    def perceptions(field_option: str) -> tuple[Perception, Perception]:
+        """(tracking, reset) instances for one ``camera.interlace`` option, made once."""
+        if field_option not in cache:
+            made = []
+            for _ in range(2):
+                p = Perception(
+                    calibration=scene.calibration,
+                    target=scene.target,
+                    mount=scene.mount,
+                    gear_b_m=scene.gear,
+                    interlace=field_option,
+                )
+                p.warm_up()
+                made.append(p)
+            cache[field_option] = (made[0], made[1])
+        return cache[field_option]
+
     variants = [
         OpenCvVariant(scene, cv2.aruco.CORNER_REFINE_SUBPIX, "cv_subpix"),
         OpenCvVariant(scene, cv2.aruco.CORNER_REFINE_CONTOUR, "cv_contour"),
@@ -901,8 +909,7 @@ def main(argv: list[str] | None = None) -> int:
                 d,
                 frames,
                 args.seed * 1000 + ci * 10 + di,
-                p_track,
-                p_reset,
+                perceptions,
                 variants,
                 naive,
             )

@@ -88,3 +88,19 @@ def frame(
 
 def heading_diff_deg(a: float, b: float) -> float:
     return (a - b + 180.0) % 360.0 - 180.0
+
+
+def make_perception(calibration_path=None, interlace: str = "progressive", **detection):
+    """Perception built from its parts (target, calibration, mount, gear, detection), as the
+    composition layer builds it; ``detection`` overrides detection settings by name."""
+    from groundstation.vision.perception import Perception
+
+    p = profile()
+    return Perception(
+        calibration=load_calibration(calibration_path or p.calibration_path),
+        target=NestedTarget.from_settings(p.target),
+        mount=p.camera.mount.camera_mount(),
+        gear_b_m=np.asarray(p.gear.position_m, float),
+        detection=p.detection.model_copy(update=detection),
+        interlace=interlace,
+    )

@@ -7,7 +7,7 @@ import dataclasses
 import cv2
 import numpy as np
 import pytest
-from perception_kit import camera, drone_at, frame, profile, target_pose, truth
+from perception_kit import camera, drone_at, frame, make_perception, target_pose, truth
 
 from groundstation import records
 from groundstation.frames import PoseError
@@ -16,11 +16,7 @@ from groundstation.vision.settings import DetectionSettings
 
 
 def _perception(**detection) -> Perception:
-    p = profile()
-    return Perception(
-        profile(),
-        detection=p.detection.model_copy(update=detection) if detection else None,
-    )
+    return make_perception(**detection)
 
 
 def _render(drone, seed=0, gain=1.0) -> records.Frame:
@@ -170,7 +166,7 @@ def test_two_markers_that_disagree_beyond_their_uncertainty_drop_the_doubtful_on
 
 def test_a_nested_marker_too_small_for_the_code_check_still_gets_its_own_pose():
     """At ~60 cm the 25 mm marker's cells are 2 px: read by its code, then edge-fitted."""
-    perception = Perception(profile())
+    perception = make_perception()
     drone = drone_at(1.0, 1.0, 58.0, 10.0)
     out = perception.process(frame(drone, seed=2))
     m = out.by_marker().get("small")

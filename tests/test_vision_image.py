@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from perception_kit import drone_at, frame, profile
+from perception_kit import drone_at, frame, make_perception
 
 from groundstation import records
 from groundstation.errors import GroundStationError
 from groundstation.vision.calibration import CalibrationError
 from groundstation.vision.image import FrameFormatError, single_field, to_gray
-from groundstation.vision.perception import Perception
 
 LEVELS = np.array([[0, 17, 128], [200, 254, 255]], np.uint8)
 
@@ -64,7 +63,7 @@ def test_unsupported_frames_raise_a_typed_error_naming_dtype_and_shape(image, wo
 
 
 def test_perception_takes_a_float_frame_like_the_8_bit_one_and_refuses_two_channels():
-    perception = Perception(profile())
+    perception = make_perception()
     f = frame(drone_at(0.0, 0.0, 50.0, 10.0))
     as_float = records.Frame(f.image.astype(np.float64) / 255.0, f.capture_time_s, f.index)
     a = perception.process(f).by_marker()["large"].error
