@@ -200,10 +200,27 @@ class Perception:
             return
         camera = SyntheticCamera(self.calibration, self.target, self.mount)
         target = ceiling_target_pose(0.0, 0.0, 2.0, 0.0)
-        for i, below_m in enumerate((0.9, 0.5, 0.25, 0.25, 0.12)):
+        # Far, mid, close (small cells: the blurred-border model), overexposed (the inner-edge
+        # correction), motion-blurred (long profiles).
+        shots = [(0.9, 1.0, 0.0), (0.5, 1.0, 0.0), (0.25, 1.0, 0.0), (0.25, 1.0, 0.0)]
+        shots += [(0.12, 1.0, 0.0), (0.6, 1.8, 0.0), (0.3, 1.0, 12.0)]
+        for i, (below_m, gain, motion_px) in enumerate(shots):
             drone = Pose.from_xyz_rpy(0.01, -0.01, 2.0 - below_m, 0.0, 0.0, 10.0)
-            image = camera.render(drone, target, rng=None, noise_sigma=0.0)
+            image = camera.render(
+                drone,
+                target,
+                rng=None,
+                noise_sigma=0.0,
+                exposure_gain=gain,
+                motion_blur_px=(motion_px, 0.0),
+            )
             self.process(Frame(image=image, capture_time_s=float(i), index=i + 1, source="warm-up"))
+        # The occlusion fallback's N-point pose.
+        obj = np.vstack([self._local[m.name] for m in self.target.markers])
+        if len(obj) >= 6:
+            rot, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+            xy = obj[:, :2] / (obj[:, 2:3] + 1.0)
+            solve_points_pose(obj[2:], xy[2:], rot, t, self.lens)
         self.reset()
 
     def reset(self) -> None:
