@@ -12,6 +12,7 @@ whole-frame search.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -25,17 +26,21 @@ from groundstation import records
 from groundstation.frames import (
     CameraMount,
     error_from_camera_pose,
+    level_from_body,
     target_origin_in_camera,
     vision_tilt_deg,
 )
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
+from groundstation.vision.image import INTERLACE_MODES, FrameFormatError, single_field, to_gray
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import (
     MarkerPose,
     PoseRejected,
     expected_target_normal_c,
+    pose_covariance,
     solve_marker_pose,
+    solve_points_pose,
 )
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget
@@ -43,12 +48,23 @@ from groundstation.vision.target import NestedTarget
 if TYPE_CHECKING:
     from groundstation.profile import Profile
 
-__all__ = ["CalibrationError", "Perception", "PerceptionStats"]
+__all__ = ["CalibrationError", "FrameFormatError", "Perception", "PerceptionStats"]
 
 #: A marker missed for more frames than this is looked for by whole-frame search only.
 _MAX_MISSED_FRAMES = 2
 #: Fraction of last frame's corner motion added to the prediction.
 _VELOCITY_GAIN = 0.5
+#: What the corner model does not know (cm, cm, cm, deg): added to each marker's covariance
+#: before the two markers are compared.
+_MODEL_STD = np.array([0.3, 0.3, 0.5, 0.5])
+#: Chi-square (4 degrees of freedom, 0.999) beyond which two markers disagree.
+_AGREEMENT_CHI2 = 18.47
+#: Corner noise floors (px): what the fit's residuals cannot show (renderer-scale model
+#: error), and the refinements without residuals.
+_CORNER_FLOOR_PX = 0.02
+#: A pose's RMS corner residual above this (and 3x what its sigma predicts) is a misfit.
+_MISFIT_PX = 0.15
+_CORNER_SIGMA_PX = {"subpix": 0.25, "contour": 0.4, "none": 0.5}
 
 
 @dataclass
@@ -56,7 +72,17 @@ class PerceptionStats:
     """Counters since the last reset (diagnostics and the benchmark's breakdown)."""
 
     frames: int = 0
+    #: Frames with at least one whole-frame search pass, and passes per pyramid level.
     searches: int = 0
+    search_passes: dict[int, int] = field(default_factory=dict)
+    #: Measured seconds of all whole-frame passes (tune ``search_cost_ms_per_mpx`` with it).
+    search_time_s: float = 0.0
+    #: Frames in which an expected marker was missing but its search did not fit the budget.
+    searches_deferred: int = 0
+    #: Frames in which a marker expected in view was missing after tracking and windows.
+    expected_missing: int = 0
+    #: The configured budget (modelled ms of whole-frame search per frame while tracking).
+    search_budget_ms: float = 0.0
     #: Seconds the last frame spent detecting (incl. corner refinement) and solving poses.
     last_detect_s: float = 0.0
     last_pose_s: float = 0.0
@@ -66,6 +92,17 @@ class PerceptionStats:
     #: Frames in which the detector identified each marker, before the pose gate (a marker
     #: too small for an accurate pose, or only "read", counts here but not in ``found``).
     detected: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def search_rate(self) -> float:
+        """Fraction of frames with a whole-frame search."""
+        return self.searches / self.frames if self.frames else 0.0
+
+    @property
+    def search_ms_per_pass(self) -> float:
+        """Measured mean duration of one whole-frame pass (ms)."""
+        n = sum(self.search_passes.values())
+        return 1e3 * self.search_time_s / n if n else 0.0
 
 
 @dataclass
@@ -91,6 +128,7 @@ class Perception:
         mount: CameraMount | None = None,
         gear_b_m: np.ndarray | tuple[float, float, float] | None = None,
         detection: DetectionSettings | None = None,
+        interlace: str = "progressive",
     ) -> None:
         if profile is not None:
             target = target or NestedTarget.from_settings(profile.target)
@@ -98,6 +136,7 @@ class Perception:
             mount = mount or profile.camera.mount.camera_mount()
             gear_b_m = gear_b_m if gear_b_m is not None else profile.gear.position_m
             detection = detection or profile.detection
+            interlace = profile.camera.interlace
         if calibration is None:
             raise ValueError("Perception needs a profile or a calibration")
         self.target = target or NestedTarget.default()
@@ -107,6 +146,12 @@ class Perception:
             gear_b_m if gear_b_m is not None else (0.0, 0.0, 0.0), float
         ).reshape(3)
         self.settings = detection or DetectionSettings()
+        if interlace not in INTERLACE_MODES:
+            raise ValueError(
+                f"interlace {interlace!r}: expected one of {', '.join(INTERLACE_MODES)}"
+            )
+        #: Interlaced video: which field to detect in (``vision.image.single_field``).
+        self.interlace = interlace
         self.lens = Lens(calibration)
         self.detector = MarkerDetector(self.target.markers, self.settings, self.lens)
         self._markers = {m.name: m for m in self.target.markers}
@@ -155,10 +200,27 @@ class Perception:
             return
         camera = SyntheticCamera(self.calibration, self.target, self.mount)
         target = ceiling_target_pose(0.0, 0.0, 2.0, 0.0)
-        for i, below_m in enumerate((0.9, 0.5, 0.25, 0.25, 0.12)):
+        # Far, mid, close (small cells: the blurred-border model), overexposed (the inner-edge
+        # correction), motion-blurred (long profiles).
+        shots = [(0.9, 1.0, 0.0), (0.5, 1.0, 0.0), (0.25, 1.0, 0.0), (0.25, 1.0, 0.0)]
+        shots += [(0.12, 1.0, 0.0), (0.6, 1.8, 0.0), (0.3, 1.0, 12.0)]
+        for i, (below_m, gain, motion_px) in enumerate(shots):
             drone = Pose.from_xyz_rpy(0.01, -0.01, 2.0 - below_m, 0.0, 0.0, 10.0)
-            image = camera.render(drone, target, rng=None, noise_sigma=0.0)
+            image = camera.render(
+                drone,
+                target,
+                rng=None,
+                noise_sigma=0.0,
+                exposure_gain=gain,
+                motion_blur_px=(motion_px, 0.0),
+            )
             self.process(Frame(image=image, capture_time_s=float(i), index=i + 1, source="warm-up"))
+        # The occlusion fallback's N-point pose.
+        obj = np.vstack([self._local[m.name] for m in self.target.markers])
+        if len(obj) >= 6:
+            rot, t = np.eye(3), np.array([0.0, 0.0, 1.0])
+            xy = obj[:, :2] / (obj[:, 2:3] + 1.0)
+            solve_points_pose(obj[2:], xy[2:], rot, t, self.lens)
         self.reset()
 
     def reset(self) -> None:
@@ -166,7 +228,7 @@ class Perception:
         with self._lock:
             self._tracks: dict[str, _Track] = {}
             self._predicted: dict[str, np.ndarray] = {}
-            self.stats = PerceptionStats()
+            self.stats = PerceptionStats(search_budget_ms=self.settings.search_budget_ms)
             self.last_problems: tuple[str, ...] = ()
             #: The detector's output of the last frame, before the pose gate.
             self.last_detections: tuple[Detection, ...] = ()
@@ -177,14 +239,19 @@ class Perception:
     def process(
         self, frame: records.Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
     ) -> records.FrameDetections:
-        """Markers, poses and errors in one frame; raises CalibrationError on a size mismatch.
+        """Markers, poses and errors in one frame.
+
+        Raises ``CalibrationError`` on a size mismatch and its ``FrameFormatError`` for an
+        array type or layout the pipeline cannot take (``vision.image`` lists the rules).
 
         ``roll_deg`` and ``pitch_deg`` are the drone's attitude at the frame's capture time:
         they define "up" for the error and the expected facing of the target.
         """
         start = time.perf_counter()
-        self.calibration.check_frame(frame.image)
-        gray = _to_gray(frame.image)
+        gray = to_gray(frame.image)
+        self.calibration.check_frame(gray)
+        if self.interlace != "progressive":
+            gray = single_field(gray, self.interlace)
         with self._lock:
             measurements, problems = self._process(gray, frame.capture_time_s, roll_deg, pitch_deg)
             self.last_problems = tuple(problems)
@@ -208,12 +275,18 @@ class Perception:
         t1 = time.perf_counter()
         stats.last_detect_s = t1 - t0
         stats.searches += int(result.searched)
+        for level, seconds in result.search_passes:
+            stats.search_passes[level] = stats.search_passes.get(level, 0) + 1
+            stats.search_time_s += seconds
+        stats.searches_deferred += int(result.deferred)
+        stats.expected_missing += int(bool(result.expected_missing))
         problems = list(result.rejected)
         self.last_detections = tuple(result.detections.values())
         for name in result.detections:
             stats.detected[name] = stats.detected.get(name, 0) + 1
         expected = expected_target_normal_c(self.mount, roll_deg, pitch_deg)
         poses: dict[str, tuple[Detection, MarkerPose]] = {}
+        failed: dict[str, Detection] = {}
         for name, det in result.detections.items():
             cell_px = quad_side_px(det.corners_px) / self._markers[name].cells
             if det.refined == "predicted":
@@ -240,35 +313,192 @@ class Perception:
                 )
             except PoseRejected as exc:
                 problems.append(f"{name}: {exc}")
+                failed[name] = det
                 continue
             poses[name] = (det, pose)
+        # A marker whose own pose failed (an occluded side makes its corners no square):
+        # its visible corners with the other marker's.
+        partial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, det in failed.items():
+            got = self._partial_pose(name, det, poses, expected)
+            if got is not None:
+                poses[name] = (det, got[0])
+                partial[name] = (got[1], got[2])
+                problems.append(f"{name}: pose from its visible corners and the other marker's")
         problems.extend(self._check_nesting(poses))
         stats.last_pose_s = time.perf_counter() - t1
         stats.rejected += len(problems)
-        measurements = []
-        for name, (det, pose) in poses.items():
-            marker = self._markers[name]
-            p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
-            measurements.append(
-                records.MarkerMeasurement(
-                    marker=name,
-                    dictionary=marker.dictionary,
-                    id=marker.id,
-                    corners_px=det.corners_px,
-                    rvec=pose.rvec,
-                    tvec_m=pose.tvec_m,
-                    reprojection_error_px=pose.reprojection_error_px,
-                    error=error_from_camera_pose(
-                        pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
-                    ),
-                    vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
-                    capture_time_s=capture_time_s,
-                )
+        measured = {
+            name: self._measure(
+                name, det, pose, partial.get(name), capture_time_s, roll_deg, pitch_deg
             )
+            for name, (det, pose) in poses.items()
+        }
+        disagreement = self._check_agreement(measured)
+        for name in [n for n in poses if n not in measured and n not in partial]:
+            # Rejected as the doubtful one of two that disagree: its visible part may agree.
+            det = poses[name][0]
+            got = self._partial_pose(name, det, {n: poses[n] for n in measured}, expected)
+            if got is not None:
+                m = self._measure(
+                    name, det, got[0], (got[1], got[2]), capture_time_s, roll_deg, pitch_deg
+                )
+                if not self._check_agreement({**measured, name: m}):
+                    measured[name] = m
+                    poses[name] = (det, got[0])
+                    disagreement.append(f"{name}: pose from its visible corners instead")
+        problems.extend(disagreement)
+        stats.rejected += len(disagreement)
+        measurements = []
+        for name, m in measured.items():
+            det, _ = poses[name]
+            measurements.append(m)
             stats.found[name] = stats.found.get(name, 0) + 1
             stats.via[det.via] = stats.via.get(det.via, 0) + 1
-        self._update_tracks(poses)
+        self._update_tracks({n: poses[n] for n in measured})
         return measurements, problems
+
+    def _measure(
+        self,
+        name: str,
+        det: Detection,
+        pose: MarkerPose,
+        points: tuple[np.ndarray, np.ndarray] | None,
+        capture_time_s: float,
+        roll_deg: float,
+        pitch_deg: float,
+    ) -> records.MarkerMeasurement:
+        """The measurement of one posed marker, with its propagated covariance.
+
+        ``points`` (object points, normalised image points) when the pose came from part of
+        the marker and the other marker's corners. A pose whose corners fit worse than
+        their uncertainty says (an occluded side, a bent print) gets its corner sigma
+        raised to what the residual shows, so it counts less.
+        """
+        marker = self._markers[name]
+        p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
+        quality = corner_quality(det)
+        if points is None:
+            obj = self._local[name]
+            corners_n = (
+                det.corners_n if det.corners_n is not None else self.lens.undistort(det.corners_px)
+            )
+            dof = 2.0  # 8 coordinates, 6 pose parameters
+            count = 4.0
+        else:
+            obj, corners_n = points
+            quality = dataclasses.replace(quality, refined="partial")
+            count = float(len(obj))
+            dof = 2.0 * count - 6.0
+        # Expected RMS corner residual is sigma * sqrt(dof / (2 n)).
+        expected_rms = quality.corner_sigma_px * math.sqrt(dof / (2.0 * count))
+        # Only a clear misfit (an occluded side, a bent print), not the scatter of a residual
+        # with two degrees of freedom, raises the sigma.
+        if pose.reprojection_error_px > max(3.0 * expected_rms, _MISFIT_PX):
+            sigma = pose.reprojection_error_px * math.sqrt(2.0 * count / dof)
+            quality = dataclasses.replace(
+                quality, corner_sigma_px=max(quality.corner_sigma_px, sigma)
+            )
+        cov6 = pose_covariance(pose, obj, corners_n, quality.corner_sigma_px, self.lens)
+        return records.MarkerMeasurement(
+            marker=name,
+            dictionary=marker.dictionary,
+            id=marker.id,
+            corners_px=det.corners_px,
+            rvec=pose.rvec,
+            tvec_m=pose.tvec_m,
+            reprojection_error_px=pose.reprojection_error_px,
+            error=error_from_camera_pose(
+                pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
+            ),
+            vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
+            capture_time_s=capture_time_s,
+            covariance=error_covariance(
+                pose.rotation, cov6, marker.offset_m, self.mount, roll_deg, pitch_deg
+            ),
+            quality=quality,
+        )
+
+    def _partial_pose(
+        self,
+        name: str,
+        det: Detection,
+        poses: dict[str, tuple[Detection, MarkerPose]],
+        expected_normal_c: np.ndarray,
+    ) -> tuple[MarkerPose, np.ndarray, np.ndarray] | None:
+        """Pose of marker ``name`` from two of its corners (one whole side) and another
+        posed marker's four corners: the best of the four "one side hidden" hypotheses.
+
+        WHY: an object over one side of the large marker (a prop guard, a mount, a shadow
+        edge) moves that side's edge, and the four corners no longer make a square: its own
+        pose is rejected, or biased by centimetres. The two corners of the opposite side and
+        the small marker's corners still fix the pose, with the large marker's baseline.
+        Returns (pose, object points, normalised image points) or None.
+        """
+        if det.refined != "edges" or det.corners_n is None:
+            return None
+        others = [
+            (n, d, p)
+            for n, (d, p) in poses.items()
+            if n != name and d.refined == "edges" and d.corners_n is not None
+        ]
+        if not others:
+            return None
+        other_name, other_det, other_pose = others[0]
+        marker = self._markers[name]
+        other = self._markers[other_name]
+        own = self._local[name]
+        other_pts = other.object_points_m - marker.offset_m
+        rot0 = other_pose.rotation
+        t0 = other_pose.tvec_m + rot0 @ (marker.offset_m - other.offset_m)
+        best: tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+        for j in range(4):
+            keep = [i for i in range(4) if i not in (j, (j + 1) % 4)]
+            obj = np.vstack([own[keep], other_pts])
+            xy = np.vstack([det.corners_n[keep], np.asarray(other_det.corners_n)])
+            rot, t, rms = solve_points_pose(obj, xy, rot0, t0, self.lens)
+            if best is None or rms < best[0]:
+                best = (rms, rot, t, obj, xy)
+        assert best is not None
+        rms, rot, t, obj, xy = best
+        limit = 0.5 * self.settings.max_reprojection_error_px
+        if not (rms <= limit and t[2] > 0):
+            return None
+        normal = np.asarray(expected_normal_c, float)
+        cos = float(rot[:, 2] @ normal / max(float(np.linalg.norm(normal)), 1e-12))
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
+        if tilt > self.settings.max_tilt_from_up_deg:
+            return None
+        rvec = cv2.Rodrigues(rot)[0].reshape(3)
+        return MarkerPose(rvec, t, rot, rms, math.inf, tilt), obj, xy
+
+    def _check_agreement(self, measured: dict[str, records.MarkerMeasurement]) -> list[str]:
+        """Drop the less certain of two markers whose errors disagree beyond their
+        uncertainties (chi-square on the 4-vector difference; ``MODEL_STD`` added to each
+        covariance for what the corner model does not know)."""
+        if len(measured) < 2:
+            return []
+        (na, a), (nb, b) = list(measured.items())[:2]
+        if a.covariance is None or b.covariance is None:
+            return []
+        diff = a.error.as_array() - b.error.as_array()
+        diff[3] = (diff[3] + 180.0) % 360.0 - 180.0
+        s_mat = a.covariance + b.covariance + np.diag(np.square(_MODEL_STD))
+        try:
+            d2 = float(diff @ np.linalg.solve(s_mat, diff))
+        except np.linalg.LinAlgError:
+            return []
+        if not d2 > _AGREEMENT_CHI2:
+            return []
+        worse = na if np.trace(a.covariance[:3, :3]) >= np.trace(b.covariance[:3, :3]) else nb
+        other = nb if worse == na else na
+        del measured[worse]
+        message = (
+            f"{worse}: disagrees with {other!r} beyond both uncertainties (chi-square "
+            f"{d2:.1f} > {_AGREEMENT_CHI2:g}; position differs by "
+            f"{float(np.linalg.norm(diff[:3])):.2f} cm), rejected as the less certain"
+        )
+        return [message]
 
     def _check_nesting(self, poses: dict[str, tuple[Detection, MarkerPose]]) -> list[str]:
         """Drop a nested marker that is not where the large marker's pose puts it.
@@ -350,20 +580,67 @@ class Perception:
         return hints
 
 
-def _to_gray(image: np.ndarray) -> np.ndarray:
-    """8-bit single-channel view of a frame (BGR/BGRA converted; 16-bit scaled down)."""
-    img = np.asarray(image)
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
-    if img.dtype != np.uint8:
-        if np.issubdtype(img.dtype, np.integer):
-            info = np.iinfo(img.dtype)
-            img = (img.astype(np.float64) * (255.0 / info.max)).astype(np.uint8)
-        else:
-            img = np.clip(np.nan_to_num(img.astype(np.float64)), 0, 255).astype(np.uint8)
-    if img.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        img = cv2.cvtColor(img, code)
-    if img.ndim != 2:
-        raise CalibrationError(f"frame must be a grey or colour image, got shape {np.shape(image)}")
-    return np.ascontiguousarray(img)
+def corner_quality(det: Detection) -> records.MeasurementQuality:
+    """A 1-sigma corner error for ``det`` from what its edge fit measured.
+
+    The fit's own scatter (worst side's RMS residual over the square root of its inlier
+    count, doubled for the end of a line fitted over the middle of a side), plus model terms
+    that residuals cannot show: a floor, blur wider than a pixel (the edge model is less
+    exact), clipped profiles (located through the dilation correction) and occluded or
+    glared stretches of a side (fewer inliers: the robust fit may have kept a wrong part).
+    """
+    side = quad_side_px(det.corners_px)
+    fit = det.fit
+    if det.refined != "edges" or fit is None:
+        sigma = _CORNER_SIGMA_PX.get(det.refined, 0.5)
+        return records.MeasurementQuality(
+            sigma, side, math.nan, math.nan, math.nan, math.nan, det.refined
+        )
+    profiles = min(16.0, max(6.0, side // 2))
+    count = max(3.0, fit.inliers * profiles) if math.isfinite(fit.inliers) else 3.0
+    residual = fit.residual_px if math.isfinite(fit.residual_px) else 0.1
+    blur = fit.blur_px if math.isfinite(fit.blur_px) else 1.5
+    missing = 1.0 - fit.inliers if math.isfinite(fit.inliers) else 0.5
+    variance = (
+        (2.0 * residual / math.sqrt(count)) ** 2
+        + _CORNER_FLOOR_PX**2
+        + (0.03 * max(0.0, blur - 1.0)) ** 2
+        + (0.1 * fit.clipped) ** 2
+        + (0.3 * missing) ** 2
+    )
+    return records.MeasurementQuality(
+        math.sqrt(variance), side, residual, fit.inliers, fit.clipped, fit.blur_px, "edges"
+    )
+
+
+def _cross(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def error_covariance(
+    r_cm: np.ndarray,
+    cov6: np.ndarray,
+    offset_m: np.ndarray,
+    mount: CameraMount,
+    roll_deg: float,
+    pitch_deg: float,
+) -> np.ndarray | None:
+    """4x4 covariance of the drone-to-target error (x, y, z cm, psi deg) from the 6x6
+    covariance of the marker pose (omega, t), to first order through the same conversion as
+    ``frames.error_from_camera_pose``; None if the pose covariance is not finite."""
+    if not np.isfinite(cov6).all():
+        return None
+    q = level_from_body(roll_deg, pitch_deg) @ mount.rotation_bc
+    a = 100.0 * q
+    ro = r_cm @ np.asarray(offset_m, float).reshape(3)
+    jac = np.zeros((4, 6))
+    jac[:3, :3] = a @ _cross(ro)
+    jac[:3, 3:] = a
+    x_l = q @ r_cm[:, 0]
+    den = x_l[0] ** 2 + x_l[1] ** 2
+    if den > 1e-12:
+        g = np.array([-x_l[1], x_l[0], 0.0]) / den
+        jac[3, :3] = math.degrees(1.0) * (g @ (-q @ _cross(r_cm[:, 0])))
+    cov = jac @ cov6 @ jac.T
+    symmetric: np.ndarray = 0.5 * (cov + cov.T)
+    return symmetric
