@@ -26,7 +26,7 @@ WALL_TIMEOUT_S = 120.0
 def sim_pipeline(seed: int = 0, **overrides) -> Pipeline:
     profile = apply_overrides(
         load_profile(None),
-        {"sim.time_scale": 2.0, "logbook.enabled": False, "sim.seed": seed, **overrides},
+        {"sim.time_scale": 1.5, "logbook.enabled": False, "sim.seed": seed, **overrides},
     )
     return Pipeline(profile, simulate=True, seed=seed)
 

@@ -1,8 +1,9 @@
 """Every way out of a flight ends in a defined state: the whole pipeline against the simulator.
 
 These run the real pipeline (cflib, the simulated Crazyflie under it, the rendered camera,
-perception, filters, planner) on a clock three times faster than the wall. They assert outcomes
-and the simulator's truth, never wall-clock speed.
+perception, filters, planner) on a clock 1.5 times faster than the wall: faster, and a 2-core
+machine drops most frames while rendering and processing them (at 3x, half the frames, and a
+perch can time out). They assert outcomes and the simulator's truth, never wall-clock speed.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from groundstation.records import Event, PhaseChange
 
 pytestmark = pytest.mark.slow
 
-SCALE = 3.0
+SCALE = 1.5
 
 
 def _profile(**extra):
