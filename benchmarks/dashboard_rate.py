@@ -49,7 +49,7 @@ async def _lag_probe(samples: list[float], period_s: float = 0.005) -> None:
 
 
 async def _one_inproc(seed: int, with_dashboard: bool, timeout_s: float) -> dict:
-    from groundstation.pipeline import Pipeline
+    from groundstation.assembly import build_pipeline
     from groundstation.profile import load_profile
     from groundstation.records import PlannerTick
 
@@ -57,7 +57,7 @@ async def _one_inproc(seed: int, with_dashboard: bool, timeout_s: float) -> dict
     profile = profile.model_copy(
         update={"logbook": profile.logbook.model_copy(update={"enabled": False})}
     )
-    pipeline = Pipeline(profile, simulate=True, seed=seed)
+    pipeline = build_pipeline(profile, simulate=True, seed=seed)
     ticks = pipeline.bus.subscribe(PlannerTick, coalesce=False, max_events=1_000_000)
     lag: list[float] = []
     probe = asyncio.create_task(_lag_probe(lag))

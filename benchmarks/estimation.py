@@ -188,8 +188,8 @@ def rendered_detections(profile, poses, target, times, truth, dropped, seed):
     blur follows the drone's image-plane speed. Returns the detections and the median
     perception time per frame (ms).
     """
+    from groundstation.assembly import build_perception
     from groundstation.vision.calibration import load_calibration
-    from groundstation.vision.perception import Perception
     from groundstation.vision.render import SyntheticCamera
     from groundstation.vision.target import NestedTarget
 
@@ -201,11 +201,7 @@ def rendered_detections(profile, poses, target, times, truth, dropped, seed):
         seed=seed,
         noise_seed=seed,
     )
-    perception = (
-        Perception.from_profile(profile)
-        if hasattr(Perception, "from_profile")
-        else Perception(profile)
-    )
+    perception = build_perception(profile, calibration)
     rng = np.random.default_rng(seed + 1)
     out = []
     spent = []

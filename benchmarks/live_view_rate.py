@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from groundstation.pipeline import Pipeline
+from groundstation.assembly import build_pipeline
 from groundstation.profile import load_profile
 from groundstation.records import PlannerTick
 
@@ -30,7 +30,7 @@ from groundstation.records import PlannerTick
 async def fly(seed: int, live: bool) -> dict[str, float]:
     profile = load_profile()
     profile.logbook.enabled = False
-    pipeline = Pipeline(profile, simulate=True, seed=seed, log_runs=False)
+    pipeline = build_pipeline(profile, simulate=True, seed=seed, log_runs=False)
     ticks: list[float] = []
     sub = pipeline.bus.subscribe(PlannerTick, coalesce=False, max_events=100_000)
     tasks = []

@@ -51,6 +51,7 @@ def main() -> int:
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
 
+    from groundstation.assembly import profile_copy
     from groundstation.logbook.export_mcap import export_mcap
     from groundstation.logbook.plots import plot_run
     from groundstation.logbook.reader import open_run
@@ -69,7 +70,9 @@ def main() -> int:
 
     per_type: dict[str, list[float]] = defaultdict(list)
     with tempfile.TemporaryDirectory() as tmp:
-        writer = RunWriter(Path(tmp), profile, meta={"simulated": True}, record_frames=True)
+        writer = RunWriter(
+            Path(tmp), profile_copy(profile), meta={"simulated": True}, record_frames=True
+        )
         writer.open()
         for r in records:
             t = time.perf_counter()

@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from groundstation import records
+from groundstation.assembly import build_perception
 from groundstation.estimation.merge import merge_pair
 from groundstation.frames import (
     Pose,
@@ -216,7 +217,7 @@ def run_accuracy(frames: int, supersample: int, quick: bool) -> dict:
         ("standard", PROFILES_DIR / "calibration/fpv_wide_640x480_rational.yaml", "table1"),
     ):
         scene = make_scene(path, supersample)
-        perception = Perception(scene.profile, calibration=scene.camera.calibration)
+        perception = build_perception(scene.profile, scene.camera.calibration)
         rows = []
         plan = [(f"T1 ({x},{y},{z})", (x, y, z, 0, 0, 0)) for x, y, z in TABLE_I]
         if poses is None:
@@ -295,7 +296,7 @@ def run_range(frames: int, supersample: int, quick: bool) -> dict:
     before the pose gate) and accepted (a measurement the pipeline gets), by the shipped
     ``Perception``, and detected by the naive baseline, on the same frames."""
     scene = make_scene(PROFILES_DIR / "calibration/fpv_wide_640x480.yaml", supersample)
-    perception = Perception(scene.profile, calibration=scene.camera.calibration)
+    perception = build_perception(scene.profile, scene.camera.calibration)
     baseline = Baseline(scene)
     lens_z = scene.profile.camera.mount.position_m[2]
     offset_cm = (scene.gear[2] - lens_z) * 100.0  # e_z = lens distance - (gear above lens)
@@ -399,7 +400,7 @@ def run_speed(repeats: int, quick: bool) -> dict:
         pinned = cpus[-1]
         os.sched_setaffinity(0, {pinned})
     scene = make_scene(PROFILES_DIR / "calibration/fpv_wide_640x480.yaml", 1)
-    perception = Perception(scene.profile, calibration=scene.camera.calibration)
+    perception = build_perception(scene.profile, scene.camera.calibration)
     baseline = Baseline(scene)
     seq = approach_sequence(scene, 100 if quick else 300, seed=7)
     # Warm-up outside the timing: the first call loads the compiled kernels from numba's
@@ -481,10 +482,10 @@ def run_corners(frames: int, supersample: int) -> dict:
         ("small", 30),
     ):
         for method in ("edges", "subpix"):
-            per = Perception(
-                scene.profile,
-                calibration=scene.camera.calibration,
-                detection=DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0),
+            detection = DetectionSettings(corner_refinement=method, min_pose_cell_px=0.0)
+            per = build_perception(
+                scene.profile.model_copy(update={"detection": detection}),
+                scene.camera.calibration,
             )
             rng = np.random.default_rng(900 + d)
             phase = rng.uniform(0, 2 * math.pi, 6)

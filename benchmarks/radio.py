@@ -122,14 +122,14 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
     async with contextlib.AsyncExitStack() as stack:
         camera = task = hog = None
         if condition != "idle":
+            from groundstation.assembly import build_perception
             from groundstation.sim.camera import SimCamera
-            from groundstation.vision.perception import Perception
 
             camera = await stack.enter_async_context(SimCamera.from_profile(world, profile))
             task = asyncio.create_task(
                 perceive(
                     camera,
-                    Perception.from_profile(profile),
+                    build_perception(profile),
                     radio,
                     stop,
                     perception_ms,
@@ -142,7 +142,7 @@ async def run_condition(radio: Radio, world, profile, condition: str, duration_s
                 daemon=True,
                 args=(
                     SimCamera.from_profile(world, profile),
-                    Perception.from_profile(profile),
+                    build_perception(profile),
                     world,
                     hog_stop,
                     hog_frames,

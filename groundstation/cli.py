@@ -1,7 +1,9 @@
 """The ``groundstation`` command: a thin dispatcher over ``groundstation/commands/``.
 
-Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``
-and imports its heavy dependencies inside ``run`` so that ``groundstation --help`` stays fast.
+Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
+Building the parser imports every command module, so a command module imports only the standard
+library at its top and its own heavy dependencies inside ``run`` (which says so), keeping
+``groundstation --help`` fast; the work itself lives in the library, not in the command.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ COMMAND_MODULES = (
     "replay",
     "plot",
     "export",
+    "screenshot",
 )
 
 

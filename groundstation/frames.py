@@ -32,7 +32,8 @@ def wrap_deg_array(angle_deg: np.ndarray) -> np.ndarray:
     """Vectorised :func:`wrap_deg`."""
     a = np.fmod(np.asarray(angle_deg, dtype=float), 360.0)
     a = np.where(a <= -180.0, a + 360.0, a)
-    return np.where(a > 180.0, a - 360.0, a)
+    wrapped: np.ndarray = np.where(a > 180.0, a - 360.0, a)
+    return wrapped
 
 
 def blend_angles_deg(a_deg: float, b_deg: float, weight_a: float) -> float:
@@ -62,11 +63,12 @@ def rpy_to_matrix(roll_deg: float, pitch_deg: float, yaw_deg: float) -> np.ndarr
     yaw turns left, as in the Crazyflie state estimate once its legacy pitch sign is undone
     (the radio does that at the boundary; see docs/frames.md).
     """
-    return (
+    rotation: np.ndarray = (
         rot_z(math.radians(yaw_deg))
         @ rot_y(math.radians(pitch_deg))
         @ rot_x(math.radians(roll_deg))
     )
+    return rotation
 
 
 def matrix_to_rpy(rotation: np.ndarray) -> tuple[float, float, float]:
@@ -86,7 +88,8 @@ def rvec_to_matrix(rvec: np.ndarray) -> np.ndarray:
         return np.eye(3)
     k = v / theta
     kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * (kx @ kx)
+    rotation: np.ndarray = np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * (kx @ kx)
+    return rotation
 
 
 def matrix_to_rvec(rotation: np.ndarray) -> np.ndarray:
@@ -154,16 +157,17 @@ class CameraMount:
 
 def level_from_body(roll_deg: float, pitch_deg: float) -> np.ndarray:
     """``R_LB``: body to level frame, which only removes roll and pitch (yaw stays in L)."""
-    return rot_y(math.radians(pitch_deg)) @ rot_x(math.radians(roll_deg))
+    r_lb: np.ndarray = rot_y(math.radians(pitch_deg)) @ rot_x(math.radians(roll_deg))
+    return r_lb
 
 
 def target_origin_in_camera(
     r_cm: np.ndarray, t_cm_m: np.ndarray, marker_offset_t_m: np.ndarray
 ) -> np.ndarray:
     """Target origin in C from one marker's OpenCV pose and the marker's offset in T."""
-    return np.asarray(t_cm_m, float).reshape(3) - np.asarray(r_cm, float) @ np.asarray(
-        marker_offset_t_m, float
-    ).reshape(3)
+    offset_c_m = np.asarray(r_cm, float) @ np.asarray(marker_offset_t_m, float).reshape(3)
+    origin_c_m: np.ndarray = np.asarray(t_cm_m, float).reshape(3) - offset_c_m
+    return origin_c_m
 
 
 def error_from_camera_pose(

@@ -8,6 +8,8 @@ from typing import TextIO
 
 from groundstation.bus import TelemetryBus
 from groundstation.clock import Clock
+from groundstation.frames import PoseError
+from groundstation.pipeline import Pipeline
 from groundstation.records import (
     BatteryState,
     EstimateRecord,
@@ -20,7 +22,7 @@ from groundstation.summary import RunSummary
 from groundstation.vocabulary import EventLevel
 
 
-def _fmt_error(e) -> str:
+def _fmt_error(e: PoseError | None) -> str:
     if e is None:
         return "error      --"
     return f"error x{e.x_cm:+6.1f} y{e.y_cm:+6.1f} z{e.z_cm:+6.1f} cm psi{e.psi_deg:+6.1f} deg"
@@ -37,7 +39,7 @@ class ProgressPrinter:
         self._out = out or sys.stdout
         self._t0 = clock.now()
         self._tick: PlannerTick | None = None
-        self._stage = None
+        self._stage: int | None = None
         self._battery: BatteryState | None = None
         self._link: LinkState | None = None
 
@@ -101,3 +103,14 @@ def format_summary(summary: RunSummary) -> str:
     if summary.log_dir:
         lines.append(f"log              {summary.log_dir}")
     return "\n".join(lines)
+
+
+async def run_headless(pipeline: Pipeline, out: TextIO | None = None) -> RunSummary:
+    """Fly ``pipeline`` (autostart) with progress lines on ``out`` (stdout), return its summary."""
+    printer = ProgressPrinter(pipeline.bus, pipeline.clock, out)
+    printer_task = asyncio.create_task(printer.run())
+    try:
+        return await pipeline.run(autostart=True)
+    finally:
+        printer_task.cancel()
+        await asyncio.wait({printer_task})

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 from groundstation.vocabulary import EXIT_STATUS, Outcome
 
@@ -40,7 +41,7 @@ class RunSummary:
         except ValueError:
             return EXIT_STATUS[Outcome.ERROR]
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
     def write_json(self, path: Path) -> None:

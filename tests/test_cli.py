@@ -6,7 +6,8 @@ import sys
 import pytest
 
 from groundstation.cli import COMMAND_MODULES, build_parser, main
-from groundstation.commands.fly import build_profile
+from groundstation.commands.fly import profile_options
+from groundstation.profile import load_with_overrides
 
 
 def test_every_command_is_registered_and_has_help(capsys):
@@ -36,20 +37,22 @@ def _args(*argv):
 def test_fly_flags_and_set_override_reach_the_profile(tmp_path):
     sim = tmp_path / "sim.toml"
     sim.write_text("[sim]\nradio_latency_ms = 150.0\n")
-    p = build_profile(
-        _args(
-            "--sim",
-            "--seed",
-            "7",
-            "--radio-loss",
-            "0.05",
-            "--sim-profile",
-            str(sim),
-            "--set",
-            "planner.search_time_s=5",
-            "--start",
-            "0.1,0.2,0.0",
-            "--no-log",
+    p = load_with_overrides(
+        **profile_options(
+            _args(
+                "--sim",
+                "--seed",
+                "7",
+                "--radio-loss",
+                "0.05",
+                "--sim-profile",
+                str(sim),
+                "--set",
+                "planner.search_time_s=5",
+                "--start",
+                "0.1,0.2,0.0",
+                "--no-log",
+            )
         )
     )
     assert p.sim.seed == 7 and p.sim.radio_loss_rate == 0.05 and p.sim.radio_latency_ms == 150.0

@@ -296,8 +296,7 @@ async def test_run_dashboard_returns_the_pipeline_summary_and_keeps_logs_off_the
 
 
 async def test_read_only_figures_repaint_slowly_but_a_threshold_crossing_at_once():
-    from groundstation.commands.fly import apply_overrides
-    from groundstation.profile import load_profile
+    from groundstation.profile import apply_overrides, load_profile
 
     profile = apply_overrides(
         load_profile(None), {"dashboard.slow_refresh_hz": 0.01}

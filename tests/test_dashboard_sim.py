@@ -11,12 +11,12 @@ import time
 import pytest
 from textual.widgets import Static
 
-from groundstation.commands.fly import apply_overrides
+from groundstation.assembly import build_pipeline
 from groundstation.dashboard.app import DashboardApp
 from groundstation.dashboard.view import SEVEN_PHASES, Level
 from groundstation.dashboard.widgets import EventLog, LinkHealthPanel, PhaseStrip
 from groundstation.pipeline import Pipeline
-from groundstation.profile import load_profile
+from groundstation.profile import apply_overrides, load_profile
 
 pytestmark = pytest.mark.slow
 SIZE = (130, 42)
@@ -28,7 +28,7 @@ def sim_pipeline(seed: int = 0, **overrides) -> Pipeline:
         load_profile(None),
         {"sim.time_scale": 2.0, "logbook.enabled": False, "sim.seed": seed, **overrides},
     )
-    return Pipeline(profile, simulate=True, seed=seed)
+    return build_pipeline(profile, simulate=True, seed=seed)
 
 
 def text_of(app: DashboardApp, selector: str) -> str:

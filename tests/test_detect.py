@@ -10,11 +10,11 @@ import pytest
 from perception_kit import camera, drone_at, frame, profile, target_pose
 
 from groundstation import records
+from groundstation.assembly import build_perception
 from groundstation.vision.calibration import load_calibration
 from groundstation.vision.code_read import CodeReader
 from groundstation.vision.detect import MarkerDetector
 from groundstation.vision.lens import Lens
-from groundstation.vision.perception import Perception
 from groundstation.vision.render import SyntheticCamera
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget, aruco_dictionary
@@ -101,7 +101,7 @@ def test_two_copies_of_a_marker_are_both_rejected(detector):
 
 def test_stray_small_marker_outside_the_target_is_rejected():
     """The large marker alone is readable (90 cm); a loose copy of the small one is in view."""
-    perception = Perception(profile())
+    perception = build_perception(profile())
     f = frame(drone_at(0.0, 0.0, 90.0, 10.0))
     img = f.image.copy()
     m = cv2.aruco.generateImageMarker(aruco_dictionary("DICT_ARUCO_ORIGINAL"), 5, 56)
@@ -119,7 +119,7 @@ def test_strongly_curved_marker_near_the_border_is_detected(lens):
 
     path = CAL_DIR / lens
     cam = camera(path, 2)
-    perception = Perception(profile(), calibration=load_calibration(path))
+    perception = build_perception(profile(), load_calibration(path))
     drone = drone_at(-16.0, 20.0, 25.0, 0.0)  # target far to the side of the up-looking camera
     views = cam.marker_views(drone, target_pose(), margin_px=3.0)
     large = views["large"]
@@ -145,7 +145,7 @@ def test_strongly_curved_marker_near_the_border_is_detected(lens):
 
 
 def test_tracking_keeps_up_with_a_moving_drone_without_searching():
-    perception = Perception(profile())
+    perception = build_perception(profile())
     frames = [
         frame(drone_at(0.4 * k, -0.3 * k, 45.0 - 0.5 * k, 10.0 + 2.0 * k), index=k, seed=k)
         for k in range(12)
@@ -158,7 +158,7 @@ def test_tracking_keeps_up_with_a_moving_drone_without_searching():
 
 
 def test_target_is_found_again_after_it_was_lost():
-    perception = Perception(profile())
+    perception = build_perception(profile())
     f = frame(drone_at(0.0, 0.0, 50.0, 0.0))
     assert perception.process(f).measurements
     blank = records.Frame(np.full_like(f.image, 170), 0.1, 1)
@@ -168,7 +168,7 @@ def test_target_is_found_again_after_it_was_lost():
 
 def test_nested_marker_is_tracked_from_the_large_one():
     """Once the large marker is found, the small one is read where the large one puts it."""
-    perception = Perception(profile())
+    perception = build_perception(profile())
     for k in range(4):
         out = perception.process(
             frame(drone_at(1.0, 1.0, 22.0 + 0.5 * k, 5.0 * k), index=k, seed=k)
@@ -231,7 +231,7 @@ def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
     truth = camera().marker_corners_px(drone, target_pose())["small"]
     assert 1.4 < np.linalg.norm(truth[1] - truth[0]) / 7 < 2.0
     for gate in (DetectionSettings(), DetectionSettings(min_pose_cell_px=0.0)):
-        perception = Perception(profile(), detection=gate)
+        perception = build_perception(profile().model_copy(update={"detection": gate}))
         read = 0
         for f in _frames_at(camera(), drone, 6):
             out = perception.process(f)
@@ -252,7 +252,7 @@ def test_a_look_alike_with_one_flipped_bit_is_not_read_as_our_small_marker(cell)
     look_alike = _flipped_small_target(*cell)
     p = profile()
     cam = SyntheticCamera(camera().calibration, look_alike, p.camera.mount.camera_mount())
-    perception = Perception(p)
+    perception = build_perception(p)
     drone = drone_at(2.0, -1.0, 70.0, 25.0)
     for f in _frames_at(cam, drone, 6):
         perception.process(f)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.assembly import profile_copy
 from groundstation.cli import main
 from groundstation.estimation.fit import (
     FitInputError,
@@ -23,7 +24,7 @@ from groundstation.estimation.fit import (
     read_inputs,
 )
 from groundstation.frames import wrap_deg_array
-from groundstation.profile import DEFAULT_PROFILE, load_profile
+from groundstation.profile import DEFAULT_PROFILE, load_profile, write_table
 
 #: Noise std per axis (x, y, z, psi) of each marker. With independent noise the weight of the
 #: large marker that minimises the merged error is s_small^2 / (s_large^2 + s_small^2).
@@ -262,7 +263,7 @@ def test_fit_from_a_run_written_by_the_logbook(tmp_path):
     est = Estimator(profile.estimation)
     writer = RunWriter(
         tmp_path / "logs",
-        profile,
+        profile_copy(profile),
         meta={"simulated": True},
         record_frames=False,
         record_video=False,
@@ -299,28 +300,25 @@ def test_fit_from_a_run_written_by_the_logbook(tmp_path):
 
 
 def test_write_appends_a_weights_table_and_falls_back_on_inline_tables(tmp_path):
-    from groundstation.commands.fit_weights import write_weights
-
     p = tmp_path / "p.toml"
     p.write_text('# mine\nname = "p"\n\n[estimation]\nn_max = 5\n')
-    write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+    write_table(p, "estimation.weights", {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
     assert p.read_text().startswith("# mine\n")
     loaded = load_profile(p)
     assert loaded.estimation.n_max == 5 and loaded.estimation.weights.psi == 0.4
     p.write_text('name = "p"\nestimation = { n_max = 6, weights = { x = 0.9 } }\n')
-    write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+    write_table(p, "estimation.weights", {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
     loaded = load_profile(p)
     assert loaded.estimation.n_max == 6 and loaded.estimation.weights.x == 0.1
 
 
 def test_an_unusable_result_leaves_the_file_alone(tmp_path):
-    from groundstation.commands.fit_weights import write_weights
     from groundstation.profile import ProfileError
 
     p = tmp_path / "p.toml"
     original = 'name = "p"\n[estimation]\nbogus_key = 1\n'
     p.write_text(original)
     with pytest.raises(ProfileError, match="bogus_key"):
-        write_weights(p, {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
+        write_table(p, "estimation.weights", {"x": 0.1, "y": 0.2, "z": 0.3, "psi": 0.4})
     assert p.read_text() == original
     assert [f.name for f in tmp_path.iterdir()] == ["p.toml"]

@@ -93,13 +93,13 @@ async def test_a_port_in_use_is_a_clear_error():
 async def test_live_view_during_a_dry_run(tmp_path):
     """A whole dry run with the live view attached: the client sees the camera with its
     markers, the estimates against truth, the drone and target in 3-D, phases and link."""
-    from groundstation.pipeline import Pipeline
+    from groundstation.assembly import build_pipeline
     from groundstation.profile import load_profile
 
     profile = load_profile()
     profile.logbook.enabled = False
     profile.sim.time_scale = 2.0
-    pipeline = Pipeline(profile, simulate=True, log_runs=False)
+    pipeline = build_pipeline(profile, simulate=True, log_runs=False)
     view = LiveView(pipeline.bus, port=0, gear_b_m=profile.gear.position_m)
     client = FoxgloveClient(view.url)
     stop = asyncio.Event()

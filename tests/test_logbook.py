@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.assembly import profile_copy, run_profile
 from groundstation.bus import TelemetryBus
 from groundstation.frames import PoseError
 from groundstation.logbook import layout
@@ -68,7 +69,7 @@ def profile():
 def write_run(directory: Path, profile, records, *, close=True, record_frames=True, **meta):
     writer = RunWriter(
         directory,
-        profile,
+        profile_copy(profile),
         meta={"uri": "sim://", "simulated": True, "seed": 7, **meta},
         record_frames=record_frames,
     )
@@ -121,10 +122,10 @@ def test_folder_meta_profile_calibration_and_summary(tmp_path, profile):
     assert run.meta["versions"]["numpy"] == np.__version__
     assert run.meta["start_time"].startswith(writer.path.name[:10])
     # The copied profile loads on its own and points at the copied calibration.
-    assert run.profile is not None
-    assert run.profile.calibration_path == (writer.path / "calibration.yaml").resolve()
+    copied = run_profile(run)
+    assert copied.calibration_path == (writer.path / "calibration.yaml").resolve()
     assert (writer.path / "calibration.yaml").read_bytes() == profile.calibration_path.read_bytes()
-    copy = run.profile.model_dump(exclude={"camera"})
+    copy = copied.model_dump(exclude={"camera"})
     assert copy == profile.model_dump(exclude={"camera"})
     assert run.summary["outcome"] == "perched" and run.summary["final_error_cm"] == 0.8
     counts = run.summary["logbook"]["records"]
@@ -133,8 +134,8 @@ def test_folder_meta_profile_calibration_and_summary(tmp_path, profile):
 
 
 def test_two_runs_in_the_same_second_get_distinct_folders(tmp_path, profile):
-    a = RunWriter(tmp_path, profile, meta={}, record_frames=False, run_name="same")
-    b = RunWriter(tmp_path, profile, meta={}, record_frames=False, run_name="same")
+    a = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=False, run_name="same")
+    b = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=False, run_name="same")
     assert a.open() != b.open()
     a.close({})
     b.close({})
@@ -142,7 +143,9 @@ def test_two_runs_in_the_same_second_get_distinct_folders(tmp_path, profile):
 
 
 def test_real_run_has_no_truth_stream(tmp_path, profile):
-    writer = RunWriter(tmp_path, profile, meta={"simulated": False}, record_frames=False)
+    writer = RunWriter(
+        tmp_path, profile_copy(profile), meta={"simulated": False}, record_frames=False
+    )
     writer.open()
     writer.close({})
     assert not (writer.path / "truth.jsonl").exists()
@@ -215,11 +218,12 @@ KILLED_WRITER = textwrap.dedent(
     import sys
     from pathlib import Path
     from groundstation.logbook.synthetic import synthetic_run
+    from groundstation.assembly import profile_copy
     from groundstation.logbook.writer import RunWriter
     from groundstation.profile import load_profile
 
     records = synthetic_run(duration_s=60.0)
-    writer = RunWriter(Path(sys.argv[1]), load_profile(), meta={"simulated": True},
+    writer = RunWriter(Path(sys.argv[1]), profile_copy(load_profile()), meta={"simulated": True},
                        record_frames=False, run_name="killed")
     writer.open()
     for n, record in enumerate(records, start=1):
@@ -283,7 +287,9 @@ async def test_non_coalescing_subscription_is_bounded_and_counts_drops():
 
 async def test_writer_run_logs_every_published_record_until_the_bus_closes(tmp_path, profile):
     bus = TelemetryBus()
-    writer = RunWriter(tmp_path, profile, meta={"simulated": True}, record_frames=True)
+    writer = RunWriter(
+        tmp_path, profile_copy(profile), meta={"simulated": True}, record_frames=True
+    )
     writer.open()
     sub = writer.subscribe(bus)
     records = synthetic_run(duration_s=2.0, with_frames=True)
@@ -308,7 +314,7 @@ async def test_writer_run_logs_every_published_record_until_the_bus_closes(tmp_p
 
 async def test_cancelled_writer_task_still_writes_what_was_queued(tmp_path, profile):
     bus = TelemetryBus()
-    writer = RunWriter(tmp_path, profile, meta={}, record_frames=False)
+    writer = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=False)
     writer.open()
     sub = writer.subscribe(bus)
     task = asyncio.create_task(writer.run(sub))
@@ -326,7 +332,7 @@ async def test_cancelled_writer_task_still_writes_what_was_queued(tmp_path, prof
 
 
 def test_write_never_raises_on_io_trouble(tmp_path, profile):
-    writer = RunWriter(tmp_path, profile, meta={}, record_frames=False)
+    writer = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=False)
     writer.open()
     writer._streams["events"].close()  # the disk went away under the writer
     writer.write(Event(0.0, "info", "lost"))
@@ -419,7 +425,9 @@ def test_fit_weights_reads_a_logged_run(tmp_path, profile):
 
 def test_resolve_run_by_path_name_prefix_and_latest(tmp_path, profile):
     for name in ("2026-01-01_000000_a", "2026-01-02_000000_b", "2026-01-02_010000_c"):
-        RunWriter(tmp_path, profile, meta={}, record_frames=False, run_name=name).open()
+        RunWriter(
+            tmp_path, profile_copy(profile), meta={}, record_frames=False, run_name=name
+        ).open()
     assert resolve_run("latest", tmp_path).name == "2026-01-02_010000_c"
     assert resolve_run("2026-01-01", tmp_path).name == "2026-01-01_000000_a"
     assert resolve_run(tmp_path / "2026-01-02_000000_b", "elsewhere").name == "2026-01-02_000000_b"
@@ -433,7 +441,9 @@ def test_preview_video_draws_each_processed_frame(tmp_path, profile):
     import cv2
 
     records = synthetic_run(duration_s=1.0, with_frames=True, image_shape=(120, 160, 3))
-    writer = RunWriter(tmp_path, profile, meta={}, record_frames=False, record_video=True)
+    writer = RunWriter(
+        tmp_path, profile_copy(profile), meta={}, record_frames=False, record_video=True
+    )
     writer.open()
     for r in records:
         writer.write(r)
@@ -504,7 +514,7 @@ def test_frame_selector_keeps_frames_whose_detections_never_come():
 
 def test_writer_leaves_out_empty_frames_and_counts_them(tmp_path, profile):
     profile.logbook.keep_empty_frames_every = 4
-    writer = RunWriter(tmp_path, profile, meta={}, record_frames=True, run_name="r")
+    writer = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=True, run_name="r")
     writer.open()
     for i in range(1, 21):
         writer.write(_frame(i))

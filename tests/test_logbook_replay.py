@@ -14,16 +14,15 @@ import tomli_w
 
 pytest.importorskip("groundstation.vision.perception")
 
+from groundstation.assembly import build_perception, profile_copy, replay
 from groundstation.cli import main
 from groundstation.estimation.estimator import Estimator
 from groundstation.frames import CameraMount, Pose, ceiling_target_pose, true_error
 from groundstation.logbook.reader import open_run
-from groundstation.logbook.replay import replay_run
 from groundstation.logbook.writer import RunWriter
 from groundstation.profile import load_profile
 from groundstation.records import Frame
 from groundstation.vision.calibration import load_calibration
-from groundstation.vision.perception import Perception
 from groundstation.vision.render import SyntheticCamera
 from groundstation.vision.target import NestedTarget
 
@@ -77,9 +76,16 @@ def _record(
     profile.logbook.keep_empty_frames_every = keep_empty
     profile.logbook.keep_detected_frames_every = keep_detected
     names = tuple(m.name for m in profile.target.markers)
-    perception, estimator = Perception(profile), Estimator(profile.estimation, marker_names=names)
+    perception, estimator = (
+        build_perception(profile),
+        Estimator(profile.estimation, marker_names=names),
+    )
     writer = RunWriter(
-        directory, profile, meta={"simulated": True}, record_frames=True, run_name="dry"
+        directory,
+        profile_copy(profile),
+        meta={"simulated": True},
+        record_frames=True,
+        run_name="dry",
     )
     writer.open()
     for frame, roll, pitch in _frames(profile):
@@ -110,7 +116,7 @@ def test_the_recorded_run_exercises_every_stage_and_coasting(recorded):
 
 def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
     run = open_run(recorded)
-    _, estimates, report = replay_run(run)
+    _, estimates, report = replay(run)
     assert report.identical, report.format()
     # The frames without a marker (target out of view) were partly left out of the log.
     assert report.frames_blank > 0 and report.blank_mismatches == 0
@@ -128,7 +134,7 @@ def test_a_frame_the_logger_dropped_is_stood_in_and_the_rest_stays_close(tmp_pat
     """Vision tracks corners from frame to frame, so after a frame missing from the log the
     replay is no longer bit-exact; the filters stay in step and the report says so."""
     run = open_run(_record(tmp_path, NOT_RECORDED, keep_empty=1))
-    _, estimates, report = replay_run(run)
+    _, estimates, report = replay(run)
     assert report.frames_stood_in == 1 and report.frames_blank == 0
     assert not report.identical  # a missing frame fails --check
     assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
@@ -147,7 +153,7 @@ def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path,
     other = tmp_path / "other.toml"
     other.write_text(tomli_w.dumps(data))
 
-    _, _, report = replay_run(open_run(recorded), load_profile(other))
+    _, _, report = replay(open_run(recorded), load_profile(other))
     assert not report.identical
     # Same images, same vision settings: the raw measurements agree exactly ...
     for name, kinds in report.markers.items():
@@ -181,7 +187,7 @@ def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path,
 
 def test_keeping_every_frame_also_replays_exactly(tmp_path):
     run = open_run(_record(tmp_path, None, keep_empty=1))
-    _, _, report = replay_run(run)
+    _, _, report = replay(run)
     assert report.identical, report.format()
     assert report.frames_blank == 0
     assert run.summary["logbook"]["frames_skipped_empty"] == 0
@@ -198,7 +204,7 @@ def test_empty_frames_left_out_are_counted_and_the_run_replays_exactly(tmp_path)
     assert logbook["frames_skipped_empty"] == len(empty) - 1
     assert empty[0] in kept and not (set(empty[1:]) & kept)
     assert len(est) == N_FRAMES - len(SKIPPED_LIVE)
-    _, _, report = replay_run(run)
+    _, _, report = replay(run)
     assert report.identical, report.format()
     assert report.frames_blank == len(empty) - 1
 
@@ -207,7 +213,7 @@ def test_keeping_one_in_n_detected_frames_makes_check_fail(tmp_path, capsys):
     path = _record(tmp_path, None, keep_detected=3)
     run = open_run(path)
     assert run.summary["logbook"]["frames_skipped_detected"] > 0
-    _, _, report = replay_run(run)
+    _, _, report = replay(run)
     assert report.frames_stood_in == run.summary["logbook"]["frames_skipped_detected"]
     assert not report.identical
     assert main(["replay", str(path), "--check"]) == 1

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from groundstation.assembly import profile_copy
 from groundstation.cli import main
 from groundstation.logbook.export_mcap import ANNOTATION_TOPIC, IMAGE_TOPIC, export_mcap
 from groundstation.logbook.plots import plot_run
@@ -27,7 +28,7 @@ def _write(directory: Path, records, name: str, *, close: bool = True, simulated
     profile.logbook.keep_empty_frames_every = 1  # these tests count every frame
     writer = RunWriter(
         directory,
-        profile,
+        profile_copy(profile),
         meta={"simulated": simulated, "uri": "sim://", "seed": 3},
         record_frames=True,
         run_name=name,

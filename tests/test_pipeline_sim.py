@@ -11,9 +11,9 @@ import asyncio
 
 import pytest
 
-from groundstation.commands.fly import apply_overrides
-from groundstation.pipeline import Pipeline
-from groundstation.profile import load_profile
+from groundstation.assembly import build_pipeline
+from groundstation.pipeline import Pipeline, PipelineError
+from groundstation.profile import apply_overrides, load_profile
 from groundstation.records import Event, PhaseChange
 
 pytestmark = pytest.mark.slow
@@ -72,7 +72,7 @@ def _motors_off(world) -> bool:
 
 
 async def test_whole_perch_ends_perched_with_motors_off():
-    pipeline = Pipeline(_profile(), simulate=True, seed=11)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=11)
     summary, phases, _ = await _fly(pipeline)
     assert summary.outcome == "perched", summary
     assert summary.exit_status == 0
@@ -89,7 +89,7 @@ async def test_whole_perch_ends_perched_with_motors_off():
 
 
 async def test_emergency_stop_mid_climb_stops_the_motors():
-    pipeline = Pipeline(_profile(), simulate=True, seed=12)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=12)
     summary, _phases, _ = await _fly(
         pipeline, when_phase="ascend", then=lambda p: p.request("estop")
     )
@@ -100,7 +100,7 @@ async def test_emergency_stop_mid_climb_stops_the_motors():
 
 
 async def test_an_exception_in_a_task_lands_the_drone():
-    pipeline = Pipeline(_profile(), simulate=True, seed=13)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=13)
     state = {"calls": 0}
 
     def arm_fault(p: Pipeline):
@@ -124,7 +124,7 @@ async def test_an_exception_in_a_task_lands_the_drone():
 
 
 async def test_ctrl_c_lands_and_says_so():
-    pipeline = Pipeline(_profile(), simulate=True, seed=14)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=14)
     summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=lambda p: p.interrupt())
     assert summary.outcome == "landed" and summary.interrupted
     assert "landing" in phases or "landed" in phases
@@ -133,7 +133,7 @@ async def test_ctrl_c_lands_and_says_so():
 
 
 async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
-    pipeline = Pipeline(_profile(), simulate=True, seed=15)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=15)
     task = asyncio.create_task(pipeline.run(autostart=True))
     sub = pipeline.bus.subscribe(PhaseChange)
     async with asyncio.timeout(60):
@@ -148,7 +148,7 @@ async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
 
 
 async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors():
-    pipeline = Pipeline(_profile(), simulate=True, seed=16)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=16)
     lost_at = {}
 
     def cut(p: Pipeline):
@@ -164,7 +164,7 @@ async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors(
 
 
 async def test_lost_target_holds_then_searches_then_lands():
-    pipeline = Pipeline(
+    pipeline = build_pipeline(
         _profile(**{"planner.search_max_attempts": 2, "planner.search_time_s": 1.5}),
         simulate=True,
         seed=17,
@@ -182,20 +182,23 @@ async def test_lost_target_holds_then_searches_then_lands():
 
 
 async def test_low_battery_lands_from_the_climb():
-    pipeline = Pipeline(_profile(), simulate=True, seed=18)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=18)
 
     def drain(p: Pipeline):
         p.world.battery.charge = 0.0
 
     summary, phases, _ = await _fly(pipeline, when_phase="ascend", then=drain)
     assert summary.outcome == "landed", summary
-    assert "battery" in summary.reason or any("battery" in p for p in phases) or "landing" in phases
+    # Landed because of the battery: the flight's first step out of the perch says so (any
+    # landed run has "landing" in its phases; only this one lands for the battery).
+    assert summary.reason.startswith("landing: low battery"), summary.reason
+    assert phases[-2:] == ["landing", "landed"], phases
     world = pipeline.world
     assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
 
 
 async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
-    pipeline = Pipeline(_profile(), simulate=True, seed=19)
+    pipeline = build_pipeline(_profile(), simulate=True, seed=19)
     task = asyncio.create_task(pipeline.run(autostart=False))
     await asyncio.sleep(0.2)
     assert pipeline.available_actions() >= {"connect", "quit", "estop"}
@@ -204,3 +207,5 @@ async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
     async with asyncio.timeout(30):
         summary = await task
     assert summary.outcome == "landed" and pipeline.state == "finished"
+    with pytest.raises(PipelineError, match="already flown"):  # a rig is flown once
+        await pipeline.run(autostart=False)

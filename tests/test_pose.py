@@ -11,10 +11,10 @@ import pytest
 from perception_kit import FISHEYE, STANDARD, drone_at, frame, heading_diff_deg, profile, truth
 
 from groundstation import records
+from groundstation.assembly import build_perception
 from groundstation.frames import CameraMount, rot_x
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
 from groundstation.vision.lens import Lens
-from groundstation.vision.perception import Perception
 from groundstation.vision.pose import PoseRejected, expected_target_normal_c, solve_marker_pose
 from groundstation.vision.target import make_marker
 
@@ -43,7 +43,7 @@ def lens_path(request):
 
 @pytest.mark.parametrize("pose", POSES, ids=lambda p: f"{p[:4]}-att{p[4:]}")
 def test_rendered_pose_gives_true_error(pose, lens_path):
-    perception = Perception(profile(), calibration=load_calibration(lens_path))
+    perception = build_perception(profile(), load_calibration(lens_path))
     drone = drone_at(*pose)
     expected = truth(drone)
     detections = perception.process(frame(drone, calibration_path=lens_path), pose[4], pose[5])
@@ -65,7 +65,7 @@ def test_rendered_pose_gives_true_error(pose, lens_path):
 
 def test_up_comes_from_the_attitude_not_from_the_marker_tilt():
     """A rolled drone: with its attitude the error is right; assumed level it is off by ~z*tan(roll)."""
-    perception = Perception(profile())
+    perception = build_perception(profile())
     drone = drone_at(3.0, -2.0, 40.0, 50.0, roll_deg=10.0)
     expected = truth(drone)
     f = frame(drone)
@@ -78,21 +78,21 @@ def test_up_comes_from_the_attitude_not_from_the_marker_tilt():
 
 
 def test_frame_size_mismatch_is_an_error_naming_both_sizes():
-    perception = Perception(profile())
+    perception = build_perception(profile())
     small = records.Frame(np.zeros((240, 320), np.uint8), 0.0, 0)
     with pytest.raises(CalibrationError, match=r"320x240.*640x480"):
         perception.process(small)
 
 
 def test_colour_frames_are_accepted():
-    perception = Perception(profile())
+    perception = build_perception(profile())
     f = frame(drone_at(0.0, 0.0, 40.0, 10.0))
     colour = records.Frame(cv2.cvtColor(f.image, cv2.COLOR_GRAY2BGR), f.capture_time_s, f.index)
     assert perception.process(colour).by_marker()["large"]
 
 
 async def test_process_is_safe_from_worker_threads():
-    perception = Perception(profile())
+    perception = build_perception(profile())
     frames = [frame(drone_at(1.0 * k, 0.0, 50.0, 5.0 * k), index=k) for k in range(6)]
     results = await asyncio.gather(*(asyncio.to_thread(perception.process, f) for f in frames))
     for f, r in zip(frames, results):

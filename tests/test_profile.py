@@ -11,6 +11,7 @@ from groundstation.profile import (
     Profile,
     ProfileError,
     load_profile,
+    profile_from_dict,
     profile_schema,
 )
 
@@ -94,8 +95,14 @@ def test_profile_check_command(tmp_path, capsys):
 
 
 def test_unknown_top_level_section_lists_nothing_silently():
-    with pytest.raises(ProfileError, match="plannner"):
-        from groundstation.profile import profile_from_dict
-
-        profile_from_dict({"plannner": {}})
-    assert isinstance(Profile(), Profile)
+    """An unknown section is never dropped silently: it is refused by name, with the closest
+    section suggested, or the settable sections listed when none is close."""
+    with pytest.raises(ProfileError) as info:
+        profile_from_dict({"plannner": {"search_time_s": 5}})
+    assert info.value.problems == ["plannner: unknown key; did you mean 'planner'?"]
+    with pytest.raises(ProfileError) as info:
+        profile_from_dict({"zzz": {}})
+    (problem,) = info.value.problems
+    known = problem.split("known keys here: ", 1)[1].split(", ")
+    assert problem.startswith("zzz: unknown key;")
+    assert known == sorted(Profile.model_fields.keys() - {"base_dir"})  # not the internal one

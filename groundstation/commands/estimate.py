@@ -11,6 +11,7 @@ could be processed (read, and of the calibrated size, whether or not the target 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -67,9 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _floats(values: Any, digits: int) -> Any:
-    import numpy as np
-
-    return np.round(np.asarray(values, dtype=float), digits).tolist()
+    """A numpy array (corners, rvec, tvec) as rounded nested lists for JSON."""
+    return values.astype(float).round(digits).tolist()
 
 
 def _error_dict(error: Any) -> dict[str, float] | None:
@@ -79,20 +79,20 @@ def _error_dict(error: Any) -> dict[str, float] | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
     import cv2
 
     from groundstation import records
+    from groundstation.assembly import build_perception
     from groundstation.estimation.merge import merge_pair
     from groundstation.profile import ProfileError, load_profile
     from groundstation.vision.calibration import CalibrationError, load_calibration
-    from groundstation.vision.perception import Perception
 
     try:
         profile = load_profile(args.profile)
         calibration = load_calibration(args.calibration or profile.calibration_path)
-        perception = Perception(profile, calibration=calibration)
+        perception = build_perception(profile, calibration)
     except (ProfileError, CalibrationError) as exc:
         print(f"groundstation estimate: {exc}", file=sys.stderr)
         return 2

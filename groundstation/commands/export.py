@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from groundstation.commands.logs import add_logs_dir_argument, open_run_arg
+from groundstation.commands.logs import add_logs_dir_argument
 
 NAME = "export"
 HELP = "Export a run to MCAP (opens in Foxglove) and/or an MP4 with the detections drawn."
@@ -31,49 +31,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_logs_dir_argument(parser)
 
 
-def _export_mp4(log, path: Path) -> int:
-    import cv2
-
-    from groundstation.logbook.drawing import draw_detections
-    from groundstation.records import FrameDetections
-
-    detections = {d.frame_index: d for d in log.records(FrameDetections)}
-    fps = log.profile.camera.frame_rate_hz if log.profile is not None else 30.0
-    writer = None
-    n = 0
-    try:
-        for frame in log.frames():
-            canvas = draw_detections(frame.image, detections.get(frame.index))
-            if writer is None:
-                h, w = canvas.shape[:2]
-                writer = cv2.VideoWriter(
-                    str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h)
-                )
-                if not writer.isOpened():
-                    raise OSError(f"{path}: OpenCV cannot open an mp4v writer")
-            writer.write(canvas)
-            n += 1
-    finally:
-        if writer is not None:
-            writer.release()
-    return n
-
-
 def run(args: argparse.Namespace) -> int:
-    from groundstation.logbook.reader import RunNotFoundError
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
+    from groundstation.assembly import run_profile
+    from groundstation.logbook.export_mcap import export_mcap
+    from groundstation.logbook.export_mp4 import export_mp4
+    from groundstation.logbook.reader import RunNotFoundError, find_run
+    from groundstation.profile import ProfileError
 
     if args.mcap is None and args.mp4 is None:
         print("export: give --mcap FILE and/or --mp4 FILE", file=sys.stderr)
         return 2
     try:
-        log = open_run_arg(args)
+        log = find_run(args.run, args.logs_dir)
     except RunNotFoundError as exc:
         print(exc, file=sys.stderr)
         return 2
+    try:
+        profile = run_profile(log)
+    except ProfileError:
+        profile = None  # the export needs only its camera rate and gear: defaults then
     if args.mcap is not None:
-        from groundstation.logbook.export_mcap import export_mcap
-
-        counts = export_mcap(log, args.mcap, images=not args.no_images)
+        gear_b_m = profile.gear.position_m if profile is not None else (0.0, 0.0, 0.0)
+        counts = export_mcap(log, args.mcap, images=not args.no_images, gear_b_m=gear_b_m)
         print(f"{args.mcap}: {sum(counts.values())} messages on {len(counts)} topics")
         for topic, n in sorted(counts.items()):
             print(f"  {topic:<32} {n}")
@@ -83,8 +64,9 @@ def run(args: argparse.Namespace) -> int:
                 f"{log.path}: no recorded frames (logbook.record_frames was off)", file=sys.stderr
             )
             return 2
+        fps_hz = profile.camera.frame_rate_hz if profile is not None else 30.0
         try:
-            n = _export_mp4(log, args.mp4)
+            n = export_mp4(log, args.mp4, fps_hz)
         except OSError as exc:
             print(exc, file=sys.stderr)
             return 2

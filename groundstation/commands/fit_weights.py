@@ -9,6 +9,7 @@ the file as it was.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -51,85 +52,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", type=Path, metavar="FILE", help="Also write the figures as JSON.")
 
 
-def _edited_text(text: str, weights: dict[str, float]) -> str:
-    """The TOML text with its ``[estimation.weights]`` table replaced (or appended).
-
-    Editing the text keeps the file's comments and layout, which a parse-and-dump would lose;
-    the caller checks that the edit parses to exactly the intended data.
-    """
-    import re
-
-    body = "".join(f"{k} = {float(v)!r}\n" for k, v in weights.items())
-    lines = text.splitlines(keepends=True)
-    header = re.compile(r"^\s*\[\s*estimation\s*\.\s*weights\s*\]\s*(#.*)?$")
-    start = next((i for i, ln in enumerate(lines) if header.match(ln.rstrip("\r\n"))), None)
-    if start is None:
-        sep = "" if not text or text.endswith("\n") else "\n"
-        return f"{text}{sep}\n[estimation.weights]\n{body}"
-    end = start + 1
-    while end < len(lines) and not lines[end].lstrip().startswith("["):
-        end += 1
-    # Keep trailing blank/comment lines that belong before the next table.
-    keep_from = end
-    while keep_from > start + 1 and (
-        not lines[keep_from - 1].strip() or lines[keep_from - 1].lstrip().startswith("#")
-    ):
-        keep_from -= 1
-    return "".join(lines[: start + 1]) + body + "".join(lines[keep_from:])
-
-
-def write_weights(path: Path, weights: dict[str, float]) -> None:
-    """Set ``[estimation.weights]`` in the TOML at ``path``, keep everything else, validate.
-
-    The new text is validated with the profile loader before it replaces the file, so a
-    failure leaves the original untouched.
-    """
-    import os
-    import tempfile
-    import tomllib
-
-    import tomli_w
-
-    from groundstation.profile import load_profile
-
-    text = path.read_text(encoding="utf-8") if path.exists() else ""
-    data = tomllib.loads(text) if text else {"name": path.stem}
-    estimation = data.setdefault("estimation", {})
-    if not isinstance(estimation, dict):
-        raise ValueError(f"{path}: 'estimation' is not a table")  # noqa: TRY004 - bad file
-    estimation["weights"] = {k: float(v) for k, v in weights.items()}
-    new_text = _edited_text(text, weights) if text else tomli_w.dumps(data)
-    try:
-        same = tomllib.loads(new_text) == data
-    except tomllib.TOMLDecodeError:
-        same = False
-    if not same:  # an unusual layout (e.g. inline tables): fall back to a clean dump
-        new_text = tomli_w.dumps(data)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".toml", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(new_text)
-        load_profile(tmp)  # raises ProfileError naming the key if the result is unusable
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def run(args: argparse.Namespace) -> int:
-    import json
-
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
     from groundstation.estimation.fit import AXES, FitInputError, fit_weights, read_inputs
     from groundstation.estimation.settings import MergeWeights
-    from groundstation.profile import ProfileError, load_profile
+    from groundstation.logbook.reader import open_run
+    from groundstation.profile import ProfileError, load_profile, write_table
 
     markers = tuple(m.strip() for m in args.markers.split(","))
     if len(markers) != 2 or not all(markers):
         print(f"--markers {args.markers!r}: give two names, LARGE,SMALL", file=sys.stderr)
         return 2
     try:
-        samples, counts = read_inputs(args.inputs, markers)  # type: ignore[arg-type]
+        samples, counts = read_inputs(
+            args.inputs,
+            (markers[0], markers[1]),
+            # Run folders are read through the logbook (estimation does not know it).
+            run_records=lambda run: open_run(run).records("EstimateRecord"),
+        )
     except FitInputError as exc:
         print(f"fit-weights: {exc}", file=sys.stderr)
         return 1
@@ -161,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"\nnot written (add --write to set [estimation.weights] in {args.out}): {summary}")
         return 0
     try:
-        write_weights(args.out, fitted.model_dump())
+        write_table(args.out, "estimation.weights", fitted.model_dump())
     except (ProfileError, ValueError, OSError) as exc:
         print(f"fit-weights: not written: {exc}", file=sys.stderr)
         return 1

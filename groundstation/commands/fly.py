@@ -3,8 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
+import functools
+import logging
+import signal
 import sys
+from collections.abc import Awaitable, Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from groundstation.bus import TelemetryBus
+    from groundstation.live.foxglove_view import LiveView
+    from groundstation.pipeline import Pipeline
+    from groundstation.summary import RunSummary
 
 NAME = "fly"
 HELP = "Fly a whole perch: --sim for a dry run on the built-in simulator, --uri for a real drone."
@@ -66,56 +78,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         )
 
 
-def _parse_value(text: str):
-    import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        if "," in text:
-            return [_parse_value(t) for t in text.split(",")]
-        return text
-
-
-def apply_overrides(profile, overrides: dict[str, object]):
-    """Apply dotted-key overrides through validation (errors name the key and value)."""
-    from groundstation.profile import profile_from_dict
-
-    data = profile.model_dump(mode="json")
-    for key, value in overrides.items():
-        node = data
-        parts = key.split(".")
-        for part in parts[:-1]:
-            if not isinstance(node.get(part), dict):
-                node[part] = {}
-            node = node[part]
-        node[parts[-1]] = value
-    return profile_from_dict(data, "command line", base_dir=profile.base_dir)
+def profile_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The arguments of ``groundstation.profile.load_with_overrides`` these flags ask for."""
+    return {
+        "path": args.profile,
+        "sim_profile": args.sim_profile,
+        "assignments": _assignments(args),
+        "overrides": _typed_overrides(args),
+    }
 
 
-def build_profile(args: argparse.Namespace):
-    import tomllib
+def _assignments(args: argparse.Namespace) -> list[str]:
+    """The simulator flags and every ``--set``, as ``KEY=VALUE`` text (later ones win)."""
+    flags = [
+        f"{key}={value}"
+        for flag, (key, _, _) in SIM_FLAGS.items()
+        if (value := getattr(args, flag, None)) is not None
+    ]
+    return flags + list(args.set)
 
-    from groundstation.profile import ProfileError, find_profile, load_profile
 
-    profile = load_profile(args.profile)
+def _typed_overrides(args: argparse.Namespace) -> dict[str, object]:
     overrides: dict[str, object] = {}
-    if args.sim_profile:
-        sim_path = find_profile(args.sim_profile)
-        try:
-            sim_table = tomllib.loads(sim_path.read_text(encoding="utf-8")).get("sim", {})
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ProfileError(sim_path, [str(exc)]) from None
-        overrides.update({f"sim.{k}": v for k, v in sim_table.items()})
-    for flag, (key, _, _) in SIM_FLAGS.items():
-        value = getattr(args, flag, None)
-        if value is not None:
-            overrides[key] = _parse_value(value)
-    for item in args.set:
-        if "=" not in item:
-            raise ProfileError("command line", [f"--set {item!r}: expected KEY=VALUE"])
-        key, value = item.split("=", 1)
-        overrides[key.strip()] = _parse_value(value.strip())
     if args.seed is not None:
         overrides["sim.seed"] = args.seed
     if args.time_scale is not None:
@@ -124,27 +108,40 @@ def build_profile(args: argparse.Namespace):
         overrides["radio.uri"] = args.uri
     if args.no_log:
         overrides["logbook.enabled"] = False
-    return apply_overrides(profile, overrides) if overrides else profile
+    return overrides
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
-    import logging
-
-    from groundstation.profile import ProfileError
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
+    from groundstation.assembly import build_pipeline
+    from groundstation.errors import GroundStationError
+    from groundstation.headless import format_summary, run_headless
+    from groundstation.profile import load_with_overrides
+    from groundstation.vocabulary import Outcome
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     try:
-        profile = build_profile(args)
-    except ProfileError as exc:
+        profile = load_with_overrides(**profile_options(args))
+        pipeline = build_pipeline(profile, uri=None if args.sim else args.uri, simulate=args.sim)
+    except GroundStationError as exc:  # a profile, calibration or world that cannot be used
         print(exc, file=sys.stderr)
         return 2
-    use_dashboard = not args.headless and sys.stdin.isatty() and sys.stdout.isatty()
-    from groundstation.errors import GroundStationError
+    runner: Callable[[Pipeline], Awaitable[RunSummary]] = run_headless
+    if not args.headless and sys.stdin.isatty() and sys.stdout.isatty():
+        from groundstation.dashboard.run import run_dashboard  # textual only when it is shown
 
+        runner = run_dashboard
+    live_view: Callable[[TelemetryBus], LiveView] | None = None
+    if args.foxglove is not None:
+        from groundstation.live.foxglove_view import LiveView  # the `live` extra, when asked for
+
+        live_view = functools.partial(
+            LiveView, port=args.foxglove, gear_b_m=profile.gear.position_m
+        )
     try:
-        summary = asyncio.run(_fly(profile, args, use_dashboard))
-    except GroundStationError as exc:
+        summary = asyncio.run(_fly(pipeline, runner, live_view))
+    except GroundStationError as exc:  # the live view could not start (its port is taken...)
         if type(exc).__name__ != "LiveViewError":
             raise
         print(f"groundstation fly: {exc}", file=sys.stderr)
@@ -152,63 +149,35 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("interrupted: the drone was landed (see the log)", file=sys.stderr)
         return 130
-    from groundstation.headless import format_summary
-
     print(format_summary(summary))
     if args.summary_json:
         summary.write_json(args.summary_json)
-    from groundstation.vocabulary import Outcome
-
     interrupted = summary.interrupted and summary.outcome != Outcome.PERCHED
     return 130 if interrupted else summary.exit_status
 
 
-async def _fly(profile, args, use_dashboard: bool):
-    import asyncio
-    import signal
-
-    from groundstation.pipeline import Pipeline
-
-    pipeline = Pipeline(profile, uri=None if args.sim else args.uri, simulate=bool(args.sim))
+async def _fly(
+    pipeline: Pipeline,
+    runner: Callable[[Pipeline], Awaitable[RunSummary]],
+    live_view: Callable[[TelemetryBus], LiveView] | None = None,
+) -> RunSummary:
     loop = asyncio.get_running_loop()
     try:  # Ctrl+C lands through the planner (a second one is an emergency stop)
         loop.add_signal_handler(signal.SIGINT, pipeline.interrupt)
     except (NotImplementedError, RuntimeError):
         pass
     live_task = None
-    if getattr(args, "foxglove", None) is not None:
-        from groundstation.live.foxglove_view import LiveView
-
-        live = LiveView(pipeline.bus, port=args.foxglove, gear_b_m=profile.gear.position_m)
+    if live_view is not None:
+        try:
+            live = live_view(pipeline.bus)
+        except BaseException:
+            pipeline.rig.release()  # never flown: forget its simulated world
+            raise
         print(f"live view: open {live.url} in Foxglove", file=sys.stderr)
         live_task = asyncio.create_task(live.run())
     try:
-        return await _fly_inner(pipeline, use_dashboard)
+        return await runner(pipeline)
     finally:
         if live_task is not None:
             live_task.cancel()
-            try:
-                await live_task
-            except asyncio.CancelledError:
-                pass
-
-
-async def _fly_inner(pipeline, use_dashboard: bool):
-    import asyncio
-
-    if use_dashboard:
-        from groundstation.dashboard.run import run_dashboard
-
-        return await run_dashboard(pipeline)
-    from groundstation.headless import ProgressPrinter
-
-    printer = ProgressPrinter(pipeline.bus, pipeline.clock)
-    printer_task = asyncio.create_task(printer.run())
-    try:
-        return await pipeline.run(autostart=True)
-    finally:
-        printer_task.cancel()
-        try:
-            await printer_task
-        except asyncio.CancelledError:
-            pass
+            await asyncio.wait({live_task})

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from groundstation.commands.logs import add_logs_dir_argument, open_run_arg
+from groundstation.commands.logs import add_logs_dir_argument
 
 NAME = "plot"
 HELP = "Write PNG figures of a run: raw vs filtered errors, stage, trajectory, phase timeline."
@@ -27,11 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
     from groundstation.logbook.plots import PlotError, plot_run
-    from groundstation.logbook.reader import RunNotFoundError
+    from groundstation.logbook.reader import RunNotFoundError, find_run
 
     try:
-        log = open_run_arg(args)
+        log = find_run(args.run, args.logs_dir)
         out = args.out or (log.path / "plots")
         written = plot_run(log, out)
     except (RunNotFoundError, PlotError) as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -25,8 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
     from groundstation.profile import (
         PROFILES_DIR,
         ProfileError,
@@ -41,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:12s} {PROFILES_DIR / (name + '.toml')}")
         return 0
     if args.profile_command == "copy":
-        return _copy(args.name, args.dest)
+        return _copy(args.name, args.dest, PROFILES_DIR, shipped_profile_names())
     if args.profile_command == "schema":
         text = json.dumps(profile_schema(), indent=2) + "\n"
         if args.out:
@@ -79,21 +80,19 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
-def _copy(name: str, dest: Path) -> int:
+def _copy(name: str, dest: Path, profiles_dir: Path, shipped: list[str]) -> int:
     """Write a shipped profile to ``dest`` with its calibration path made absolute (the copy
     lives elsewhere, the calibration file stays in the package)."""
-    from groundstation.profile import PROFILES_DIR, shipped_profile_names
-
-    source = PROFILES_DIR / f"{name}.toml"
-    if name not in shipped_profile_names():
-        known = ", ".join(shipped_profile_names())
+    source = profiles_dir / f"{name}.toml"
+    if name not in shipped:
+        known = ", ".join(shipped)
         print(f"{name!r}: no such shipped profile (shipped: {known})", file=sys.stderr)
         return 2
     if dest.exists():
         print(f"{dest}: already exists; not overwritten", file=sys.stderr)
         return 2
     text = source.read_text(encoding="utf-8")
-    calibration_dir = (PROFILES_DIR / "calibration").as_posix()
+    calibration_dir = (profiles_dir / "calibration").as_posix()
     text = text.replace('calibration = "calibration/', f'calibration = "{calibration_dir}/')
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)

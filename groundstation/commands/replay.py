@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from groundstation.commands.logs import add_logs_dir_argument, open_run_arg
+from groundstation.commands.logs import add_logs_dir_argument
 
 NAME = "replay"
 HELP = (
@@ -52,22 +52,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from groundstation.logbook.reader import RunNotFoundError
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
+    from groundstation.assembly import replay, run_profile
+    from groundstation.logbook.reader import RunNotFoundError, find_run
     from groundstation.logbook.replay import (
         ReplayError,
         iter_frame_source,
-        replay_run,
         write_estimates_jsonl,
         write_report_json,
     )
     from groundstation.profile import ProfileError, load_profile
 
     try:
-        log = open_run_arg(args)
+        log = find_run(args.run, args.logs_dir)
         profile = load_profile(args.profile) if args.profile else None
-        fps = (profile or log.profile).camera.frame_rate_hz if (profile or log.profile) else 30.0
-        frames = iter_frame_source(args.frames, fps) if args.frames else None
-        _, estimates, report = replay_run(log, profile, frames=frames, all_frames=args.all_frames)
+        frames = None
+        if args.frames:
+            try:
+                fps = (profile or run_profile(log)).camera.frame_rate_hz
+            except ProfileError:
+                fps = 30.0  # the replay itself then says why the run's profile is unusable
+            frames = iter_frame_source(args.frames, fps)
+        _, estimates, report = replay(log, profile, frames=frames, all_frames=args.all_frames)
     except (RunNotFoundError, ProfileError, ReplayError) as exc:
         print(exc, file=sys.stderr)
         return 2

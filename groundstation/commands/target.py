@@ -32,6 +32,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser).
     from groundstation.profile import ProfileError, load_profile
     from groundstation.vision.printable import PrintError, write_target
     from groundstation.vision.target import NestedTarget, TargetError

@@ -22,6 +22,7 @@ from textual.containers import Horizontal
 from textual.widgets import Footer, Header
 
 from groundstation.bus import Subscription, TelemetryBus
+from groundstation.clock import Clock
 from groundstation.dashboard.view import TelemetryView
 from groundstation.dashboard.widgets import EventLog, LinkHealthPanel, PhaseStrip, PoseErrorPanel
 from groundstation.records import (
@@ -42,12 +43,19 @@ log = logging.getLogger(__name__)
 
 
 class PipelineLike(Protocol):
-    """What the dashboard needs from :class:`groundstation.pipeline.Pipeline`."""
+    """What the dashboard needs from :class:`groundstation.pipeline.Pipeline` (read-only)."""
 
-    bus: TelemetryBus
-    state: PipelineState
-    clock: Any
-    profile: Any
+    @property
+    def bus(self) -> TelemetryBus: ...
+
+    @property
+    def state(self) -> PipelineState: ...
+
+    @property
+    def clock(self) -> Clock: ...
+
+    @property
+    def profile(self) -> Any: ...  # the dashboard, planner and camera sections are read
 
     def available_actions(self) -> frozenset[OperatorAction]: ...
 
@@ -91,7 +99,7 @@ class DashboardApp(App[RunSummary | None]):
     #middle LinkHealthPanel { width: 46; }
     EventLog { min-height: 5; }
     """
-    BINDINGS: ClassVar[list[Binding]] = [
+    BINDINGS: ClassVar[list[Binding | tuple[str, str] | tuple[str, str, str]]] = [
         Binding("c", "connect", "connect"),
         Binding("a", "arm", "arm"),
         Binding("s", "start", "start perch"),
@@ -120,7 +128,7 @@ class DashboardApp(App[RunSummary | None]):
         self.requests: list[tuple[str, bool]] = []  # every operator request and its answer
         self.refreshes = 0
         self._subs: list[Subscription] = []
-        self._pipeline_task: asyncio.Task | None = None
+        self._pipeline_task: asyncio.Task[None] | None = None
         self._quit_requested = False
         self._froze_gc = False
         self._shown_actions: frozenset[str] | None = None

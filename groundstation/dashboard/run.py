@@ -6,9 +6,11 @@ import contextlib
 import logging
 import sys
 from collections.abc import Iterator
+from typing import Any
 
 from groundstation.dashboard.app import DashboardApp, PipelineLike
 from groundstation.summary import RunSummary
+from groundstation.vocabulary import Outcome
 
 #: Loggers whose messages already reach the dashboard as bus events.
 ON_THE_BUS = ("groundstation.pipeline",)
@@ -57,7 +59,7 @@ def _logs_into(app: DashboardApp) -> Iterator[None]:
 
 
 async def run_dashboard(
-    pipeline: PipelineLike, *, autostart: bool = False, **run_options
+    pipeline: PipelineLike, *, autostart: bool = False, **run_options: Any
 ) -> RunSummary:
     """Run the pipeline under the dashboard and return its summary.
 
@@ -75,5 +77,5 @@ async def run_dashboard(
     if app.pipeline_error is not None:
         raise app.pipeline_error
     if summary is None:
-        return RunSummary(outcome="aborted", reason="dashboard closed before the run ended")
+        return RunSummary(outcome=Outcome.ABORTED, reason="dashboard closed before the run ended")
     return summary

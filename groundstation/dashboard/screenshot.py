@@ -1,31 +1,22 @@
-"""Export the dashboard as SVG during a simulated dry run (the picture in the README).
+"""Save the dashboard as SVG during a dry run (the picture in the README and docs).
 
-    python -m groundstation.dashboard.screenshot docs/dashboard.svg [--phase ascend] [--seed 0]
-
-Flies the real pipeline on the simulator from the dashboard's own keys (connect, arm, start),
-waits until the planner has spent ``--after`` seconds in ``--phase``, and saves the screen with
-Textual's ``save_screenshot``. The run is then brought to its end (quit lands first).
+``capture`` flies the pipeline it is given from the dashboard's own keys (connect, arm, start),
+waits until the planner has spent ``after_s`` seconds in ``phase``, and saves the screen with
+Textual's ``save_screenshot``; the run is then brought to its end (quit lands first). The
+command that builds the pipeline is ``groundstation screenshot`` (the dashboard builds nothing).
 """
 
 from __future__ import annotations
 
-import argparse
-import asyncio
-import sys
 import time
 from pathlib import Path
 
+from groundstation.dashboard.app import DashboardApp, PipelineLike
+
 
 async def capture(
-    out: Path, *, phase: str, after_s: float, seed: int, size: tuple[int, int]
+    pipeline: PipelineLike, out: Path, *, phase: str, after_s: float, size: tuple[int, int]
 ) -> str:
-    from groundstation.commands.fly import apply_overrides
-    from groundstation.dashboard.app import DashboardApp
-    from groundstation.pipeline import Pipeline
-    from groundstation.profile import load_profile
-
-    profile = apply_overrides(load_profile(None), {"logbook.enabled": False, "sim.seed": seed})
-    pipeline = Pipeline(profile, simulate=True, seed=seed)
     app = DashboardApp(pipeline)
     async with app.run_test(size=size) as pilot:
         for key, action, state in (
@@ -52,26 +43,3 @@ async def capture(
         await pilot.press("q")  # lands first
     await app.finish_pipeline()
     return path
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("out", type=Path)
-    parser.add_argument("--phase", default="ascend")
-    parser.add_argument("--after", type=float, default=2.0, help="seconds into the phase")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--size", default="120x36", help="terminal COLSxROWS")
-    args = parser.parse_args(argv)
-    cols, rows = (int(v) for v in args.size.lower().split("x"))
-    print(
-        asyncio.run(
-            capture(
-                args.out, phase=args.phase, after_s=args.after, seed=args.seed, size=(cols, rows)
-            )
-        )
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -8,15 +8,19 @@ are wrapped, so pairs near +-180 deg fit like any other.
 
 Inputs are paired raw per-marker errors and ground truth, from a CSV (documented in
 docs/estimation.md; truth from the simulator or motion capture) or from flight logs
-(``<run>/estimates.jsonl``, one estimate record per line).
+(``<run>/estimates.jsonl``, one estimate record per line). This module reads plain files only:
+the command (``groundstation fit-weights``) opens run folders with the logbook and hands their
+estimate records over (``read_inputs(..., run_records=...)``), so estimation never depends on
+the logbook.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,7 +29,7 @@ import numpy as np
 
 from groundstation.errors import GroundStationError
 from groundstation.estimation.settings import MergeWeights
-from groundstation.frames import wrap_deg_array
+from groundstation.frames import PoseError, wrap_deg_array
 
 __all__ = [
     "AXES",
@@ -136,7 +140,8 @@ def residual_rms(samples: PairedSamples, weights: np.ndarray) -> np.ndarray:
     u, d = _regressors(samples)
     r = d - np.asarray(weights, float)[None, :] * u
     r[:, 3] = wrap_deg_array(r[:, 3])
-    return np.sqrt(np.mean(r * r, axis=0))
+    rms: np.ndarray = np.sqrt(np.mean(r * r, axis=0))
+    return rms
 
 
 @dataclass(frozen=True)
@@ -236,7 +241,7 @@ def read_csv(path: Path, markers: tuple[str, str] = ("large", "small")) -> Paire
     missing = [c for c in needed if c not in header]
     if truth_prefix is None:
         missing += [f"{_TRUTH_PREFIXES[0]}_* or {_TRUTH_PREFIXES[1]}_*"]
-    if missing:
+    if missing or truth_prefix is None:
         raise FitInputError(
             f"{path}: missing CSV column(s) {', '.join(missing)}; expected e.g. "
             f"{', '.join(needed[:4])}, ..., {', '.join(_columns('truth'))}"
@@ -288,7 +293,7 @@ def _error_array(obj: Any) -> np.ndarray | None:
     return a if np.all(np.isfinite(a)) else None
 
 
-def _estimate_payload(obj: Any) -> dict | None:
+def _estimate_payload(obj: Any) -> dict[str, Any] | None:
     """The estimate record inside a log line: bare, or wrapped as {kind/type, data/record}."""
     if not isinstance(obj, dict):
         return None
@@ -332,9 +337,6 @@ def samples_from_records(
 
 def _record_to_dict(rec: Any) -> Any:
     """EstimateRecord (or similar dataclass) to the JSON-like dict the log would hold."""
-    import dataclasses
-
-    from groundstation.frames import PoseError
 
     def conv(v: Any) -> Any:
         if isinstance(v, PoseError):
@@ -373,23 +375,31 @@ def read_estimates_jsonl(
     return samples_from_records(_iter_jsonl(Path(path)), markers)
 
 
-def _read_run_with_logbook(run: Path, markers: tuple[str, str]) -> PairedSamples | None:
-    """Estimate records of a run folder through the logbook's reader (None if unavailable)."""
-    try:
-        from groundstation.logbook.reader import open_run
-    except ImportError:
-        return None
-    try:
-        log = open_run(run)
-        return samples_from_records(log.records("EstimateRecord"), markers)
-    except (OSError, ValueError):  # a layout this reader does not know: read the JSONL directly
-        return None
+#: Reads a run folder's estimate records (the command passes the logbook's reader).
+RunRecords = Callable[[Path], Iterable[Any]]
+
+
+def _read_run(run: Path, markers: tuple[str, str], run_records: RunRecords | None) -> PairedSamples:
+    """A run folder's samples: through ``run_records`` when given, else its estimates.jsonl."""
+    if run_records is not None:
+        try:
+            samples = samples_from_records(run_records(run), markers)
+        except (OSError, ValueError):  # a layout that reader does not know: read the JSONL
+            samples = None
+        if samples is not None and len(samples):
+            return samples
+    return read_estimates_jsonl(run / "estimates.jsonl", markers)
 
 
 def read_inputs(
-    paths: Iterable[Path], markers: tuple[str, str] = ("large", "small")
+    paths: Iterable[Path],
+    markers: tuple[str, str] = ("large", "small"),
+    run_records: RunRecords | None = None,
 ) -> tuple[PairedSamples, list[tuple[Path, int]]]:
-    """All paired samples from CSV files, JSONL files and run folders; per-source counts."""
+    """All paired samples from CSV files, JSONL files and run folders; per-source counts.
+
+    A folder is searched for run folders (those holding ``estimates.jsonl``); each is read with
+    ``run_records`` (a run folder -> its estimate records) when given, else line by line."""
     parts: list[PairedSamples] = []
     counts: list[tuple[Path, int]] = []
     for raw in paths:
@@ -399,9 +409,7 @@ def read_inputs(
             if not runs:
                 raise FitInputError(f"{p}: no estimates.jsonl in this folder or below it")
             for run in runs:
-                s = _read_run_with_logbook(run, markers)
-                if s is None or len(s) == 0:
-                    s = read_estimates_jsonl(run / "estimates.jsonl", markers)
+                s = _read_run(run, markers, run_records)
                 parts.append(s)
                 counts.append((run, len(s)))
         elif p.is_file():

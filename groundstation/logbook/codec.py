@@ -69,7 +69,8 @@ def encode(record: Any) -> dict[str, Any]:
 
 
 def _encode_fields(obj: Any) -> dict[str, Any]:
-    return {f.name: encode_value(getattr(obj, f.name)) for f in _fields(type(obj))}
+    cls: type = type(obj)
+    return {f.name: encode_value(getattr(obj, f.name)) for f in _fields(cls)}
 
 
 def encode_value(value: Any) -> Any:
@@ -199,7 +200,7 @@ def _names(options: list[Any]) -> str:
 
 
 @functools.cache
-def _fields(cls: type) -> tuple[dataclasses.Field, ...]:
+def _fields(cls: type) -> tuple[dataclasses.Field[Any], ...]:
     return dataclasses.fields(cls)
 
 
@@ -214,7 +215,11 @@ def _tagged_types() -> frozenset[type]:
     tagged: set[type] = set()
     for cls in RECORD_TYPES.values():
         for hint in _hints(cls).values():
-            options = [a for a in _flatten_union(hint) if dataclasses.is_dataclass(a)]
+            options = [
+                a
+                for a in _flatten_union(hint)
+                if isinstance(a, type) and dataclasses.is_dataclass(a)
+            ]
             if len(options) > 1:
                 tagged.update(options)
     return frozenset(tagged)

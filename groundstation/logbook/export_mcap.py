@@ -32,7 +32,9 @@ from typing import Any
 import numpy as np
 
 from groundstation.logbook import foxglove_schemas, layout
-from groundstation.logbook.codec import RECORD_TYPES, json_safe
+
+# _hints: one type-hint cache for codec and schema; _TAGGED: the records tagged with their type.
+from groundstation.logbook.codec import _TAGGED, RECORD_TYPES, _hints, json_safe
 from groundstation.logbook.reader import RunLog
 
 __all__ = ["ANNOTATION_TOPIC", "IMAGE_TOPIC", "export_mcap", "json_schema_for", "topic_for"]
@@ -67,8 +69,6 @@ def json_schema_for(cls: type) -> dict[str, Any]:
 
 
 def _object_schema(cls: type, top: bool = False) -> dict[str, Any]:
-    from groundstation.logbook.codec import _hints  # one type-hint cache for codec and schema
-
     hints = _hints(cls)
     props: dict[str, Any] = {}
     if top:
@@ -115,8 +115,6 @@ def _type_schema(hint: Any) -> dict[str, Any]:
         return {"type": "string", "enum": [m.value for m in hint]}
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         schema = _object_schema(hint)
-        from groundstation.logbook.codec import _TAGGED
-
         if hint in _TAGGED:
             schema["properties"] = {"type": {"const": hint.__name__}, **schema["properties"]}
         return schema
@@ -274,8 +272,18 @@ def _timed_lines(run: RunLog, stream: str) -> Iterator[tuple[float, int, str, di
             yield float(t), n, stream, data
 
 
-def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str, int]:
-    """Write ``out_path``; returns messages per topic. Streams are merged in time order."""
+def export_mcap(
+    run: RunLog,
+    out_path: Path,
+    *,
+    images: bool = True,
+    gear_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> dict[str, int]:
+    """Write ``out_path``; returns messages per topic. Streams are merged in time order.
+
+    ``gear_b_m``: the run's perch gear in the body frame (its profile's ``gear.position_m``,
+    which the caller reads: the logbook does not load profiles), to place the target estimate.
+    """
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import Writer
 
@@ -316,7 +324,7 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
             )
             counts[topic] += 1
 
-        gear = tuple(run.profile.gear.position_m) if run.profile is not None else (0.0, 0.0, 0.0)
+        gear = tuple(float(v) for v in gear_b_m)
         latest: dict[str, dict[str, Any]] = {}  # newest DroneState, for the target estimate
         iterators = [_timed_lines(run, s) for s in sources]
         if images and run.has_frames:
@@ -370,5 +378,5 @@ def export_mcap(run: RunLog, out_path: Path, *, images: bool = True) -> dict[str
         ):
             if name and (run.path / name).is_file():
                 writer.add_attachment(now_ns, now_ns, name, media, (run.path / name).read_bytes())
-        writer.finish()
+        writer.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish has no hints
     return dict(counts)

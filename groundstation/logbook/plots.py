@@ -8,8 +8,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
+from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 
 from groundstation.errors import GroundStationError
 from groundstation.logbook.reader import RunLog
@@ -53,9 +57,7 @@ class _RunData:
     title: str
 
 
-def _figure(width_in: float, height_in: float):
-    from matplotlib.figure import Figure
-
+def _figure(width_in: float, height_in: float) -> Figure:
     return Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
 
 
@@ -99,7 +101,7 @@ def _spans(mask: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
     return spans
 
 
-def _shade(ax, spans: list[tuple[float, float]], colour: str, label: str | None) -> None:
+def _shade(ax: Any, spans: list[tuple[float, float]], colour: str, label: str | None) -> None:
     for k, (a, b) in enumerate(spans):
         ax.axvspan(a, b, color=colour, alpha=0.45, lw=0, label=label if k == 0 else None)
 
@@ -192,8 +194,6 @@ def _stage_figure(data: _RunData, out: Path) -> Path:
                 ax_markers.barh(
                     row, b - a, left=a, height=0.7, color=status_colours[code], label=label
                 )
-    from matplotlib.patches import Patch
-
     handles, labels = ax_markers.get_legend_handles_labels()
     unique = dict(zip(labels, handles))
     unique["no frame processed"] = Patch(facecolor="white", edgecolor="0.5")
@@ -280,7 +280,7 @@ def _trajectory_figure(data: _RunData, out: Path) -> Path:
 
 
 def _phase_spans(data: _RunData) -> list[tuple[str, float, float]]:
-    spans = []
+    spans: list[tuple[str, float, float]] = []
     for k, change in enumerate(data.phases):
         end = data.phases[k + 1].time_s if k + 1 < len(data.phases) else data.t_end_s
         spans.append((change.phase, change.time_s - data.t0_s, end - data.t0_s))
@@ -288,8 +288,6 @@ def _phase_spans(data: _RunData) -> list[tuple[str, float, float]]:
 
 
 def _phases_figure(data: _RunData, out: Path) -> Path:
-    from matplotlib import colormaps
-
     fig = _figure(11, 7)
     ax_gantt, ax_z, ax_err = fig.subplots(
         3, 1, sharex=True, gridspec_kw={"height_ratios": [2.2, 1.5, 1.5]}

@@ -3,7 +3,9 @@
 The reader never crashes on a log cut short: a process killed mid-write leaves at most one
 partial last line per stream, which is skipped and reported in ``RunLog.truncated``; any other
 undecodable line is skipped and reported in ``RunLog.problems``. A killed run has no
-summary.json (``RunLog.summary is None``).
+summary.json (``RunLog.summary is None``). The run's profile copy is at ``RunLog.profile_path``;
+loading it is the composition layer's job (``groundstation.assembly.run_profile``): the logbook
+knows no subsystem's settings.
 """
 
 from __future__ import annotations
@@ -13,21 +15,22 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from groundstation.errors import GroundStationError
+from groundstation.frames import PoseError
 from groundstation.logbook import layout
 from groundstation.logbook.codec import CodecError, decode, decode_as
+from groundstation.logbook.settings import LogbookSettings
 from groundstation.records import Frame
-
-if TYPE_CHECKING:
-    from groundstation.profile import Profile
 
 __all__ = [
     "LineProblem",
     "RunInfo",
     "RunLog",
     "RunNotFoundError",
+    "default_directory",
+    "find_run",
     "list_runs",
     "open_run",
     "resolve_run",
@@ -58,9 +61,6 @@ class RunLog:
         self._problems: dict[tuple[str, int], LineProblem] = {}
         self.meta: dict[str, Any] = self._read_json(layout.META_FILE) or {}
         self.summary: dict[str, Any] | None = self._read_json(layout.SUMMARY_FILE)
-        self.profile: Profile | None = None
-        self.profile_error: str | None = None
-        self._load_profile()
         #: stream -> the partial last line that was skipped (a killed process).
         self.truncated: dict[str, LineProblem] = {}
         for stream in self.streams():
@@ -84,6 +84,11 @@ class RunLog:
         return bool(self.meta.get("simulated"))
 
     @property
+    def profile_path(self) -> Path:
+        """The copy of the profile the run flew with (it may be missing in a damaged run)."""
+        return self.path / layout.PROFILE_FILE
+
+    @property
     def problems(self) -> list[LineProblem]:
         """Lines skipped so far (truncated last lines included), in stream/line order."""
         merged = dict(self._problems)
@@ -101,18 +106,6 @@ class RunLog:
             self._problems[(name, 0)] = LineProblem(name, 0, f"unreadable: {exc}")
             return None
         return data if isinstance(data, dict) else None
-
-    def _load_profile(self) -> None:
-        from groundstation.profile import ProfileError, load_profile
-
-        path = self.path / layout.PROFILE_FILE
-        if not path.is_file():
-            self.profile_error = f"{path}: missing"
-            return
-        try:
-            self.profile = load_profile(path)
-        except ProfileError as exc:
-            self.profile_error = str(exc)
 
     # ---- streams --------------------------------------------------------------------------
 
@@ -205,8 +198,6 @@ class RunLog:
 
     def frames(self) -> Iterator[Frame]:
         """Recorded frames, decoded exactly as captured; unreadable files are skipped."""
-        from groundstation.frames import PoseError
-
         for number, entry in enumerate(self.frame_entries(), start=1):
             try:
                 image = _load_image(self.path / entry["file"])
@@ -291,6 +282,11 @@ class RunInfo:
     frames_recorded: int | None
 
 
+def default_directory() -> Path:
+    """Where runs are written unless a profile says otherwise (the logbook section's default)."""
+    return LogbookSettings().directory
+
+
 def _is_run(path: Path) -> bool:
     return path.is_dir() and (path / layout.META_FILE).is_file()
 
@@ -330,12 +326,15 @@ def _json_or_none(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
-def resolve_run(run: str | Path, directory: Path | str) -> Path:
-    """A run folder from a path, a name under ``directory``, a unique prefix or "latest"."""
+def resolve_run(run: str | Path, directory: Path | str | None = None) -> Path:
+    """A run folder from a path, a name under ``directory``, a unique prefix or "latest".
+
+    ``directory`` defaults to the logbook's default folder (``logbook.directory``, ``logs/``).
+    """
     candidate = Path(run).expanduser()
     if _is_run(candidate):
         return candidate
-    root = Path(directory)
+    root = Path(directory) if directory is not None else default_directory()
     if _is_run(root / str(run)):
         return root / str(run)
     runs = [p for p in sorted(root.iterdir()) if _is_run(p)] if root.is_dir() else []
@@ -356,3 +355,8 @@ def resolve_run(run: str | Path, directory: Path | str) -> Path:
 def open_run(path: Path | str) -> RunLog:
     """Open a run folder for reading (never fails on truncated streams; see RunLog.truncated)."""
     return RunLog(Path(path))
+
+
+def find_run(run: str | Path, directory: Path | str | None = None) -> RunLog:
+    """Open the run a RUN argument names (see :func:`resolve_run`)."""
+    return open_run(resolve_run(run, directory))

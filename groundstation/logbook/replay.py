@@ -14,6 +14,9 @@ measurement either. A processed frame with a measurement missing from the record
 logger dropped it, or ``keep_detected_frames_every`` > 1) is stood in for by its recorded
 detections so that the filters stay in step, and counted; vision tracks corners frame to
 frame, so from there on the replay is close, not bit-exact, and ``identical`` is false.
+
+The logbook does not build the stages: the composition layer (``groundstation.assembly.replay``)
+builds a Perception and an Estimator from a profile exactly as for a flight and hands them over.
 """
 
 from __future__ import annotations
@@ -24,20 +27,21 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from groundstation.errors import GroundStationError
+from groundstation.logbook.codec import encode
 from groundstation.logbook.reader import RunLog
 from groundstation.logbook.series import AXES, axis_differences, estimate_series
+from groundstation.logbook.writer import dump_line
 from groundstation.records import DroneState, EstimateRecord, Frame, FrameDetections
-
-if TYPE_CHECKING:
-    from groundstation.profile import Profile
 
 __all__ = [
     "AxisStats",
+    "EstimateStage",
+    "FrameStage",
     "ReplayError",
     "ReplayReport",
     "compare_estimates",
@@ -48,6 +52,28 @@ __all__ = [
 
 class ReplayError(GroundStationError, RuntimeError):
     """Nothing to replay (no recorded frames and no frame source), or no profile."""
+
+
+class _Calibrated(Protocol):
+    @property
+    def size(self) -> tuple[int, int]: ...  # (width, height) in pixels
+
+
+class FrameStage(Protocol):
+    """The vision stage as replay uses it (``vision.perception.Perception``)."""
+
+    @property
+    def calibration(self) -> _Calibrated: ...  # the frame size blank stand-ins take
+
+    def process(
+        self, frame: Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
+    ) -> FrameDetections: ...
+
+
+class EstimateStage(Protocol):
+    """The estimation stage as replay uses it (``estimation.estimator.Estimator``)."""
+
+    def update(self, detections: FrameDetections) -> EstimateRecord: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,22 +276,7 @@ class _TelemetryAttitude:
 # ---- replay ------------------------------------------------------------------------------
 
 
-def _build_stages(profile: Profile) -> tuple[Any, Any]:
-    """Perception and Estimator built exactly as the pipeline builds them."""
-    try:
-        from groundstation.estimation.estimator import Estimator
-        from groundstation.vision.perception import Perception
-    except ImportError as exc:
-        raise ReplayError(f"replay needs the vision and estimation stages: {exc}") from exc
-
-    names = tuple(m.name for m in profile.target.markers)
-    estimator = Estimator(
-        profile.estimation, marker_names=names if len(names) == 2 else (names[0], "")
-    )
-    return Perception(profile), estimator
-
-
-def _blank_frame(perception: Any) -> np.ndarray:
+def _blank_frame(perception: FrameStage) -> np.ndarray:
     """A uniform grey frame of the calibrated size: no marker can be found in it."""
     width, height = perception.calibration.size
     return np.full((height, width), 128, np.uint8)
@@ -273,21 +284,19 @@ def _blank_frame(perception: Any) -> np.ndarray:
 
 def replay_run(
     run: RunLog,
-    profile: Profile | None = None,
+    perception: FrameStage,
+    estimator: EstimateStage,
     *,
+    profile_name: str,
     frames: Iterable[Frame] | None = None,
     all_frames: bool = False,
     on_result: Callable[[FrameDetections, EstimateRecord], None] | None = None,
 ) -> tuple[list[FrameDetections], list[EstimateRecord], ReplayReport]:
-    """Replay ``run`` (its recorded frames, or ``frames``) through vision and estimation.
+    """Replay ``run`` (its recorded frames, or ``frames``) through fresh vision and estimation
+    stages, built from the profile called ``profile_name``.
 
     Returns the replayed detections and estimates and the comparison with the recorded ones.
     """
-    profile = profile or run.profile
-    if profile is None:
-        raise ReplayError(
-            f"{run.path}: the run's profile does not load ({run.profile_error}); pass --profile"
-        )
     if frames is None:
         if not run.has_frames:
             raise ReplayError(
@@ -297,8 +306,7 @@ def replay_run(
         frames = run.frames()
     recorded_dets = {d.frame_index: d for d in run.records(FrameDetections)}
     telemetry = _TelemetryAttitude(r for r in run.records("telemetry") if isinstance(r, DroneState))
-    perception, estimator = _build_stages(profile)
-    report = ReplayReport(run=run.name, profile_name=profile.name)
+    report = ReplayReport(run=run.name, profile_name=profile_name)
     out_dets: list[FrameDetections] = []
     out_est: list[EstimateRecord] = []
     pending = sorted(recorded_dets) if not all_frames else []
@@ -410,9 +418,6 @@ def compare_estimates(
 
 def write_estimates_jsonl(path: Path, estimates: Iterable[EstimateRecord]) -> int:
     """Replayed estimates in the same line shape as a run's estimates.jsonl."""
-    from groundstation.logbook.codec import encode
-    from groundstation.logbook.writer import dump_line
-
     n = 0
     with open(path, "w", encoding="utf-8") as fh:
         for est in estimates:

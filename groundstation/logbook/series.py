@@ -131,6 +131,6 @@ def wrap_difference_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def axis_differences(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(N, 4) a - b, heading wrapped."""
-    d = np.asarray(a, float) - np.asarray(b, float)
+    d: np.ndarray = np.asarray(a, float) - np.asarray(b, float)
     d[:, 3] = wrap_difference_deg(a[:, 3], b[:, 3])
     return d

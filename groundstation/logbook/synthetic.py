@@ -12,6 +12,7 @@ from groundstation.frames import PoseError
 from groundstation.records import (
     AttitudeSetpoint,
     BatteryState,
+    Command,
     DroneState,
     EstimateRecord,
     Event,
@@ -28,20 +29,20 @@ from groundstation.records import (
     TrackState,
     TrackStatus,
 )
-from groundstation.vocabulary import EventLevel
+from groundstation.vocabulary import EventLevel, Phase
 
-PHASES = (
-    ("approach", 0.0),
-    ("search", 2.0),
-    ("pose_estimation", 3.0),
-    ("alignment", 4.0),
-    ("ascend", 6.0),
-    ("perch_execution", 9.0),
-    ("completion", 9.6),
+PHASES: tuple[tuple[Phase, float], ...] = (
+    (Phase.APPROACH, 0.0),
+    (Phase.SEARCH, 2.0),
+    (Phase.POSE_ESTIMATION, 3.0),
+    (Phase.ALIGNMENT, 4.0),
+    (Phase.ASCEND, 6.0),
+    (Phase.PERCH_EXECUTION, 9.0),
+    (Phase.COMPLETION, 9.6),
 )
 
 
-def _phase_at(t_s: float) -> str:
+def _phase_at(t_s: float) -> Phase:
     current = PHASES[0][0]
     for name, start in PHASES:
         if t_s >= start:
@@ -82,7 +83,7 @@ def synthetic_run(
         timed.append((t, order, record))
         order += 1
 
-    previous = None
+    previous: Phase | None = None
     for name, start in PHASES:
         if start <= duration_s:
             add(t0_s + start, PhaseChange(t0_s + start, name, previous, f"entered {name}", 1))
@@ -198,7 +199,7 @@ def synthetic_run(
         phase = _phase_at(rel)
         start = dict(PHASES)[phase]
         if phase == "completion" and rel > 9.9:
-            command: object = StopMotors()
+            command: Command = StopMotors()
         elif phase in ("perch_execution", "completion"):
             command = AttitudeSetpoint(0.0, 0.0, 0.0, 52000)
         else:

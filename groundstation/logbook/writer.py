@@ -14,6 +14,7 @@ others by default. See docs/logs.md for the folder layout and every line's shape
 from __future__ import annotations
 
 import asyncio
+import copy
 import json
 import logging
 import os
@@ -28,14 +29,17 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self, TextIO
 
+import tomli_w
+
 from groundstation.errors import GroundStationError
 from groundstation.logbook import layout
 from groundstation.logbook.codec import encode, encode_value
+from groundstation.logbook.drawing import draw_detections
+from groundstation.logbook.profile_copy import ProfileCopy
 from groundstation.records import Frame, FrameDetections
 
 if TYPE_CHECKING:
     from groundstation.bus import Subscription, TelemetryBus
-    from groundstation.profile import Profile
 
 log = logging.getLogger(__name__)
 
@@ -153,9 +157,10 @@ class FrameSelector:
 class RunWriter:
     """Writes one run folder under ``directory`` (normally ``profile.logbook.directory``).
 
+    ``profile`` is the :class:`ProfileCopy` the composition layer made of the run's profile.
     Usage in the pipeline::
 
-        writer = RunWriter(profile.logbook.directory, profile, meta=meta, record_frames=True)
+        writer = RunWriter(directory, profile_copy, meta=meta, record_frames=True)
         writer.open()
         sub = writer.subscribe(bus)            # before the first publish
         task = tg.create_task(writer.run(sub)) # ends when the bus/subscription closes
@@ -166,7 +171,7 @@ class RunWriter:
     def __init__(
         self,
         directory: Path,
-        profile: Profile,
+        profile: ProfileCopy,
         *,
         meta: dict[str, Any],
         record_frames: bool,
@@ -198,8 +203,10 @@ class RunWriter:
 
     # ---- lifecycle ------------------------------------------------------------------------
 
-    def open(self) -> Path:
-        """Create the run folder, copy profile and calibration, write meta.json."""
+    def open(self, **meta: Any) -> Path:
+        """Create the run folder, copy profile and calibration, write meta.json (with ``meta``
+        known only at the start, e.g. the pipeline clock's ``clock_start_s``)."""
+        self.meta_in.update(meta)
         if self.path is not None:
             raise LogbookError(f"run already open at {self.path}")
         started = datetime.now().astimezone()
@@ -249,7 +256,7 @@ class RunWriter:
                 record_video=self.record_video,
                 png_level=settings.png_compression_level,
                 max_frames=settings.frame_queue_max_frames,
-                video_fps=self.profile.camera.frame_rate_hz,
+                video_fps=self.profile.frame_rate_hz,
             )
             self._sink.start()
         return path
@@ -264,11 +271,11 @@ class RunWriter:
         return name
 
     def _write_profile(self, path: Path, calibration: str | None) -> None:
-        import tomli_w
-
-        data = self.profile.model_dump(mode="json", exclude_none=True)
+        data = copy.deepcopy(dict(self.profile.data))
         # The copy must load on its own: point it at the copied calibration (or the original).
-        data["camera"]["calibration"] = calibration or str(self.profile.calibration_path)
+        data.setdefault("camera", {})["calibration"] = calibration or str(
+            self.profile.calibration_path
+        )
         header = (
             f"# Profile used by this run ({self.profile.name!r}), as it was in effect at the\n"
             f"# start (command-line overrides applied); camera.calibration points at the copy.\n"
@@ -564,8 +571,6 @@ class _FrameSink:
             del self._pending[index]  # frames vision skipped never get drawn
         if image is None:
             return
-        from groundstation.logbook.drawing import draw_detections
-
         canvas = draw_detections(image, detections)
         if self._video is None:
             cv2 = self._cv2

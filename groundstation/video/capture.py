@@ -20,6 +20,7 @@ import re
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from groundstation.clock import Clock
@@ -37,12 +38,6 @@ SIDECAR_JSONL = "frames.jsonl"  # the logbook's frame index (one JSON object per
 
 # How often a blocked capture thread re-checks whether it was asked to stop (wall seconds).
 _POLL_S = 0.1
-
-
-def _cv2():
-    import cv2
-
-    return cv2
 
 
 class DeviceSource(FrameSource):
@@ -76,7 +71,7 @@ class DeviceSource(FrameSource):
         self.max_failures = int(max_failures)
         self.backend = backend
         self.name = f"device:{device}"
-        self._cap = None
+        self._cap: cv2.VideoCapture | None = None
         self._failures = 0
         self.actual_width_px: int | None = None
         self.actual_height_px: int | None = None
@@ -86,7 +81,6 @@ class DeviceSource(FrameSource):
         return f"camera {self.device!r}"
 
     def _open(self) -> None:
-        cv2 = _cv2()
         device = self.device
         if isinstance(device, str) and device.startswith("/dev/") and not Path(device).exists():
             raise FrameSourceError(
@@ -189,11 +183,10 @@ class FileSource(_ReplaySource):
         self._fps_override = fps_hz
         self.fps_hz: float = fps_hz or 0.0
         self.frame_count: int | None = None
-        self._cap = None
+        self._cap: cv2.VideoCapture | None = None
         self._n = 0
 
     def _open(self) -> None:
-        cv2 = _cv2()
         if not self.path.is_file():
             raise FrameSourceError(f"video file {self.path}: does not exist")
         cap = cv2.VideoCapture(str(self.path))
@@ -341,10 +334,11 @@ class FolderSource(_ReplaySource):
     def _load(self, path: Path) -> np.ndarray:
         if path.suffix.lower() == ".npy":
             try:
-                return np.load(path, allow_pickle=False)
+                array: np.ndarray = np.load(path, allow_pickle=False)
+                return array
             except (OSError, ValueError) as exc:
                 raise FrameSourceError(f"image {path}: cannot be read: {exc}") from exc
-        image = _cv2().imread(str(path), _cv2().IMREAD_UNCHANGED)
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise FrameSourceError(f"image {path}: cannot be read (not an image?)")
         return image

@@ -16,7 +16,6 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -28,7 +27,7 @@ from groundstation.frames import (
     target_origin_in_camera,
     vision_tilt_deg,
 )
-from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
+from groundstation.vision.calibration import CalibrationError, CameraCalibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import (
@@ -39,9 +38,6 @@ from groundstation.vision.pose import (
 )
 from groundstation.vision.settings import DetectionSettings
 from groundstation.vision.target import NestedTarget
-
-if TYPE_CHECKING:
-    from groundstation.profile import Profile
 
 __all__ = ["CalibrationError", "Perception", "PerceptionStats"]
 
@@ -78,13 +74,12 @@ class _Track:
 class Perception:
     """Detection, pose and error for one camera and one nested target.
 
-    Build it from a profile (``Perception(profile)`` or ``Perception.from_profile``) or from
-    the parts (``Perception.from_parts``). ``calibration`` overrides the profile's file.
+    Built from its parts (keywords, or ``Perception.from_parts``); the composition layer
+    (``groundstation.assembly``) builds it from a profile's sections.
     """
 
     def __init__(
         self,
-        profile: Profile | None = None,
         *,
         calibration: CameraCalibration | None = None,
         target: NestedTarget | None = None,
@@ -92,14 +87,8 @@ class Perception:
         gear_b_m: np.ndarray | tuple[float, float, float] | None = None,
         detection: DetectionSettings | None = None,
     ) -> None:
-        if profile is not None:
-            target = target or NestedTarget.from_settings(profile.target)
-            calibration = calibration or load_calibration(profile.calibration_path)
-            mount = mount or profile.camera.mount.camera_mount()
-            gear_b_m = gear_b_m if gear_b_m is not None else profile.gear.position_m
-            detection = detection or profile.detection
         if calibration is None:
-            raise ValueError("Perception needs a profile or a calibration")
+            raise ValueError("Perception needs a calibration")
         self.target = target or NestedTarget.default()
         self.calibration = calibration
         self.mount = mount or CameraMount.default()
@@ -117,12 +106,6 @@ class Perception:
         self.reset()
 
     @classmethod
-    def from_profile(
-        cls, profile: Profile, calibration: CameraCalibration | None = None
-    ) -> Perception:
-        return cls(profile, calibration=calibration)
-
-    @classmethod
     def from_parts(
         cls,
         target: NestedTarget,
@@ -132,7 +115,6 @@ class Perception:
         detection: DetectionSettings | None = None,
     ) -> Perception:
         return cls(
-            None,
             calibration=calibration,
             target=target,
             mount=mount,

@@ -7,6 +7,7 @@ composite, and this app repaints ten times a second in the control loop's event 
 
 from __future__ import annotations
 
+from textual.visual import VisualType
 from textual.widgets import Static
 
 from groundstation.dashboard.view import Level
@@ -20,7 +21,7 @@ LEVEL_STYLES = {
 }
 
 
-def set_text(widget: Static, content: object, key: object | None = None) -> bool:
+def set_text(widget: Static, content: VisualType, key: object | None = None) -> bool:
     """Update only when the content changed: no repaint for an unchanged figure.
 
     ``key`` is what is compared (defaults to the content). Every panel has a fixed size, so a

@@ -9,6 +9,7 @@ whole log is in the flight log (logbook) anyway.
 from __future__ import annotations
 
 from collections import deque
+from typing import Any
 
 from rich.text import Text
 from textual.widgets import Static
@@ -30,7 +31,7 @@ class EventLog(Static):
     EventLog { border: round $primary 50%; height: 1fr; }
     """
 
-    def __init__(self, max_lines: int = 500, **kwargs) -> None:
+    def __init__(self, max_lines: int = 500, **kwargs: Any) -> None:
         super().__init__("", **kwargs)
         self.border_title = "events"
         self.lines: deque[tuple[str, str, str]] = deque(maxlen=max_lines)  # (time, level, text)

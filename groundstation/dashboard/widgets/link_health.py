@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.text import Text
 from textual.widgets import Static
 
@@ -17,7 +19,7 @@ class LinkHealthPanel(Static):
     LinkHealthPanel.-alarm { border: heavy $error; }
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("", **kwargs)
         self.border_title = "link health"
         self.readings: dict[str, Reading] = {}

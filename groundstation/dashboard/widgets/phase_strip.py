@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.console import Group
 from rich.table import Table
 from rich.text import Text
@@ -29,7 +31,7 @@ class PhaseStrip(Static):
     PhaseStrip { height: 4; border: round $primary 50%; border-title-color: $text-muted; }
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__("", **kwargs)
         self.strip, self.others = phase_names()
         self.border_title = "phase"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
@@ -40,7 +42,7 @@ class TopDownPlot(Static):
 
     DEFAULT_CSS = "TopDownPlot { width: auto; height: auto; margin-left: 1; }"
 
-    def __init__(self, rows: int = 9, **kwargs) -> None:
+    def __init__(self, rows: int = 9, **kwargs: Any) -> None:
         super().__init__("", **kwargs)
         self.rows = rows
         self.gear_cell: tuple[int, int] | None = None  # (row, col) of the gear, for tests
@@ -68,7 +70,7 @@ class PoseErrorPanel(Horizontal):
     PoseErrorPanel #err-figures { width: 1fr; height: 10; }
     """
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.border_title = "pose error (merged estimate)"
         # Held, not queried: the app may paint before this panel's children are mounted.
@@ -103,7 +105,8 @@ class PoseErrorPanel(Horizontal):
         stage = est.stage if est is not None else None
         text.append("stage  ", style="grey62")
         text.append(
-            STAGE_TEXT.get(stage, "-- (no valid track)") + "\n", style="bold" if stage else "grey50"
+            STAGE_TEXT.get(stage or 0, "-- (no valid track)") + "\n",
+            style="bold" if stage else "grey50",
         )
         text.append("tracks ", style="grey62")
         tracks = view.tracks()
