@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.frames import error_to_world_offset_m, rpy_to_matrix
+from groundstation.frames import PoseError, error_to_world_offset_m, rpy_to_matrix
 
 WORLD_FRAME = "world"
 DRONE_FRAME = "drone"
@@ -111,8 +111,6 @@ def target_pose(
         for k in ("x_cm", "y_cm", "z_cm", "psi_deg")
     ):
         return None
-    from groundstation.frames import PoseError
-
     r_wb = rpy_to_matrix(state["roll_deg"], state["pitch_deg"], state["yaw_deg"])
     gear_w = np.array([state["x_m"], state["y_m"], state["z_m"]]) + r_wb @ np.asarray(gear_b_m)
     e = PoseError(error["x_cm"], error["y_cm"], error["z_cm"], error["psi_deg"])
