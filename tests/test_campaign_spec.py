@@ -16,7 +16,8 @@ from groundstation.campaign.stats import by_cell, wilson_interval
 from groundstation.campaign.status import RunStatus
 from groundstation.campaign.table import ResultsTable, finish_row
 from groundstation.cli import build_parser
-from groundstation.commands.fly import build_profile
+from groundstation.commands.fly import profile_options
+from groundstation.profile import load_with_overrides
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -141,7 +142,7 @@ def test_the_replay_command_flies_exactly_the_runs_profile(tmp_path):
         argv = shlex.split(run.replay)
         assert argv[:3] == ["groundstation", "fly", "--sim"]
         assert f"--seed {run.seed}" in run.replay
-        profile = build_profile(parser.parse_args(argv[1:]))
+        profile = load_with_overrides(**profile_options(parser.parse_args(argv[1:])))
         assert profile.model_dump(mode="json") == run.profile
         assert profile.sim.seed == run.seed and profile.sim.time_scale == plan.spec.time_scale
     # The condition reached the simulator: |wind| is the cell's speed.

@@ -41,7 +41,7 @@ def _load_1m() -> float | None:
 
 def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     """Fly ``task`` (a ``PlannedRun.task()``) once and describe it as a table row."""
-    from groundstation.pipeline import Pipeline
+    from groundstation.assembly import build_pipeline
     from groundstation.profile import profile_from_dict
     from groundstation.summary import RunSummary
 
@@ -50,7 +50,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     pipeline = None
     try:
         profile = profile_from_dict(task["profile"], "campaign run", Path(task["base_dir"]))
-        pipeline = Pipeline(profile, simulate=True, seed=task["seed"], log_runs=False)
+        pipeline = build_pipeline(profile, simulate=True, seed=task["seed"], log_runs=False)
 
         async def fly() -> RunSummary:
             async with asyncio.timeout(task["time_limit_s"]):

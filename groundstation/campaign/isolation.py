@@ -242,10 +242,10 @@ def warm_up() -> None:
     import groundstation.sim.camera
     import groundstation.sim.driver
     import groundstation.sim.world  # noqa: F401
+    from groundstation.assembly.parts import build_perception
     from groundstation.profile import load_profile
-    from groundstation.vision.perception import Perception
 
-    Perception(load_profile()).warm_up()
+    build_perception(load_profile()).warm_up()
 
 
 def template_main() -> int:

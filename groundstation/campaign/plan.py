@@ -126,12 +126,13 @@ def _fly_parser() -> argparse.ArgumentParser:
 
 def build_run_profile(argv: list[str], parser: argparse.ArgumentParser | None = None) -> Profile:
     """The profile ``groundstation <argv>`` would fly (argv starts with "fly")."""
-    from groundstation.commands.fly import build_profile
+    from groundstation.commands.fly import profile_options
+    from groundstation.profile import load_with_overrides
 
     if not argv or argv[0] != "fly":
         raise ValueError(f"not a fly command: {argv!r}")
     args = (parser or _fly_parser()).parse_args(argv[1:])
-    profile: Profile = build_profile(args)
+    profile: Profile = load_with_overrides(**profile_options(args))
     return profile
 
 

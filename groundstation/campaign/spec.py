@@ -37,7 +37,8 @@ from pydantic import BaseModel, Field, ValidationError, field_validator, model_v
 
 from groundstation.campaign.conditions import CONDITION_KEYS, CONDITIONS
 from groundstation.errors import GroundStationError
-from groundstation.profile import Profile, _format_errors
+from groundstation.profile import Profile
+from groundstation.profile.loading import format_errors
 from groundstation.strict import StrictModel
 
 #: Keys the spec sets through its own fields (or that only the campaign may set).
@@ -233,7 +234,7 @@ def spec_from_dict(data: dict[str, Any], path: Path | str | None = None) -> Camp
 
 def _spec_errors(exc: ValidationError) -> list[str]:
     problems = []
-    for line in _format_errors(exc, CampaignSpec):
+    for line in format_errors(exc, CampaignSpec):
         # Our own cross-key checks come back as one "Value error, a; b" on the whole spec.
         if " = a table: Value error, " in line and line.startswith(" = a table"):
             problems.extend(line.split("Value error, ", 1)[1].split("\n"))

@@ -24,7 +24,6 @@ from groundstation.records import Frame
 from groundstation.video.source import FrameSource
 
 if TYPE_CHECKING:
-    from groundstation.profile import Profile
     from groundstation.sim.world import SimWorld
     from groundstation.vision.calibration import CameraCalibration
     from groundstation.vision.render import SyntheticCamera
@@ -94,7 +93,9 @@ class SimCamera(FrameSource):
         self.frozen_indices: list[int] = []
 
     @classmethod
-    def from_profile(cls, world: SimWorld, profile: Profile, **overrides: Any) -> SimCamera:
+    def from_profile(cls, world: SimWorld, profile: Any, **overrides: Any) -> SimCamera:
+        """For scripts and tests (the composition layer builds its own); ``profile`` is any
+        object with a profile's camera, target and calibration_path (sim never imports it)."""
         from groundstation.vision.calibration import load_calibration
         from groundstation.vision.target import NestedTarget
 

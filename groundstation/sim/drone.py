@@ -17,6 +17,7 @@ import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -320,7 +321,7 @@ class DroneBody:
     crashed: bool = False
     broken: bool = False  # props hit something: no more thrust until reset
     ceiling_factor: float = 1.0
-    extra: dict = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def pose(self) -> Pose:
         return Pose(

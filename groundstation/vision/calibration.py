@@ -205,13 +205,15 @@ class CameraCalibration:
         r2 = r * r
         if self.is_fisheye:
             k1, k2, k3, k4 = d
-            return r * (1 + r2 * (k1 + r2 * (k2 + r2 * (k3 + r2 * k4))))
+            fisheye: np.ndarray = r * (1 + r2 * (k1 + r2 * (k2 + r2 * (k3 + r2 * k4))))
+            return fisheye
         k = np.zeros(8)
         k[: min(8, d.size)] = d[:8]
         k1, k2, _, _, k3, k4, k5, k6 = k
         num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
         den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
-        return r * num / den
+        rational: np.ndarray = r * num / den
+        return rational
 
     @cached_property
     def max_valid_radius(self) -> float:
@@ -332,7 +334,8 @@ class CameraCalibration:
             return rays
         xy = self._undistort_pinhole(xd)
         rays = np.column_stack([xy, np.ones(len(xy))])
-        return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        unit: np.ndarray = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        return unit
 
     def _undistort_pinhole(self, xd: np.ndarray) -> np.ndarray:
         """Distorted normalised -> undistorted normalised for the standard model (Newton)."""
@@ -407,7 +410,8 @@ class CameraCalibration:
             grid.setflags(write=False)
             mask.setflags(write=False)
             self._cache[key] = (grid, mask)
-        return self._cache[key]
+        cached: tuple[np.ndarray, np.ndarray] = self._cache[key]
+        return cached
 
     # ----------------------------------------------------------------------------- field of view
     def _fov_between_deg(self, a_px: tuple[float, float], b_px: tuple[float, float]) -> float:
