@@ -104,6 +104,7 @@ def run_campaign(
     show_progress: bool = True,
 ) -> CampaignResult:
     """Run every run of ``plan`` not yet in ``out/results.csv``; returns all of its rows."""
+    # Deferred: Dask and the fork server load only when a campaign runs, not on --report-only.
     import time
 
     from distributed import as_completed

@@ -41,6 +41,7 @@ def _load_1m() -> float | None:
 
 def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     """Fly ``task`` (a ``PlannedRun.task()``) once and describe it as a table row."""
+    # Deferred: the forked template imports the flight stack once, before any run (isolation).
     from groundstation.assembly import build_pipeline
     from groundstation.profile import profile_from_dict
     from groundstation.summary import RunSummary

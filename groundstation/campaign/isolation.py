@@ -49,6 +49,7 @@ TEMPLATE_UNSET = ("MALLOC_TRIM_THRESHOLD_",)
 
 def process_state() -> dict[str, Any]:
     """The process-global state a run leaves behind, as plain values to compare."""
+    # Deferred: loaded in the forked template process only (warm start before the first run).
     import asyncio
 
     import cflib.crtp
@@ -229,6 +230,7 @@ def _describe_status(status: int) -> str:
 
 def warm_up() -> None:
     """Import what a run imports and compile the vision hot loops, flying nothing."""
+    # Deferred: loaded in the forked template process only (warm start before the first run).
     import cv2
 
     cv2.setNumThreads(1)
@@ -250,6 +252,7 @@ def warm_up() -> None:
 
 def template_main() -> int:
     """The template's loop: one JSON task per line in, one JSON row per line out."""
+    # Deferred: loaded in the forked template process only (warm start before the first run).
     from groundstation.campaign.execute import execute_run
 
     out = os.fdopen(os.dup(sys.stdout.fileno()), "w", encoding="utf-8", buffering=1)

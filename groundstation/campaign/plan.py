@@ -117,6 +117,7 @@ def _profile_arg(spec: CampaignSpec, name: str, where: Path | str | None) -> tup
 
 
 def _fly_parser() -> argparse.ArgumentParser:
+    # Deferred: the CLI and the spec load on demand (the spec checker imports this module).
     from groundstation.commands import fly
 
     parser = argparse.ArgumentParser(prog=f"{REPLAY_PROGRAM} fly")
@@ -126,6 +127,7 @@ def _fly_parser() -> argparse.ArgumentParser:
 
 def build_run_profile(argv: list[str], parser: argparse.ArgumentParser | None = None) -> Profile:
     """The profile ``groundstation <argv>`` would fly (argv starts with "fly")."""
+    # Deferred: the CLI and the spec load on demand (the spec checker imports this module).
     from groundstation.commands.fly import profile_options
     from groundstation.profile import load_with_overrides
 
@@ -138,6 +140,7 @@ def build_run_profile(argv: list[str], parser: argparse.ArgumentParser | None = 
 
 def _int_keys() -> set[str]:
     """Dotted profile keys whose values are integers (random draws are rounded for them)."""
+    # Deferred: the CLI and the spec load on demand (the spec checker imports this module).
     from groundstation.campaign.spec import _unwrap_model, profile_leaf_keys
 
     out = set()

@@ -73,6 +73,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _board(args: argparse.Namespace) -> BoardSpec:
+    # Deferred: the CLI imports every command module to build its parser; `--help` stays fast.
     from groundstation.vision.board import BoardError, BoardSpec
 
     try:
@@ -90,6 +91,7 @@ def _board(args: argparse.Namespace) -> BoardSpec:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Deferred: the CLI imports every command module to build its parser; `--help` stays fast.
     from groundstation.vision.board import BoardError
     from groundstation.vision.printable import PrintError, write_board
 
@@ -117,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _calibrate(args: argparse.Namespace, board: BoardSpec) -> int:
+    # Deferred: the CLI imports every command module to build its parser; `--help` stays fast.
     import asyncio
     import json
 
@@ -222,6 +225,7 @@ async def _calibrate(args: argparse.Namespace, board: BoardSpec) -> int:
 
 
 def _write(args: argparse.Namespace, result: CalibrationResult, board: BoardSpec) -> int:
+    # Deferred: the CLI imports every command module to build its parser; `--help` stays fast.
     from datetime import datetime
 
     from groundstation.vision.calibration import save_calibration, save_ros_calibration

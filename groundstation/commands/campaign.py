@@ -41,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # Deferred: the CLI imports every command module to build its parser; `--help` stays fast.
     import importlib.util
     import shutil
     import signal

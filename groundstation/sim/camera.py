@@ -96,6 +96,7 @@ class SimCamera(FrameSource):
     def from_profile(cls, world: SimWorld, profile: Any, **overrides: Any) -> SimCamera:
         """For scripts and tests (the composition layer builds its own); ``profile`` is any
         object with a profile's camera, target and calibration_path (sim never imports it)."""
+        # Scripts' convenience only: the composition layer builds the camera from its parts.
         from groundstation.vision.calibration import load_calibration
         from groundstation.vision.target import NestedTarget
 
@@ -158,6 +159,7 @@ class SimCamera(FrameSource):
     # ---- FrameSource ----------------------------------------------------------------------
 
     def _open(self) -> None:
+        # The renderer's compiled kernels load when the camera opens, not when sim is imported.
         from groundstation.vision.render import SyntheticCamera
 
         if self._renderer is None:

@@ -24,6 +24,8 @@ import numpy as np
 from groundstation import records
 from groundstation.frames import (
     CameraMount,
+    Pose,
+    ceiling_target_pose,
     error_from_camera_pose,
     level_from_body,
     target_origin_in_camera,
@@ -173,8 +175,7 @@ class Perception:
         and holds the interpreter meanwhile: done in flight it would starve the radio threads.
         With the compile cache present this takes a few milliseconds.
         """
-        from groundstation.frames import Pose, ceiling_target_pose
-        from groundstation.records import Frame
+        # The renderer (a test-pattern camera) loads only for the warm-up, never in flight.
         from groundstation.vision.render import SyntheticCamera
 
         if self.calibration is None:
@@ -195,7 +196,9 @@ class Perception:
                 exposure_gain=gain,
                 motion_blur_px=(motion_px, 0.0),
             )
-            self.process(Frame(image=image, capture_time_s=float(i), index=i + 1, source="warm-up"))
+            self.process(
+                records.Frame(image=image, capture_time_s=float(i), index=i + 1, source="warm-up")
+            )
         # The occlusion fallback's N-point pose.
         obj = np.vstack([self._local[m.name] for m in self.target.markers])
         if len(obj) >= 6:

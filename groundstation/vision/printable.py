@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.errors import GroundStationError
-from groundstation.vision.target import NestedTarget, TargetError
+from groundstation.vision.board import BoardSpec
+from groundstation.vision.target import NestedTarget, TargetError, _coverage
 
 MM_PER_INCH = 25.4
 PT_PER_MM = 72.0 / MM_PER_INCH
@@ -179,7 +180,6 @@ def layout_sheet(target: NestedTarget, page: str = "A4", landscape: bool = False
 # ------------------------------------------------------------------------------- raster
 def _rect_coverage(img: np.ndarray, rect: Rect, px_per_mm: float) -> None:
     """Paint ``rect`` into ``img`` (paper fraction, 1 = white) with exact area coverage."""
-    from groundstation.vision.target import _coverage
 
     h, w = img.shape
     xs = np.array([rect.x_mm, rect.x_mm + rect.w_mm]) * px_per_mm
@@ -355,7 +355,6 @@ def layout_board(board: object, page: str = "A4", landscape: bool | None = None)
 
     ``landscape=None`` turns the page if the board only fits sideways.
     """
-    from groundstation.vision.board import BoardSpec
 
     if not isinstance(board, BoardSpec):
         raise PrintError("layout_board needs a vision.board.BoardSpec")

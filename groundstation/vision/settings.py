@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from groundstation.frames import CameraMount
 from groundstation.strict import StrictModel
-
-if TYPE_CHECKING:
-    from groundstation.frames import CameraMount
 
 ARUCO_DICTIONARIES = (
     "DICT_4X4_50",
@@ -129,8 +127,6 @@ class MountSettings(StrictModel):
 
     def camera_mount(self) -> CameraMount:
         """The mount as ``frames.CameraMount`` (R_BC and the lens position in B)."""
-        from groundstation.frames import CameraMount
-
         return CameraMount.from_tilt(self.tilt_rpy_deg, self.position_m)
 
 

@@ -21,11 +21,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from groundstation.errors import GroundStationError
+from groundstation.vision.settings import TargetSettings
 
 if TYPE_CHECKING:
     import cv2
-
-    from groundstation.vision.settings import TargetSettings
 
 
 class TargetError(GroundStationError, ValueError):
@@ -177,7 +176,6 @@ class NestedTarget:
     @classmethod
     def default(cls) -> NestedTarget:
         """The paper's target (150 mm DICT_4X4_1000 id 997, 25 mm DICT_ARUCO_ORIGINAL id 5)."""
-        from groundstation.vision.settings import TargetSettings
 
         return cls.from_settings(TargetSettings())
 
