@@ -226,8 +226,7 @@ def _frames_at(cam, drone, n):
 
 def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
     """At 70 cm the small marker's cells are ~1.7 px: it is identified where the large marker
-    puts it (read through the blur), at its true corners. Below min_pose_cell_px it gives no
-    measurement; it never gives one from the predicted corners, only from its own edges."""
+    puts it (read through the blur), at its true corners, and gives no measurement."""
     drone = drone_at(2.0, -1.0, 70.0, 25.0)
     truth = camera().marker_corners_px(drone, target_pose())["small"]
     assert 1.4 < np.linalg.norm(truth[1] - truth[0]) / 7 < 2.0
@@ -236,19 +235,12 @@ def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
         read = 0
         for f in _frames_at(camera(), drone, 6):
             out = perception.process(f)
+            assert set(out.by_marker()) == {"large"}  # never a pose from predicted corners
             dets = {d.marker: d for d in perception.last_detections}
-            small = dets.get("small")
-            if small is None or small.refined == "predicted":
-                assert set(out.by_marker()) == {"large"}  # never a pose from predicted corners
-            if gate.min_pose_cell_px > 1.7:
-                assert set(out.by_marker()) == {"large"}
-            if small is not None:
-                assert small.via == "read" and small.refined in ("predicted", "edges")
-                assert np.abs(small.corners_px - truth).max() < 0.5
-                if small.refined == "predicted":
-                    assert any(
-                        "small: identified by its code" in p for p in perception.last_problems
-                    )
+            if "small" in dets:
+                assert dets["small"].via == "read" and dets["small"].refined == "predicted"
+                assert np.abs(dets["small"].corners_px - truth).max() < 0.5
+                assert any("small: identified by its code" in p for p in perception.last_problems)
                 read += 1
         assert read >= 5
         assert perception.stats.detected.get("small", 0) == read

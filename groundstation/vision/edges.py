@@ -792,7 +792,7 @@ def _one_pass(
     reach = round(2.0 * max(normal, min(blur_reach, 0.9 * cell))) / 2.0
     long_window = reach > 0.6 * cell
     # One profile per 1.5 px of side (up to 32): line jitter and noise average over rows.
-    n = int(min(32.0, max(6.0, side // 2)))
+    n = int(min(32.0, max(6.0, side / 1.5)))
     t0 = min(0.3, (reach + 2.0) / max(side, 1.0))
     pts = np.empty((8 * n, 2))
     inner = np.empty(4 * n, np.bool_)
