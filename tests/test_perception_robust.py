@@ -165,9 +165,9 @@ def test_two_markers_that_disagree_beyond_their_uncertainty_drop_the_doubtful_on
 
 
 def test_a_nested_marker_too_small_for_the_code_check_still_gets_its_own_pose():
-    """At ~60 cm the 25 mm marker's cells are 2 px: read by its code, then edge-fitted."""
+    """At ~46 cm the 25 mm marker's cells are ~2.6 px: read by its code, then edge-fitted."""
     perception = make_perception()
-    drone = drone_at(1.0, 1.0, 58.0, 10.0)
+    drone = drone_at(1.0, 1.0, 46.0, 10.0)
     out = perception.process(frame(drone, seed=2))
     m = out.by_marker().get("small")
     assert m is not None, perception.last_problems

@@ -191,7 +191,7 @@ def _readable_cell_px(
 
 def _fit_is_sound(fit: EdgeFit) -> bool:
     """An edge fit good enough to stand on its own where the code check could not run:
-    straight sides (RMS residual <= 0.25 px) with most profiles kept on every side."""
+    straight sides (RMS residual <= 0.25 px) with 60 % of the profiles kept on every side."""
     return bool(fit.residual_px <= 0.25 and fit.inliers >= 0.6)
 
 
@@ -232,6 +232,8 @@ class MarkerDetector:
         # detecting (its pose would be dropped); it is only identified by reading its code.
         self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
         self._min_read_cell_px = settings.nested_read_min_cell_px
+        #: A marker read by its code gets its own edge fit only if a pose could use it.
+        self._pose_cell_px = max(settings.min_pose_cell_px, 1.8)
         self._readers = [CodeReader(m.cells_white) for m in markers]
         #: Blur width (px, as a 1-element array) of each marker's last successful read:
         #: tried alone first.
@@ -652,8 +654,14 @@ class MarkerDetector:
                 if self.read_code(gray, name, quad):
                     # Identified by its code: its own edges may still be located (cells too
                     # small for the per-cell code check are not too small for the edge fit).
-                    fit = self._edges.refine(
-                        gray, quad, self._cells[i], quad_n, cells_white=marker.cells_white
+                    fit = (
+                        self._edges.refine(
+                            gray, quad, self._cells[i], quad_n, cells_white=marker.cells_white
+                        )
+                        if _readable_cell_px(
+                            quad, self._cells[i], self._pose_cell_px, _BORDER_PX, w, h
+                        )
+                        else None
                     )
                     if fit is not None and _fit_is_sound(fit):
                         found[name] = Detection(

@@ -236,13 +236,14 @@ class DetectionSettings(StrictModel):
         "edges bent by a wide lens near the image border still pass.",
     )
     min_pose_cell_px: float = Field(
-        1.8,
+        2.5,
         ge=0,
         le=50,
         description="Ignore a marker whose code cells are smaller than this in the image (px). "
-        "Smaller markers still give a pose, with the larger covariance their size implies (the "
-        "filter and the merge weigh it accordingly); 1.8 px keeps the small 25 mm marker to "
-        "~65 cm on the default lens, where its edge fit is still better than a centimetre.",
+        "Smaller-celled markers that pass still carry the larger covariance their size implies "
+        "(the filter and the merge weigh them accordingly). 2.5 px keeps the small 25 mm marker "
+        "to ~48 cm on the default lens, within the per-frame accuracy goal (0.3 cm or 0.5 % of "
+        "range); at 2 px cells (~60 cm) its range is off by ~0.6 cm.",
     )
     nested_read_min_cell_px: float = Field(
         1.2,
