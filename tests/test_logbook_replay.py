@@ -149,7 +149,8 @@ def test_a_frame_the_logger_dropped_is_stood_in_and_the_rest_stays_close(tmp_pat
 def test_replay_with_another_profile_reports_the_differences(recorded, tmp_path, capsys):
     data = tomllib.loads((recorded / "profile.toml").read_text())
     data["camera"]["calibration"] = str((recorded / "calibration.yaml").resolve())
-    data["estimation"]["k1"] = data["estimation"]["k1"] * 20  # trust measurements much less
+    # Trust measurements much less (R is each measurement's own covariance plus this floor).
+    data["estimation"]["min_measurement_std_cm"] = 2.0
     other = tmp_path / "other.toml"
     other.write_text(tomli_w.dumps(data))
 
