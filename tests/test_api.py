@@ -26,7 +26,7 @@ from groundstation.errors import GroundStationError
 from groundstation.profile import Profile, apply_overrides, load_profile
 from groundstation.vocabulary import Outcome, Phase, PipelineState
 
-SCALE = 3.0
+SCALE = 1.5  # faster, a 2-core machine drops most frames (see test_pipeline_sim.py)
 TIMEOUT_S = 240.0 / SCALE
 
 

@@ -61,14 +61,14 @@ def test_runs_do_not_inherit_dasks_malloc_setting():
 
 @pytest.mark.slow
 def test_two_runs_in_one_worker_share_no_process_state():
-    """Each run leaves worlds in the simulator registry and drivers in cflib's list (what the
-    next run in a shared process would find); each run nevertheless starts from the template's
-    pristine state, with no event loop, and the registry's world counter starts afresh."""
+    """Each run leaves drivers in cflib's list (what the next run in a shared process would
+    find; its world the composition layer forgets at close); each run nevertheless starts from
+    the template's pristine state, with no event loop."""
     spec = spec_from_dict(
         {
             "runs_per_cell": 2,
             "time_scale": 4.0,
-            "time_limit_s": 4.0,
+            "time_limit_s": 10.0,  # wall seconds: long enough to build a world on a loaded machine
             "fixed": {"start_below_m": 0.6},
         }
     )
@@ -85,6 +85,6 @@ def test_two_runs_in_one_worker_share_no_process_state():
         assert row["key"] == run.key and row["status"] in set(RunStatus)
         assert row["isolated"] is True, row
         left = row["state_after"]
-        assert left["sim_worlds"] == ["sim://world1"]  # the same name: a fresh registry
+        assert left["sim_worlds"] == []  # the rig unregistered the world it built
         assert "SimDriver" in left["cflib_drivers"] and "RadioDriver" in left["cflib_drivers"]
     assert not template.alive()
