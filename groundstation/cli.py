@@ -15,6 +15,7 @@ import sys
 #: Command modules under groundstation.commands, in the order ``--help`` lists them.
 COMMAND_MODULES = (
     "fly",
+    "check",
     "target",
     "calibrate",
     "estimate",

@@ -138,3 +138,12 @@ LOG_LEVEL: dict[EventLevel, int] = {
     EventLevel.WARNING: logging.WARNING,
     EventLevel.ERROR: logging.ERROR,
 }
+
+
+class CheckStatus(enum.StrEnum):
+    """The verdict of one preflight row (``groundstation check``)."""
+
+    PASS = "pass"
+    WARN = "warn"
+    FAIL = "fail"
+    SKIP = "skip"  # not measured: a row it needs failed first

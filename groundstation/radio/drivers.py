@@ -35,6 +35,16 @@ def scan(address: int | None = None, include_sim: bool = True) -> list[str]:
     return [uri for uri in uris if include_sim or not uri.startswith(SIM_SCHEME)]
 
 
+def crazyradio_probe() -> tuple[tuple[str, ...], str | None]:
+    """The plugged-in Crazyradios' serials, and why none could be listed (None: no problem)."""
+    try:
+        from cflib.drivers import crazyradio
+
+        return tuple(str(s) for s in crazyradio.get_serials()), None
+    except Exception as exc:  # noqa: BLE001 - pyusb raises backend-specific errors
+        return (), f"{type(exc).__name__}: {exc}"
+
+
 def no_driver_hint(uri: str) -> str:
     """What to say when no installed driver takes ``uri``."""
     if uri.startswith(SIM_SCHEME):

@@ -73,6 +73,34 @@ class Params:
         finally:
             cf.param.remove_update_callback(group=group, name=short, cb=on_update)
 
+    async def get(self, name: str) -> float | None:
+        """The drone's value of a firmware parameter (None: not in its parameter TOC).
+
+        Read from the table cflib downloads after the TOC, so it costs no packet; waits for
+        that download as ``set`` does (ParamError when it never completes).
+        """
+        ctx = self._ctx
+        await self._connection.health.ready(f"read {name}")
+        session = self._connection.session
+        if session is None:
+            raise self._connection.health.lost_error()
+        cf = session.cf
+        try:
+            async with asyncio.timeout(ctx.settings.connect_timeout_s):
+                await asyncio.shield(session.fully_connected)
+        except TimeoutError:
+            raise ParamError(ctx.uri, name, "parameter values were never all received") from None
+        if cf.param.toc.get_element_by_complete_name(name) is None:
+            return None
+        group, short = name.split(".", 1)
+        text = cf.param.values.get(group, {}).get(short)
+        if text is None:
+            return None
+        try:
+            return float(text)
+        except (TypeError, ValueError):
+            raise ParamError(ctx.uri, name, f"value {text!r} is not a number") from None
+
     async def ensure_high_level(self) -> None:
         """Firmware older than 2023 ships the high-level commander off (commander.enHighLevel).
 

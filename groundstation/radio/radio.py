@@ -253,3 +253,15 @@ class Radio:
 
     async def set_param(self, name: str, value: float) -> None:
         await self.params.set(name, value)
+
+    async def get_param(self, name: str) -> float | None:
+        return await self.params.get(name)
+
+    @property
+    def protocol_version(self) -> int | None:
+        """The firmware's CRTP protocol version from the connect handshake (None: unknown)."""
+        session = self.connection.session
+        if session is None or not self.connected:
+            return None
+        version = session.cf.platform.get_protocol_version()
+        return int(version) if isinstance(version, int) and version >= 0 else None

@@ -1,0 +1,180 @@
+"""``groundstation check``: the preflight against the simulator, and against a missing rig.
+
+The simulator rows run the real radio over cflib into the simulated Crazyflie and the simulated
+camera through the flight's perception; the missing-hardware rows use a ``radio://`` URI with
+no Crazyradio and a camera device that does not exist, as an operator with an unplugged rig
+would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from groundstation.cli import main
+from groundstation.clock import MonotonicClock
+from groundstation.preflight import PreflightOptions, run_preflight
+from groundstation.preflight.bounded import DeadlineExceeded, call_bounded
+from groundstation.preflight.camera import camera_rows
+from groundstation.radio import drivers
+from groundstation.video.source import FrameSource
+from groundstation.vocabulary import CheckStatus
+
+QUICK = PreflightOptions(camera_window_s=1.0, link_window_s=0.5, drift_window_s=1.5, seed=3)
+
+
+def rows_by_name(report):
+    return {row.name: row for row in report.rows}
+
+
+def check(*assignments: str, uri: str = "sim://", options: PreflightOptions = QUICK):
+    return asyncio.run(run_preflight(None, uri=uri, assignments=assignments, options=options))
+
+
+def test_simulated_rig_passes_every_row_and_reads_the_target_distance():
+    report = check("sim.estimator=flow")
+    rows = rows_by_name(report)
+    assert report.exit_status == 0, report.table()
+    for name, row in rows.items():
+        assert row.status is CheckStatus.PASS, f"{name}: {row}"
+    assert "Flow deck v2" in rows["positioning"].value
+    assert "640x480" in rows["camera"].value
+    # The target hangs 2.0 m up; the drone stands on the floor with its gear 3.5 cm up.
+    distance_cm = float(rows["target"].value.split(" cm above")[0].rsplit(" ", 1)[1])
+    assert 190.0 < distance_cm < 200.0
+    assert "protocol 12" in rows["firmware"].value
+    assert "stabilizer.estimator=2" in rows["parameters"].value
+
+
+def test_no_positioning_deck_is_a_warning_not_a_failure():
+    rows = rows_by_name(check("sim.estimator=mocap"))
+    assert rows["positioning"].status is CheckStatus.WARN
+    assert "motion capture" in rows["positioning"].detail
+    assert rows["estimate drift"].status is CheckStatus.PASS
+
+
+def test_flat_battery_fails():
+    report = check("sim.battery_start_fraction=0.0", "sim.estimator=flow")
+    rows = rows_by_name(report)
+    assert rows["battery"].status is CheckStatus.FAIL, rows["battery"]
+    assert report.exit_status == 1
+
+
+def test_drifting_estimate_fails():
+    rows = rows_by_name(check("sim.estimate_position_noise_m=0.05", "sim.estimator=flow"))
+    assert rows["estimate drift"].status is CheckStatus.FAIL, rows["estimate drift"]
+
+
+def test_invalid_profile_fails_first_and_skips_the_rest(capsys):
+    status = main(["check", "--sim", "--set", "estimation.alpah=0.9"])
+    out = capsys.readouterr().out
+    assert status == 1
+    assert "estimation.alpah: unknown key; did you mean 'estimation.alpha'?" in out
+    assert "0 pass, 0 warn, 1 fail, 13 skipped" in out
+
+
+def test_unplugged_rig_fails_clearly_with_json(capsys):
+    if drivers.crazyradio_probe()[0]:
+        pytest.skip("a Crazyradio is plugged in here")
+    status = main(
+        [
+            "check",
+            "--uri",
+            "radio://0/80/2M/E7E7E7E7E7",
+            "--set",
+            "camera.source='/dev/video99'",
+            "--json",
+            "--timeout-s",
+            "3",
+        ]
+    )
+    data = json.loads(capsys.readouterr().out)
+    rows = {row["name"]: row for row in data["rows"]}
+    assert status == 1 and data["exit_status"] == 1 and data["ok"] is False
+    assert rows["camera"]["status"] == "fail"
+    assert "/dev/video99" in rows["camera"]["detail"]
+    assert rows["radio"]["status"] == "fail"
+    assert "no Crazyradio found" in rows["radio"]["value"]
+    assert rows["link"]["status"] == "skip" and rows["target"]["status"] == "skip"
+    assert rows["profile"]["status"] == rows["calibration"]["status"] == "pass"
+
+
+def test_simulated_drone_with_a_missing_camera_device():
+    report = check("camera.source='/dev/video99'")
+    rows = rows_by_name(report)
+    assert rows["camera"].status is CheckStatus.FAIL
+    assert rows["link"].status is CheckStatus.PASS
+    assert report.exit_status == 1
+
+
+def test_simulated_camera_needs_the_simulator():
+    if drivers.crazyradio_probe()[0]:
+        pytest.skip("a Crazyradio is plugged in here")
+    rows = rows_by_name(check(uri="radio://0/80/2M/E7E7E7E7E7"))
+    assert rows["camera"].status is CheckStatus.FAIL
+    assert "camera.source" in rows["camera"].detail
+
+
+class WedgedCamera(FrameSource):
+    """A capture driver that never returns from open (test-only)."""
+
+    name = "wedged"
+
+    def __init__(self) -> None:
+        super().__init__(MonotonicClock())
+        self.release = threading.Event()
+
+    def _open(self) -> None:
+        self.release.wait()
+
+    def _grab(self):
+        return None
+
+
+def test_a_wedged_camera_driver_fails_its_row_instead_of_hanging():
+    async def scenario():
+        camera = WedgedCamera()
+        try:
+            return await camera_rows(
+                camera,
+                camera.clock,
+                None,
+                None,
+                rate_hz=30.0,
+                window_s=0.5,
+                open_timeout_s=0.3,
+                marker_names=("large", "small"),
+            )
+        finally:
+            camera.release.set()
+
+    rows = asyncio.run(scenario())
+    assert rows[0].status is CheckStatus.FAIL
+    assert "no answer within" in rows[0].detail
+    assert all(r.status is CheckStatus.SKIP for r in rows[1:])
+
+
+def test_call_bounded_returns_raises_and_abandons():
+    async def scenario():
+        assert await call_bounded(lambda: 41 + 1, 1.0, "sum") == 42
+        with pytest.raises(ZeroDivisionError):
+            await call_bounded(lambda: 1 / 0, 1.0, "divide")
+        stuck = threading.Event()
+        with pytest.raises(DeadlineExceeded, match="stuck: no answer"):
+            await call_bounded(stuck.wait, 0.05, "stuck")
+        stuck.set()
+
+    asyncio.run(scenario())
+
+
+def test_clipped_fraction_counts_blown_out_pixels():
+    from groundstation.preflight.camera import clipped_fraction
+
+    gray = np.full((10, 10), 128, np.uint8)
+    assert clipped_fraction(gray) == 0.0
+    gray[:5] = 255
+    assert clipped_fraction(gray) == pytest.approx(0.5)
