@@ -11,13 +11,14 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
 
 from groundstation.cli import main
 from groundstation.clock import MonotonicClock
-from groundstation.preflight import PreflightOptions, run_preflight
+from groundstation.preflight import CheckRow, PreflightOptions, PreflightReport, run_preflight
 from groundstation.preflight.bounded import DeadlineExceeded, call_bounded
 from groundstation.preflight.camera import camera_rows
 from groundstation.radio import drivers
@@ -27,15 +28,17 @@ from groundstation.vocabulary import CheckStatus
 QUICK = PreflightOptions(camera_window_s=1.0, link_window_s=0.5, drift_window_s=1.5, seed=3)
 
 
-def rows_by_name(report):
+def rows_by_name(report: PreflightReport) -> dict[str, CheckRow]:
     return {row.name: row for row in report.rows}
 
 
-def check(*assignments: str, uri: str = "sim://", options: PreflightOptions = QUICK):
+def check(
+    *assignments: str, uri: str = "sim://", options: PreflightOptions = QUICK
+) -> PreflightReport:
     return asyncio.run(run_preflight(None, uri=uri, assignments=assignments, options=options))
 
 
-def test_simulated_rig_passes_every_row_and_reads_the_target_distance():
+def test_simulated_rig_passes_every_row_and_reads_the_target_distance() -> None:
     report = check("sim.estimator=flow")
     rows = rows_by_name(report)
     assert report.exit_status == 0, report.table()
@@ -50,26 +53,26 @@ def test_simulated_rig_passes_every_row_and_reads_the_target_distance():
     assert "stabilizer.estimator=2" in rows["parameters"].value
 
 
-def test_no_positioning_deck_is_a_warning_not_a_failure():
+def test_no_positioning_deck_is_a_warning_not_a_failure() -> None:
     rows = rows_by_name(check("sim.estimator=mocap"))
     assert rows["positioning"].status is CheckStatus.WARN
     assert "motion capture" in rows["positioning"].detail
     assert rows["estimate drift"].status is CheckStatus.PASS
 
 
-def test_flat_battery_fails():
+def test_flat_battery_fails() -> None:
     report = check("sim.battery_start_fraction=0.0", "sim.estimator=flow")
     rows = rows_by_name(report)
     assert rows["battery"].status is CheckStatus.FAIL, rows["battery"]
     assert report.exit_status == 1
 
 
-def test_drifting_estimate_fails():
+def test_drifting_estimate_fails() -> None:
     rows = rows_by_name(check("sim.estimate_position_noise_m=0.05", "sim.estimator=flow"))
     assert rows["estimate drift"].status is CheckStatus.FAIL, rows["estimate drift"]
 
 
-def test_invalid_profile_fails_first_and_skips_the_rest(capsys):
+def test_invalid_profile_fails_first_and_skips_the_rest(capsys: pytest.CaptureFixture[str]) -> None:
     status = main(["check", "--sim", "--set", "estimation.alpah=0.9"])
     out = capsys.readouterr().out
     assert status == 1
@@ -77,7 +80,7 @@ def test_invalid_profile_fails_first_and_skips_the_rest(capsys):
     assert "0 pass, 0 warn, 1 fail, 13 skipped" in out
 
 
-def test_unplugged_rig_fails_clearly_with_json(capsys):
+def test_unplugged_rig_fails_clearly_with_json(capsys: pytest.CaptureFixture[str]) -> None:
     if drivers.crazyradio_probe()[0]:
         pytest.skip("a Crazyradio is plugged in here")
     status = main(
@@ -103,7 +106,7 @@ def test_unplugged_rig_fails_clearly_with_json(capsys):
     assert rows["profile"]["status"] == rows["calibration"]["status"] == "pass"
 
 
-def test_simulated_drone_with_a_missing_camera_device():
+def test_simulated_drone_with_a_missing_camera_device() -> None:
     report = check("camera.source='/dev/video99'")
     rows = rows_by_name(report)
     assert rows["camera"].status is CheckStatus.FAIL
@@ -111,7 +114,7 @@ def test_simulated_drone_with_a_missing_camera_device():
     assert report.exit_status == 1
 
 
-def test_simulated_camera_needs_the_simulator():
+def test_simulated_camera_needs_the_simulator() -> None:
     if drivers.crazyradio_probe()[0]:
         pytest.skip("a Crazyradio is plugged in here")
     rows = rows_by_name(check(uri="radio://0/80/2M/E7E7E7E7E7"))
@@ -131,12 +134,12 @@ class WedgedCamera(FrameSource):
     def _open(self) -> None:
         self.release.wait()
 
-    def _grab(self):
+    def _grab(self) -> Any:
         return None
 
 
-def test_a_wedged_camera_driver_fails_its_row_instead_of_hanging():
-    async def scenario():
+def test_a_wedged_camera_driver_fails_its_row_instead_of_hanging() -> None:
+    async def scenario() -> list[CheckRow]:
         camera = WedgedCamera()
         try:
             return await camera_rows(
@@ -158,8 +161,8 @@ def test_a_wedged_camera_driver_fails_its_row_instead_of_hanging():
     assert all(r.status is CheckStatus.SKIP for r in rows[1:])
 
 
-def test_call_bounded_returns_raises_and_abandons():
-    async def scenario():
+def test_call_bounded_returns_raises_and_abandons() -> None:
+    async def scenario() -> None:
         assert await call_bounded(lambda: 41 + 1, 1.0, "sum") == 42
         with pytest.raises(ZeroDivisionError):
             await call_bounded(lambda: 1 / 0, 1.0, "divide")
@@ -171,7 +174,7 @@ def test_call_bounded_returns_raises_and_abandons():
     asyncio.run(scenario())
 
 
-def test_clipped_fraction_counts_blown_out_pixels():
+def test_clipped_fraction_counts_blown_out_pixels() -> None:
     from groundstation.preflight.camera import clipped_fraction
 
     gray = np.full((10, 10), 128, np.uint8)
