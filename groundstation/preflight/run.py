@@ -18,7 +18,7 @@ from groundstation.clock import Clock, MonotonicClock, ScaledClock
 from groundstation.preflight.camera import CAMERA_ROWS, camera_rows
 from groundstation.preflight.drone import DRONE_ROWS, drone_rows, radio_row
 from groundstation.preflight.report import CheckRow, PreflightReport
-from groundstation.profile import Profile, ProfileError, load_with_overrides
+from groundstation.profile import PROFILES_DIR, Profile, ProfileError, load_with_overrides
 from groundstation.sim.world import SimWorld
 from groundstation.video.capture import open_source
 from groundstation.video.source import FrameSource, FrameSourceError
@@ -58,7 +58,8 @@ async def run_preflight(
         return report
     uri = uri or profile.radio.uri
     report = PreflightReport(uri, profile.name)
-    value = f"{profile.name}: valid ({profile.base_dir})"
+    where = "shipped" if profile.base_dir == PROFILES_DIR else str(profile.base_dir)
+    value = f"{profile.name}: valid ({where})"
     report.rows.append(CheckRow("profile", CheckStatus.PASS, value, "", _since(started)))
     calibration = _calibration_row(profile, report)
     simulate = is_sim_uri(uri)
