@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -112,6 +113,18 @@ def test_simulated_drone_with_a_missing_camera_device() -> None:
     assert rows["camera"].status is CheckStatus.FAIL
     assert rows["link"].status is CheckStatus.PASS
     assert report.exit_status == 1
+
+
+def test_camera_size_not_the_calibrations_fails(tmp_path: Path) -> None:
+    import cv2
+
+    for i in range(40):
+        cv2.imwrite(str(tmp_path / f"frame_{i:03d}.png"), np.full((240, 320), 128, np.uint8))
+    rows = rows_by_name(check(f"camera.source='{tmp_path}'"))
+    assert rows["camera"].status is CheckStatus.FAIL
+    assert "320x240" in rows["camera"].value
+    assert "calibration is for 640x480" in rows["camera"].detail
+    assert rows["target"].status is CheckStatus.SKIP
 
 
 def test_simulated_camera_needs_the_simulator() -> None:

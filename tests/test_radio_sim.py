@@ -482,6 +482,16 @@ async def test_parameters_are_written_and_confirmed_or_refused_typed(rig):
         await radio.land(0.0, 1.0)
 
 
+async def test_parameters_are_read_from_the_drones_table(rig):
+    async with rig.radio() as radio:
+        assert await radio.get_param("stabilizer.estimator") == 2
+        assert await radio.get_param("nosuch.param") is None
+        await radio.set_param("posCtlPid.xVelMax", 0.7)
+        assert await radio.get_param("posCtlPid.xVelMax") == pytest.approx(0.7)
+        assert radio.protocol_version is not None and radio.protocol_version >= 6
+    assert radio.protocol_version is None  # closed
+
+
 async def test_missing_log_variable_fails_the_connect_typed(rig, monkeypatch):
     from groundstation.radio import LogConfigError, telemetry
 
