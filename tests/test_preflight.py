@@ -14,6 +14,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 
@@ -21,7 +22,7 @@ from groundstation.cli import main
 from groundstation.clock import MonotonicClock
 from groundstation.preflight import CheckRow, PreflightOptions, PreflightReport, run_preflight
 from groundstation.preflight.bounded import DeadlineExceeded, call_bounded
-from groundstation.preflight.camera import camera_rows
+from groundstation.preflight.camera import camera_rows, clipped_fraction
 from groundstation.radio import drivers
 from groundstation.video.source import FrameSource
 from groundstation.vocabulary import CheckStatus
@@ -116,8 +117,6 @@ def test_simulated_drone_with_a_missing_camera_device() -> None:
 
 
 def test_camera_size_not_the_calibrations_fails(tmp_path: Path) -> None:
-    import cv2
-
     for i in range(40):
         cv2.imwrite(str(tmp_path / f"frame_{i:03d}.png"), np.full((240, 320), 128, np.uint8))
     rows = rows_by_name(check(f"camera.source='{tmp_path}'"))
@@ -188,8 +187,6 @@ def test_call_bounded_returns_raises_and_abandons() -> None:
 
 
 def test_clipped_fraction_counts_blown_out_pixels() -> None:
-    from groundstation.preflight.camera import clipped_fraction
-
     gray = np.full((10, 10), 128, np.uint8)
     assert clipped_fraction(gray) == 0.0
     gray[:5] = 255

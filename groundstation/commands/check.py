@@ -46,7 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # Heavy imports here, not at the top: the CLI builds every command's parser.
+    # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
+    # every command module to build its parser; the preflight pulls in cflib, OpenCV, numba).
     from groundstation.preflight import PreflightOptions, run_preflight
 
     if args.drift_s <= 0 or args.timeout_s <= 0:
