@@ -55,11 +55,18 @@ def test_simulated_rig_passes_every_row_and_reads_the_target_distance() -> None:
     assert "stabilizer.estimator=2" in rows["parameters"].value
 
 
-def test_no_positioning_deck_is_a_warning_not_a_failure() -> None:
-    rows = rows_by_name(check("sim.estimator=mocap"))
-    assert rows["positioning"].status is CheckStatus.WARN
+def test_room_motion_capture_counts_as_positioning() -> None:
+    rows = rows_by_name(check("sim.estimator=mocap", "sim.extpos_source=world"))
+    assert rows["positioning"].status is CheckStatus.PASS
+    assert "external pose (motion capture)" in rows["positioning"].value
+    assert "Flow deck" not in rows["positioning"].value
+
+
+def test_no_deck_and_no_external_pose_is_a_warning() -> None:
+    rows = rows_by_name(check("sim.estimator=mocap", "sim.extpos_source=radio"))
+    assert rows["positioning"].status is CheckStatus.WARN, rows["positioning"]
+    assert "no external pose" in rows["positioning"].value
     assert "motion capture" in rows["positioning"].detail
-    assert rows["estimate drift"].status is CheckStatus.PASS
 
 
 def test_flat_battery_fails() -> None:

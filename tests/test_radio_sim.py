@@ -492,6 +492,23 @@ async def test_parameters_are_read_from_the_drones_table(rig):
     assert radio.protocol_version is None  # closed
 
 
+async def test_a_one_off_log_block_samples_and_goes_away(rig):
+    from groundstation.radio import LogConfigError
+
+    async with rig.radio() as radio:
+        samples = await radio.sample_log((("pm.vbat", "float"),), 0.5, rate_hz=20.0)
+        assert len(samples) >= 4 and all(3.0 < s["pm.vbat"] < 4.3 for s in samples)
+        with pytest.raises(LogConfigError, match="nosuch"):
+            await radio.sample_log((("nosuch.var", "float"),), 0.2)
+        await radio.sample_log((("pm.vbat", "float"),), 0.1)
+        firmware = rig.world.firmware
+        for _ in range(50):  # the delete is acknowledged asynchronously
+            if len(firmware.log_blocks) == 3:
+                break
+            await asyncio.sleep(0.02)
+        assert len(firmware.log_blocks) == 3  # the three standing blocks only
+
+
 async def test_missing_log_variable_fails_the_connect_typed(rig, monkeypatch):
     from groundstation.radio import LogConfigError, telemetry
 

@@ -43,6 +43,13 @@ POSITION_DECKS = {
     "deck.bcDWM1000": "Loco deck (DWM1000)",
 }
 KALMAN = 2  # stabilizer.estimator
+#: Firmware log variables the positioning row samples (name, cflib type).
+EXTERNAL_VARIABLES = (
+    ("locSrvZ.tick", "uint16_t"),
+    ("kalman.varPX", "float"),
+    ("kalman.varPY", "float"),
+    ("kalman.varPZ", "float"),
+)
 
 
 async def radio_row(uri: str) -> CheckRow:
@@ -126,15 +133,29 @@ async def _supervisor_row(radio: Radio) -> CheckRow:
     return CheckRow("supervisor", CheckStatus.PASS, value)
 
 
-async def _positioning_row(radio: Radio) -> CheckRow:
+async def _positioning_row(radio: Radio, window_s: float) -> CheckRow:
+    """The on-board sources from the deck parameters; external pose (motion capture) from the
+    firmware's ``locSrvZ.tick`` (time of the last external position) advancing over a window,
+    and the Kalman filter's position variances."""
     decks = [label for name, label in POSITION_DECKS.items() if await radio.get_param(name)]
-    if decks:
-        return CheckRow("positioning", CheckStatus.PASS, " + ".join(dict.fromkeys(decks)))
+    samples = await radio.sample_log(EXTERNAL_VARIABLES, window_s, rate_hz=10.0)
+    ticks = [s["locSrvZ.tick"] for s in samples if "locSrvZ.tick" in s]
+    external = len(set(ticks)) > 1
+    sources = list(dict.fromkeys(decks)) + (["external pose (motion capture)"] if external else [])
+    std_cm = [
+        100.0 * float(np.sqrt(max(s[k], 0.0)))
+        for s in samples[-1:]
+        for k in ("kalman.varPX", "kalman.varPY", "kalman.varPZ")
+        if k in s
+    ]
+    spread = f", Kalman position std {max(std_cm):.2f} cm" if std_cm else ""
+    if sources:
+        return CheckRow("positioning", CheckStatus.PASS, " + ".join(sources) + spread)
     return CheckRow(
         "positioning",
         CheckStatus.WARN,
-        "no positioning deck",
-        "only motion capture (external pose) can position it: is it streaming?",
+        f"no positioning deck, no external pose in {window_s:g} s{spread}",
+        "only motion capture (external pose) can position it: start streaming it",
     )
 
 
@@ -223,7 +244,7 @@ async def drone_rows(
         ("firmware", lambda: _firmware_row(radio), 0.0),
         ("battery", lambda: _battery_row(radio), 0.0),
         ("supervisor", lambda: _supervisor_row(radio), 0.0),
-        ("positioning", lambda: _positioning_row(radio), 0.0),
+        ("positioning", lambda: _positioning_row(radio, link_window_s), link_window_s),
         ("estimate drift", lambda: _drift_row(radio, drift_window_s), drift_window_s),
         ("parameters", lambda: _parameters_row(radio), 0.0),
     ]

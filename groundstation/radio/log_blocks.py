@@ -158,6 +158,53 @@ class Telemetry:
                 if fut.done() and not fut.cancelled():
                     fut.exception()  # a refusal after the first one is not "never retrieved"
 
+    async def sample(
+        self,
+        cf: Any,
+        variables: tuple[telemetry.LogVariable, ...],
+        duration_s: float,
+        rate_hz: float,
+    ) -> list[dict[str, float]]:
+        """Every sample of a one-off log block of ``variables`` over ``duration_s`` clock seconds
+        (for what the three standing blocks do not log, e.g. a preflight's firmware variables).
+
+        The block is deleted afterwards; LogConfigError if the drone lacks a variable or refuses
+        the block.
+        """
+        ctx = self._ctx
+        config = LogConfig(name="sample", period_in_ms=telemetry.period_ms(rate_hz))
+        for var in variables:
+            config.add_variable(var.name, var.fetch_as)
+        try:
+            cf.log.add_config(config)
+        except (KeyError, AttributeError) as exc:
+            raise LogConfigError(ctx.uri, f"sample block: {exc}") from exc
+        samples: list[dict[str, float]] = []
+        started: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+        def on_data(_timestamp: int, data: dict[str, float], _config: Any) -> None:
+            ctx.threadsafe(samples.append, dict(data))
+
+        config.data_received_cb.add_callback(on_data)
+        self._watch_start(config, started, "sample")
+        try:
+            config.start()
+            try:
+                async with asyncio.timeout(ctx.wall(ctx.settings.command_timeout_s)):
+                    await started
+            except TimeoutError:
+                raise LogConfigError(ctx.uri, "sample block did not start") from None
+            except RuntimeError as exc:
+                raise LogConfigError(ctx.uri, str(exc)) from exc
+            await ctx.clock.sleep(duration_s)
+        finally:
+            config.data_received_cb.callbacks.clear()
+            try:
+                await asyncio.to_thread(config.delete)
+            except Exception as exc:  # noqa: BLE001 - a link gone meanwhile: nothing to delete
+                logger.debug("%s: deleting the sample block: %s", ctx.uri, exc)
+        return list(samples)
+
     def _watch_start(self, config: Any, fut: asyncio.Future[None], name: str) -> None:
         # cflib calls started_cb(config, True) on success but (Log, False) on a start error,
         # and error_cb(config, message) when the drone refuses the block.

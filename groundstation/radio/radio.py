@@ -43,6 +43,7 @@ from groundstation.radio.modes import CommanderMode
 from groundstation.radio.params import Params
 from groundstation.radio.sender import SetpointSender
 from groundstation.radio.settings import RadioSettings
+from groundstation.radio.telemetry import LogVariable
 from groundstation.records import (
     AttitudeSetpoint,
     BatteryState,
@@ -196,6 +197,17 @@ class Radio:
     def link_state(self) -> LinkState:
         """The link as of now (computed on access; the stream publishes it about 10 Hz)."""
         return self.connection.link_state()
+
+    async def sample_log(
+        self, variables: tuple[tuple[str, str], ...], duration_s: float, rate_hz: float = 10.0
+    ) -> list[dict[str, float]]:
+        """Samples of firmware log variables ``(name, cflib type)`` over ``duration_s``."""
+        await self.connection.health.ready("sample the log")
+        session = self.connection.session
+        if session is None:
+            raise self.connection.health.lost_error()
+        wanted = tuple(LogVariable(name, fetch_as) for name, fetch_as in variables)
+        return await self.telemetry.sample(session.cf, wanted, duration_s, rate_hz)
 
     def state_estimates(self) -> AsyncIterator[DroneState]:
         return self.telemetry.state_estimates()
