@@ -133,6 +133,13 @@ def test_camera_size_not_the_calibrations_fails(tmp_path: Path) -> None:
     assert rows["target"].status is CheckStatus.SKIP
 
 
+def test_unknown_simulated_world_fails_the_radio_row() -> None:
+    rows = rows_by_name(check(uri="sim://nosuch"))
+    assert rows["radio"].status is CheckStatus.FAIL
+    assert "sim://nosuch" in rows["radio"].detail
+    assert rows["link"].status is CheckStatus.SKIP
+
+
 def test_simulated_camera_needs_the_simulator() -> None:
     if drivers.crazyradio_probe()[0]:
         pytest.skip("a Crazyradio is plugged in here")

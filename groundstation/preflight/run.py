@@ -15,6 +15,7 @@ from pathlib import Path
 from groundstation.assembly import build_perception, build_radio, build_sim_camera
 from groundstation.assembly.simulation import forget_world, is_sim_uri, reach_world
 from groundstation.clock import Clock, MonotonicClock, ScaledClock
+from groundstation.errors import GroundStationError
 from groundstation.preflight.camera import CAMERA_ROWS, camera_rows
 from groundstation.preflight.drone import DRONE_ROWS, drone_rows, radio_row
 from groundstation.preflight.report import CheckRow, PreflightReport
@@ -67,16 +68,26 @@ async def run_preflight(
     world: SimWorld | None = None
     owned = False
     try:
+        no_world = ""
         if simulate:
             seed = profile.sim.seed if options.seed is None else options.seed
-            world, uri, owned = reach_world(uri, profile, clock, seed)
-            clock = world.clock
-            world.start()
+            try:
+                world, uri, owned = reach_world(uri, profile, clock, seed)
+            except GroundStationError as exc:
+                no_world = str(exc)
+            else:
+                clock = world.clock
+                world.start()
         source, unavailable = _camera(profile, clock, world, calibration)
+        unavailable = no_world or unavailable
         perception = build_perception(profile, calibration) if calibration else None
         if perception is not None:
             await asyncio.to_thread(perception.warm_up)  # compile before any timed window
-        radio_check = await radio_row(uri)
+        radio_check = (
+            CheckRow("radio", CheckStatus.FAIL, "no simulated world", no_world)
+            if no_world
+            else await radio_row(uri)
+        )
         settings = profile.radio.model_copy(
             update={
                 "connect_timeout_s": min(profile.radio.connect_timeout_s, options.row_timeout_s)
