@@ -41,12 +41,12 @@ def check(
 
 
 def test_simulated_rig_passes_every_row_and_reads_the_target_distance() -> None:
-    report = check("sim.estimator=flow")
+    # The room's motion capture positions it (the simulated Flow deck drifts as a real one).
+    report = check("sim.estimator=mocap", "sim.extpos_source=world")
     rows = rows_by_name(report)
     assert report.exit_status == 0, report.table()
     for name, row in rows.items():
         assert row.status is CheckStatus.PASS, f"{name}: {row}"
-    assert "Flow deck v2" in rows["positioning"].value
     assert "640x480" in rows["camera"].value
     # The target hangs 2.0 m up; the drone stands on the floor with its gear 3.5 cm up.
     distance_cm = float(rows["target"].value.split(" cm above")[0].rsplit(" ", 1)[1])
@@ -74,6 +74,8 @@ def test_flat_battery_fails() -> None:
     rows = rows_by_name(report)
     assert rows["battery"].status is CheckStatus.FAIL, rows["battery"]
     assert report.exit_status == 1
+    assert rows["positioning"].status is CheckStatus.PASS
+    assert "Flow deck v2" in rows["positioning"].value
 
 
 def test_drifting_estimate_fails() -> None:
