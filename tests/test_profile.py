@@ -11,6 +11,7 @@ from groundstation.profile import (
     Profile,
     ProfileError,
     load_profile,
+    load_with_overrides,
     profile_from_dict,
     profile_schema,
 )
@@ -106,3 +107,11 @@ def test_unknown_top_level_section_lists_nothing_silently():
     known = problem.split("known keys here: ", 1)[1].split(", ")
     assert problem.startswith("zzz: unknown key;")
     assert known == sorted(Profile.model_fields.keys() - {"base_dir"})  # not the internal one
+
+
+def test_a_number_given_to_a_text_setting_is_its_text():
+    """`--set camera.source=0` means camera device 0 (the text "0"), as the README says."""
+    profile = load_with_overrides(assignments=["camera.source=0"])
+    assert profile.camera.source == "0"
+    with pytest.raises(ProfileError, match="planner"):
+        load_with_overrides(assignments=["planner.rate_hz=fast"])

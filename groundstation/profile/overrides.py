@@ -61,6 +61,12 @@ def apply_overrides(profile: Profile, overrides: Mapping[str, object]) -> Profil
             if not isinstance(node.get(part), dict):
                 node[part] = {}
             node = node[part]
+        if (
+            isinstance(node.get(parts[-1]), str)
+            and isinstance(value, int | float)
+            and not isinstance(value, bool)
+        ):
+            value = str(value)  # a text setting given a number: `--set camera.source=0`
         node[parts[-1]] = value
     return profile_from_dict(data, COMMAND_LINE, base_dir=profile.base_dir)
 
