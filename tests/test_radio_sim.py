@@ -146,7 +146,8 @@ async def test_attitude_setpoint_pitch_is_right_handed_end_to_end(hovering):
         await rig.until(lambda: radio.supervisor_state.flying, 2.0, "flying")
         x0 = radio.state.x_m
         # Positive pitch lowers the nose (docs/frames.md): the drone accelerates forward (+x).
-        radio.set_setpoint(AttitudeSetpoint(0.0, 6.0, 0.0, int(rig.world.settings.hover_thrust)))
+        hover = int(rig.world.drone.airframe.hover_command)
+        radio.set_setpoint(AttitudeSetpoint(0.0, 6.0, 0.0, hover))
         await rig.clock.sleep(0.6)
         state, truth = radio.state, rig.truth()
         assert truth.pitch_deg > 3.0 and state.pitch_deg > 3.0
@@ -471,7 +472,7 @@ async def test_parameters_are_written_and_confirmed_or_refused_typed(rig):
 
     async with rig.radio() as radio:
         await radio.set_param("posCtlPid.xVelMax", 0.5)
-        assert rig.world.firmware.controller.velocity_max_xy_mps == pytest.approx(0.5)
+        assert rig.world.firmware.controller.x_vel_max_mps == pytest.approx(0.5)
         with pytest.raises(ParamError, match="nosuch.param.*not in the parameter TOC"):
             await radio.set_param("nosuch.param", 1)
         with pytest.raises(ParamError, match="deck.bcFlow2"):

@@ -21,7 +21,8 @@ from groundstation.sim.world import SimWorld
 
 def make(**sim) -> tuple[SimWorld, SimCamera]:
     profile = load_profile()
-    settings = SimSettings(start_position_m=(0.03, -0.02, 1.2), start_flying=True, **sim)
+    sim = {"start_position_m": (0.03, -0.02, 1.2), "start_flying": True, **sim}
+    settings = SimSettings(**sim)
     profile = profile.model_copy(update={"sim": settings})
     world = SimWorld.from_profile(profile)
     return world, SimCamera.from_profile(world, profile)
@@ -204,10 +205,12 @@ def test_drop_and_freeze_rates_and_bursts() -> None:
 
 
 def test_motion_blur_follows_image_motion() -> None:
-    world, cam = make()
+    world, cam = make(start_position_m=(-1.0, -0.02, 1.2))
     world.advance(0.5)
     still = cam.motion_blur_px(world.time_s - 0.05)
-    for _ in range(40):  # fly sideways at the velocity limit
+    # Fly sideways at the velocity limit: 1.2 s later the tilt has settled and the drone passes
+    # under the target (the blur formula below holds near the optical axis).
+    for _ in range(60):
         world.send_crtp(P.Port.COMMANDER_GENERIC, 0, P.encode_position(3.0, -0.02, 1.2, 0.0))
         world.advance(0.02)
     moving = cam.motion_blur_px(world.time_s - 0.05)

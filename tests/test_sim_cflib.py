@@ -157,8 +157,9 @@ def test_watchdog_cuts_motors_two_seconds_after_setpoints_stop(make_world, toc_c
         # When (in simulated time) the firmware reacted, counted from the last setpoint it got.
         last_setpoint_s = world.firmware.commander.setpoint.timestamp_s
         when = {new: t for t, _, new in world.firmware.supervisor.transitions}
-        assert when[State.WARNING_LEVEL_OUT] - last_setpoint_s == pytest.approx(0.5, abs=0.02)
-        assert when[State.EXCEPT_FREE_FALL] - last_setpoint_s == pytest.approx(2.0, abs=0.02)
+        # The supervisor runs at 25 Hz: it reacts within one 40 ms period of each threshold.
+        assert 0.5 < when[State.WARNING_LEVEL_OUT] - last_setpoint_s <= 0.5 + 0.042
+        assert 2.0 < when[State.EXCEPT_FREE_FALL] - last_setpoint_s <= 2.0 + 0.042
         assert cf.supervisor.is_locked  # cflib reads it from the supervisor port
         assert wait_until(lambda: world.crashed, 3.0)
 

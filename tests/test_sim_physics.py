@@ -4,6 +4,11 @@ Packets go straight to the firmware with ``SimWorld.send_crtp`` in the exact byt
 sends; time passes with ``SimWorld.advance``. Each test checks one behaviour the ground station
 relies on: following setpoints, the watchdog, the supervisor's locked/crashed rules, the RPYT
 thrust lock, the perch (ceiling effect, magnet capture and hold), the floor, battery and wind.
+
+Since the simulator flies the firmware's own PID controller and thrust curve (sim/controller.py,
+sim/power.py), these tests expect the firmware's behaviour, not an ideal one: z steps overshoot
+~20 % with a slow integral tail, a thrust command means force (hover ~56 000 for 42 g, RPYT
+capped at 60 000 = 1.07 x weight), a level-out sinks, the supervisor runs at 25 Hz.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ STEP_S = 0.02  # a 50 Hz setpoint stream
 
 def make_world(**settings) -> SimWorld:
     world = SimWorld(SimSettings(**settings))
-    world.advance(0.1)  # boot: the supervisor auto-arms
+    world.advance(0.3)  # boot: the 25 Hz supervisor auto-arms (5 updates)
     return world
 
 
@@ -66,56 +71,81 @@ def test_boots_auto_armed_and_ready():
     assert not info & P.SUP_BIT_IS_FLYING
 
 
+def hover_world(z: float = 1.0, **settings) -> SimWorld:
+    """A world that boots hovering at ``z`` (PIDs trimmed, as after an HL takeoff)."""
+    return make_world(start_position_m=(0.0, 0.0, z), start_flying=True, **settings)
+
+
 def test_position_setpoints_are_followed_within_velocity_limits():
-    world = make_world()
+    world = hover_world(0.8)
     top_speed = 0.0
-    for _ in range(int(5.0 / STEP_S)):
+    for _ in range(int(10.0 / STEP_S)):
         position(world, 0.6, -0.4, 1.2, 90.0)
         world.advance(STEP_S)
         b = world.drone.body
-        top_speed = max(top_speed, abs(b.vx), abs(b.vy), abs(b.vz))
+        top_speed = max(top_speed, math.hypot(b.vx, b.vy), abs(b.vz))
     b = world.drone.body
     assert math.hypot(b.x - 0.6, b.y + 0.4) < 0.02
-    assert abs(b.z - 1.2) < 0.02
-    assert abs(b.yaw_deg - 90.0) < 2.0
-    s = world.settings
-    assert top_speed <= max(s.velocity_max_xy_mps, s.velocity_max_z_mps) * 1.15
-    assert top_speed > 0.5  # it did move briskly, not creep
+    assert abs(b.z - 1.2) < 0.03  # the z integral's slow tail
+    assert abs(b.yaw_deg - 90.0) < 3.0
+    # posCtlPid.xVelMax/zVelMax are 1 m/s; the position PID may ask 1.1 x that.
+    assert 0.5 < top_speed <= 1.1 * 1.0 * math.sqrt(2) + 0.05
     assert state(world) == State.FLYING
-    # Hover thrust for 42 g is the profile's hover_thrust (within the z loop's trim).
-    assert abs(world.firmware.output.thrust - s.hover_thrust) < 0.05 * s.hover_thrust
+    # Hover thrust for 42 g: 2.1+ propellers give 0.12 N per motor at 65535 (compensated).
+    hover = 0.042 * 9.81 / 4 / 0.12 * 65535
+    assert world.firmware.output.thrust == pytest.approx(hover, rel=0.02)
 
 
 def test_velocity_limit_parameter_changes_the_response():
-    fast, slow = make_world(), make_world()
+    fast, slow = hover_world(0.8), hover_world(0.8)
     idx = slow.firmware._param_by_name["posCtlPid.xVelMax"]
     slow.send_crtp(P.Port.PARAM, P.PARAM_CH_WRITE, struct.pack("<Hf", idx, 0.3))
     for w in (fast, slow):
-        stream(w, 1.0, lambda w=w: position(w, 0.0, 0.0, 0.8))
         stream(w, 1.0, lambda w=w: position(w, 1.0, 0.0, 0.8))
     assert fast.drone.body.x > slow.drone.body.x + 0.2
-    assert slow.drone.body.x < 0.3 + 0.05
+    assert slow.drone.body.vx < 1.1 * 0.3 + 0.05  # xVelMax x the 1.1 overhead
 
 
-def test_watchdog_levels_out_then_cuts_motors_and_locks():
-    world = make_world()
-    stream(world, 3.0, lambda: position(world, 0.0, 0.0, 1.0))
+def test_watchdog_levels_out_sinks_then_cuts_motors_and_locks():
+    world = hover_world(1.0)
+    stream(world, 2.0, lambda: position(world, 0.0, 0.0, 1.0))
+    z0 = world.drone.body.z
     world.advance(0.45)
     assert state(world) == State.FLYING
-    world.advance(0.2)  # 650 ms without a setpoint
+    world.advance(0.12)  # 570 ms without a setpoint: the 25 Hz supervisor has seen > 500 ms
     assert state(world) == State.WARNING_LEVEL_OUT
-    assert world.drone.body.thrust_cmd > 0  # height is held while levelled out
-    world.advance(1.3)  # 1.95 s
+    assert world.drone.body.thrust_cmd > 0  # z is still controlled...
+    resets = world.firmware.controller.reinitialisations
+    world.advance(1.35)  # 1.92 s
     assert state(world) == State.WARNING_LEVEL_OUT
-    world.advance(0.1)  # 2.05 s
+    # ...but the mode change re-initialised the PIDs: thrust fell back towards thrustBase
+    # (36000) and the drone sank, as the firmware's does (~20 cm, docs/simulator.md).
+    assert world.firmware.controller.reinitialisations == resets
+    assert 0.10 < z0 - world.drone.body.z < 0.30
+    world.advance(0.16)  # 2.08 s
     assert state(world) == State.LOCKED
-    assert world.drone.body.thrust_cmd == 0
+    assert world.drone.body.motor_pwm == [0, 0, 0, 0]
     world.advance(1.5)
-    assert world.crashed  # 1 m free fall onto the floor
+    assert world.crashed  # the rest of the way in free fall onto the floor
     # Locked means locked: setpoints are ignored until a reboot.
     stream(world, 0.5, lambda: position(world, 0.0, 0.0, 1.0))
-    assert world.drone.body.thrust_cmd == 0
+    assert world.drone.body.motor_pwm == [0, 0, 0, 0]
     assert world.firmware.supervisor_info() & P.SUP_BIT_IS_LOCKED
+
+
+def test_one_second_outage_dips_a_third_of_a_metre_and_recovers():
+    world = hover_world(1.0)
+    stream(world, 2.0, lambda: position(world, 0.0, 0.0, 1.0))
+    z0 = world.drone.body.z
+    world.advance(1.0)
+    low = world.drone.body.z
+    for _ in range(int(4.0 / STEP_S)):
+        position(world, 0.0, 0.0, 1.0)
+        world.advance(STEP_S)
+        low = min(low, world.drone.body.z)
+    # Level-out at 0.5 s and the return to position mode both re-initialise the PIDs.
+    assert 0.2 < z0 - low < 0.45
+    assert state(world) == State.FLYING and abs(world.drone.body.z - 1.0) < 0.1
 
 
 def test_stop_without_notify_locks_but_stop_then_notify_does_not():
@@ -132,15 +162,15 @@ def test_stop_without_notify_locks_but_stop_then_notify_does_not():
 
 
 def test_high_level_land_is_ignored_after_streaming_until_notify_stop():
-    world = make_world()
-    stream(world, 3.0, lambda: position(world, 0.0, 0.0, 1.0))
-    land = struct.pack("<BBff?f", P.HL_LAND_2, 0, 0.0, 0.0, True, 2.0)
+    world = hover_world(1.0)
+    stream(world, 1.0, lambda: position(world, 0.0, 0.0, 1.0))
+    land = struct.pack("<BBff?f", P.HL_LAND_2, 0, 0.0, 0.0, True, 3.0)
     world.send_crtp(P.Port.SETPOINT_HL, 0, land)
     stream(world, 2.5, lambda: position(world, 0.0, 0.0, 1.0))
     assert world.drone.body.z > 0.9  # the streamed setpoint outranks the HL commander
     notify_stop(world)
     world.send_crtp(P.Port.SETPOINT_HL, 0, land)
-    world.advance(3.0)
+    world.advance(4.0)
     assert world.drone.body.z < 0.02
     world.advance(6.0)
     assert state(world) == State.READY_TO_FLY and not world.crashed
@@ -151,13 +181,18 @@ def test_high_level_takeoff_go_to_land():
     world.send_crtp(
         P.Port.SETPOINT_HL, 0, struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0)
     )
-    world.advance(3.0)
-    assert abs(world.drone.body.z - 0.8) < 0.03
+    peak = 0.0
+    for _ in range(40):
+        world.advance(0.1)
+        peak = max(peak, world.drone.body.z)
+    # The PID controller ignores the trajectory's velocity: it lags, then overshoots.
+    assert 0.8 < peak < 0.8 * 1.25
+    assert abs(world.drone.body.z - 0.8) < 0.12  # the z integral's slow tail
     go = struct.pack("<BBBBfffff", P.HL_GO_TO_2, 0, 0, 0, 0.4, -0.3, 1.0, math.radians(-60), 2.0)
     world.send_crtp(P.Port.SETPOINT_HL, 0, go)
-    world.advance(3.0)
+    world.advance(8.0)
     b = world.drone.body
-    assert math.hypot(b.x - 0.4, b.y + 0.3) < 0.03 and abs(b.z - 1.0) < 0.03
+    assert math.hypot(b.x - 0.4, b.y + 0.3) < 0.03 and abs(b.z - 1.0) < 0.05
     assert abs(b.yaw_deg + 60.0) < 3.0
 
 
@@ -165,37 +200,49 @@ def test_emergency_stop_locks_until_reboot():
     world = make_world()
     stream(world, 2.0, lambda: position(world, 0.0, 0.0, 0.5))
     world.send_crtp(P.Port.SUPERVISOR, P.SUPERVISOR_CH_COMMAND, bytes([P.SUP_CMD_EMERGENCY_STOP]))
+    world.advance(0.05)  # the next 25 Hz update: free fall, motors stopped
+    assert state(world) in (State.EXCEPT_FREE_FALL, State.LOCKED)
+    assert world.drone.body.motor_pwm == [0, 0, 0, 0]
     world.advance(0.05)
     assert state(world) == State.LOCKED
-    assert world.drone.body.thrust_cmd == 0
     stream(world, 1.0, lambda: position(world, 0.0, 0.0, 0.5))
     assert state(world) == State.LOCKED and world.drone.body.z < 0.01
     world.reboot(outage_s=0.0)
-    world.advance(0.1)
+    world.advance(0.3)
     assert state(world) == State.READY_TO_FLY
 
 
 def test_legacy_localization_emergency_stop_also_locks():
     world = make_world()
     world.send_crtp(P.Port.LOCALIZATION, P.LOC_CH_GENERIC, bytes([P.LOC_EMERGENCY_STOP]))
-    world.advance(0.05)
+    world.advance(0.1)
     assert state(world) == State.LOCKED
 
 
 def test_rpyt_thrust_is_locked_until_a_zero_thrust_setpoint():
     world = make_world()
-    stream(world, 1.0, lambda: rpyt(world, 45000))
+    stream(world, 1.0, lambda: rpyt(world, 60000))
     assert world.drone.body.z == 0.0 and world.firmware.commander.thrust_locked
     rpyt(world, 0)
-    stream(world, 1.0, lambda: rpyt(world, 45000))
+    stream(world, 1.5, lambda: rpyt(world, 60000))  # the RPYT cap: 1.07 x weight for 42 g
     assert world.drone.body.z > 0.2
+
+
+def test_rpyt_thrust_below_hover_does_not_lift_off():
+    """With battery compensation a command is a force: 45000 is 0.8 x the 42 g weight."""
+    world = make_world()
+    rpyt(world, 0)
+    stream(world, 1.5, lambda: rpyt(world, 45000))
+    assert world.drone.body.z == 0.0
+    assert world.drone.body.thrust_n == pytest.approx(0.8 * world.drone.weight_n, rel=0.01)
 
 
 def test_rpyt_pitch_uses_the_legacy_sign():
     """cflib sends -pitch; a positive packet pitch is nose up, so the drone flies backwards."""
-    world = make_world()
+    world = hover_world(1.0)
+    hover = int(world.drone.airframe.hover_command)
     rpyt(world, 0)
-    stream(world, 0.6, lambda: rpyt(world, 44000, pitch_legacy=5.0))
+    stream(world, 0.6, lambda: rpyt(world, hover, pitch_legacy=5.0))
     assert world.drone.body.pitch_deg < -3.0  # right-handed: nose up
     assert world.drone.body.vx < 0.0
 
@@ -212,8 +259,9 @@ def test_ceiling_effect_pulls_the_drone_up_in_the_last_centimetres():
 
     def climb(start_z: float) -> float:
         world = make_world(start_position_m=(0.3, 0.0, start_z), start_flying=True)
+        hover = world.drone.airframe.hover_command
         rpyt(world, 0)
-        stream(world, 0.3, lambda: rpyt(world, int(0.96 * world.settings.hover_thrust)))
+        stream(world, 0.3, lambda: rpyt(world, int(0.96 * hover)))
         return world.drone.body.z - start_z
 
     open_air = climb(1.0)
@@ -223,7 +271,7 @@ def test_ceiling_effect_pulls_the_drone_up_in_the_last_centimetres():
     assert near_ceiling > 0.0
 
 
-def perch(world: SimWorld, thrust: int = 46000, seconds: float = 1.0) -> None:
+def perch(world: SimWorld, thrust: int = 60000, seconds: float = 1.5) -> None:
     rpyt(world, 0)
     for _ in range(int(seconds / STEP_S)):
         rpyt(world, thrust)
@@ -233,8 +281,10 @@ def perch(world: SimWorld, thrust: int = 46000, seconds: float = 1.0) -> None:
 
 
 def approach(x: float, y: float, **settings) -> SimWorld:
-    world = make_world(start_position_m=(x, y, 1.7), start_flying=True, **settings)
-    stream(world, 2.0, lambda: position(world, x, y, 2.0 - 0.035 - 0.05))
+    """Hover with the gear 8 cm under the ceiling (closer, the ceiling effect snaps it up)."""
+    z = 2.0 - 0.035 - 0.08
+    world = make_world(start_position_m=(x, y, z), start_flying=True, **settings)
+    stream(world, 1.0, lambda: position(world, x, y, z))
     return world
 
 
@@ -298,7 +348,7 @@ def test_hard_fall_crashes_and_tumbles():
     world.place(0.0, 0.0)
     world.advance(0.1)
     world.send_crtp(P.Port.SUPERVISOR, P.SUPERVISOR_CH_COMMAND, bytes([P.SUP_CMD_RECOVER]))
-    world.advance(0.1)
+    world.advance(0.3)  # crashed -> pre-flight -> passed -> arming -> ready, at 25 Hz
     assert state(world) == State.READY_TO_FLY and not world.crashed
 
 

@@ -1,14 +1,15 @@
-"""The simulated Crazyflie's body: controller response, rotors, battery and contacts.
+"""The simulated Crazyflie's body: a rigid body on four rotors, with its floor, ceiling and magnet.
 
-This is deliberately a *response* model, not a copy of the firmware's PID cascade: the position
-loop turns errors into a velocity demand limited like ``posCtlPid.xyVelMax/zVelMax``, the
-velocity loop into an acceleration demand, which becomes a tilt (limited like rLimit/pLimit)
-and a thrust; attitude and rotors follow with first-order lags. The time constants live in
-``SimSettings`` so the closed-loop behaviour can be matched to flight logs.
+Physics runs in the room frame (the target's frame) at the physics step (500 Hz by default):
+quaternion attitude and body rates under Euler's equations, four rotors at ``arm_length_m`` on
+the diagonals (M1 front-right and M3 back-left turn counter-clockwise, M2 and M4 clockwise),
+each rotor's thrust from the propeller curve at PWM x battery voltage with a first-order lag
+(``sim/power.py``), a per-rotor ceiling effect, linear air drag against the wind, and the
+contacts (floor, bare ceiling, magnet). The firmware's controller (``sim/controller.py``) only
+ever sees the onboard estimate and the gyro, exactly like the real one.
 
-Physics runs in the room frame (the target's frame); the controller only ever sees the
-onboard estimate, in the estimate's frame, exactly like the firmware. Plain floats are used in
-the hot path because the step runs 500 times per simulated second.
+The setpoint vocabulary the commander hands to the controller (``ControlTarget``, ``Mode``,
+``Estimate``) lives here too. Plain floats are used in the hot path.
 """
 
 from __future__ import annotations
@@ -22,11 +23,27 @@ from typing import Any
 import numpy as np
 
 from groundstation.frames import Pose, rpy_to_matrix, wrap_deg
+from groundstation.sim.airframe import Airframe
+from groundstation.sim.battery import Battery
 from groundstation.sim.floor import Impact, Touchdown, floor_impact, tilt_deg
+from groundstation.sim.power import Motors
 from groundstation.sim.settings import SimSettings
 
+__all__ = [
+    "Battery",  # re-exported: it used to live here
+    "ContactEvents",
+    "ControlOutput",
+    "ControlTarget",
+    "DroneBody",
+    "DroneModel",
+    "Estimate",
+    "Mode",
+    "ceiling_effect_factor",
+    "null_target",
+]
+
 G_MPS2 = 9.81
-THRUST_MIN_POSITION = 20000  # posCtlPid.thrustMin: the position controller never goes lower
+FAR_FROM_CEILING_M = 0.3  # beyond this the rotors' ceiling effects differ by < 0.05 %
 
 
 class Mode(enum.IntEnum):
@@ -41,8 +58,10 @@ class Mode(enum.IntEnum):
 class ControlTarget:
     """The firmware's setpoint_t, reduced to what the controller reads (estimate frame).
 
-    Angles are right-handed degrees (docs/frames.md); the legacy pitch sign is undone by the
-    packet decoders. ``thrust`` is the raw 0..65535 command used when z is disabled.
+    Angles and rates are right-handed degrees (docs/frames.md): the legacy pitch sign is undone
+    by the packet decoders, and ``yaw_rate_dps`` is the firmware's ``attitudeRate.yaw``
+    (positive turns left). ``thrust`` is the 0..65535 command used when z is disabled; with
+    quaternion attitude (``mode_quat``) the yaw is given in ``yaw_deg``.
     """
 
     mode_x: Mode = Mode.DISABLE
@@ -51,6 +70,7 @@ class ControlTarget:
     mode_roll: Mode = Mode.DISABLE
     mode_pitch: Mode = Mode.DISABLE
     mode_yaw: Mode = Mode.DISABLE
+    mode_quat: Mode = Mode.DISABLE  # full-state setpoints give the attitude as a quaternion
     x: float = 0.0
     y: float = 0.0
     z: float = 0.0
@@ -67,6 +87,7 @@ class ControlTarget:
     pitch_rate_dps: float = 0.0
     yaw_rate_dps: float = 0.0
     thrust: float = 0.0
+    velocity_body: bool = False  # hover setpoints: vx, vy in the body-yaw frame
     timestamp_s: float = 0.0
     source: str = "null"
 
@@ -104,117 +125,12 @@ class Estimate:
 
 @dataclass(slots=True)
 class ControlOutput:
+    """What the controller asked for, in the simulator's frames (for logs and tests)."""
+
     roll_deg: float
     pitch_deg: float
     yaw_rate_dps: float
-    thrust: float  # 0..65535; 0 = motors off
-
-
-class Controller:
-    """Position/velocity/attitude response of the onboard controller (see module docstring)."""
-
-    def __init__(self, settings: SimSettings):
-        self.s = settings
-        self.velocity_max_xy_mps = settings.velocity_max_xy_mps
-        self.velocity_max_z_mps = settings.velocity_max_z_mps
-        self.position_tau_xy_s = settings.position_time_constant_xy_s
-        self.position_tau_z_s = settings.position_time_constant_z_s
-        self.reset()
-
-    def reset(self) -> None:
-        self.z_integral_m = 0.0
-        self.yaw_des_deg: float | None = None
-        self.roll_des_deg = 0.0
-        self.pitch_des_deg = 0.0
-        self._last_yaw_mode = Mode.DISABLE
-
-    def update(self, t: ControlTarget, est: Estimate, dt: float) -> ControlOutput:
-        s = self.s
-        if t.is_null:
-            self.reset()
-            return ControlOutput(0.0, 0.0, 0.0, 0.0)
-
-        # -- horizontal ------------------------------------------------------------------
-        if t.mode_x != Mode.DISABLE or t.mode_y != Mode.DISABLE:
-            vmax = self.velocity_max_xy_mps
-            yaw = math.radians(est.yaw_deg)
-            c, sn = math.cos(yaw), math.sin(yaw)
-            tvx, tvy = t.vx, t.vy
-            if t.source == "hover-body":  # hover setpoints give velocity in the body frame
-                tvx, tvy = c * t.vx - sn * t.vy, sn * t.vx + c * t.vy
-            if t.mode_x == Mode.ABS:
-                vx_des = _clamp((t.x - est.x) / self.position_tau_xy_s + tvx, vmax)
-            else:
-                vx_des = tvx if t.mode_x == Mode.VELOCITY else 0.0
-            if t.mode_y == Mode.ABS:
-                vy_des = _clamp((t.y - est.y) / self.position_tau_xy_s + tvy, vmax)
-            else:
-                vy_des = tvy if t.mode_y == Mode.VELOCITY else 0.0
-            ax = (vx_des - est.vx) / s.velocity_time_constant_xy_s + t.ax
-            ay = (vy_des - est.vy) / s.velocity_time_constant_xy_s + t.ay
-            a_fwd = c * ax + sn * ay
-            a_left = -sn * ax + c * ay
-            lim = s.tilt_limit_deg
-            pitch_des = _clamp(math.degrees(math.atan2(a_fwd, G_MPS2)), lim)
-            roll_des = _clamp(-math.degrees(math.atan2(a_left, G_MPS2)), lim)
-            self.roll_des_deg, self.pitch_des_deg = roll_des, pitch_des
-        else:
-            if t.mode_roll == Mode.VELOCITY:
-                self.roll_des_deg = _clamp(self.roll_des_deg + t.roll_rate_dps * dt, 60.0)
-            else:
-                self.roll_des_deg = t.roll_deg
-            if t.mode_pitch == Mode.VELOCITY:
-                self.pitch_des_deg = _clamp(self.pitch_des_deg + t.pitch_rate_dps * dt, 60.0)
-            else:
-                self.pitch_des_deg = t.pitch_deg
-            roll_des, pitch_des = self.roll_des_deg, self.pitch_des_deg
-
-        # -- yaw -------------------------------------------------------------------------
-        if self.yaw_des_deg is None or (
-            t.mode_yaw == Mode.VELOCITY and self._last_yaw_mode != Mode.VELOCITY
-        ):
-            self.yaw_des_deg = est.yaw_deg
-        feedforward = 0.0
-        if t.mode_yaw == Mode.ABS:
-            self.yaw_des_deg = t.yaw_deg
-        elif t.mode_yaw == Mode.VELOCITY:
-            self.yaw_des_deg = wrap_deg(self.yaw_des_deg + t.yaw_rate_dps * dt)
-            feedforward = t.yaw_rate_dps
-        self._last_yaw_mode = t.mode_yaw
-        yaw_err = wrap_deg(self.yaw_des_deg - est.yaw_deg)
-        yaw_rate = _clamp(yaw_err / s.yaw_time_constant_s + feedforward, s.yaw_rate_max_dps)
-
-        # -- vertical --------------------------------------------------------------------
-        if t.mode_z != Mode.DISABLE:
-            if t.mode_z == Mode.ABS:
-                vz_des = (t.z - est.z) / self.position_tau_z_s + t.vz
-            else:
-                vz_des = t.vz
-            vz_des = _clamp(vz_des, self.velocity_max_z_mps)
-            err = vz_des - est.vz
-            self.z_integral_m = _clamp(self.z_integral_m + err * dt, 0.5)
-            az = (
-                err / s.velocity_time_constant_z_s
-                + s.z_integral_gain_per_s2 * self.z_integral_m
-                + t.az
-            )
-            tilt = math.cos(math.radians(est.roll_deg)) * math.cos(math.radians(est.pitch_deg))
-            force = s.mass_kg * (G_MPS2 + az) / max(tilt, 0.5)
-            thrust = force / newton_per_thrust(s)
-            thrust = min(max(thrust, THRUST_MIN_POSITION), s.thrust_max)
-        else:
-            self.z_integral_m = 0.0
-            thrust = min(max(t.thrust, 0.0), s.thrust_max)
-        return ControlOutput(roll_des, pitch_des, yaw_rate, thrust)
-
-
-def newton_per_thrust(s: SimSettings) -> float:
-    """Force per unit of the 0..65535 thrust command (linear map through hover)."""
-    return s.mass_kg * G_MPS2 / s.hover_thrust
-
-
-def _clamp(value: float, limit: float) -> float:
-    return -limit if value < -limit else min(value, limit)
+    thrust: float  # 0..65535 thrust command; 0 = motors off
 
 
 def ceiling_effect_factor(distance_m: float, s: SimSettings) -> float:
@@ -229,61 +145,6 @@ def ceiling_effect_factor(distance_m: float, s: SimSettings) -> float:
     return min(1.0 / denom, s.ceiling_effect_max_factor)
 
 
-class Battery:
-    """A 1S LiPo: charge drains with motor current; the voltage sags with it."""
-
-    # (state of charge, open-circuit volts) for a small LiPo under light load.
-    _OCV = ((0.0, 3.0), (0.05, 3.3), (0.15, 3.55), (0.5, 3.75), (0.8, 3.95), (1.0, 4.15))
-
-    def __init__(self, s: SimSettings):
-        self.s = s
-        self.charge = s.battery_start_fraction
-        self.current_a = s.idle_current_a
-        self.voltage_v = self.open_circuit_v()
-        self._low_since_s: float | None = None
-        self._critical_since_s: float | None = None
-        self.low_voltage_v = s.low_voltage_v
-        self.critical_voltage_v = s.critical_voltage_v
-        self.state = 0  # pm.state: 0 battery, 3 low power, 4 shutdown
-
-    def open_circuit_v(self) -> float:
-        c = self.charge
-        for (c0, v0), (c1, v1) in zip(self._OCV, self._OCV[1:]):
-            if c <= c1:
-                return v0 + (v1 - v0) * (c - c0) / (c1 - c0)
-        return self._OCV[-1][1]
-
-    def step(self, thrust_force_n: float, hover_force_n: float, dt: float, now_s: float) -> None:
-        ratio = max(thrust_force_n, 0.0) / hover_force_n
-        self.current_a = self.s.idle_current_a + self.s.hover_current_a * ratio**1.5
-        self.charge = max(
-            0.0, self.charge - self.current_a * dt / 3.6 / self.s.battery_capacity_mah
-        )
-        self.voltage_v = (
-            self.open_circuit_v() - self.current_a * self.s.battery_internal_resistance_ohm
-        )
-        # The firmware wants a voltage to stay low for a while: sag spikes under load are not
-        # "low" (pm: 5 s), and a critical battery shuts the system down after 5 s as well.
-        if self.voltage_v < self.critical_voltage_v:
-            self._critical_since_s = (
-                now_s if self._critical_since_s is None else self._critical_since_s
-            )
-        else:
-            self._critical_since_s = None
-        if self.voltage_v < self.low_voltage_v:
-            self._low_since_s = now_s if self._low_since_s is None else self._low_since_s
-        elif self.state != 4:
-            self._low_since_s = None
-        if self._critical_since_s is not None and now_s - self._critical_since_s >= 5.0:
-            self.state = 4
-        elif self._low_since_s is not None and now_s - self._low_since_s >= 5.0 and self.state != 4:
-            self.state = 3
-
-    @property
-    def level_pct(self) -> int:
-        return round(100 * self.charge)
-
-
 @dataclass(slots=True)
 class ContactEvents:
     """What happened at the surfaces during the last step (consumed by the world)."""
@@ -296,7 +157,12 @@ class ContactEvents:
 
 @dataclass
 class DroneBody:
-    """Truth state in the room frame."""
+    """Truth state in the room frame.
+
+    The attitude is the quaternion ``q`` (w, x, y, z; ``R_WB``) and the body rates ``w_*``
+    (rad/s); ``roll_deg``/``pitch_deg``/``yaw_deg`` and ``*_rate_dps`` are kept in step with
+    them for readers. ``ax``, ``ay``, ``az`` are the room-frame acceleration of the last step.
+    """
 
     x: float = 0.0
     y: float = 0.0
@@ -310,8 +176,17 @@ class DroneBody:
     yaw_rate_dps: float = 0.0
     roll_rate_dps: float = 0.0
     pitch_rate_dps: float = 0.0
-    thrust_n: float = 0.0
-    thrust_cmd: float = 0.0
+    qw: float = 1.0
+    qx: float = 0.0
+    qy: float = 0.0
+    qz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+    wz: float = 0.0
+    motor_force_n: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    motor_pwm: list[int] = field(default_factory=lambda: [0, 0, 0, 0])
+    thrust_n: float = 0.0  # sum of the rotors' free-air thrust
+    thrust_cmd: float = 0.0  # the controller's thrust command (0..65535)
     ax: float = 0.0
     ay: float = 0.0
     az: float = 0.0
@@ -329,6 +204,38 @@ class DroneBody:
             rpy_to_matrix(self.roll_deg, self.pitch_deg, self.yaw_deg),
         )
 
+    @property
+    def on_side(self) -> bool:
+        """Tipped over on the floor (sim/floor.py): it lies there until picked up."""
+        return self.on_floor and self.roll_deg == 90.0
+
+    @property
+    def motors_running(self) -> bool:
+        return any(p > 0 for p in self.motor_pwm)
+
+    def set_rpy(self, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
+        """Set the attitude from Z-Y-X Euler angles (docs/frames.md)."""
+        r, p, y = (math.radians(a) / 2.0 for a in (roll_deg, pitch_deg, yaw_deg))
+        cr, sr, cp, sp, cy, sy = (
+            math.cos(r),
+            math.sin(r),
+            math.cos(p),
+            math.sin(p),
+            math.cos(y),
+            math.sin(y),
+        )
+        self.qw = cr * cp * cy + sr * sp * sy
+        self.qx = sr * cp * cy - cr * sp * sy
+        self.qy = cr * sp * cy + sr * cp * sy
+        self.qz = cr * cp * sy - sr * sp * cy
+        self.roll_deg, self.pitch_deg, self.yaw_deg = roll_deg, pitch_deg, wrap_deg(yaw_deg)
+
+    def set_rates(self, wx: float, wy: float, wz: float) -> None:
+        self.wx, self.wy, self.wz = wx, wy, wz
+        self.roll_rate_dps = math.degrees(wx)
+        self.pitch_rate_dps = math.degrees(wy)
+        self.yaw_rate_dps = math.degrees(wz)
+
 
 class DroneModel:
     """Integrates the body one fixed step at a time; knows the floor, ceiling and magnet."""
@@ -341,44 +248,82 @@ class DroneModel:
         ceiling_z_m: float,
     ):
         self.s = s
+        self.airframe = Airframe.from_settings(s)
         self.gear_b = [float(v) for v in np.asarray(gear_b_m, float).reshape(3)]
         self.target_xy = (float(target_xy_m[0]), float(target_xy_m[1]))
         self.ceiling_z = float(ceiling_z_m)
         self.body = DroneBody()
+        self.motors = Motors(self.airframe.propeller, s.motor_time_constant_s)
         self.attach_error_cm: float | None = None
         self.crash_reason: str | None = None
-        self._npt = newton_per_thrust(s)
-        self.weight_n = s.mass_kg * G_MPS2
+        self.weight_n = self.airframe.weight_n
+        arm = s.arm_length_m / math.sqrt(2.0)
+        # (x, y) of M1..M4 in B and the sign of each rotor's reaction torque about z_B
+        self._rotors = ((arm, -arm, -1.0), (-arm, -arm, 1.0), (-arm, arm, -1.0), (arm, arm, 1.0))
+        self._inertia = self.airframe.inertia_kg_m2
+        self._k_yaw = self.airframe.propeller.thrust_to_torque_m
+        self._rot_key: tuple[float, float, float, float] | None = None
+        self._rot: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
     # ---- geometry helpers --------------------------------------------------------------
 
-    def _body_z(self) -> tuple[float, float, float]:
+    def _rotation(self) -> tuple[float, ...]:
+        """R_WB row-major from the quaternion (cached: several readers per step)."""
         b = self.body
-        r, p, y = math.radians(b.roll_deg), math.radians(b.pitch_deg), math.radians(b.yaw_deg)
-        cr, sr, cp, sp, cy, sy = (
-            math.cos(r),
-            math.sin(r),
-            math.cos(p),
-            math.sin(p),
-            math.cos(y),
-            math.sin(y),
+        w, x, y, z = b.qw, b.qx, b.qy, b.qz
+        key = (w, x, y, z)
+        if key == self._rot_key:
+            return self._rot
+        self._rot_key = key
+        self._rot = (
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
         )
-        return (cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr)
+        return self._rot
+
+    def _body_z(self) -> tuple[float, float, float]:
+        r = self._rotation()
+        return r[2], r[5], r[8]
 
     def gear_world(self) -> tuple[float, float, float]:
-        rot = rpy_to_matrix(self.body.roll_deg, self.body.pitch_deg, self.body.yaw_deg)
-        g = rot @ np.array(self.gear_b)
-        return (self.body.x + g[0], self.body.y + g[1], self.body.z + g[2])
+        r = self._rotation()
+        gx, gy, gz = self.gear_b
+        b = self.body
+        return (
+            b.x + r[0] * gx + r[1] * gy + r[2] * gz,
+            b.y + r[3] * gx + r[4] * gy + r[5] * gz,
+            b.z + r[6] * gx + r[7] * gy + r[8] * gz,
+        )
 
     def gear_target_error_m(self) -> float:
         gx, gy, _ = self.gear_world()
         return math.hypot(gx - self.target_xy[0], gy - self.target_xy[1])
 
+    def accelerometer_g(self) -> tuple[float, float, float]:
+        """Specific force in the body frame (g), as the IMU reads it."""
+        b = self.body
+        r = self._rotation()
+        fx, fy, fz = b.ax / G_MPS2, b.ay / G_MPS2, b.az / G_MPS2 + 1.0
+        return (
+            r[0] * fx + r[3] * fy + r[6] * fz,
+            r[1] * fx + r[4] * fy + r[7] * fz,
+            r[2] * fx + r[5] * fy + r[8] * fz,
+        )
+
+    def gyro_dps(self) -> tuple[float, float, float]:
+        b = self.body
+        return b.roll_rate_dps, b.pitch_rate_dps, b.yaw_rate_dps
+
     def tilt_acc_z_g(self) -> float:
         """Body-z specific force in g, as the accelerometer reads it (tumble detection)."""
-        b = self.body
-        zx, zy, zz = self._body_z()
-        return (b.ax * zx + b.ay * zy + (b.az + G_MPS2) * zz) / G_MPS2
+        return self.accelerometer_g()[2]
 
     def specific_force_g(self) -> float:
         b = self.body
@@ -388,15 +333,20 @@ class DroneModel:
 
     def place(self, x: float, y: float, z: float, yaw_deg: float) -> None:
         """Put the drone somewhere at rest (as a person would), clearing any crash."""
-        self.body = DroneBody(x=x, y=y, z=max(0.0, z), yaw_deg=yaw_deg, on_floor=z <= 0.0)
+        self.body = DroneBody(x=x, y=y, z=max(0.0, z), on_floor=z <= 0.0)
+        self.body.set_rpy(0.0, 0.0, yaw_deg)
+        self.motors.stop_now()
         self.attach_error_cm = None
         self.crash_reason = None
 
     def hover_at(self, x: float, y: float, z: float, yaw_deg: float) -> None:
+        """Put the drone in the air with its rotors already carrying its weight."""
         self.place(x, y, z, yaw_deg)
         self.body.on_floor = False
+        self.motors.set_all(self.weight_n / 4.0)
+        self.body.motor_force_n = list(self.motors.force_n)
         self.body.thrust_n = self.weight_n
-        self.body.thrust_cmd = self.s.hover_thrust
+        self.body.thrust_cmd = self.airframe.hover_command
 
     def detach(self) -> None:
         self.body.attached = False
@@ -404,50 +354,65 @@ class DroneModel:
     # ---- the step ------------------------------------------------------------------------
 
     def step(
-        self, cmd: ControlOutput, wind: tuple[float, float, float], dt: float
+        self,
+        pwm: list[int],
+        wind: tuple[float, float, float],
+        dt: float,
+        battery_v: float,
+        thrust_cmd: float = 0.0,
     ) -> ContactEvents:
         s, b = self.s, self.body
         events = ContactEvents()
         if b.crashed:
+            self.motors.stop_now()
+            b.motor_force_n = list(self.motors.force_n)
+            b.motor_pwm = [0, 0, 0, 0]
             b.thrust_n = b.thrust_cmd = 0.0
             b.vx = b.vy = b.vz = b.ax = b.ay = b.az = 0.0
-            b.yaw_rate_dps = 0.0
+            b.set_rates(0.0, 0.0, 0.0)
             return events
 
-        thrust_cmd = 0.0 if b.broken else cmd.thrust
-        b.thrust_cmd = thrust_cmd
-        target_force = thrust_cmd * self._npt
-        b.thrust_n += (target_force - b.thrust_n) * (1.0 - math.exp(-dt / s.motor_time_constant_s))
-        if thrust_cmd <= 0.0 and b.thrust_n < 1e-4:
-            b.thrust_n = 0.0
+        b.motor_pwm = [0, 0, 0, 0] if b.broken else list(pwm)
+        b.thrust_cmd = 0.0 if b.broken else thrust_cmd
+        forces = self.motors.step(b.motor_pwm, battery_v, dt)
+        b.motor_force_n = forces
+        b.thrust_n = forces[0] + forces[1] + forces[2] + forces[3]
 
-        # Attitude and yaw follow their demands (the inner loops are fast and stiff).
-        if not (b.attached or b.on_floor):
-            a_att = 1.0 - math.exp(-dt / s.attitude_time_constant_s)
-            new_roll = b.roll_deg + (cmd.roll_deg - b.roll_deg) * a_att
-            new_pitch = b.pitch_deg + (cmd.pitch_deg - b.pitch_deg) * a_att
-            if b.thrust_n <= 0.0:  # no authority: a falling drone keeps its attitude
-                new_roll, new_pitch = b.roll_deg, b.pitch_deg
-            b.roll_rate_dps = (new_roll - b.roll_deg) / dt
-            b.pitch_rate_dps = (new_pitch - b.pitch_deg) / dt
-            b.roll_deg, b.pitch_deg = new_roll, new_pitch
-            a_yaw = 1.0 - math.exp(-dt / 0.04)
-            target_rate = cmd.yaw_rate_dps if b.thrust_n > 0.2 * self.weight_n else 0.0
-            b.yaw_rate_dps += (target_rate - b.yaw_rate_dps) * a_yaw
-            b.yaw_deg = wrap_deg(b.yaw_deg + b.yaw_rate_dps * dt)
+        # Rotor thrust with the ceiling effect of each rotor's own gap; torques in B.
+        r = self._rotation()
+        r20, r21, r22 = r[6], r[7], r[8]
+        hz = s.rotor_plane_height_b_m
+        thrust = tau_x = tau_y = tau_z = 0.0
+        k_yaw = self._k_yaw
+        centre_gap = self.ceiling_z - (b.z + r22 * hz)
+        if centre_gap > FAR_FROM_CEILING_M:
+            # Far below it the rotors share one (tiny) ceiling effect: no torque from it.
+            k = ceiling_effect_factor(centre_gap, s)
+            for (mx, my, spin), f in zip(self._rotors, forces):
+                thrust += f
+                tau_x += my * f
+                tau_y -= mx * f
+                tau_z += spin * k_yaw * f
+            tau_x *= k
+            tau_y *= k
+            thrust *= k
+            b.ceiling_factor = k
         else:
-            b.roll_rate_dps = b.pitch_rate_dps = 0.0
-            b.yaw_rate_dps = 0.0
-
-        # Forces.
-        rotor_gap = self.ceiling_z - (b.z + s.rotor_plane_height_b_m)
-        b.ceiling_factor = ceiling_effect_factor(rotor_gap, s)
-        thrust = b.thrust_n * b.ceiling_factor
-        zx, zy, zz = self._body_z()
+            factor_sum = 0.0
+            for (mx, my, spin), f in zip(self._rotors, forces):
+                gap = self.ceiling_z - (b.z + r20 * mx + r21 * my + r22 * hz)
+                k = ceiling_effect_factor(gap, s)
+                fi = f * k
+                factor_sum += k
+                thrust += fi
+                tau_x += my * fi
+                tau_y -= mx * fi
+                tau_z += spin * k_yaw * f
+            b.ceiling_factor = factor_sum / 4.0
         drag = s.linear_drag_per_s * s.mass_kg
-        fx = thrust * zx + drag * (wind[0] - b.vx)
-        fy = thrust * zy + drag * (wind[1] - b.vy)
-        fz = thrust * zz + drag * (wind[2] - b.vz) - self.weight_n
+        fx = thrust * r[2] + drag * (wind[0] - b.vx)
+        fy = thrust * r[5] + drag * (wind[1] - b.vy)
+        fz = thrust * r22 + drag * (wind[2] - b.vz) - self.weight_n
 
         if b.attached:
             # Hanging on the magnet: it holds while the net pull-off force stays below it.
@@ -458,19 +423,58 @@ class DroneModel:
             else:
                 b.vx = b.vy = b.vz = 0.0
                 b.ax = b.ay = b.az = 0.0
+                b.set_rates(0.0, 0.0, 0.0)
                 return events
 
-        b.ax, b.ay, b.az = fx / s.mass_kg, fy / s.mass_kg, fz / s.mass_kg
+        if b.on_floor and (fz <= 0.0 or b.on_side):
+            # Resting on the floor (on its feet: level), still, whatever the rotors do below
+            # lift-off; on its side it stays there.
+            b.vx = b.vy = b.vz = b.ax = b.ay = b.az = 0.0
+            b.set_rates(0.0, 0.0, 0.0)
+            if not b.on_side and (b.roll_deg != 0.0 or b.pitch_deg != 0.0):
+                b.set_rpy(0.0, 0.0, b.yaw_deg)
+            return events
+
+        m = s.mass_kg
+        b.ax, b.ay, b.az = fx / m, fy / m, fz / m
         b.vx += b.ax * dt
         b.vy += b.ay * dt
         b.vz += b.az * dt
         b.x += b.vx * dt
         b.y += b.vy * dt
         b.z += b.vz * dt
+        self._rotate(tau_x, tau_y, tau_z, dt)
 
         self._floor_contact(events, fz)
-        self._ceiling_contact(events, thrust * zz)
+        self._ceiling_contact(events, thrust * r22)
         return events
+
+    def _rotate(self, tau_x: float, tau_y: float, tau_z: float, dt: float) -> None:
+        """Euler's equations for the body rates, then the quaternion (renormalised)."""
+        b = self.body
+        ix, iy, iz = self._inertia
+        wx, wy, wz = b.wx, b.wy, b.wz
+        wx += (tau_x - (iz - iy) * wy * wz) / ix * dt
+        wy += (tau_y - (ix - iz) * wz * wx) / iy * dt
+        wz += (tau_z - (iy - ix) * wx * wy) / iz * dt
+        h = 0.5 * dt
+        qw, qx, qy, qz = b.qw, b.qx, b.qy, b.qz
+        nw = qw - h * (qx * wx + qy * wy + qz * wz)
+        nx = qx + h * (qw * wx + qy * wz - qz * wy)
+        ny = qy + h * (qw * wy - qx * wz + qz * wx)
+        nz = qz + h * (qw * wz + qx * wy - qy * wx)
+        n = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        b.qw, b.qx, b.qy, b.qz = nw * n, nx * n, ny * n, nz * n
+        b.set_rates(wx, wy, wz)
+        self._update_euler()
+
+    def _update_euler(self) -> None:
+        b = self.body
+        w, x, y, z = b.qw, b.qx, b.qy, b.qz
+        sp = 2.0 * (w * y - x * z)
+        b.pitch_deg = math.degrees(math.asin(-1.0 if sp < -1.0 else (min(sp, 1.0))))
+        b.roll_deg = math.degrees(math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)))
+        b.yaw_deg = math.degrees(math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
     def _floor_contact(self, events: ContactEvents, fz: float) -> None:
         s, b = self.s, self.body
@@ -493,9 +497,10 @@ class DroneModel:
             if hit.outcome == Touchdown.TIPPED_OVER:
                 b.on_floor = True
                 b.vx = b.vy = b.vz = b.ax = b.ay = b.az = 0.0
-                b.roll_deg, b.pitch_deg = 90.0, 0.0  # on its side: tumbled, not broken
+                b.set_rates(0.0, 0.0, 0.0)
+                b.set_rpy(90.0, 0.0, b.yaw_deg)  # on its side: tumbled, not broken
                 return
-        if b.roll_deg == 90.0 and b.on_floor:  # lying on its side stays there
+        if b.on_side:  # lying on its side stays there
             b.vx = b.vy = b.vz = b.az = 0.0
             return
         b.on_floor = True
@@ -504,7 +509,8 @@ class DroneModel:
         # Feet on the floor: level, no sliding, no spinning.
         b.vx *= 0.5
         b.vy *= 0.5
-        b.roll_deg = b.pitch_deg = 0.0
+        b.set_rates(0.0, 0.0, 0.0)
+        b.set_rpy(0.0, 0.0, b.yaw_deg)
 
     def _ceiling_contact(self, events: ContactEvents, upward_thrust_n: float) -> None:
         s, b = self.s, self.body
@@ -519,9 +525,10 @@ class DroneModel:
             # Props hit the ceiling: no more thrust; it tumbles down and the floor ends it.
             self.crash_reason = f"hit the ceiling at {impact:.2f} m/s"
             b.broken = True
+            self.motors.stop_now()
             b.thrust_n = 0.0
             b.vz = -0.2
-            b.roll_deg = 45.0
+            b.set_rpy(45.0, b.pitch_deg, b.yaw_deg)
             return
         pushing = upward_thrust_n >= s.capture_min_thrust_ratio * self.weight_n
         if error_m <= s.magnet_capture_radius_m and pushing:
@@ -529,7 +536,8 @@ class DroneModel:
             b.on_ceiling = True
             b.vx = b.vy = b.vz = 0.0
             b.ax = b.ay = b.az = 0.0
-            b.roll_deg = b.pitch_deg = 0.0  # the gear pad sits flat on the magnet
+            b.set_rates(0.0, 0.0, 0.0)
+            b.set_rpy(0.0, 0.0, b.yaw_deg)  # the gear pad sits flat on the magnet
             b.z -= self.gear_world()[2] - self.ceiling_z
             self.attach_error_cm = error_m * 100.0
             events.attached = True
@@ -548,7 +556,8 @@ class DroneModel:
         b.broken = True
         b.attached = False
         b.vx = b.vy = b.vz = 0.0
+        self.motors.stop_now()
         b.thrust_n = 0.0
+        b.set_rates(0.0, 0.0, 0.0)
         # It ends up on its side: the accelerometer's z axis is horizontal -> "tumbled".
-        b.roll_deg = 90.0
-        b.pitch_deg = 0.0
+        b.set_rpy(90.0, 0.0, b.yaw_deg)

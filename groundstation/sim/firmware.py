@@ -32,22 +32,22 @@ from groundstation.sim.commander import (
     PlannerState,
     hl_reply,
 )
+from groundstation.sim.battery import Battery
 from groundstation.sim.console import Console
+from groundstation.sim.controller import PidController
 from groundstation.sim.drone import (
     G_MPS2,
-    Battery,
-    Controller,
     ControlOutput,
     ControlTarget,
     DroneBody,
     DroneModel,
     Estimate,
-    Mode,
     null_target,
 )
 from groundstation.sim.estimator import OnboardEstimator
 from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE, MemorySystem, NonVolatile
 from groundstation.sim.settings import SimSettings
+from groundstation.sim.stabilizer import Stabilizer
 from groundstation.sim.supervisor import State, Supervisor
 from groundstation.sim.toc import LogVar, ParamVar, build_log_toc, build_param_toc, toc_crc
 from groundstation.sim.toc import coerce as _coerce
@@ -55,7 +55,6 @@ from groundstation.sim.toc import coerce as _coerce
 log = logging.getLogger(__name__)
 
 SendFn = Callable[[int, bytes], bool]
-SUPERVISOR_PERIOD_S = 0.01
 
 
 @dataclass
@@ -102,15 +101,13 @@ class SimFirmware:
         self.commander.max_thrust = settings.thrust_max
         self.commander.setpoint = null_target(boot_time_s, source="boot")
         self.supervisor = Supervisor(auto_arm=True)
-        self.controller = Controller(settings)
+        self.stabilizer = Stabilizer(settings, self.supervisor, drone)
         self.target: ControlTarget = null_target()
-        self.output = ControlOutput(0.0, 0.0, 0.0, 0.0)
         self.log_blocks: dict[int, LogBlock] = {}
         self.packets_in = 0
         self.bad_packets = 0
         self.packets_by_port: dict[int, int] = {}
         self.toc_requests: dict[tuple[int, int], int] = {}  # (port, TOC command) -> count
-        self._next_supervisor_s = boot_time_s
         self.console = Console(self.send)
         self._seen_transitions = 0
         self.log_toc = build_log_toc(self._bound_log_vars() + self._provided("toc_log_vars"))
@@ -143,20 +140,31 @@ class SimFirmware:
         except KeyError:
             raise KeyError(f"simulated firmware has no parameter {full_name!r}") from None
 
+    @property
+    def controller(self) -> PidController:
+        return self.stabilizer.controller
+
+    @property
+    def output(self) -> ControlOutput:
+        return self.stabilizer.output
+
     def boot_hovering(self, now_s: float) -> None:
         """Start life as if the HL commander had taken off to the current pose."""
         e = self.estimator.update(self.drone.body, 1e-3)
         self.hl.hold(e.x, e.y, e.z, e.yaw_deg, now_s)
-        sup = self.supervisor
-        sup.state, sup.armed = State.FLYING, True
-        sup.update(now_s, 0.0, True, 1.0, 1.0)
+        target = self.hl.get_setpoint(now_s, e)
+        if target is not None:
+            self.commander.set_setpoint(target, PRIORITY_LOWEST, now_s)
+            self.battery.step(self.drone.body.motor_force_n, 0.0, now_s)  # sag under hover load
+            self.stabilizer.boot_hovering(now_s, target, e, self.battery.voltage_v)
 
     # ---- TOC contents ------------------------------------------------------------------------
 
     def _provided(self, hook: str) -> list[Any]:
         """TOC entries other simulator modules bind (``toc_log_vars()`` / ``toc_params()``)."""
         out: list[Any] = []
-        for provider in (self.controller, self.battery, self.supervisor, self.drone):
+        # The stabilizer publishes its controller's, power distribution's and supervisor's.
+        for provider in (self.stabilizer, self.battery, self.drone):
             fn = getattr(provider, hook, None)
             if callable(fn):
                 out.extend(fn())
@@ -181,9 +189,6 @@ class SimFirmware:
 
         def quat(i: int) -> Callable[[], float]:
             return lambda: _quaternion(e().roll_deg, e().pitch_deg, e().yaw_deg)[i]
-
-        def motor() -> float:
-            return max(0.0, min(65535.0, self.drone.body.thrust_cmd))
 
         def ext(i: int) -> Callable[[], float]:
             return lambda: (est.last_external or (0.0, 0.0, 0.0))[i]
@@ -283,14 +288,8 @@ class SimFirmware:
             LogVar("pm", "batteryLevel", F, lambda: self.battery.level_pct),
             LogVar("pm", "temp", F, lambda: 25.0),
             LogVar("supervisor", "info", F, self.supervisor_info),
-            LogVar("supervisor", "accNorm", F, self.drone.specific_force_g),
-            LogVar("sys", "canfly", F, lambda: int(self.supervisor.motors_allowed)),
-            LogVar("sys", "isFlying", F, lambda: int(self.supervisor.is_flying)),
-            LogVar("sys", "isTumbled", F, lambda: int(self.supervisor.is_tumbled)),
             LogVar("radio", "rssi", F, lambda: self._rssi()),
             LogVar("radio", "isConnected", F, lambda: int(self._connected())),
-            *(LogVar("motor", f"m{i}", F, motor) for i in range(1, 5)),
-            *(LogVar("motor", f"m{i}req", F, motor) for i in range(1, 5)),
             LogVar("acc", "x", F, lambda: self._acc_body()[0]),
             LogVar("acc", "y", F, lambda: self._acc_body()[1]),
             LogVar("acc", "z", F, lambda: self._acc_body()[2]),
@@ -318,21 +317,7 @@ class SimFirmware:
         """Parameters the simulator acts on, or whose value it knows."""
         s = self.s
         U8, U16, U32, F = P.PARAM_UINT8, P.PARAM_UINT16, P.PARAM_UINT32, P.PARAM_FLOAT
-        sup, ctl, cmd, bat, est = (
-            self.supervisor,
-            self.controller,
-            self.commander,
-            self.battery,
-            self.estimator,
-        )
-
-        def set_kp_xy(v: float) -> None:
-            if v > 0:
-                ctl.position_tau_xy_s = 1.0 / v
-
-        def set_kp_z(v: float) -> None:
-            if v > 0:
-                ctl.position_tau_z_s = 1.0 / v
+        cmd, bat, est = self.commander, self.battery, self.estimator
 
         def reset_estimation(v: float) -> None:
             if v:
@@ -357,13 +342,6 @@ class SimFirmware:
             ParamVar("commander", "enHighLevel", U8, 0),
             ParamVar("stabilizer", "estimator", U8, 2),
             ParamVar("stabilizer", "controller", U8, 1),
-            ParamVar(
-                "stabilizer",
-                "stop",
-                U8,
-                0,
-                on_set=lambda v: setattr(sup, "param_emergency_stop", bool(v)),
-            ),
             ParamVar("flightmode", "yawMode", U8, 2),
             ParamVar(
                 "flightmode",
@@ -386,28 +364,6 @@ class SimFirmware:
                 0,
                 on_set=lambda v: setattr(cmd.rpyt_modes, "yaw", int(v)),
             ),
-            ParamVar("posCtlPid", "xKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
-            ParamVar("posCtlPid", "yKp", F, 1.0 / s.position_time_constant_xy_s, on_set=set_kp_xy),
-            ParamVar("posCtlPid", "zKp", F, 1.0 / s.position_time_constant_z_s, on_set=set_kp_z),
-            *(
-                ParamVar(
-                    "posCtlPid",
-                    f"{axis}VelMax",
-                    F,
-                    s.velocity_max_xy_mps,
-                    on_set=lambda v: setattr(ctl, "velocity_max_xy_mps", max(0.01, v)),
-                )
-                for axis in ("x", "y")
-            ),
-            ParamVar(
-                "posCtlPid",
-                "zVelMax",
-                F,
-                s.velocity_max_z_mps,
-                on_set=lambda v: setattr(ctl, "velocity_max_z_mps", max(0.01, v)),
-            ),
-            ParamVar("posCtlPid", "thrustBase", U16, int(s.hover_thrust)),
-            ParamVar("posCtlPid", "thrustMin", U16, 20000),
             ParamVar(
                 "pm",
                 "lowVoltage",
@@ -421,13 +377,6 @@ class SimFirmware:
                 F,
                 s.critical_voltage_v,
                 on_set=lambda v: setattr(bat, "critical_voltage_v", v),
-            ),
-            ParamVar(
-                "supervisor",
-                "tmblChckEn",
-                U8,
-                1,
-                on_set=lambda v: setattr(sup, "tumble_check_enabled", bool(v)),
             ),
             ParamVar("kalman", "resetEstimation", U8, 0, on_set=reset_estimation),
             *(
@@ -843,29 +792,29 @@ class SimFirmware:
 
     # ---- the stabilizer loop ---------------------------------------------------------------------
 
-    def tick(self, now_s: float, dt: float) -> ControlOutput:
-        """One loop: HL push, supervisor, override, controller. Returns the motor demand."""
+    def tick(self, now_s: float, dt: float) -> list[int]:
+        """One physics step of the stabilizer loop: HL push, supervisor, override, controller,
+        power distribution (``sim/stabilizer.py``). Returns the motors' PWM ratios."""
         est = self.est
-        self.hl.block(not self.supervisor.motors_allowed)  # crtpCommanderBlock(!canFly)
-        hl_setpoint = self.hl.get_setpoint(now_s, est)
-        if hl_setpoint is not None:
-            self.commander.set_setpoint(hl_setpoint, PRIORITY_LOWEST, now_s)
-        if now_s >= self._next_supervisor_s:
-            self._next_supervisor_s = now_s + SUPERVISOR_PERIOD_S
-            self.supervisor.update(
-                now_s,
-                self.commander.setpoint_age_s(now_s),
-                motors_running=self.drone.body.thrust_cmd > 0.0,
-                acc_z_g=self.drone.tilt_acc_z_g(),
-                specific_force_g=self.drone.specific_force_g(),
-            )
-            if self.battery.state == 4:  # a shut-down battery stops everything
-                self.supervisor.request_emergency_stop()
+        can_fly = self.supervisor.can_fly
+        self.hl.block(not can_fly)  # crtpCommanderBlock(!canFly)
+        if can_fly:  # the HL commander only pushes while flying is allowed
+            hl_setpoint = self.hl.get_setpoint(now_s, est)
+            if hl_setpoint is not None:
+                self.commander.set_setpoint(hl_setpoint, PRIORITY_LOWEST, now_s)
+        pwm = self.stabilizer.step(
+            now_s,
+            dt,
+            self.commander.setpoint,
+            est,
+            self.battery.voltage_v,
+            battery_shutdown=self.battery.state == 4,
+        )
+        self.target = self.stabilizer.target
+        if len(self.supervisor.transitions) != self._seen_transitions:
             self._print_supervisor_events()
-        self.target = self._override(self.commander.setpoint)
-        self.output = self.controller.update(self.target, est, dt)
         self._emit_logs(now_s)
-        return self.output
+        return pwm
 
     #: What the firmware's supervisor prints when it enters a state (supervisor.c).
     SUPERVISOR_TEXT: ClassVar[dict[State, str]] = {
@@ -893,20 +842,6 @@ class SimFirmware:
             self.console.print("SYS", text)
         self.console.print("DECK_CORE", "0 deck(s) found\n")
         self.console.print("SYS", "Self test passed!\n")
-
-    def _override(self, sp: ControlTarget) -> ControlTarget:
-        state = self.supervisor.state
-        if state in (State.READY_TO_FLY, State.LANDED, State.FLYING):
-            return sp
-        if state == State.WARNING_LEVEL_OUT:
-            t = sp.copy()
-            t.mode_x = t.mode_y = Mode.DISABLE
-            t.mode_roll = t.mode_pitch = Mode.ABS
-            t.mode_yaw = Mode.VELOCITY
-            t.roll_deg = t.pitch_deg = t.yaw_rate_dps = 0.0
-            t.source = "level-out"
-            return t
-        return null_target(sp.timestamp_s, source=f"supervisor-{state.name.lower()}")
 
 
 def _quaternion(

@@ -46,27 +46,46 @@ class SimSettings(StrictModel):
         "had taken off there); streaming setpoints take over as usual.",
     )
 
-    # ---- airframe -------------------------------------------------------------------------
-    mass_kg: float = Field(0.042, gt=0.01, lt=0.2, description="Crazyflie 2.1 + camera + gear.")
-    hover_thrust: float = Field(
-        40000.0,
-        gt=10000,
-        lt=65535,
-        description="Legacy thrust command (0..65535) that holds mass_kg in hover; thrust maps "
-        "linearly to force.",
+    # ---- airframe (what one weighs and looks up; thrust/weight is derived: sim/airframe.py) -
+    mass_kg: float = Field(
+        0.042,
+        gt=0.01,
+        lt=0.2,
+        description="Take-off mass: the paper's Crazyflie 2.1 + FPV camera + perch gear. "
+        "A bare Crazyflie 2.1+ is 0.029 (profile sim_bare).",
     )
-    thrust_max: int = Field(60000, gt=10000, le=65535, description="Firmware MAX_THRUST clamp.")
+    propellers: Literal["cf21-plus", "legacy", "thrust-upgrade"] = Field(
+        "cf21-plus",
+        description="Propeller/motor set, and the firmware's matching thrust curve "
+        "(CONFIG_CRAZYFLIE_21_PLUS, _LEGACY_PROPELLERS, _THRUST_UPGRADE_KIT).",
+    )
+    thrust_battery_compensation: bool = Field(
+        True,
+        description="CONFIG_ENABLE_THRUST_BAT_COMPENSATED (firmware default): a thrust command "
+        "means a force at any charge; off: it is a raw PWM ratio.",
+    )
+    arm_length_m: float = Field(0.046, gt=0, description="Centre to motor axis (ARM_LENGTH).")
+    bare_mass_kg: float = Field(
+        0.029, gt=0, description="Mass of the bare airframe whose inertia is bare_inertia_kg_m2."
+    )
+    bare_inertia_kg_m2: tuple[float, float, float] = Field(
+        (16.57e-6, 16.66e-6, 29.26e-6),
+        description="Principal inertia of the bare Crazyflie (Ixx, Iyy, Izz; Foerster 2015).",
+    )
+    payload_height_m: float = Field(
+        0.02,
+        ge=0,
+        description="Height of the payload (mass above bare_mass_kg: camera, gear) above the "
+        "centre of mass; it adds payload x height^2 to Ixx and Iyy.",
+    )
+    motor_time_constant_s: float = Field(
+        0.03, gt=0, description="First-order lag of each rotor's thrust (brushed 7x16 motors)."
+    )
+    thrust_max: int = Field(
+        60000, gt=10000, le=65535, description="RPYT commander MAX_THRUST clamp."
+    )
     thrust_min_rpyt: int = Field(
         1000, ge=0, description="RPYT thrust below this is zero (MIN_THRUST)."
-    )
-    motor_time_constant_s: float = Field(0.03, gt=0, description="Rotor thrust lag.")
-    attitude_time_constant_s: float = Field(
-        0.06, gt=0, description="Closed-loop roll/pitch response of the attitude controller."
-    )
-    yaw_time_constant_s: float = Field(0.35, gt=0, description="Closed-loop yaw angle response.")
-    yaw_rate_max_dps: float = Field(200.0, gt=0, description="Yaw rate limit of the yaw loop.")
-    tilt_limit_deg: float = Field(
-        20.0, gt=1, le=45, description="Roll/pitch limit (rLimit/pLimit)."
     )
     linear_drag_per_s: float = Field(
         0.35, ge=0, description="Air drag as deceleration per unit airspeed (1/s)."
@@ -78,23 +97,6 @@ class SimSettings(StrictModel):
         0.012, description="Height of the rotor disc above the body origin (ceiling effect)."
     )
     rotor_radius_m: float = Field(0.0235, gt=0, description="Propeller radius (45 mm props).")
-
-    # ---- position controller (firmware posCtlPid-like) --------------------------------------
-    position_time_constant_xy_s: float = Field(
-        0.5, gt=0, description="1 / xKp of the position loop."
-    )
-    position_time_constant_z_s: float = Field(
-        0.5, gt=0, description="1 / zKp of the position loop."
-    )
-    velocity_time_constant_xy_s: float = Field(0.18, gt=0, description="Velocity loop response xy.")
-    velocity_time_constant_z_s: float = Field(0.12, gt=0, description="Velocity loop response z.")
-    velocity_max_xy_mps: float = Field(1.0, gt=0, description="posCtlPid.xyVelMax.")
-    velocity_max_z_mps: float = Field(1.0, gt=0, description="posCtlPid.zVelMax.")
-    z_integral_gain_per_s2: float = Field(
-        1.5,
-        ge=0,
-        description="Integral gain of the z velocity loop (rejects the ceiling effect slowly).",
-    )
 
     # ---- ceiling, magnet, floor -------------------------------------------------------------
     ceiling_effect_coefficient: float = Field(
@@ -140,7 +142,12 @@ class SimSettings(StrictModel):
     battery_internal_resistance_ohm: float = Field(
         0.12, ge=0, description="Voltage sag per ampere."
     )
-    hover_current_a: float = Field(3.2, ge=0, description="Motor current at hover thrust.")
+    motor_current_at_max_thrust_a: float = Field(
+        1.0,
+        ge=0,
+        description="Current of one motor at the propeller's THRUST_MAX; it scales with "
+        "thrust^1.5 (rotor power), about 3.2 A in total for a 42 g hover.",
+    )
     idle_current_a: float = Field(0.12, ge=0, description="Electronics + idle current.")
     low_voltage_v: float = Field(
         3.2, gt=0, description="pm.lowVoltage: below this (for 5 s) -> low power."

@@ -259,9 +259,10 @@ class SimWorld:
         body = self.drone.body
         wind = self.wind.step(dt)
         self.estimator.update(body, dt)
-        out = fw.tick(t, dt)
-        events = self.drone.step(out, wind, dt)
-        self.battery.step(body.thrust_n, self.drone.weight_n, dt, t)
+        pwm = fw.tick(t, dt)
+        battery = self.battery
+        events = self.drone.step(pwm, wind, dt, battery.voltage_v, fw.stabilizer.control.thrust)
+        battery.step(body.motor_force_n, dt, t)
         self.link.tick(t)
         self._hist_t.append(t)
         self._hist_x.append((body.x, body.y, body.z, body.roll_deg, body.pitch_deg, body.yaw_deg))
