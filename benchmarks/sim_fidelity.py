@@ -98,13 +98,19 @@ VehicleFactory = Callable[..., Vehicle]
 
 
 class SimVehicle:
-    """A ``SimWorld`` without estimate noise (truth-fed controller, like the reference)."""
+    """A ``SimWorld`` whose controller reads the true state, like the reference's."""
 
     def __init__(self, **settings: Any):
         from groundstation.sim.settings import SimSettings
         from groundstation.sim.world import SimWorld
 
         base: dict[str, Any] = {
+            # The controller flies the true state, as the reference does: the flow-deck
+            # estimator without drift or noise is the truth (a mocap world runs a Kalman
+            # filter on a biased accelerometer).
+            "estimator": "flow",
+            "estimate_drift_m_per_sqrt_s": 0.0,
+            "estimate_yaw_drift_deg_per_sqrt_s": 0.0,
             "estimate_position_noise_m": 0.0,
             "estimate_velocity_noise_mps": 0.0,
             "estimate_attitude_noise_deg": 0.0,

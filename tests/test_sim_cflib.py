@@ -161,7 +161,9 @@ def test_watchdog_cuts_motors_two_seconds_after_setpoints_stop(make_world, toc_c
         assert 0.5 < when[State.WARNING_LEVEL_OUT] - last_setpoint_s <= 0.5 + 0.042
         assert 2.0 < when[State.EXCEPT_FREE_FALL] - last_setpoint_s <= 2.0 + 0.042
         assert cf.supervisor.is_locked  # cflib reads it from the supervisor port
-        assert wait_until(lambda: world.crashed, 3.0)
+        # It falls: the level-out sank it ~20 cm first (the PIDs re-initialise on the mode
+        # change), so the fall from ~0.8 m may end as a hard landing rather than a crash.
+        assert wait_until(lambda: world.crashed or world.drone.body.on_floor, 3.0)
 
 
 def test_emergency_stop_through_cflib_locks(make_world, toc_cache):

@@ -260,12 +260,12 @@ def test_rate_commands_saturate_at_int16():
 
 
 def names(entries) -> set[str]:
-    return {f"{e.group}.{e.name}" for e in entries}
+    return {e.full_name for e in entries}
 
 
 def test_parameters_have_the_2026_08_names_and_write_the_live_pids():
     ctl = PidController()
-    params = {f"{e.group}.{e.name}": e for e in ctl.params()}
+    params = {p.full_name: p for p in ctl.toc_params()}
     for name in (
         "velCtlPid.vxKp",
         "velCtlPid.vzKi",
@@ -290,15 +290,27 @@ def test_parameters_have_the_2026_08_names_and_write_the_live_pids():
     assert not {"posCtlPid.vxKp", "posCtlPid.xyVelMax"} & set(params)
     assert params["posCtlPid.thrustBase"].type_id == P.PARAM_UINT16
     assert params["pid_attitude.attFiltEn"].type_id == P.PARAM_INT8
-    assert params["velCtlPid.vzKi"].getter() == 15.0 and params["velCtlPid.vzKi"].persistent
-    params["velCtlPid.vzKi"].setter(7.5)
+    assert params["velCtlPid.vzKi"].value == 15.0 and params["velCtlPid.vzKi"].persistent
+    params["velCtlPid.vzKi"].on_set(7.5)
     assert ctl.pid_vz.ki == 7.5
-    params["posCtlPid.thrustBase"].setter(40000)
+    params["posCtlPid.thrustBase"].on_set(40000)
     assert ctl.thrust_base == 40000.0
 
 
+def test_the_firmware_toc_carries_them_with_the_builds_types():
+    from groundstation.sim.world import SimWorld
+
+    fw = SimWorld().firmware
+    p = fw.param("posCtlPid.thrustBase")
+    assert p.type_id == P.PARAM_UINT16 and p.persistent and p.value == 36000
+    fw._set_param(fw.param("velCtlPid.vxKp"), 12.0)
+    assert fw.controller.pid_vx.kp == 12.0
+    names = {v.full_name for v in fw.log_toc}
+    assert {"controller.actuatorThrust", "motor.m1req", "posCtl.VZi", "pid_rate.yaw_outI"} <= names
+
+
 def test_log_variables_have_the_firmware_names():
-    got = names(PidController().log_vars())
+    got = names(PidController().toc_log_vars())
     for name in (
         "controller.cmd_thrust",
         "controller.actuatorThrust",

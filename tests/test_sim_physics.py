@@ -107,8 +107,8 @@ def test_velocity_limit_parameter_changes_the_response():
 
 
 def test_watchdog_levels_out_sinks_then_cuts_motors_and_locks():
-    world = hover_world(1.0)
-    stream(world, 2.0, lambda: position(world, 0.0, 0.0, 1.0))
+    world = hover_world(1.5)
+    stream(world, 2.0, lambda: position(world, 0.0, 0.0, 1.5))
     z0 = world.drone.body.z
     world.advance(0.45)
     assert state(world) == State.FLYING
@@ -126,7 +126,7 @@ def test_watchdog_levels_out_sinks_then_cuts_motors_and_locks():
     assert state(world) == State.LOCKED
     assert world.drone.body.motor_pwm == [0, 0, 0, 0]
     world.advance(1.5)
-    assert world.crashed  # the rest of the way in free fall onto the floor
+    assert world.crashed  # the remaining ~1.3 m in free fall: > 4 m/s onto the floor
     # Locked means locked: setpoints are ignored until a reboot.
     stream(world, 0.5, lambda: position(world, 0.0, 0.0, 1.0))
     assert world.drone.body.motor_pwm == [0, 0, 0, 0]

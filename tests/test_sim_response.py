@@ -15,7 +15,10 @@ from groundstation.sim.settings import SimSettings
 from groundstation.sim.world import SimWorld
 
 STEP_S = 0.02
-QUIET = {
+QUIET = {  # the true state: a flow estimator without drift or noise
+    "estimator": "flow",
+    "estimate_drift_m_per_sqrt_s": 0.0,
+    "estimate_yaw_drift_deg_per_sqrt_s": 0.0,
     "estimate_position_noise_m": 0.0,
     "estimate_velocity_noise_mps": 0.0,
     "estimate_attitude_noise_deg": 0.0,

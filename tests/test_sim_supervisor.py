@@ -136,7 +136,7 @@ def test_emergency_stop_watchdog_trips_one_second_after_the_last_notification():
 
 
 def test_supervisor_parameters_have_the_firmware_names():
-    names = {f"{e.group}.{e.name}" for e in Supervisor().params()}
+    names = {p.full_name for p in Supervisor().toc_params()}
     assert {
         "stabilizer.stop",
         "supervisor.infdmp",

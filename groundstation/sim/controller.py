@@ -28,10 +28,10 @@ import math
 from dataclasses import dataclass
 
 from groundstation.sim import protocol as P
+from groundstation.sim import toc_entries as T
 from groundstation.sim.drone import ControlTarget, Estimate, Mode
 from groundstation.sim.pid import Pid
 from groundstation.sim.power import ControlCommand
-from groundstation.sim import toc_entries as T
 from groundstation.sim.toc import LogVar, ParamVar
 
 MAIN_LOOP_HZ = 1000  # RATE_MAIN_LOOP: the stabilizer's tick
@@ -353,9 +353,7 @@ class PidController:
             if group == "pid_attitude":
                 out += [
                     T.float_param(group, "yawMaxDelta", self, "yaw_max_delta_deg"),
-                    T.stored_param(
-                        group, "attFiltEn", P.PARAM_INT8, float(self.attitude_filter)
-                    ),
+                    T.stored_param(group, "attFiltEn", P.PARAM_INT8, float(self.attitude_filter)),
                     T.stored_param(group, "attFiltCut", P.PARAM_FLOAT, pids[0].cutoff_hz),
                 ]
             else:

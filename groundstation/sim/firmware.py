@@ -24,6 +24,7 @@ from cflib.utils.encoding import decompress_quaternion
 
 from groundstation.frames import rpy_to_matrix
 from groundstation.sim import protocol as P
+from groundstation.sim.battery import Battery
 from groundstation.sim.commander import (
     PRIORITY_CRTP,
     PRIORITY_LOWEST,
@@ -32,7 +33,6 @@ from groundstation.sim.commander import (
     PlannerState,
     hl_reply,
 )
-from groundstation.sim.battery import Battery
 from groundstation.sim.console import Console
 from groundstation.sim.controller import PidController
 from groundstation.sim.drone import (
