@@ -128,7 +128,12 @@ class EstimateRecord:
 
 @dataclass(frozen=True, slots=True)
 class DroneState:
-    """State estimate in W (metres, degrees, right-handed; see docs/frames.md)."""
+    """State estimate in W (metres, degrees, right-handed; see docs/frames.md).
+
+    ``thrust_cmd``: the controller's collective thrust command (0..65535,
+    ``controller.actuatorThrust``) at the velocity sample; None when not logged. With the
+    firmware's battery compensation a command is a force, so its hover average is the weight.
+    """
 
     coalesce: ClassVar[bool] = True
     time_s: float
@@ -141,6 +146,7 @@ class DroneState:
     roll_deg: float
     pitch_deg: float
     yaw_deg: float
+    thrust_cmd: float | None = None
 
 
 @dataclass(frozen=True, slots=True)

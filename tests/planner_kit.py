@@ -38,6 +38,7 @@ class World:
     tau_s: float = 0.0  # position-setpoint lag (0 = instant)
     frozen: bool = False  # the drone ignores commands (stuck, or a test holding it still)
     hover_thrust: float = 44000.0
+    logs_thrust: bool = False  # the state carries thrust_cmd (hover_thrust while flying level)
     magnet_radius_m: float = 0.025
     magnet_works: bool | list[bool] = True  # per attempt when a list
     frame_rate_hz: float = 30.0
@@ -156,8 +157,26 @@ class World:
         drone = None
         if not self.drone_state_missing:
             (x_m, y_m, z_m), (vx, vy, vz) = map(float, self.pos_m), map(float, self.vel_mps)
+            thrust = None
+            if self.logs_thrust:
+                last = self.mode
+                thrust = (
+                    float(last.thrust)
+                    if isinstance(last, records.AttitudeSetpoint)
+                    else self.hover_thrust
+                )
             drone = records.DroneState(
-                self.now_s - self.state_delay_s, x_m, y_m, z_m, vx, vy, vz, 0.0, 0.0, self.yaw_deg
+                self.now_s - self.state_delay_s,
+                x_m,
+                y_m,
+                z_m,
+                vx,
+                vy,
+                vz,
+                0.0,
+                0.0,
+                self.yaw_deg,
+                thrust_cmd=thrust,
             )
         battery = records.BatteryState(
             self.now_s,

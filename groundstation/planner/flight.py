@@ -15,6 +15,7 @@ from groundstation import records
 from groundstation.frames import PoseError
 from groundstation.planner.floor import FloorEvidence
 from groundstation.planner.goal import SetpointRamp
+from groundstation.planner.hover_thrust import HoverThrust
 from groundstation.planner.ramp import Vec3
 from groundstation.planner.requests import Requests
 from groundstation.planner.settings import THRUST_MAX, PlannerSettings
@@ -30,6 +31,8 @@ class PushAttempt:
 
     z_ref_m: float = -math.inf  # highest z since the push started
     max_drop_m: float = 0.0
+    thrust: float = 0.0  # the push's command (the ramp-down starts from it)
+    surface_z_m: float = math.inf  # drone z at which the gear meets the surface seen last
 
 
 class Flight:
@@ -38,6 +41,7 @@ class Flight:
         "command",
         "drone",
         "floor",
+        "hover_thrust",
         "log",
         "now_s",
         "perch_clock_s",
@@ -47,6 +51,7 @@ class Flight:
         "requests",
         "search_attempt",
         "settings",
+        "surface_z_m",
         "target",
         "watch",
     )
@@ -65,6 +70,9 @@ class Flight:
         self.floor = FloorEvidence()
         self.requests = Requests()
         self.push = PushAttempt()
+        self.hover_thrust = HoverThrust()  # measured from the thrust log (position phases)
+        #: Drone z at which the gear meets the surface, from the last usable error in ascend.
+        self.surface_z_m: float | None = None
         #: This tick's command so far (None: the position ramp or nothing emits one).
         self.command: records.Command | None = None
         self.log: list[records.PhaseChange | records.Event] = []

@@ -234,6 +234,8 @@ class Planner:
             notes.append(Note(EventLevel.INFO, "state estimate finite again"))
         if drone is not None:
             f.drone = drone
+            if self.phase in POSITION_PHASES:
+                f.hover_thrust.observe(drone, s)
         f.floor.observe(drone, inputs.supervisor, s.floor_height_m, s.landed_height_m, notes)
         view = f.watch.observe(inputs.estimate, f.now_s, s.max_estimate_age_s, notes)
         e = view.usable_error

@@ -181,10 +181,58 @@ class PlannerSettings(StrictModel):
         description="Closer than this the gear is touching: push whatever the "
         "horizontal gates say (the attachment check decides).",
     )
-    perch_thrust: int = Field(
-        54000, gt=0, le=THRUST_MAX, description="Thrust command (0..65535) of the level push."
+    perch_thrust_ratio: float = Field(
+        1.10,
+        gt=1.0,
+        le=2.0,
+        description="The push's thrust as a multiple of the hover thrust measured from the "
+        "drone's thrust log (controller.actuatorThrust; docs/planner.md): the push must "
+        "accelerate up, and with the firmware's battery compensation a command is a force.",
     )
-    perch_push_s: float = Field(0.4, gt=0, description="Duration of the push before completion.")
+    perch_thrust_max: int = Field(
+        60000,
+        gt=0,
+        le=THRUST_MAX,
+        description="Largest push command: the firmware's legacy RPYT commander caps the "
+        "thrust of an attitude setpoint at 60000.",
+    )
+    perch_thrust: int = Field(
+        54000,
+        gt=0,
+        le=THRUST_MAX,
+        description="Fallback push command (0..65535) when no hover thrust was measured "
+        "(a firmware that does not log controller.actuatorThrust).",
+    )
+    hover_thrust_tau_s: float = Field(
+        2.0, ge=0, le=30.0, description="Time constant of the hover-thrust average."
+    )
+    hover_thrust_min_s: float = Field(
+        1.0, ge=0, description="Steady hover needed before the measured hover thrust is used."
+    )
+    hover_thrust_max_speed_mps: float = Field(
+        0.05, gt=0, description="Only samples slower than this count as hover (not accelerating)."
+    )
+    hover_thrust_min_gap_m: float = Field(
+        0.30,
+        ge=0,
+        description="Only samples this far below the ceiling count (the ceiling effect "
+        "lowers the thrust a hover needs close to it).",
+    )
+    perch_push_s: float = Field(
+        0.4, gt=0, description="Shortest push before completion (the ramp-down)."
+    )
+    perch_stopped_speed_mps: float = Field(
+        0.05,
+        gt=0,
+        description="The push is at the surface when the drone got there (within "
+        "perch_contact_distance_cm) and climbs slower than this: the surface stopped it.",
+    )
+    perch_push_max_s: float = Field(
+        1.2,
+        gt=0,
+        description="Longest push: the push goes on until the state estimate is at the "
+        "surface seen last in ascend (perch_stopped_speed_mps), at most this long.",
+    )
 
     # ---- Phase 7: completion --------------------------------------------------------------
     ramp_down_s: float = Field(
@@ -225,7 +273,7 @@ class PlannerSettings(StrictModel):
     defer_land_during_perch: bool = Field(
         True,
         description="A land/hold request during the push or ramp-down waits for its outcome "
-        "(at most perch_push_s + ramp_down_s + attach_confirm_s): attached = motors off.",
+        "(at most perch_push_max_s + ramp_down_s + attach_confirm_s): attached = motors off.",
     )
 
     # ---- Landing ----------------------------------------------------------------------------
@@ -326,6 +374,16 @@ def consistency_problems(s: PlannerSettings) -> list[str]:
             f"planner.align_gate_deg = {s.align_gate_deg} must not exceed "
             f"ascend_gate_deg = {s.ascend_gate_deg}"
         )
+    if not _at_most(s.perch_push_s, s.perch_push_max_s):
+        problems.append(
+            f"planner.perch_push_s = {s.perch_push_s} must not exceed "
+            f"perch_push_max_s = {s.perch_push_max_s}"
+        )
+    if not _ordered(s.ramp_down_end_thrust, s.perch_thrust_max):
+        problems.append(
+            f"planner.ramp_down_end_thrust = {s.ramp_down_end_thrust} must be below "
+            f"perch_thrust_max = {s.perch_thrust_max}"
+        )
     if not _ordered(-1, s.ramp_down_end_thrust, s.perch_thrust, THRUST_MAX + 1):
         problems.append(
             f"planner thrusts must satisfy 0 <= ramp_down_end_thrust < perch_thrust <= "
@@ -340,6 +398,7 @@ def consistency_problems(s: PlannerSettings) -> list[str]:
         "target_filter_reset_s": s.target_filter_reset_s,
         "pose_estimation_timeout_s": s.pose_estimation_timeout_s,
         "perch_push_s": s.perch_push_s,
+        "perch_push_max_s": s.perch_push_max_s,
         "ramp_down_s": s.ramp_down_s,
         "completion_max_state_age_s": s.completion_max_state_age_s,
         "perch_time_limit_s": s.perch_time_limit_s,

@@ -41,6 +41,7 @@ class Telemetry:
         self.pose_times_s: deque[float] = deque(maxlen=256)  # link quality without radio stats
         self._configs: list[Any] = []
         self._velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)  # cflib thread writes
+        self._thrust_cmd: float | None = None  # controller.actuatorThrust, same thread
         self._battery_low_reported = False
 
     # ---- latest values and streams ---------------------------------------------------------
@@ -229,13 +230,14 @@ class Telemetry:
     def _on_velocity(self, timestamp: int, data: dict[str, float], config: Any) -> None:
         try:
             self._velocity_mps = telemetry.decode_velocity(data)
+            self._thrust_cmd = telemetry.decode_thrust(data)
         except (KeyError, TypeError, ValueError) as exc:
             logger.warning("%s: bad velocity log data %r: %s", self._ctx.uri, data, exc)
 
     def _on_pose(self, timestamp: int, data: dict[str, float], config: Any) -> None:
         now_s = self._ctx.clock.now()
         try:
-            state = telemetry.decode_pose(data, now_s, self._velocity_mps)
+            state = telemetry.decode_pose(data, now_s, self._velocity_mps, self._thrust_cmd)
         except (KeyError, TypeError, ValueError) as exc:
             logger.warning("%s: bad pose log data %r: %s", self._ctx.uri, data, exc)
             return

@@ -6,7 +6,9 @@ Three log blocks:
   packet carries), so the attitude a frame is corrected with is the one of that same position
   sample;
 - ``velocity``: the estimate's velocity at the same rate (one DroneState per pose sample, with
-  the newest velocity: it only feeds prediction, where one period of staleness does not matter);
+  the newest velocity: it only feeds prediction, where one period of staleness does not matter),
+  and the controller's thrust command ``controller.actuatorThrust`` (the planner measures the
+  hover thrust from it, see docs/planner.md);
 - ``status``: battery voltage, power state and the supervisor bitfield, at a lower rate.
 
 Everything is fetched as stored (float), which every firmware and the simulator serve alike.
@@ -43,6 +45,7 @@ VELOCITY_VARIABLES: tuple[LogVariable, ...] = (
     LogVariable("stateEstimate.vx", "float"),
     LogVariable("stateEstimate.vy", "float"),
     LogVariable("stateEstimate.vz", "float"),
+    LogVariable("controller.actuatorThrust", "float"),
 )
 
 STATUS_VARIABLES: tuple[LogVariable, ...] = (
@@ -85,12 +88,19 @@ def decode_velocity(data: Mapping[str, float]) -> tuple[float, float, float]:
     )
 
 
+def decode_thrust(data: Mapping[str, float]) -> float | None:
+    """The thrust command of a velocity sample (None if the block does not carry it)."""
+    value = data.get("controller.actuatorThrust")
+    return None if value is None else float(value)
+
+
 def decode_pose(
     data: Mapping[str, float],
     time_s: float,
     velocity_mps: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    thrust_cmd: float | None = None,
 ) -> DroneState:
-    """A DroneState from a pose sample and the newest velocity sample."""
+    """A DroneState from a pose sample and the newest velocity (and thrust) sample."""
     vx, vy, vz = velocity_mps
     return DroneState(
         time_s=time_s,
@@ -103,6 +113,7 @@ def decode_pose(
         roll_deg=float(data["stateEstimate.roll"]),
         pitch_deg=-float(data["stateEstimate.pitch"]),  # legacy firmware sign -> right-handed
         yaw_deg=float(data["stateEstimate.yaw"]),
+        thrust_cmd=thrust_cmd,
     )
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from groundstation import records
 from groundstation.planner.flight import Flight, PushAttempt
+from groundstation.planner.hover_thrust import push_thrust
 from groundstation.planner.inputs import EstimateView
 from groundstation.planner.phases.base import PhaseBehaviour
 from groundstation.planner.transition import Transition
@@ -22,24 +23,46 @@ from groundstation.vocabulary import EventLevel, Phase
 
 
 class PerchExecution(PhaseBehaviour):
+    """Press up at ``perch_thrust_ratio`` x the measured hover thrust until the state estimate
+    reaches the surface and stops there (or ``perch_push_max_s``), for at least
+    ``perch_push_s``.
+
+    Why not a fixed time: the firmware's thrust margin is small (1.07 x weight at the RPYT
+    cap for the default 42 g), so the push accelerates at well under 1 m/s^2 and 5 cm can take
+    0.3-0.4 s from rest; a ramp-down started before contact is a fall."""
+
     def enter(self, f: Flight, t: Transition) -> None:
         f.ramp.release()  # position control ends here
         d = f.drone
-        f.push = PushAttempt(z_ref_m=d.z_m if d is not None else -math.inf)
-        f.command = f.push_command(f.settings.perch_thrust)
+        thrust, source = push_thrust(f.hover_thrust.measured_cmd(f.settings), f.settings)
+        surface = f.surface_z_m if f.surface_z_m is not None else math.inf
+        f.push = PushAttempt(
+            z_ref_m=d.z_m if d is not None else -math.inf, thrust=thrust, surface_z_m=surface
+        )
+        f.event(EventLevel.INFO, f"push thrust {source}", thrust_cmd=round(thrust))
+        f.command = f.push_command(thrust)
 
     def step(
         self, f: Flight, d: records.DroneState | None, view: EstimateView, dt_s: float
     ) -> Transition | None:
         s = f.settings
+        push = f.push
         if d is not None:
-            f.push.z_ref_m = max(f.push.z_ref_m, d.z_m)
-        if f.time_in_phase_s >= s.perch_push_s:
+            push.z_ref_m = max(push.z_ref_m, d.z_m)
+        t_s = f.time_in_phase_s
+        # At the surface: up to it (within the contact distance) and stopped there.
+        reached = (
+            d is not None
+            and push.z_ref_m >= push.surface_z_m - s.perch_contact_distance_cm / 100.0
+            and d.vz_mps <= s.perch_stopped_speed_mps
+        )
+        if t_s >= s.perch_push_max_s or (t_s >= s.perch_push_s and reached):
+            why = "at the surface" if reached else "surface not reached"
             return Transition(
                 Phase.COMPLETION,
-                f"pushed {s.perch_push_s:.1f} s at thrust {s.perch_thrust}: ramp down and watch",
+                f"pushed {t_s:.1f} s at thrust {push.thrust:.0f} ({why}): ramp down and watch",
             )
-        f.command = f.push_command(s.perch_thrust)
+        f.command = f.push_command(push.thrust)
         return None
 
 
@@ -54,7 +77,7 @@ class Completion(PhaseBehaviour):
 
     def enter(self, f: Flight, t: Transition) -> None:
         self.state = CompletionState()
-        f.command = f.push_command(f.settings.perch_thrust)
+        f.command = f.push_command(f.push.thrust)
 
     def step(
         self, f: Flight, d: records.DroneState | None, view: EstimateView, dt_s: float
@@ -79,7 +102,7 @@ class Completion(PhaseBehaviour):
                 f"attached: no drop during ramp-down (max {attempt.max_drop_m * 100:.1f} cm)",
             )
         frac = min(1.0, elapsed_s / s.ramp_down_s)
-        thrust = s.perch_thrust + (s.ramp_down_end_thrust - s.perch_thrust) * frac
+        thrust = attempt.thrust + (s.ramp_down_end_thrust - attempt.thrust) * frac
         f.command = f.push_command(thrust)
         return None
 

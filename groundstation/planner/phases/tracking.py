@@ -145,6 +145,7 @@ class Ascend(PhaseBehaviour):
             return None
         _, h_cm = f.horizontal_error(d, e)
         self.state.seen = (e.z_cm, h_cm, d.z_m)
+        f.surface_z_m = d.z_m + e.z_cm / 100.0  # where the push ends (push.py)
         if e.z_cm <= s.perch_contact_distance_cm:
             return Transition(
                 Phase.PERCH_EXECUTION, f"gear touching ({e.z_cm:.1f} cm), {h_cm:.1f} cm off: push"
