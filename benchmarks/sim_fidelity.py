@@ -38,6 +38,7 @@ import argparse
 import json
 import math
 import os
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -98,7 +99,11 @@ VehicleFactory = Callable[..., Vehicle]
 
 
 class SimVehicle:
-    """A ``SimWorld`` whose controller reads the true state, like the reference's."""
+    """A ``SimWorld`` whose controller reads the true state, like the reference's.
+
+    Its ``groundstation`` imports are deferred on purpose: the firmware reference harness
+    (outside the repository) imports this module for its scenarios and metrics alone.
+    """
 
     def __init__(self, **settings: Any):
         from groundstation.sim.settings import SimSettings
@@ -133,8 +138,6 @@ class SimVehicle:
         )
 
     def zdistance(self, roll_deg: float, pitch_deg: float, yaw_rate_dps: float, z: float) -> None:
-        import struct
-
         from groundstation.sim import protocol as P
 
         data = struct.pack("<Bffff", P.GENERIC_ZDISTANCE, roll_deg, pitch_deg, yaw_rate_dps, z)

@@ -15,6 +15,7 @@ from groundstation.sim import protocol as P
 from groundstation.sim.controller import DEFAULTS, PidController
 from groundstation.sim.drone import ControlTarget, Estimate, Mode
 from groundstation.sim.pid import Lpf2p, Pid
+from groundstation.sim.world import SimWorld
 
 # ---- PID ---------------------------------------------------------------------------------
 
@@ -298,8 +299,6 @@ def test_parameters_have_the_2026_08_names_and_write_the_live_pids():
 
 
 def test_the_firmware_toc_carries_them_with_the_builds_types():
-    from groundstation.sim.world import SimWorld
-
     fw = SimWorld().firmware
     p = fw.param("posCtlPid.thrustBase")
     assert p.type_id == P.PARAM_UINT16 and p.persistent and p.value == 36000
