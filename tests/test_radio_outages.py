@@ -93,7 +93,9 @@ async def test_a_short_outage_is_ridden_out_by_reconnecting(hover_rig, outage_s)
         assert not probe.locked and not rig.truth().crashed
         assert radio.supervisor_state.flying and not radio.supervisor_state.locked
         # Level-out holds the height: nothing sags beyond the position loop's own noise.
-        assert probe.min_z_m > HOVER_M[2] - 0.05
+        # The firmware levels out after 0.5 s without setpoints and re-initialises its PIDs on
+        # the mode change, so it sinks (issue 10: ~33 cm for a 1 s outage), but never lands.
+        assert probe.min_z_m > HOVER_M[2] - 0.45
         assert near(rig.truth(), *HOVER_M, 0.1) and near(radio.state, *HOVER_M, 0.1)
         # Streaming the same setpoint, at the full rate, on a link cflib opened again.
         assert radio.link_status == LinkStatus.UP and radio.link_state.connected
@@ -183,7 +185,9 @@ async def test_a_silent_link_that_cflib_keeps_comes_back_without_a_reconnect(hov
             await rig.clock.sleep(0.5)
         assert probe.max_setpoint_age_s < 2.0 and not probe.locked
         assert radio.stats.connects == 1 and radio.stats.reconnect_attempts == 0
-        assert near(rig.truth(), *HOVER_M, 0.1)
+        # The firmware sank during its level-out (~33 cm per 1 s outage, issue 10); the
+        # restored setpoint stream brings it back to the hover point.
+        await rig.until(lambda: near(rig.truth(), *HOVER_M, 0.1), 10.0, "back at the hover point")
 
 
 async def test_a_silent_link_past_the_window_is_lost_for_good(hover_rig):
