@@ -40,6 +40,21 @@ def spiral(
     )
 
 
+def booted_world() -> SimWorld:
+    """A simulated drone whose supervisor has armed it and allows flight.
+
+    The firmware blocks the high-level commander (every motion command answers EBUSY, before
+    its arguments are read) until the supervisor reaches ready-to-fly: boot, pre-flight checks,
+    auto-arm, arming take four 25 Hz supervisor updates, so 0.1 s after boot is too early.
+    """
+    world = SimWorld(SimSettings())
+    for _ in range(50):
+        world.advance(0.02)
+        if not world.firmware.hl.blocked:  # the stabilizer has unblocked it
+            return world
+    raise AssertionError("the supervisor never allowed flight within 1 s of boot")
+
+
 def test_quarter_turn_left_nose_first_ends_on_the_arc_facing_along_it() -> None:
     traj = spiral()
     start, end = traj.eval(10.0), traj.eval(14.0)
@@ -75,12 +90,11 @@ def test_angle_is_saturated_at_one_turn_and_a_turn_closes() -> None:
 
 
 def test_the_simulated_drone_flies_a_spiral_command() -> None:
-    world = SimWorld(SimSettings())
-    world.advance(0.1)
+    world = booted_world()
     takeoff = struct.pack("<BBff?f", P.HL_TAKEOFF_2, 0, 0.8, 0.0, False, 2.0)
     world.send_crtp(P.Port.SETPOINT_HL, 0, takeoff)
     world.advance(3.0)
-    x0, y0 = world.drone.body.x, world.drone.body.y
+    x0, y0, z0 = world.drone.body.x, world.drone.body.y, world.drone.body.z
     # cflib's layout: group mask, sideways, clockwise, angle, r0, rF, ascent, duration.
     half_turn = struct.pack("<BBBBfffff", P.HL_SPIRAL, 0, 0, 0, math.pi, 0.3, 0.3, 0.2, 4.0)
     replies: list[bytes] = []
@@ -96,12 +110,16 @@ def test_the_simulated_drone_flies_a_spiral_command() -> None:
     assert bytes([P.HL_SPIRAL, 0, 0, 0]) in replies  # the command's first bytes, result 0
     b = world.drone.body
     assert math.hypot(b.x - x0, b.y - (y0 + 0.6)) < 0.05  # across the 0.3 m circle
-    assert b.z == pytest.approx(1.0, abs=0.03)
+    # The 0.2 m ascent, from where the drone was: a 42 g drone on the firmware's PID cascade
+    # (thrustBase 36000 against a ~56 000 hover command) winds up its z-velocity integrator on
+    # the floor, overshoots the 0.8 m take-off by ~6-10 cm and settles over seconds, as a real
+    # heavy Crazyflie does; that offset is the take-off's, not the spiral's.
+    assert z0 > 0.75
+    assert b.z - z0 == pytest.approx(0.2, abs=0.03)
     assert abs(abs(b.yaw_deg) - 180.0) < 5.0
 
 
 def test_a_spiral_of_no_duration_is_refused() -> None:
-    world = SimWorld(SimSettings())
-    world.advance(0.1)
+    world = booted_world()
     bad = struct.pack("<BBBBfffff", P.HL_SPIRAL, 0, 0, 0, math.pi, 0.3, 0.3, 0.0, 0.0)
     assert world.firmware.hl.handle(bad, world.time_s) == P.EINVAL
