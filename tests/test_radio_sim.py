@@ -128,6 +128,9 @@ async def test_takeoff_stream_position_setpoints_and_land(rig):
         )
         truth = rig.truth()
         assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.05
+        # The rate is counted over the last clock second: hold the point for one, so the window
+        # is full (the firmware's controller gets there in under a second of streaming).
+        await rig.clock.sleep(1.0)
         link = radio.link_state
         assert 45.0 <= link.setpoint_rate_hz <= 52.0
         intervals = radio.setpoint_intervals_s
