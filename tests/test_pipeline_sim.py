@@ -72,6 +72,17 @@ def _motors_off(world) -> bool:
     return world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02
 
 
+async def _motors_stop(world, within_s: float = 0.3) -> bool:
+    """The motors are off within ``within_s`` simulated seconds: the stop reaches the firmware
+    one radio hop later, and the rotors spin down with the motor time constant."""
+    deadline_s = world.clock.now() + within_s
+    while not _motors_off(world):
+        if world.clock.now() > deadline_s:
+            return False
+        await world.clock.sleep(0.01)
+    return True
+
+
 async def test_whole_perch_ends_perched_with_motors_off():
     pipeline = build_pipeline(_profile(), simulate=True, seed=11)
     summary, phases, _ = await _fly(pipeline)
@@ -130,7 +141,7 @@ async def test_ctrl_c_lands_and_says_so():
     assert summary.outcome == "landed" and summary.interrupted
     assert "landing" in phases or "landed" in phases
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
 
 
 async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
@@ -145,7 +156,7 @@ async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
     with pytest.raises(asyncio.CancelledError):
         await task
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
 
 
 async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors():
@@ -179,7 +190,7 @@ async def test_lost_target_holds_then_searches_then_lands():
     assert "search" in after and after[-1] == "landed", phases
     assert summary.outcome == "landed"
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
 
 
 async def test_low_battery_lands_from_the_climb():
@@ -195,7 +206,7 @@ async def test_low_battery_lands_from_the_climb():
     assert summary.reason.startswith("landing: low battery"), summary.reason
     assert phases[-2:] == ["landing", "landed"], phases
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and _motors_off(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
 
 
 async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
