@@ -8,6 +8,7 @@ the drone's own table.
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
 from groundstation.radio.connection import Connection
 from groundstation.radio.context import RadioContext
@@ -29,19 +30,25 @@ class Params:
         """A fresh connect() (a ride-out reconnect to the same drone keeps what was checked)."""
         self._high_level_checked = False
 
-    async def set(self, name: str, value: float) -> None:
-        """Write a firmware parameter and wait for the drone to confirm it."""
+    async def _loaded_table(self, verb: str, name: str) -> Any:
+        """The link's cflib Crazyflie once its parameter values are all downloaded (ParamError
+        when they never are); ``verb`` and ``name`` say what waits, for the error."""
         ctx = self._ctx
-        await self._connection.health.ready(f"set {name}")
+        await self._connection.health.ready(f"{verb} {name}")
         session = self._connection.session
         if session is None:
             raise self._connection.health.lost_error()
-        cf = session.cf
         try:
             async with asyncio.timeout(ctx.settings.connect_timeout_s):
                 await asyncio.shield(session.fully_connected)
         except TimeoutError:
             raise ParamError(ctx.uri, name, "parameter values were never all received") from None
+        return session.cf
+
+    async def set(self, name: str, value: float) -> None:
+        """Write a firmware parameter and wait for the drone to confirm it."""
+        ctx = self._ctx
+        cf = await self._loaded_table("set", name)
         if cf.param.toc.get_element_by_complete_name(name) is None:
             raise ParamError(ctx.uri, name, "not in the parameter TOC")
         group, short = name.split(".", 1)
@@ -79,17 +86,7 @@ class Params:
         Read from the table cflib downloads after the TOC, so it costs no packet; waits for
         that download as ``set`` does (ParamError when it never completes).
         """
-        ctx = self._ctx
-        await self._connection.health.ready(f"read {name}")
-        session = self._connection.session
-        if session is None:
-            raise self._connection.health.lost_error()
-        cf = session.cf
-        try:
-            async with asyncio.timeout(ctx.settings.connect_timeout_s):
-                await asyncio.shield(session.fully_connected)
-        except TimeoutError:
-            raise ParamError(ctx.uri, name, "parameter values were never all received") from None
+        cf = await self._loaded_table("read", name)
         if cf.param.toc.get_element_by_complete_name(name) is None:
             return None
         group, short = name.split(".", 1)
@@ -99,7 +96,7 @@ class Params:
         try:
             return float(text)
         except (TypeError, ValueError):
-            raise ParamError(ctx.uri, name, f"value {text!r} is not a number") from None
+            raise ParamError(self._ctx.uri, name, f"value {text!r} is not a number") from None
 
     async def ensure_high_level(self) -> None:
         """Firmware older than 2023 ships the high-level commander off (commander.enHighLevel).
