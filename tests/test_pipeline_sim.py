@@ -107,7 +107,7 @@ async def test_emergency_stop_mid_climb_stops_the_motors():
     )
     assert summary.outcome in ("aborted", "crashed")  # the drone falls once its motors stop
     assert summary.exit_status in (2, 3)
-    assert _motors_off(pipeline.world)
+    assert await _motors_stop(pipeline.world)
     assert not pipeline.world.attached
 
 
@@ -132,7 +132,7 @@ async def test_an_exception_in_a_task_lands_the_drone():
     assert summary.exit_status == 4
     world = pipeline.world
     assert not world.crashed
-    assert world.drone.body.z < 0.05 and _motors_off(world)
+    assert world.drone.body.z < 0.05 and await _motors_stop(world)
 
 
 async def test_ctrl_c_lands_and_says_so():
@@ -172,7 +172,7 @@ async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors(
     assert surfaced, [e.text for e in events]
     assert surfaced[0].time_s - lost_at["t"] <= 1.0
     assert summary.outcome in ("aborted", "crashed")
-    assert _motors_off(pipeline.world)
+    assert await _motors_stop(pipeline.world)
 
 
 async def test_lost_target_holds_then_searches_then_lands():
