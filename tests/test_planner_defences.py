@@ -409,3 +409,105 @@ def test_push_thrust_is_bounded_to_the_firmware_command() -> None:
     assert Flight.push_command(70000.4).thrust == 65535
     assert Flight.push_command(-5).thrust == 0
     assert Flight.push_command(NAN).thrust == 0
+
+
+# ---- the land deadline never cuts the motors in the air -------------------------------------
+
+
+class _SlowLander(World):
+    """A drone that flies a Land at a fraction of the commanded speed (a firmware whose
+    position controller trails the high-level Land, a heavier airframe, a headwind)."""
+
+    def __init__(self, fraction: float) -> None:
+        super().__init__(visible=False)
+        self.fraction = fraction
+
+    def apply(self, command: records.Command | None, dt_s: float) -> None:
+        if isinstance(self.mode, records.Land) and command is None and self.motors_on:
+            frac = (self.now_s + dt_s - self.land_start_s) / self.mode.duration_s
+            drop_m = (self.land_start_z_m - self.mode.height_m) * frac * self.fraction
+            z = max(self.land_start_z_m - drop_m, self.mode.height_m)
+            self.now_s += dt_s
+            self.vel_mps[2] = (max(z, 0.0) - self.pos_m[2]) / dt_s
+            self.pos_m[2] = max(z, 0.0)
+            return
+        super().apply(command, dt_s)
+
+
+def _land_from(world: World, planner: Planner, max_s: float = 60.0) -> float:
+    planner.request_land()
+    return _land_and_finish_within(world, planner, max_s)
+
+
+def _land_and_finish_within(world: World, planner: Planner, max_s: float) -> float:
+    end_s = world.now_s + max_s
+    while not planner.done:
+        assert world.now_s < end_s, f"still {planner.phase} after {max_s} s"
+        tick = step(world, planner)
+        if isinstance(tick.command, records.StopMotors):
+            return float(world.pos_m[2])
+    raise AssertionError("done without a motor stop")
+
+
+def test_a_landing_still_in_the_air_at_its_deadline_lands_again_not_motors_off() -> None:
+    """The drone flies the Land at 40 % speed: at the first deadline it is ~1 m up and still
+    descending. Before, "land time elapsed (z 0.9 m): motors off" dropped it; now it gets a
+    new Land from where it is, and the motors stop on the floor."""
+    world, planner = drive_to(Phase.SEARCH, _SlowLander(0.4), land_timeout_margin_s=0.5)
+    assert world.pos_m[2] > 1.0
+    z_at_stop_m = _land_from(world, planner)
+    texts = [e.text for e in events(planner)]
+    assert any("landing again (Land 2)" in t for t in texts), texts
+    assert z_at_stop_m == pytest.approx(0.0, abs=0.06)
+    assert planner.outcome == "landed" and planner.reason.startswith("on the floor")
+    assert len([c for c in world.commands if isinstance(c, records.Land)]) >= 2
+
+
+def test_a_drone_held_at_the_ceiling_through_the_land_time_is_perched() -> None:
+    """The magnet caught the drone though the attempt was judged failed and a landing began:
+    a descending Land cannot pull it off, and motors off there is a perch, not a fall."""
+    world, planner = drive_to(Phase.SEARCH, World(visible=False))
+    world.pos_m[2] = world.ceiling_m - 0.035
+    world.attached = True
+    step(world, planner)
+    z_at_stop_m = _land_from(world, planner)
+    assert z_at_stop_m == pytest.approx(world.ceiling_m - 0.035)
+    assert planner.outcome == "perched", planner.reason
+    assert planner.reason.startswith("held at the ceiling")
+
+
+def test_a_drone_resting_above_the_floor_is_landed_after_a_second_land() -> None:
+    """Still at 0.8 m through two Land commands: it rests on something (a table, a floor set
+    too low), so the motors stop there; a hovering drone would have descended."""
+    world, planner = drive_to(Phase.SEARCH, World(visible=False), approach_position_m=(0, 0, 0.8))
+    world.frozen = True
+    z_at_stop_m = _land_from(world, planner)
+    assert z_at_stop_m == pytest.approx(0.8, abs=0.01)
+    lands = [c for c in world.commands if isinstance(c, records.Land)]
+    assert len(lands) == 2
+    assert planner.outcome == "landed" and planner.reason.startswith("resting at z 0.80 m")
+
+
+def test_a_drone_that_keeps_moving_in_the_air_is_never_cut() -> None:
+    """A drone that bobs in the air never shows it rests: Land after Land, and no motor stop
+    for a whole minute (the operator's emergency stop is the only cut in the air)."""
+
+    class Bobbing(World):
+        bobbing = False
+
+        def apply(self, command: records.Command | None, dt_s: float) -> None:
+            super().apply(command, dt_s)
+            if not self.bobbing:
+                return
+            self.pos_m[2] = 1.0 + 0.1 * math.sin(2.0 * self.now_s)
+            self.vel_mps[2] = 0.2 * math.cos(2.0 * self.now_s)
+
+    world, planner = drive_to(Phase.SEARCH, Bobbing(visible=False))
+    world.bobbing = True
+    planner.request_land()
+    end_s = world.now_s + 60.0
+    while world.now_s < end_s:
+        tick = step(world, planner)
+        assert not isinstance(tick.command, records.StopMotors), planner.reason
+    assert planner.phase is Phase.LANDING
+    assert len([c for c in world.commands if isinstance(c, records.Land)]) >= 3

@@ -292,7 +292,10 @@ class PlannerSettings(StrictModel):
     )
     landed_settle_s: float = Field(0.3, ge=0)
     land_timeout_margin_s: float = Field(
-        3.0, ge=0, description="Motors stop this long after the Land duration regardless."
+        3.0,
+        ge=0,
+        description="The landing's deadline, this long after the Land duration: with no fresh "
+        "state the motors stop; a drone still in the air gets a new Land (phases/landing.py).",
     )
 
     @model_validator(mode="after")

@@ -4,8 +4,20 @@ A landing ends with the motors cut, so LANDED needs evidence that the drone is o
 a fresh state estimate within ``landed_height_m`` of the floor (either side: a drone below the
 configured floor is not on it) and still (``landed_max_speed_mps`` vertically), held for
 ``landed_settle_s``. The floor is the configured one unless the drone stood lower
-(``floor.py``). A deadline ends the landing anyway when no such evidence comes (no state after
-a lost link): the Land duration, bounded by the room, plus ``land_timeout_margin_s``.
+(``floor.py``).
+
+The Land duration, bounded by the room, plus ``land_timeout_margin_s`` is a deadline, and what
+happens at it depends on what the drone shows, because cutting the motors of a drone in the air
+is a fall:
+- no fresh state (a lost link or estimate): motors off; the firmware has flown the Land it was
+  given, and its watchdog stops the motors anyway;
+- still, at ceiling height (above ``ceiling_height_m - min_ceiling_clearance_m``, where only the
+  climb and the push go): the magnet holds it against a descending setpoint, so PERCHED;
+- still, above the floor, after a second Land that did not move it: it rests on something
+  (a table, a wrong floor), so LANDED there;
+- otherwise (still moving, or the first Land did not bring it down): a new Land from where it
+  is, with a new deadline, and a warning. The motors are never cut in the air except by the
+  operator's emergency stop.
 """
 
 from __future__ import annotations
@@ -20,7 +32,7 @@ from groundstation.planner.held import HeldFor
 from groundstation.planner.inputs import EstimateView
 from groundstation.planner.phases.base import PhaseBehaviour
 from groundstation.planner.transition import Transition
-from groundstation.vocabulary import Phase
+from groundstation.vocabulary import EventLevel, Phase
 
 
 @dataclass(slots=True)
@@ -28,6 +40,9 @@ class LandingState:
     floor_m: float = 0.0
     deadline_s: float = math.inf
     landed: HeldFor = field(default_factory=HeldFor)
+    still: HeldFor = field(default_factory=HeldFor)  # after the deadline, at any height
+    lands: int = 1  # Land commands given in this landing
+    land_z_m: float | None = None  # z when the last Land was given
 
 
 class Landing(PhaseBehaviour):
@@ -35,12 +50,17 @@ class Landing(PhaseBehaviour):
         self.state = LandingState()
 
     def enter(self, f: Flight, t: Transition) -> None:
-        s = f.settings
         f.ramp.release()
         f.requests = dataclasses.replace(
             f.requests, deferred_land=None, deferred_hold=None, land=None, hold=None
         )
-        floor_m = f.floor_m()
+        self.state = LandingState(floor_m=f.floor_m())
+        self._land(f)
+
+    def _land(self, f: Flight) -> None:
+        """Give a Land from where the drone is to the floor and set its deadline."""
+        s = f.settings
+        floor_m = self.state.floor_m
         d = f.drone
         height_m = (d.z_m - floor_m) if d is not None else 0.0
         # Bounded by the room: a descent never lasts longer than from the ceiling.
@@ -48,9 +68,9 @@ class Landing(PhaseBehaviour):
         duration_s = max(s.land_min_duration_s, height_m / s.land_speed_mps)
         if not math.isfinite(duration_s):
             duration_s = s.land_min_duration_s
-        self.state = LandingState(
-            floor_m=floor_m, deadline_s=f.now_s + duration_s + s.land_timeout_margin_s
-        )
+        self.state.deadline_s = f.now_s + duration_s + s.land_timeout_margin_s
+        self.state.land_z_m = d.z_m if d is not None else None
+        self.state.still.reset()
         f.command = records.Land(height_m=floor_m, duration_s=duration_s)
 
     def step(
@@ -66,10 +86,45 @@ class Landing(PhaseBehaviour):
         )
         if self.state.landed.update(down, f.now_s, s.landed_settle_s) and d is not None:
             return Transition(Phase.LANDED, f"on the floor (z {d.z_m:.2f} m): motors off")
-        if f.now_s >= self.state.deadline_s:
-            where = f"z {d.z_m:.2f} m" if d is not None else "no state"
-            return Transition(Phase.LANDED, f"land time elapsed ({where}): motors off")
+        if f.now_s < self.state.deadline_s:
+            return None
+        return self._after_deadline(f, d)
+
+    def _after_deadline(self, f: Flight, d: records.DroneState | None) -> Transition | None:
+        s = f.settings
+        st = self.state
+        if d is None or f.now_s - d.time_s > s.max_state_age_s:
+            return Transition(Phase.LANDED, "land time elapsed (no state): motors off")
+        still = abs(d.vz_mps) <= s.landed_max_speed_mps
+        if not st.still.update(still, f.now_s, s.landed_settle_s):
+            if not still:
+                self._again(f, d, "still moving")
+            return None
+        if d.z_m >= s.ceiling_height_m - s.min_ceiling_clearance_m:
+            return Transition(
+                Phase.PERCHED,
+                f"held at the ceiling (z {d.z_m:.2f} m) through the land time: motors off",
+            )
+        moved_m = abs(st.land_z_m - d.z_m) if st.land_z_m is not None else math.inf
+        if st.lands >= 2 and moved_m <= s.landed_height_m:
+            return Transition(
+                Phase.LANDED,
+                f"resting at z {d.z_m:.2f} m, {d.z_m - st.floor_m:.2f} m above the floor, "
+                f"after {st.lands} Land commands: motors off",
+            )
+        self._again(f, d, "still")
         return None
+
+    def _again(self, f: Flight, d: records.DroneState, how: str) -> None:
+        """A new Land from where the drone is: the last one ended with it in the air."""
+        self.state.lands += 1
+        f.event(
+            EventLevel.WARNING,
+            f"land time elapsed {how} at z {d.z_m:.2f} m: landing again (Land {self.state.lands})",
+            z_m=d.z_m,
+            lands=self.state.lands,
+        )
+        self._land(f)
 
 
 class Terminal(PhaseBehaviour):
