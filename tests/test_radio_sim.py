@@ -523,3 +523,25 @@ async def test_missing_log_variable_fails_the_connect_typed(rig, monkeypatch):
         await radio.connect()
     assert not radio.connected
     assert not rig.world.link.attached  # the half-open link was closed again
+
+
+async def test_a_slow_toc_download_that_keeps_answering_is_not_a_dead_link(rig_factory, tmp_path):
+    """A cold TOC cache on a slow link: cflib fetches ~880 items one round trip each, which
+    outlasts connect_timeout_s. Before, "no connection" (sim_hard's 150 ms link never came
+    up); now the download is waited for up to connect_max_s while it answers, with a warning."""
+    rig = rig_factory(toc_cache_dir=tmp_path / "toc", radio_latency_ms=4.0)
+    radio = rig.radio(connect_timeout_s=0.5, connect_max_s=120.0)
+    async with radio:
+        assert radio.connected
+    texts = [e.text for e in radio.events]
+    assert any(t.startswith("radio: slow link set-up: the TOC download is still") for t in texts)
+    assert radio.stats.toc_item_requests_per_connect[0] > 500
+
+
+async def test_a_toc_download_past_connect_max_fails_saying_how_far_it_got(rig_factory, tmp_path):
+    rig = rig_factory(toc_cache_dir=tmp_path / "toc", radio_latency_ms=4.0)
+    radio = rig.radio(connect_timeout_s=0.3, connect_max_s=0.6)
+    with pytest.raises(ConnectionFailed, match=r"the TOC download had fetched \d+ items"):
+        async with radio:
+            pass
+    assert not radio.connected

@@ -115,12 +115,32 @@ class Connection:
         await asyncio.to_thread(init_drivers)
         cache_dir = self._cache_dir()
         toc_items_before = ctx.stats.toc_item_requests
-        deadline_wall_s = loop.time() + settings.connect_timeout_s
+        started_wall_s = loop.time()
+        deadline_wall_s = started_wall_s + settings.connect_timeout_s
+        extend_until_wall_s = started_wall_s + max(
+            settings.connect_max_s, settings.connect_timeout_s
+        )
+
+        def slow_download() -> None:
+            items = ctx.stats.toc_item_requests - toc_items_before
+            ctx.event(
+                EventLevel.WARNING,
+                f"slow link set-up: the TOC download is still answering after "
+                f"{settings.connect_timeout_s:.1f} s ({items} items so far): waiting up to "
+                f"radio.connect_max_s = {settings.connect_max_s:.0f} s; the TOC cache "
+                f"({cache_dir}) makes later connects fast",
+                toc_items=items,
+            )
+
         try:
             while True:
                 session = self._new_session(cache_dir)
                 await session.open()
-                if await session.handshake(deadline_wall_s):
+                if await session.handshake(
+                    deadline_wall_s,
+                    extend_until_wall_s=extend_until_wall_s,
+                    on_extend=slow_download,
+                ):
                     break
                 # cflib's platform handshake (link source, protocol and firmware version)
                 # sends each request once: on a link that drops packets one lost request or
@@ -132,10 +152,17 @@ class Connection:
                 )
                 await self._drop_session()
         except TimeoutError:
+            items = ctx.stats.toc_item_requests - toc_items_before
+            if items:
+                hint = (
+                    f"the TOC download had fetched {items} items; a slow link needs a larger "
+                    "radio.connect_timeout_s or radio.connect_max_s"
+                )
+            else:
+                hint = "is the drone on, the Crazyradio plugged in, the channel/address right?"
+            waited_s = loop.time() - started_wall_s
             raise ConnectionFailed(
-                ctx.uri,
-                f"no connection after {settings.connect_timeout_s:.1f} s (is the drone on, "
-                "the Crazyradio plugged in, the channel/address right?)",
+                ctx.uri, f"no connection after {waited_s:.1f} s ({hint})"
             ) from None
         await self._start_telemetry(session, toc_items_before)
         stream.start_stream()

@@ -135,16 +135,28 @@ class Session:
         *,
         stall_wall_s: float = HANDSHAKE_STALL_WALL_S,
         give_up: Callable[[], bool] | None = None,
+        extend_until_wall_s: float | None = None,
+        on_extend: Callable[[], None] | None = None,
     ) -> bool:
         """Wait for cflib's ``connected`` (TOCs known): True once there, False when the set-up
         stalled (no answer for ``stall_wall_s``; cflib re-sends TOC requests every 0.2 s, so a
         healthy download never goes that quiet). TimeoutError past the deadline (loop time),
-        ConnectionFailed when cflib gives up, :class:`GaveUp` when ``give_up()`` says so."""
+        ConnectionFailed when cflib gives up, :class:`GaveUp` when ``give_up()`` says so.
+
+        With ``extend_until_wall_s`` a TOC download still answering at the deadline may go on
+        until then (``on_extend`` is called once): cflib fetches one TOC item per round trip,
+        so a cold cache on a slow link takes items x round trip, and that is no dead link."""
         loop = asyncio.get_running_loop()
+        extended = False
         while True:
             remaining = deadline_wall_s - loop.time()
             if remaining <= 0:
-                raise TimeoutError
+                if not self._may_extend(loop.time(), extend_until_wall_s, stall_wall_s):
+                    raise TimeoutError
+                if not extended and on_extend is not None:
+                    on_extend()
+                extended = True
+                remaining = POLL_WALL_S
             if give_up is not None and give_up():
                 raise GaveUp
             try:
@@ -156,6 +168,16 @@ class Session:
                     self.connected.result()  # raises the ConnectionFailed cflib reported
                 if time.monotonic() - self.last_progress_wall_s > stall_wall_s:
                     return False
+
+    def _may_extend(
+        self, now_wall_s: float, until_wall_s: float | None, stall_wall_s: float
+    ) -> bool:
+        return (
+            until_wall_s is not None
+            and now_wall_s < until_wall_s
+            and self.stage == ConnectStage.TOC
+            and time.monotonic() - self.last_progress_wall_s <= stall_wall_s
+        )
 
     async def close(self) -> None:
         """Close without cflib's parting zero-thrust setpoint (safe to call twice)."""

@@ -60,7 +60,14 @@ class RadioSettings(StrictModel):
         20.0,
         gt=0,
         description="Wall seconds allowed for link set-up and TOC download (cflib's timers are "
-        "wall-clock).",
+        "wall-clock); a TOC download still answering then may go on up to connect_max_s.",
+    )
+    connect_max_s: float = Field(
+        600.0,
+        gt=0,
+        description="Wall seconds a progressing TOC download may take in all: cflib fetches one "
+        "item per round trip (~880 on firmware 2026.08), so a cold TOC cache on a slow link "
+        "takes items x round trip; later connects read the cache.",
     )
     notify_remain_valid_ms: int = Field(
         100,
