@@ -7,7 +7,9 @@
 The same rig and pipeline as ``groundstation fly``. One ``GroundStation`` flies one perch, inside
 its ``async with`` block. However the perch is left (cancelled once or many times, the block
 exited while it runs) the drone is landed, or its motors stopped when perched, before control
-returns; when the block has exited, every thread the rig started has ended. Misuse raises a
+returns; when the block has exited, every thread the rig started has ended. While a perch
+flies, SIGTERM, SIGHUP and SIGQUIT land it like a first Ctrl+C (a second: emergency stop),
+unless the script installed its own handler for that signal (pipeline/signals.py). Misuse raises a
 :class:`UsageError` (a ``GroundStationError``) that says what to do instead.
 """
 
@@ -24,6 +26,7 @@ from groundstation.bus import Subscription
 from groundstation.clock import Clock
 from groundstation.errors import GroundStationError
 from groundstation.pipeline import Pipeline
+from groundstation.pipeline.signals import landing_on_signals
 from groundstation.profile import Profile, load_profile
 from groundstation.records import EstimateRecord, PhaseChange
 from groundstation.summary import RunSummary
@@ -129,9 +132,12 @@ class GroundStation:
                 "this GroundStation has flown its perch: open a new `async with` block"
             )
         self._task = asyncio.ensure_future(pipeline.run(autostart=True))
-        # Awaiting the task itself (not a shield) passes every cancellation on to the run,
-        # which lands first and only then ends, so this await returns only once it is safe.
-        return await self._task
+        # SIGTERM, SIGHUP, SIGQUIT (and SIGINT, outside asyncio.run, which turns it into a
+        # cancellation) land the drone while the script left them at their default.
+        with landing_on_signals(pipeline.interrupt, only_defaults=True):
+            # Awaiting the task itself (not a shield) passes every cancellation on to the run,
+            # which lands first and only then ends, so this await returns only once it is safe.
+            return await self._task
 
     def phases(self) -> AsyncIterator[PhaseChange]:
         """Every phase change from now on (subscribed at the call); ends when the block exits."""

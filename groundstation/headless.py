@@ -42,9 +42,15 @@ class ProgressPrinter:
         self._stage: int | None = None
         self._battery: BatteryState | None = None
         self._link: LinkState | None = None
+        self._gone = False  # the output failed once: stop printing
 
     def _line(self, text: str) -> None:
-        print(f"[{self._clock.now() - self._t0:7.2f}s] {text}", file=self._out, flush=True)
+        if self._gone:
+            return
+        try:
+            print(f"[{self._clock.now() - self._t0:7.2f}s] {text}", file=self._out, flush=True)
+        except (OSError, ValueError):  # the terminal is gone (SIGHUP): the flight goes on
+            self._gone = True
 
     def status_line(self) -> str:
         t = self._tick

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,8 +30,10 @@ class RunSummary:
     min_battery_v: float | None = None
     phases: list[str] = field(default_factory=list)
     log_dir: str | None = None
-    interrupted: bool = False  # Ctrl+C ended the run (exit status 130 unless perched)
+    interrupted: bool = False  # Ctrl+C, a signal or a script's interrupt() ended the run
+    signal: str | None = None  # the signal that did ("SIGTERM"), None for a call
     error: str | None = None  # an exception ended the run (after the safe exit)
+    log_error: str | None = None  # the flight log could not be completed (the flight could)
 
     @property
     def exit_status(self) -> int:
@@ -40,6 +43,17 @@ class RunSummary:
             return EXIT_STATUS[Outcome(self.outcome)]
         except ValueError:
             return EXIT_STATUS[Outcome.ERROR]
+
+    @property
+    def process_exit_status(self) -> int:
+        """What ``groundstation fly`` exits with: 128 + the signal's number for a run a signal
+        ended (130 for Ctrl+C) unless it perched, else :attr:`exit_status`."""
+        if self.interrupted and self.outcome != Outcome.PERCHED:
+            try:
+                return 128 + int(signal.Signals[self.signal or "SIGINT"])
+            except KeyError:
+                return 128 + int(signal.SIGINT)
+        return self.exit_status
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -104,6 +104,8 @@ class Outcome(enum.StrEnum):
     ABORTED = "aborted"
     CRASHED = "crashed"
     ERROR = "error"
+    #: The run ended before take-off (quit, an error in set-up): the motors never ran.
+    NEVER_FLEW = "never_flew"
 
 
 #: Terminal phase -> run outcome.
@@ -121,6 +123,7 @@ EXIT_STATUS: dict[Outcome, int] = {
     Outcome.ABORTED: 2,
     Outcome.CRASHED: 3,
     Outcome.ERROR: 4,
+    Outcome.NEVER_FLEW: 5,
 }
 
 

@@ -97,7 +97,7 @@ class FakePipeline:
                     0.05, self.finish, Outcome.LANDED, "operator quit"
                 )
             else:
-                self.finish(Outcome.LANDED, "quit before flight")
+                self.finish(Outcome.NEVER_FLEW, "quit before flight")
         return True
 
     async def run(self, *, autostart: bool = True) -> RunSummary:

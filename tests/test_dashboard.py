@@ -330,3 +330,4 @@ async def test_quit_before_flight_closes_at_once():
             await pilot.pause(0.02)
     assert fake.requests == ["quit"]
     assert app.return_value is not None and app.return_value.reason == "quit before flight"
+    assert app.return_value.outcome == "never_flew"

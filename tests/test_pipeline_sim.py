@@ -9,6 +9,7 @@ perch can time out). They assert outcomes and the simulator's truth, never wall-
 from __future__ import annotations
 
 import asyncio
+import signal
 
 import pytest
 
@@ -218,6 +219,25 @@ async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
     assert pipeline.request("quit") is True
     async with asyncio.timeout(30):
         summary = await task
-    assert summary.outcome == "landed" and pipeline.state == "finished"
+    assert summary.outcome == "never_flew" and pipeline.state == "finished"
+    assert summary.exit_status == 5 and summary.reason == "quit before flight"
     with pytest.raises(PipelineError, match="already flown"):  # a rig is flown once
         await pipeline.run(autostart=False)
+
+
+async def test_an_interrupt_while_connecting_ends_the_run_at_once_without_take_off():
+    """Before, the interrupt queued a quit that the autostart bring-up read only after it had
+    connected, armed and started the perch: the drone took off, then landed."""
+    on_floor = {"sim.start_flying": False, "sim.start_position_m": [0.0, 0.0, 0.0]}
+    pipeline = build_pipeline(_profile(**on_floor), simulate=True, seed=20)
+    task = asyncio.create_task(pipeline.run(autostart=True))
+    async with asyncio.timeout(30):
+        while pipeline.state != "disconnected" or pipeline.journal.start_time_s is None:
+            await asyncio.sleep(0.01)
+    pipeline.interrupt("SIGTERM received", signal.SIGTERM)
+    async with asyncio.timeout(10):  # wall: at once, not after a connect timeout
+        summary = await task
+    assert summary.outcome == "never_flew" and summary.signal == "SIGTERM"
+    assert summary.process_exit_status == 128 + signal.SIGTERM
+    assert summary.phases == [] and pipeline.world.drone.body.z < 0.05
+    assert _motors_off(pipeline.world) and not pipeline.radio.connected

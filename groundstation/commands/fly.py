@@ -6,11 +6,10 @@ import argparse
 import asyncio
 import functools
 import logging
-import signal
 import sys
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from groundstation.bus import TelemetryBus
@@ -50,7 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="TOML (or shipped profile name, e.g. sim_hard) whose [sim] table overrides the profile's",
     )
     parser.add_argument("--headless", action="store_true", help="no dashboard: progress lines only")
-    parser.add_argument("--seed", type=int, help="simulator seed (start pose, noise, faults)")
+    parser.add_argument(
+        "--seed", type=_seed, help="simulator seed, 0 or more (start pose, noise, faults)"
+    )
+    parser.add_argument(
+        "--debug", action="store_true", help="debug logging, with the traceback of any error"
+    )
     parser.add_argument(
         "--time-scale", type=float, help="simulated seconds per wall second (dry runs)"
     )
@@ -76,6 +80,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         sim.add_argument(
             "--" + flag.replace("_", "-"), dest=flag, metavar=metavar, help=f"{text} ({key})"
         )
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"{value} is not in 0 .. 2**63 - 1")
+    return value
 
 
 def profile_options(args: argparse.Namespace) -> dict[str, Any]:
@@ -118,9 +132,10 @@ def run(args: argparse.Namespace) -> int:
     from groundstation.errors import GroundStationError
     from groundstation.headless import format_summary, run_headless
     from groundstation.profile import load_with_overrides
-    from groundstation.vocabulary import Outcome
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    if getattr(args, "debug", False):  # ours only: cflib and numba at debug drown the rest
+        logging.getLogger("groundstation").setLevel(logging.DEBUG)
     try:
         profile = load_with_overrides(**profile_options(args))
         pipeline = build_pipeline(profile, uri=None if args.sim else args.uri, simulate=args.sim)
@@ -147,13 +162,32 @@ def run(args: argparse.Namespace) -> int:
         print(f"groundstation fly: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted: the drone was landed (see the log)", file=sys.stderr)
+        _say("interrupted: the drone was landed (see the log)", sys.stderr)
         return 130
-    print(format_summary(summary))
+    # The flight is over: nothing below changes its exit status (a terminal gone with SIGHUP,
+    # a summary file that cannot be written).
+    _say(format_summary(summary), sys.stdout)
+    if summary.log_error:
+        _say(f"groundstation fly: {summary.log_error}", sys.stderr)
     if args.summary_json:
-        summary.write_json(args.summary_json)
-    interrupted = summary.interrupted and summary.outcome != Outcome.PERCHED
-    return 130 if interrupted else summary.exit_status
+        _write_summary(summary, args.summary_json)
+    return summary.process_exit_status
+
+
+def _say(text: str, stream: TextIO) -> None:
+    """Print, unless the terminal is gone (SIGHUP from a dropped SSH session, a closed pipe)."""
+    try:
+        print(text, file=stream, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+def _write_summary(summary: RunSummary, path: Path) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        summary.write_json(path)
+    except OSError as exc:
+        _say(f"groundstation fly: --summary-json {path}: {exc}", sys.stderr)
 
 
 async def _fly(
@@ -161,11 +195,18 @@ async def _fly(
     runner: Callable[[Pipeline], Awaitable[RunSummary]],
     live_view: Callable[[TelemetryBus], LiveView] | None = None,
 ) -> RunSummary:
-    loop = asyncio.get_running_loop()
-    try:  # Ctrl+C lands through the planner (a second one is an emergency stop)
-        loop.add_signal_handler(signal.SIGINT, pipeline.interrupt)
-    except (NotImplementedError, RuntimeError):
-        pass
+    from groundstation.pipeline.signals import landing_on_signals  # deferred: see run()
+
+    # Ctrl+C, SIGTERM, SIGHUP, SIGQUIT land through the planner (a second: emergency stop).
+    with landing_on_signals(pipeline.interrupt):
+        return await _fly_with_signals(pipeline, runner, live_view)
+
+
+async def _fly_with_signals(
+    pipeline: Pipeline,
+    runner: Callable[[Pipeline], Awaitable[RunSummary]],
+    live_view: Callable[[TelemetryBus], LiveView] | None,
+) -> RunSummary:
     live_task = None
     if live_view is not None:
         try:

@@ -224,7 +224,9 @@ class RunWriter:
                     n += 1
                     path = self.directory / f"{base}-{n}"
         except OSError as exc:
-            raise LogbookError(f"cannot create a run folder in {self.directory}: {exc}") from exc
+            raise LogbookError(
+                f"cannot create a run folder in {self.directory} (logbook.directory): {exc}"
+            ) from exc
         self.path = path
         calibration = self._copy_calibration(path)
         self._write_profile(path, calibration)

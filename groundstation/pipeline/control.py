@@ -7,6 +7,10 @@ planner once, as ``link_ok`` in its inputs; the loop announces it when it first 
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Coroutine
+from typing import Any
+
 from groundstation.bus import TelemetryBus
 from groundstation.pipeline.desk import OperatorDesk
 from groundstation.pipeline.events import Events
@@ -45,8 +49,36 @@ class ControlLoop:
         self.stopped = False
         self._last_command: Command | None = None
         self._link_announced = False
+        #: An interrupt before take-off ends the bring-up (halt_bring_up).
+        self.halted = False
+        self._bringing_up: asyncio.Task[None] | None = None
 
     # ---- bring-up -----------------------------------------------------------------------
+
+    async def bring_up(self, step: Coroutine[Any, Any, None]) -> bool:
+        """Run one set-up step (connect, arm) as a task an interrupt can end at once: False
+        when :meth:`halt_bring_up` did (a cancellation of the run itself propagates)."""
+        if self.halted:
+            step.close()
+            return False
+        task = asyncio.ensure_future(step)
+        self._bringing_up = task
+        try:
+            await task
+            return True
+        except asyncio.CancelledError:
+            current = asyncio.current_task()
+            if self.halted and current is not None and not current.cancelling():
+                return False
+            raise
+        finally:
+            self._bringing_up = None
+
+    def halt_bring_up(self) -> None:
+        """No take-off any more: end a connect or arm in progress now (Ctrl+C, a signal)."""
+        self.halted = True
+        if self._bringing_up is not None:
+            self._bringing_up.cancel()
 
     async def connect(self) -> None:
         await self.rig.radio.__aenter__()
@@ -106,14 +138,14 @@ class ControlLoop:
             action = await self.desk.actions.get()
             if action == OperatorAction.ESTOP or self.stopped:
                 return False
-            if action == OperatorAction.QUIT:
-                self.journal.outcome = self.journal.outcome or Outcome.LANDED
-                self.journal.reason = "quit before flight"
+            if action == OperatorAction.QUIT or self.halted:
+                self.journal.outcome = self.journal.outcome or Outcome.NEVER_FLEW
+                self.journal.note_reason("quit before flight")
                 return False
             if action == OperatorAction.CONNECT:
-                await self.connect()
+                await self.bring_up(self.connect())
             elif action == OperatorAction.ARM:
-                await self.arm()
+                await self.bring_up(self.arm())
             elif action == OperatorAction.START:
                 self.start_perch()
         return True

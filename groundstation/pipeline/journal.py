@@ -3,6 +3,7 @@ made of it at the end."""
 
 from __future__ import annotations
 
+import signal
 from dataclasses import dataclass, field
 from statistics import median
 
@@ -38,8 +39,10 @@ class Journal:
     perched_time_s: float | None = None
     #: Nothing can be sent any more: the firmware watchdog ends the flight.
     link_lost: bool = False
-    #: Ctrl+C (or a signal) asked for the end of the run.
+    #: Ctrl+C (or a signal, or a script's interrupt()) asked for the end of the run.
     interrupted: bool = False
+    #: The first signal that asked (signals.py), None for a call.
+    signal_number: int | None = None
 
     def note_reason(self, reason: str) -> None:
         """Keep the first reason: the cause, not its consequences."""
@@ -86,4 +89,14 @@ def make_summary(rig: Rig, journal: Journal, outcome: Outcome, now_s: float) -> 
         min_battery_v=st.min_battery_v,
         phases=st.phases,
         interrupted=journal.interrupted,
+        signal=signal_name(journal.signal_number),
     )
+
+
+def signal_name(number: int | None) -> str | None:
+    if number is None:
+        return None
+    try:
+        return signal.Signals(number).name
+    except ValueError:
+        return str(number)

@@ -115,19 +115,24 @@ class Pipeline:
             self.desk.actions.put_nowait(accepted)
         return True
 
-    def interrupt(self, reason: str = "interrupted (Ctrl+C)") -> None:
-        """First Ctrl+C: land (or quit before flight); a second one: emergency stop."""
+    def interrupt(self, reason: str = "interrupted", sig: int | None = None) -> None:
+        """First interrupt (Ctrl+C, a signal, a script's call): land, or quit before flight;
+        a second one: emergency stop. ``sig`` is the signal that asked (signals.py)."""
         self.journal.interrupted = True
+        if self.journal.signal_number is None and sig is not None:
+            self.journal.signal_number = int(sig)
         if self._interrupts > 0:
             self._spawn(self.emergency_stop(f"{reason}, twice"))
             return
         self._interrupts += 1
         self.journal.reason = reason
-        self._events(EventLevel.WARNING, f"{reason}: landing")
         if self.desk.state == PipelineState.PERCHING:
+            self._events(EventLevel.WARNING, f"{reason}: landing")
             self.rig.planner.request_land(reason)
         else:
+            self._events(EventLevel.WARNING, f"{reason}: no take-off")
             self.desk.actions.put_nowait(OperatorAction.QUIT)
+            self.control.halt_bring_up()
 
     async def emergency_stop(self, reason: str) -> None:
         """Cut the motors now, from any state; the run then ends as "aborted"."""
@@ -176,9 +181,11 @@ class Pipeline:
             if rig.world is not None:
                 rig.world.start()
             if autostart:
-                await self.control.connect()
-                await self.control.arm()
-                self.control.start_perch()
+                control = self.control
+                if await control.bring_up(control.connect()) and await control.bring_up(
+                    control.arm()
+                ):
+                    control.start_perch()
             async with asyncio.TaskGroup() as tg:
                 aux = [
                     tg.create_task(self.feeds.telemetry(), name="telemetry"),
@@ -197,7 +204,11 @@ class Pipeline:
         except* Exception as group:
             error = group.exceptions[0]
             self.journal.note_reason(f"error: {type(error).__name__}: {error}")
-            log.error("pipeline task failed", exc_info=error)
+            if isinstance(error, GroundStationError):  # typed: the message says it all
+                log.error("%s", error)
+            else:  # a bug: one line here, the traceback at debug level (fly --debug)
+                log.error("pipeline task failed: %s: %s", type(error).__name__, error)
+            log.debug("traceback", exc_info=error)
         finally:
             # Runs to its end even if cancelled meanwhile, then raises that cancellation.
             summary = await self.safe_exit.finish(error)

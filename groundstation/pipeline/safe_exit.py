@@ -13,6 +13,7 @@ import logging
 from collections.abc import Awaitable
 from typing import TypeVar
 
+from groundstation.errors import GroundStationError
 from groundstation.pipeline.desk import OperatorDesk
 from groundstation.pipeline.events import Events
 from groundstation.pipeline.journal import Journal, make_summary
@@ -79,7 +80,9 @@ class SafeExit:
                 rig.world.stop()
             rig.release()
         if outcome is None:
-            outcome = Outcome.LANDED  # never took off, or was put down by the safe exit
+            # The planner never started: the motors never ran (set-up failed, quit before
+            # flight). Otherwise the safe exit put it down.
+            outcome = Outcome.NEVER_FLEW if rig.planner.phase is None else Outcome.LANDED
         summary = make_summary(rig, journal, outcome, rig.clock.now())
         if error is not None and not isinstance(error, asyncio.CancelledError):
             summary.error = f"{type(error).__name__}: {error}"
@@ -87,12 +90,27 @@ class SafeExit:
             EventLevel.INFO if outcome == Outcome.PERCHED else EventLevel.WARNING,
             f"run ended: {outcome} ({summary.reason})",
         )
-        writer = rig.writer
-        if writer is not None and writer.path is not None:
-            summary.log_dir = str(writer.path)
-            writer.close(summary.as_dict())
+        self._close_log(summary)
         self.desk.state = PipelineState.FINISHED
         return summary
+
+    def _close_log(self, summary: RunSummary) -> None:
+        """Finish the flight log; a disk that fails here (full, the folder deleted) is an
+        event and ``summary.log_error``, never the flight's outcome."""
+        writer = self.rig.writer
+        if writer is None or writer.path is None:
+            return
+        summary.log_dir = str(writer.path)
+        try:
+            writer.close(summary.as_dict())
+        except (OSError, GroundStationError) as exc:
+            summary.log_error = f"the flight log could not be completed: {exc}"
+        else:
+            first = writer.stats().get("first_error")
+            if first:
+                summary.log_error = f"the flight log misses records: {first}"
+        if summary.log_error is not None:
+            self.events(EventLevel.ERROR, summary.log_error)
 
     async def _emergency_landing(self) -> Outcome:
         """The run stopped mid-flight (exception, Ctrl+C, cancellation): hold, then land where

@@ -18,7 +18,9 @@ from groundstation.strict import StrictModel
 
 class SimSettings(StrictModel):
     # ---- run ------------------------------------------------------------------------------
-    seed: int = Field(0, description="Seed for every random process (wind, noise, faults).")
+    seed: int = Field(
+        0, ge=0, lt=2**63, description="Seed for every random process (wind, noise, faults)."
+    )
     time_scale: float = Field(1.0, gt=0, le=50, description="Simulated seconds per wall second.")
     physics_step_s: float = Field(
         0.002, gt=0.0, le=0.01, description="Fixed physics/firmware substep (clock seconds)."
