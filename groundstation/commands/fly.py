@@ -136,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     if getattr(args, "debug", False):  # ours only: cflib and numba at debug drown the rest
         logging.getLogger("groundstation").setLevel(logging.DEBUG)
+    else:  # one line per problem (cflib logs a missing Crazyradio with two tracebacks)
+        for handler in logging.getLogger().handlers:
+            handler.addFilter(_without_traceback)
     try:
         profile = load_with_overrides(**profile_options(args))
         pipeline = build_pipeline(profile, uri=None if args.sim else args.uri, simulate=args.sim)
@@ -172,6 +175,18 @@ def run(args: argparse.Namespace) -> int:
     if args.summary_json:
         _write_summary(summary, args.summary_json)
     return summary.process_exit_status
+
+
+def _without_traceback(record: logging.LogRecord) -> bool:
+    """A logging filter: the message stays, its traceback goes (``--debug`` keeps it)."""
+    record.exc_info = None
+    record.exc_text = None
+    record.stack_info = None
+    text = record.getMessage()
+    first = text.split("\n", 1)[0].rstrip()
+    if first != text:  # cflib formats its tracebacks into the message itself
+        record.msg, record.args = f"{first} (--debug for details)", None
+    return True
 
 
 def _say(text: str, stream: TextIO) -> None:
