@@ -52,6 +52,7 @@ class World:
     battery_low: bool = False
     crashed: bool = False
     link_ok: bool = True
+    link_riding_out: bool = False  # the radio reconnects through an outage (with link_ok False)
     state_delay_s: float = 0.0  # age of the state estimate
     drone_state_missing: bool = False
     # Bookkeeping.
@@ -187,7 +188,9 @@ class World:
         supervisor = records.SupervisorState(
             self.now_s, True, True, False, True, self.flying(), False, False, self.crashed
         )
-        return PlannerInputs(self.now_s, drone, est, battery, supervisor, self.link_ok)
+        return PlannerInputs(
+            self.now_s, drone, est, battery, supervisor, self.link_ok, self.link_riding_out
+        )
 
     # ---- physics ----
     def _magnet_ok(self) -> bool:

@@ -62,6 +62,7 @@ class _RecordingRadio:
         self.link_state: LinkState | None = None
         self.battery_state = None
         self.supervisor_state = None
+        self.riding_out = False  # an outage the radio is reconnecting through
 
     def set_setpoint(self, cmd: object) -> None:
         self.calls.append(("setpoint", cmd))
@@ -134,3 +135,20 @@ def test_a_lost_link_reaches_the_planner_once_and_is_announced_once_per_loss() -
     assert seen == [True, False, False, True, False]
     announced = [e.text for e in loop.drained() if "link lost" in e.text]  # type: ignore[attr-defined]
     assert announced == ["link lost", "link lost"]  # the two losses, not every tick
+
+
+def test_an_outage_the_radio_rides_out_is_not_announced_as_lost() -> None:
+    """While the radio reconnects within the firmware's window the planner holds its phase
+    (planner/ride_out.py): the loop tells it so and does not call the link lost."""
+    radio = _RecordingRadio()
+    loop, _ = _control(radio)
+    loop.desk.state = PipelineState.PERCHING
+    radio.link_state = LinkState(0.0, False, 0.0, None, None, 50.0, 0.4)
+    radio.riding_out = True
+    inputs = loop._inputs()
+    assert not inputs.link_ok and inputs.link_riding_out
+    assert not [e for e in loop.drained() if "link lost" in e.text]  # type: ignore[attr-defined]
+    radio.riding_out = False  # given up: now it is lost
+    inputs = loop._inputs()
+    assert not inputs.link_ok and not inputs.link_riding_out
+    assert [e.text for e in loop.drained() if "link lost" in e.text] == ["link lost"]  # type: ignore[attr-defined]

@@ -511,3 +511,53 @@ def test_a_drone_that_keeps_moving_in_the_air_is_never_cut() -> None:
         assert not isinstance(tick.command, records.StopMotors), planner.reason
     assert planner.phase is Phase.LANDING
     assert len([c for c in world.commands if isinstance(c, records.Land)]) >= 3
+
+
+# ---- a short radio outage is ridden out in position phases (planner/ride_out.py) ------------
+
+
+@pytest.mark.parametrize("phase", [Phase.APPROACH, Phase.ALIGNMENT, Phase.ASCEND], ids=str)
+def test_a_ridden_out_outage_holds_the_phase_then_it_goes_on(phase: Phase) -> None:
+    """Before, any tick without the link landed: a 0.3 s blip ended the perch."""
+    world, planner = drive_to(phase)
+    world.link_ok, world.link_riding_out = False, True
+    world.state_delay_s = 1.4  # no telemetry through the outage: the state ages
+    ticks = [step(world, planner) for _ in range(70)]  # 1.4 s at 50 Hz
+    assert planner.phase is phase
+    assert all(t.command is None for t in ticks)  # the radio resends the last setpoint
+    world.link_ok, world.link_riding_out = True, False
+    step(world, planner)  # back; the first fresh state is still on its way
+    assert planner.phase is phase
+    world.state_delay_s = 0.0
+    run_until(world, planner, lambda p, w: p.done, max_s=60.0)
+    assert planner.outcome == "perched", planner.reason
+    texts = [e.text for e in events(planner)]
+    assert any(t.startswith(f"link interrupted in {phase}") for t in texts), texts
+    assert any(t.startswith("link back after 1.4") for t in texts), texts
+
+
+def test_no_fresh_state_after_the_link_is_back_still_lands() -> None:
+    world, planner = drive_to(Phase.ALIGNMENT)
+    world.link_ok, world.link_riding_out = False, True
+    world.state_delay_s = 2.0
+    step(world, planner, 40)
+    world.link_ok, world.link_riding_out = True, False  # back, but the state never refreshes
+    run_until(world, planner, in_phase(Phase.LANDING), max_s=2.0)
+    assert "state estimate" in planner.reason
+
+
+def test_an_outage_that_is_not_ridden_out_lands_as_before() -> None:
+    world, planner = drive_to(Phase.ALIGNMENT)
+    world.link_ok, world.link_riding_out = False, True
+    step(world, planner, 10)
+    world.link_riding_out = False  # the radio gave up: lost for good
+    tick = step(world, planner)
+    assert planner.phase is Phase.LANDING and isinstance(tick.command, records.Land)
+    assert any(e.text.startswith("link not back after") for e in events(planner))
+
+
+def test_an_outage_during_the_push_is_not_held() -> None:
+    world, planner = drive_to(Phase.PERCH_EXECUTION)
+    world.link_ok, world.link_riding_out = False, True
+    step(world, planner)
+    assert planner.phase is not Phase.PERCH_EXECUTION

@@ -156,9 +156,10 @@ class ControlLoop:
         radio = rig.radio
         link = radio.link_state
         link_ok = bool(link is None or link.connected)
+        riding_out = not link_ok and radio.riding_out
         if link_ok:
             self._link_announced = False  # restored: a next loss is announced again
-        elif self.desk.state == PipelineState.PERCHING:
+        elif self.desk.state == PipelineState.PERCHING and not riding_out:
             self._announce_link_lost()
         return PlannerInputs(
             now_s=now,
@@ -167,6 +168,7 @@ class ControlLoop:
             battery=radio.battery_state,
             supervisor=radio.supervisor_state,
             link_ok=link_ok,
+            link_riding_out=riding_out,
         )
 
     def _announce_link_lost(self, detail: str = "") -> None:

@@ -25,6 +25,9 @@ class PlannerInputs:
     battery: records.BatteryState | None = None
     supervisor: records.SupervisorState | None = None
     link_ok: bool = True
+    #: The radio is riding out an outage (reconnecting within the firmware's 2 s window): the
+    #: link is not ok, and not lost yet.
+    link_riding_out: bool = False
 
 
 def finite_state(d: records.DroneState) -> bool:

@@ -30,6 +30,7 @@ from groundstation.planner.guard import Room, SetpointGuard
 from groundstation.planner.inputs import EstimateView, PlannerInputs, finite_state
 from groundstation.planner.phases.registry import behaviours
 from groundstation.planner.phases.sets import POSITION_PHASES, TERMINAL_PHASES
+from groundstation.planner.ride_out import RideOut
 from groundstation.planner.safety import Facts, judge
 from groundstation.planner.settings import PlannerSettings
 from groundstation.planner.transition import Note, Transition
@@ -70,6 +71,7 @@ class Planner:
         self._phases = behaviours()
         self._guard = SetpointGuard()
         self._battery = BatteryWatch()
+        self._ride_out = RideOut()  # short radio outages (ride_out.py)
         self._started = False
         self._state_refused = False  # a non-finite state estimate is being ignored
         self._last_tick_s = 0.0
@@ -136,6 +138,10 @@ class Planner:
         f.now_s = self._last_tick_s = max(now, self._last_tick_s)
         view, drone = self._observe(inputs)
         phase = self.phase
+        if phase is not None and self._ride_out.holding(
+            self._flight, phase, inputs.link_riding_out, inputs.link_ok
+        ):
+            return self._tick(view)
         if phase is not None and phase not in TERMINAL_PHASES:
             t = self._safety(phase, inputs, drone)
             if t is None:
@@ -250,9 +256,10 @@ class Planner:
         f, s = self._flight, self.settings
         if inputs.drone is None:
             state_age_s = math.inf
-        else:  # a refused (non-finite) state ages from the last finite one
+        else:  # a refused (non-finite) state ages from the last finite one (or the link's return)
             last = drone if drone is not None else f.drone
-            state_age_s = f.now_s - last.time_s if last is not None else math.inf
+            since_s = max(last.time_s, self._ride_out.back_s) if last is not None else None
+            state_age_s = f.now_s - since_s if since_s is not None else math.inf
         facts = Facts(
             now_s=f.now_s,
             supervisor=inputs.supervisor,

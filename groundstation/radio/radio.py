@@ -176,6 +176,11 @@ class Radio:
         return self.connection.health.status
 
     @property
+    def riding_out(self) -> bool:
+        """An outage is being ridden out (silent, or reconnecting within the window)."""
+        return self.connection.health.riding_out
+
+    @property
     def loss(self) -> LossReport | None:
         return self.connection.health.loss
 

@@ -246,6 +246,10 @@ class FakeRadio:
     def link_status(self) -> LinkStatus:
         return self._status
 
+    @property
+    def riding_out(self) -> bool:
+        return self._status in (LinkStatus.SILENT, LinkStatus.RECONNECTING)
+
     def state_estimates(self) -> AsyncIterator[DroneState]:
         return stream(self._state)
 
