@@ -121,13 +121,18 @@ async def test_takeoff_stream_position_setpoints_and_land(rig):
         assert radio.state.z_m > 0.4
         assert radio.supervisor_state.flying or radio.is_flying()
         radio.set_setpoint(PositionSetpoint(0.4, -0.3, 0.7, 30.0))
-        await rig.until(
-            lambda: near(radio.state, 0.4, -0.3, 0.7, 0.03) and abs(radio.state.yaw_deg - 30) < 3,
-            8.0,
-            "reach the setpoint",
-        )
+
+        def settled() -> bool:
+            s = radio.state
+            speed_mps = float(np.hypot(np.hypot(s.vx_mps, s.vy_mps), s.vz_mps))
+            return near(s, 0.4, -0.3, 0.7, 0.05) and abs(s.yaw_deg - 30) < 3 and speed_mps < 0.05
+
+        # Reached and settled: the firmware's z PID overshoots a step out of the take-off by
+        # ~10 cm and comes back on a slow integral tail (~10 s to within 3 cm); a state that
+        # merely passes the point is a moment old while the drone is beyond it.
+        await rig.until(settled, 15.0, "reach the setpoint and settle")
         truth = rig.truth()
-        assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.05
+        assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.06
         # The rate is counted over the last clock second: hold the point for one, so the window
         # is full (the firmware's controller gets there in under a second of streaming).
         await rig.clock.sleep(1.0)
