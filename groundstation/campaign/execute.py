@@ -43,6 +43,7 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     """Fly ``task`` (a ``PlannedRun.task()``) once and describe it as a table row."""
     # Deferred: the forked template imports the flight stack once, before any run (isolation).
     from groundstation.assembly import build_pipeline
+    from groundstation.campaign.verdict import safety_verdict
     from groundstation.profile import profile_from_dict
     from groundstation.summary import RunSummary
 
@@ -51,7 +52,8 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
     pipeline = None
     try:
         profile = profile_from_dict(task["profile"], "campaign run", Path(task["base_dir"]))
-        pipeline = build_pipeline(profile, simulate=True, seed=task["seed"], log_runs=False)
+        log_runs = bool(task.get("log_runs", False))  # the soak checks its runs' logs
+        pipeline = build_pipeline(profile, simulate=True, seed=task["seed"], log_runs=log_runs)
 
         async def fly() -> RunSummary:
             async with asyncio.timeout(task["time_limit_s"]):
@@ -61,6 +63,9 @@ def execute_run(task: dict[str, Any]) -> dict[str, Any]:
         row["status"] = RunStatus.COMPLETED
         data = summary.as_dict()
         row.update({k: data.get(k) for k in SUMMARY_FIELDS})
+        if task.get("check_safety") and pipeline.world is not None:
+            log_dir = Path(summary.log_dir) if (log_runs and summary.log_dir) else None
+            row["unsafe"] = safety_verdict(summary, pipeline.world, log_dir)
     except TimeoutError:
         row["status"] = RunStatus.TIMEOUT
         row["reason"] = f"time limit: {task['time_limit_s']:g} s of wall time"

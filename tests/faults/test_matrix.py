@@ -197,9 +197,14 @@ def _motors_off(world: Any) -> bool:
     return bool(world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02)
 
 
-async def _motors_stop(world: Any, within_s: float = 0.5) -> bool:
+async def _motors_stop(world, within_s: float = 0.3) -> bool:
+    """The motors are off within ``within_s`` simulated seconds: the stop reaches the firmware
+    one radio hop later, and the rotors spin down with the motor time constant. Once the run
+    has stopped the world's physics the rotors no longer move: the firmware's command says."""
     deadline_s = world.clock.now() + within_s
     while not _motors_off(world):
+        if not world.running:
+            return bool(world.drone.body.thrust_cmd == 0)
         if world.clock.now() > deadline_s:
             return False
         await world.clock.sleep(0.01)
