@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -37,11 +38,17 @@ def _attitude(text: str) -> tuple[float, float]:
     try:
         if len(parts) != 2:
             raise ValueError
-        return float(parts[0]), float(parts[1])
+        roll, pitch = float(parts[0]), float(parts[1])
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"expected ROLL,PITCH in degrees (e.g. 2.5,-1), got {text!r}"
         ) from None
+    for name, value in (("roll", roll), ("pitch", pitch)):
+        if not (math.isfinite(value) and -90.0 < value < 90.0):
+            raise argparse.ArgumentTypeError(
+                f"{name} {value} deg is not a finite angle between -90 and 90 ({text!r})"
+            )
+    return roll, pitch
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
