@@ -198,7 +198,7 @@ def test_empty_frames_left_out_are_counted_and_the_run_replays_exactly(tmp_path)
     run = open_run(_record(tmp_path, None, keep_empty=1000))
     logbook = run.summary["logbook"]
     est = list(run.records("estimates"))
-    kept = {e["index"] for e in run.frame_entries()}
+    kept = {e.index for e in run.frame_entries()}
     empty = [d.frame_index for d in run.records("detections") if not d.measurements]
     assert len(empty) >= 4
     # The first empty frame is kept (1 in 1000), the others are not, every detected one is.

@@ -6,7 +6,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 
 from groundstation.assembly.parts import build_estimator, build_perception
-from groundstation.logbook.reader import RunLog
+from groundstation.logbook import layout
+from groundstation.logbook.reader import ContainmentError, RunLog
 from groundstation.logbook.replay import ReplayError, ReplayReport, replay_run
 from groundstation.profile import Profile, ProfileError, load_profile
 from groundstation.records import EstimateRecord, Frame, FrameDetections
@@ -14,10 +15,18 @@ from groundstation.records import EstimateRecord, Frame, FrameDetections
 
 def run_profile(run: RunLog) -> Profile:
     """The profile ``run`` flew with (its copy in the run folder); ProfileError if unusable."""
-    path = run.profile_path
+    try:  # a profile.toml that is a symlink out of the run folder is not read
+        path = run.inside(layout.PROFILE_FILE, layout.PROFILE_FILE)
+    except ContainmentError as exc:
+        raise ProfileError(run.profile_path, [str(exc)]) from None
     if not path.is_file():
         raise ProfileError(path, ["missing: this run folder has no copy of its profile"])
-    return load_profile(path)
+    profile = load_profile(path)
+    try:  # the copy names the calibration copied next to it; never a file elsewhere
+        run.inside(str(profile.calibration_path), "camera.calibration")
+    except ContainmentError as exc:
+        raise ProfileError(path, [str(exc)]) from None
+    return profile
 
 
 def run_profile_problem(run: RunLog) -> str | None:

@@ -35,7 +35,8 @@ def run(args: argparse.Namespace) -> int:
     # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
     # every command module to build its parser).
     from groundstation.assembly import run_profile
-    from groundstation.logbook.export_mcap import export_mcap
+    from groundstation.logbook.describe import format_problems
+    from groundstation.logbook.export_mcap import ExportError, export_mcap
     from groundstation.logbook.export_mp4 import export_mp4
     from groundstation.logbook.reader import RunNotFoundError, find_run
     from groundstation.profile import ProfileError
@@ -54,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
         profile = None  # the export needs only its camera rate and gear: defaults then
     if args.mcap is not None:
         gear_b_m = profile.gear.position_m if profile is not None else (0.0, 0.0, 0.0)
-        counts = export_mcap(log, args.mcap, images=not args.no_images, gear_b_m=gear_b_m)
+        try:
+            counts = export_mcap(log, args.mcap, images=not args.no_images, gear_b_m=gear_b_m)
+        except ExportError as exc:
+            print(f"export: {exc}", file=sys.stderr)
+            return 2
         print(f"{args.mcap}: {sum(counts.values())} messages on {len(counts)} topics")
         for topic, n in sorted(counts.items()):
             print(f"  {topic:<32} {n}")
@@ -71,4 +76,6 @@ def run(args: argparse.Namespace) -> int:
             print(exc, file=sys.stderr)
             return 2
         print(f"{args.mp4}: {n} frames")
+    for line in format_problems(log):
+        print(line, file=sys.stderr)
     return 0

@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
     # every command module to build its parser).
+    from groundstation.logbook.describe import format_problems
     from groundstation.logbook.plots import PlotError, plot_run
     from groundstation.logbook.reader import RunNotFoundError, find_run
 
@@ -41,4 +42,6 @@ def run(args: argparse.Namespace) -> int:
         return 2
     for path in written:
         print(path)
+    for line in format_problems(log):
+        print(line, file=sys.stderr)
     return 0

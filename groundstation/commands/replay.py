@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     # Imported here, not at the top, so that `groundstation --help` stays fast (the CLI imports
     # every command module to build its parser).
     from groundstation.assembly import replay, run_profile
+    from groundstation.logbook.describe import format_problems
     from groundstation.logbook.reader import RunNotFoundError, find_run
     from groundstation.logbook.replay import (
         ReplayError,
@@ -84,6 +85,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"{args.out}: {n} replayed estimates")
     if args.json:
         write_report_json(args.json, report)
+    for line in format_problems(log):
+        print(line, file=sys.stderr)
     if args.check and not report.identical:
+        if report.frames_missing:
+            print(
+                f"replay --check: {report.frames_missing} frame(s) named by the log are missing "
+                "or refused: not every frame was replayed",
+                file=sys.stderr,
+            )
         return 1
     return 0

@@ -7,6 +7,17 @@ is the dataclass itself: a top-level line is ``{"type": "<ClassName>", <field>: 
 are their values; a field whose type is a union of several dataclasses (``PlannerTick.command``)
 carries its own ``"type"`` tag. Decoding ignores unknown keys and fills missing ones from the
 field defaults, so logs written by an older or newer version still load.
+
+Decoding is also the readers' one type check (a log is outside input): :func:`loads` parses a
+line (a number too large for a float, such as ``1e400``, and nesting too deep to parse are
+refused; the writer writes a non-finite float as ``NaN``/``Infinity``, never as an overflowing
+literal), and :func:`decode_as` takes each field only in its declared JSON type: a float is a
+JSON number (not a string, not a bool), an int a JSON integer within int64, a bool a bool, a
+str a string, an object an object, an array an array of numbers. Time stamps (``time_s`` and
+``*_time_s``), which the readers order and align records by, must be finite; other floats keep
+the NaN/inf the writer wrote (an unmeasured quality, an age before the first packet). Anything
+else is a :class:`CodecError` naming the record type and the field, and the reader skips and
+counts that line like a truncated one.
 """
 
 from __future__ import annotations
@@ -14,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import functools
+import json
 import math
 import types
 import typing
@@ -26,6 +38,7 @@ from groundstation.errors import GroundStationError
 from groundstation.frames import PoseError
 
 __all__ = [
+    "ARRAY_SHAPES",
     "RECORD_TYPES",
     "CodecError",
     "decode",
@@ -33,6 +46,7 @@ __all__ = [
     "encode",
     "encode_value",
     "json_safe",
+    "loads",
 ]
 
 
@@ -111,6 +125,79 @@ def json_safe(value: Any) -> Any:
 
 # ---- decoding ---------------------------------------------------------------------------
 
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+
+def _parse_float(text: str) -> float:
+    value = float(text)
+    if math.isinf(value):
+        raise CodecError(f"number out of range: {text[:40]}")
+    return value
+
+
+def loads(raw: str | bytes) -> Any:
+    """One JSON document (a line, meta.json...), refusing what ``json.loads`` lets through or
+    crashes on: numeric literals that overflow a float, nesting too deep (RecursionError)."""
+    try:
+        return json.loads(raw, parse_float=_parse_float)
+    except CodecError:
+        raise
+    except RecursionError:
+        raise CodecError("not JSON: nested too deeply") from None
+    except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, too many digits
+        raise CodecError(f"not JSON: {exc}") from None
+
+
+#: Array fields and the shape records.py documents for them (anything else is refused).
+ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
+    "corners_px": (4, 2),
+    "rvec": (3,),
+    "tvec_m": (3,),
+    "covariance": (4, 4),
+}
+
+
+def _is_time_field(name: str) -> bool:
+    return name == "time_s" or name.endswith("_time_s")
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CodecError(f"{value!r:.60}: expected a number")
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond float range
+        raise CodecError(f"{value!r:.60}: number out of range") from None
+
+
+def _integer(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise CodecError(f"{value!r:.60}: expected an integer")
+    if not _INT64_MIN <= value <= _INT64_MAX:
+        raise CodecError(f"{value!r:.60}: integer out of range")
+    return value
+
+
+def _of_type(value: Any, kind: type, what: str) -> Any:
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise CodecError(f"{value!r:.60}: expected {what}")
+    return value
+
+
+def _array(value: Any) -> np.ndarray:
+    """A JSON array of numbers (nested, rectangular) as a float array."""
+    if not isinstance(value, list):
+        raise CodecError(f"{value!r:.60}: expected an array of numbers")
+    try:
+        out = np.asarray(value)
+    except (ValueError, TypeError, RecursionError) as exc:
+        raise CodecError(f"not a rectangular array of numbers ({exc})") from None
+    if out.dtype.kind not in "iuf" or (out.size == 0 and out.ndim > 1):
+        raise CodecError(f"{value!r:.60}: expected an array of numbers")
+    if out.dtype.kind in "iu":
+        return out
+    return out.astype(float)
+
 
 def decode(data: dict[str, Any]) -> Any:
     """A top-level dict (with ``"type"``) back into its record."""
@@ -135,12 +222,21 @@ def decode_as(cls: type, data: dict[str, Any]) -> Any:
                 raise CodecError(f"{cls.__name__}.{f.name}: missing")
             continue
         try:
-            kwargs[f.name] = _decode_value(hints[f.name], data[f.name])
+            value = _decode_value(hints[f.name], data[f.name])
         except CodecError as exc:
             raise CodecError(f"{cls.__name__}.{f.name}: {exc}") from None
-        except (TypeError, ValueError) as exc:
-            raise CodecError(f"{cls.__name__}.{f.name} = {data[f.name]!r}: {exc}") from None
-    return cls(**kwargs)
+        except (TypeError, ValueError, OverflowError, RecursionError) as exc:
+            raise CodecError(f"{cls.__name__}.{f.name} = {data[f.name]!r:.60}: {exc}") from None
+        if isinstance(value, float) and not math.isfinite(value) and _is_time_field(f.name):
+            raise CodecError(f"{cls.__name__}.{f.name} = {value}: a time must be finite")
+        shape = ARRAY_SHAPES.get(f.name)
+        if isinstance(value, np.ndarray) and shape is not None and value.shape != shape:
+            raise CodecError(f"{cls.__name__}.{f.name}: shape {value.shape}, expected {shape}")
+        kwargs[f.name] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise CodecError(f"{cls.__name__}: {exc}") from None
 
 
 def _decode_value(hint: Any, value: Any) -> Any:
@@ -162,33 +258,47 @@ def _decode_value(hint: Any, value: Any) -> Any:
                 raise CodecError(f"type {value['type']!r} is not one of {_names(options)}")
             return decode_as(cls, value)
         for option in options:  # plain scalars in a scalar union (int | float)
-            if isinstance(option, type) and isinstance(value, option):
+            is_bool = isinstance(value, bool)
+            if (
+                isinstance(option, type)
+                and isinstance(value, option)
+                and (option is bool) >= is_bool
+            ):
                 return value
-        raise CodecError(f"{value!r} matches none of {_names(options)}")
+        raise CodecError(f"{value!r:.60} matches none of {_names(options)}")
     if value is None:
         raise CodecError("null not allowed")
     if hint is float:
-        return float(value)
+        return _number(value)
     if hint is int:
-        return int(value)
-    if hint is bool or hint is str:
-        return value
+        return _integer(value)
+    if hint is bool:
+        return _of_type(value, bool, "true or false")
+    if hint is str:
+        return _of_type(value, str, "a string")
     if hint is np.ndarray:
-        return np.asarray(value)
+        return _array(value)
     if origin is tuple:
         args = typing.get_args(hint)
+        _of_type(value, list, "an array")
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_decode_value(args[0], v) for v in value)
+        if len(value) != len(args):
+            raise CodecError(f"expected {len(args)} items, got {len(value)}")
         return tuple(_decode_value(a, v) for a, v in zip(args, value, strict=True))
     if origin is list:
         (arg,) = typing.get_args(hint)
-        return [_decode_value(arg, v) for v in value]
+        return [_decode_value(arg, v) for v in _of_type(value, list, "an array")]
     if origin is dict:
         _, arg = typing.get_args(hint)
-        return {k: _decode_value(arg, v) for k, v in value.items()}
-    if hint is dict or hint is list:
-        return value
+        return {k: _decode_value(arg, v) for k, v in _of_type(value, dict, "an object").items()}
+    if hint is dict:
+        return _of_type(value, dict, "an object")
+    if hint is list:
+        return _of_type(value, list, "an array")
     if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        if not isinstance(value, (str, int)) or isinstance(value, bool):
+            raise CodecError(f"{value!r:.60}: expected one of {[m.value for m in hint]}")
         return hint(value)
     if isinstance(hint, type) and dataclasses.is_dataclass(hint):
         return decode_as(hint, value)

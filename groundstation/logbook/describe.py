@@ -37,13 +37,36 @@ def format_run_list(runs: list[RunInfo], directory: Path) -> list[str]:
             f"{r.name:<{width}}  {start:<19}  {(r.profile_name or '-')[:12]:<12}  {mode:<4}  "
             f"{r.outcome:<10}  {_fmt(r.duration_s, ' s'):>9}  {_fmt(r.frames_recorded):>6}"
         )
+        if r.problem:
+            add(f"{'':<{width}}  unreadable: {r.problem}")
     add(f"{len(runs)} run(s) in {directory}")
     return lines
+
+
+def format_problems(run: RunLog, limit: int = 10) -> list[str]:
+    """What the readers skipped or refused so far (truncated last lines aside): the first
+    ``limit`` with their reason, then how many in all."""
+    others = [
+        p
+        for p in run.problems
+        if p.stream not in run.truncated or p.line != run.truncated[p.stream].line
+    ]
+    out = [
+        f"SKIPPED {p.stream}" + (f" line {p.line}" if p.line else "") + f": {p.reason}"
+        for p in others[:limit]
+    ]
+    if others:
+        out.append(
+            f"SKIPPED {len(others)} record(s) in all (wrong shape, refused path or missing file)"
+        )
+    return out
 
 
 def describe_run(run: RunLog, *, events: int = 20, profile_problem: str | None = None) -> list[str]:
     """``groundstation logs show``: meta, summary, streams, phases, estimates and warnings.
 
+    Every stream is decoded (and every frame file checked), so that the SKIPPED lines at the
+    end list every record of the wrong shape, refused path or missing file.
     ``profile_problem``: why the run's profile copy does not load (the caller loads it: the
     logbook knows no profile), or None.
     """
@@ -133,13 +156,15 @@ def describe_run(run: RunLog, *, events: int = 20, profile_problem: str | None =
             add(f"  {e.time_s - t0:8.2f} s  {e.level:<7} {e.text}")
         if len(notable) > events:
             add(f"  ... {len(notable) - events} more")
-    others = [
-        p
-        for p in run.problems
-        if p.stream not in run.truncated or p.line != run.truncated[p.stream].line
-    ]
-    for p in others[:10]:
-        add(f"SKIPPED {p.stream} line {p.line}: {p.reason}")
+    for stream in run.streams():  # decode the rest too: every bad record is found and counted
+        if stream == "frames":
+            for _ in run.frame_files():
+                pass
+        elif stream not in ("phases", "estimates", "events"):
+            for _ in run.records(stream):
+                pass
+    run.attachment("calibration_file")
+    lines.extend(format_problems(run))
     if profile_problem:
         add(f"profile  {profile_problem}")
     return lines

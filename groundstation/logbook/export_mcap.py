@@ -11,6 +11,11 @@ estimate and the simulator's truth become ``foxglove.FrameTransform`` (``/tf/dro
 (``foxglove_schemas``, shared with the live view). Message log times are
 wall-clock nanoseconds: the run's start time plus the pipeline-clock offset. The profile and
 calibration are attached; meta.json and summary.json are MCAP metadata records.
+
+Only what the reader accepts is exported: each line is decoded by the checked codec and
+re-encoded (a line of the wrong shape is skipped and counted in ``RunLog.problems``), and every
+file embedded (frames, profile, calibration) must resolve inside the run folder. The output's
+folder must exist: the export never creates folders.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ import enum
 import functools
 import heapq
 import json
+import math
 import re
 import types
 import typing
@@ -31,14 +37,28 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.errors import GroundStationError
 from groundstation.logbook import foxglove_schemas, layout
 
 # _hints: one type-hint cache for codec and schema; _TAGGED: the records tagged with their type.
-from groundstation.logbook.codec import _TAGGED, RECORD_TYPES, _hints, json_safe
-from groundstation.logbook.reader import RunLog
+from groundstation.logbook.codec import _TAGGED, RECORD_TYPES, _hints, encode, json_safe
+from groundstation.logbook.reader import ContainmentError, RunLog
 
-__all__ = ["ANNOTATION_TOPIC", "IMAGE_TOPIC", "export_mcap", "json_schema_for", "topic_for"]
+__all__ = [
+    "ANNOTATION_TOPIC",
+    "IMAGE_TOPIC",
+    "ExportError",
+    "export_mcap",
+    "json_schema_for",
+    "topic_for",
+]
 
+
+class ExportError(GroundStationError, OSError):
+    """The export file cannot be written (the message names the path and why)."""
+
+
+_MAX_LOG_NS = float(2**63)  # MCAP times are uint64 ns; keep far from its end
 IMAGE_TOPIC = "/camera/image"
 ANNOTATION_TOPIC = "/camera/annotations"
 _MARKER_RGBA = {"large": (0.1, 0.8, 0.1, 1.0), "small": (1.0, 0.55, 0.0, 1.0)}
@@ -265,11 +285,24 @@ def _emit_3d(
 
 
 def _timed_lines(run: RunLog, stream: str) -> Iterator[tuple[float, int, str, dict[str, Any]]]:
-    for n, data in enumerate(run.lines(stream)):
-        data.pop("_line", None)
-        t = data.get("capture_time_s", data.get("time_s"))
-        if isinstance(t, (int, float)):
-            yield float(t), n, stream, data
+    """(time, order, stream, JSON-ready record) of every line the checked decoder accepts."""
+    if stream == "frames":
+        for n, entry in enumerate(run.frame_files()):
+            yield entry.capture_time_s, n, stream, {"type": "Frame", "path": entry.path}
+        return
+    for n, record in enumerate(run.records(stream)):
+        t = layout.time_of(record)
+        if t is not None:
+            yield t, n, stream, encode(record)
+
+
+def _writable(out_path: Path) -> Path:
+    out_path = Path(out_path)
+    if not out_path.parent.is_dir():
+        raise ExportError(f"{out_path}: no folder {out_path.parent} (create it first)")
+    if out_path.is_dir():
+        raise ExportError(f"{out_path}: is a folder, give a file name")
+    return out_path
 
 
 def export_mcap(
@@ -287,22 +320,27 @@ def export_mcap(
     from mcap.well_known import MessageEncoding, SchemaEncoding
     from mcap.writer import Writer
 
-    start_unix_s = float(run.meta.get("start_time_unix_s", 0.0))
+    start_unix_s = float(run.meta.get("start_time_unix_s") or 0.0)
     sources = [s for s in run.streams() if s != "frames"]
     firsts = []
     for s in sources + (["frames"] if run.has_frames else []):
         first = next(_timed_lines(run, s), None)
         if first is not None:
             firsts.append(first[0])
-    t0 = float(run.meta.get("clock_start_s", min(firsts) if firsts else 0.0))
+    clock_start_s = run.meta.get("clock_start_s")
+    t0 = float(clock_start_s) if clock_start_s is not None else min(firsts, default=0.0)
 
     def log_ns(t: float) -> int:
-        return max(0, round((start_unix_s + (t - t0)) * 1e9))
+        ns = (start_unix_s + (t - t0)) * 1e9  # finite times, but a crafted one may be huge
+        return round(min(max(ns, 0.0), _MAX_LOG_NS)) if math.isfinite(ns) else 0
 
     counts: Counter[str] = Counter()
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    with open(out_path, "wb") as fh:
+    out_path = _writable(out_path)
+    try:
+        fh = open(out_path, "wb")  # noqa: SIM115 - closed in the finally below
+    except OSError as exc:
+        raise ExportError(f"{out_path}: cannot write: {exc.strerror or exc}") from None
+    with fh:
         writer = Writer(fh)
         writer.start(profile="", library="groundstation-logbook")
         channels: dict[str, int] = {}
@@ -334,8 +372,8 @@ def export_mcap(
         ):
             type_name = str(data.get("type", stream))
             if stream == "frames":
-                path = run.path / str(data["file"])
-                if path.suffix != ".png" or not path.is_file():
+                path = data["path"]
+                if path.suffix != ".png":
                     continue
                 stamp = _time_msg(log_ns(t))
                 emit(
@@ -372,11 +410,14 @@ def export_mcap(
                 {k: json.dumps(v) if not isinstance(v, str) else v for k, v in run.summary.items()},
             )
         now_ns = log_ns(t0)
-        for name, media in (
-            (layout.PROFILE_FILE, "application/toml"),
-            (run.meta.get("calibration_file"), "application/yaml"),
-        ):
-            if name and (run.path / name).is_file():
-                writer.add_attachment(now_ns, now_ns, name, media, (run.path / name).read_bytes())
+        try:
+            profile: Path | None = run.inside(layout.PROFILE_FILE, layout.PROFILE_FILE)
+        except ContainmentError:
+            profile = None  # not embedded; run_profile reports it
+        calibration = run.attachment("calibration_file")
+        for file, media in ((profile, "application/toml"), (calibration, "application/yaml")):
+            if file is not None and file.is_file():
+                name = file.relative_to(run.path.resolve()).as_posix()
+                writer.add_attachment(now_ns, now_ns, name, media, file.read_bytes())
         writer.finish()  # type: ignore[no-untyped-call]  # mcap's Writer.finish has no hints
     return dict(counts)

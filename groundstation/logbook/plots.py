@@ -73,9 +73,10 @@ def _load(run: RunLog) -> _RunData:
     ends += [p.time_s for p in phases[-1:]] + [e.time_s for e in events[-1:]]
     if not starts:
         raise PlotError(f"{run.path}: no estimates, telemetry, truth or phases to plot")
-    t0 = float(run.meta.get("clock_start_s", min(starts)))
+    clock_start_s = run.meta.get("clock_start_s")
+    t0 = float(clock_start_s) if clock_start_s is not None else min(starts)
     sim = " (simulated)" if run.simulated else ""
-    outcome = (run.summary or {}).get("outcome", "incomplete")
+    outcome = (run.summary or {}).get("outcome") or "incomplete"
     return _RunData(
         t0, max(ends), estimates, states, truth, phases, events, f"{run.name}{sim}: {outcome}"
     )

@@ -3,28 +3,45 @@
 The reader never crashes on a log cut short: a process killed mid-write leaves at most one
 partial last line per stream, which is skipped and reported in ``RunLog.truncated``; any other
 undecodable line is skipped and reported in ``RunLog.problems``. A killed run has no
-summary.json (``RunLog.summary is None``). The run's profile copy is at ``RunLog.profile_path``;
+summary.json (``RunLog.summary is None``).
+
+Nor on a hostile one: every line goes through the codec's checked decoder (wrong types,
+overflowing numbers, non-finite times and deep nesting are skipped and counted like a
+truncated line), meta.json and summary.json through the models of ``run_files`` (an invalid
+one is reported in ``RunLog.problems`` and read as absent), and every file the reader opens,
+or a log names (``calibration_file``, a frame's ``file``), must resolve inside the run folder
+(``RunLog.inside``); a refused one is a problem naming the file and the key. The run's profile copy is at ``RunLog.profile_path``;
 loading it is the composition layer's job (``groundstation.assembly.run_profile``): the logbook
 knows no subsystem's settings.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from pydantic import BaseModel, ValidationError
+
 from groundstation.errors import GroundStationError
-from groundstation.frames import PoseError
 from groundstation.logbook import layout
-from groundstation.logbook.codec import CodecError, decode, decode_as
+from groundstation.logbook.codec import CodecError, decode, decode_as, loads
+from groundstation.logbook.run_files import (
+    ContainmentError,
+    FrameEntry,
+    RunMeta,
+    RunSummary,
+    inside,
+    validation_reason,
+)
 from groundstation.logbook.settings import LogbookSettings
 from groundstation.records import Frame
 
 __all__ = [
+    "ContainmentError",
+    "FrameEntry",
     "LineProblem",
     "RunInfo",
     "RunLog",
@@ -59,12 +76,21 @@ class RunLog:
         if not self.path.is_dir():
             raise RunNotFoundError(f"{self.path}: not a run folder")
         self._problems: dict[tuple[str, int], LineProblem] = {}
-        self.meta: dict[str, Any] = self._read_json(layout.META_FILE) or {}
-        self.summary: dict[str, Any] | None = self._read_json(layout.SUMMARY_FILE)
+        self.meta: dict[str, Any] = self._read_json(layout.META_FILE, RunMeta) or {}
+        self.summary: dict[str, Any] | None = self._read_json(layout.SUMMARY_FILE, RunSummary)
         #: stream -> the partial last line that was skipped (a killed process).
         self.truncated: dict[str, LineProblem] = {}
-        for stream in self.streams():
-            cut = _partial_last_line(self.path / layout.stream_file(stream), stream)
+        self._stream_paths: dict[str, Path] = {}
+        for stream in layout.ALL_STREAMS:
+            name = layout.stream_file(stream)
+            if not (self.path / name).is_file():
+                continue
+            try:
+                self._stream_paths[stream] = self.inside(name, name)
+            except ContainmentError as exc:
+                self._problems[(stream, 0)] = LineProblem(stream, 0, str(exc))
+        for stream, stream_path in self._stream_paths.items():
+            cut = _partial_last_line(stream_path, stream)
             if cut is not None:
                 self.truncated[stream] = cut
 
@@ -89,6 +115,43 @@ class RunLog:
         return self.path / layout.PROFILE_FILE
 
     @property
+    def unreadable(self) -> str | None:
+        """Why meta.json or summary.json was refused (None when both read, or are absent)."""
+        for name in (layout.META_FILE, layout.SUMMARY_FILE):
+            if (found := self._problems.get((name, 0))) is not None:
+                return found.reason
+        return None
+
+    @property
+    def frames_refused(self) -> int:
+        """frames.jsonl entries skipped so far (bad line, file outside the run, missing or
+        unreadable image), not counting a truncated last line."""
+        cut = self.truncated.get("frames")
+        return sum(
+            1
+            for (stream, line) in self._problems
+            if stream == "frames" and line > 0 and (cut is None or line != cut.line)
+        )
+
+    def inside(self, name: object, key: str) -> Path:
+        """A file of this run (``name`` relative to the folder), resolved and checked to stay
+        inside it (ContainmentError otherwise; ``key`` names where the name came from)."""
+        return inside(self.path, name, key)
+
+    def attachment(self, key: str) -> Path | None:
+        """The file meta.json's ``key`` names (e.g. ``calibration_file``), inside the run, or
+        None when unset, missing or refused (a refusal is recorded in ``problems``)."""
+        name = self.meta.get(key)
+        if name is None:
+            return None
+        try:
+            path = self.inside(name, f"{layout.META_FILE} {key}")
+        except ContainmentError as exc:
+            self._problems[(layout.META_FILE, 1)] = LineProblem(layout.META_FILE, 1, str(exc))
+            return None
+        return path if path.is_file() else None
+
+    @property
     def problems(self) -> list[LineProblem]:
         """Lines skipped so far (truncated last lines included), in stream/line order."""
         merged = dict(self._problems)
@@ -96,27 +159,25 @@ class RunLog:
             merged[(stream, cut.line)] = cut
         return [merged[k] for k in sorted(merged)]
 
-    def _read_json(self, name: str) -> dict[str, Any] | None:
-        path = self.path / name
+    def _read_json(self, name: str, model: type[BaseModel]) -> dict[str, Any] | None:
+        if not (self.path / name).exists():
+            return None
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
+            return read_checked_json(self.inside(name, name), model)
+        except (ContainmentError, CodecError) as exc:
+            self._problems[(name, 0)] = LineProblem(name, 0, str(exc))
             return None
-        except (OSError, ValueError) as exc:
-            self._problems[(name, 0)] = LineProblem(name, 0, f"unreadable: {exc}")
-            return None
-        return data if isinstance(data, dict) else None
 
     # ---- streams --------------------------------------------------------------------------
 
     def streams(self) -> list[str]:
         """The JSONL streams present in this run, in the documented order."""
-        return [s for s in layout.ALL_STREAMS if (self.path / layout.stream_file(s)).is_file()]
+        return list(self._stream_paths)
 
     def lines(self, stream: str) -> Iterator[dict[str, Any]]:
         """Raw JSON objects of one stream, skipping (and reporting) bad or partial lines."""
-        path = self.path / layout.stream_file(stream)
-        if not path.is_file():
+        path = self._stream_paths.get(stream)
+        if path is None:
             return
         cut = self.truncated.get(stream)
         with open(path, "rb") as fh:
@@ -124,10 +185,10 @@ class RunLog:
                 if cut is not None and number == cut.line:
                     return
                 try:
-                    data = json.loads(raw)
-                except ValueError as exc:
+                    data = loads(raw)
+                except CodecError as exc:
                     self._problems[(stream, number)] = LineProblem(
-                        stream, number, f"not JSON: {exc}", len(raw)
+                        stream, number, str(exc), len(raw)
                     )
                     continue
                 if not isinstance(data, dict):
@@ -172,8 +233,8 @@ class RunLog:
 
     def count(self, stream: str) -> int:
         """Whole lines in a stream (cheap: counts newlines, minus a truncated last line)."""
-        path = self.path / layout.stream_file(stream)
-        if not path.is_file():
+        path = self._stream_paths.get(stream)
+        if path is None:
             return 0
         n = 0
         with open(path, "rb") as fh:
@@ -188,29 +249,51 @@ class RunLog:
 
     @property
     def has_frames(self) -> bool:
-        return (self.path / layout.FRAMES_INDEX).is_file()
+        return "frames" in self._stream_paths
 
-    def frame_entries(self) -> Iterator[dict[str, Any]]:
-        """frames.jsonl entries (index, capture time, file, truth) without loading images."""
+    def _frame_entries(self) -> Iterator[tuple[int, FrameEntry]]:
         for data in self.lines("frames"):
-            data.pop("_line", None)
-            yield data
+            number = data.pop("_line")
+            data.pop("path", None)  # set by the reader, never taken from the log
+            try:
+                entry: FrameEntry = decode_as(FrameEntry, data)
+                path = self.inside(entry.file, f"{layout.FRAMES_INDEX} line {number} file")
+            except (CodecError, ContainmentError) as exc:
+                self._problems[("frames", number)] = LineProblem("frames", number, str(exc))
+                continue
+            yield number, replace(entry, path=path)
+
+    def frame_entries(self) -> Iterator[FrameEntry]:
+        """frames.jsonl entries (index, capture time, file, truth) without loading images;
+        entries of the wrong shape or naming a file outside the run are skipped and counted."""
+        for _, entry in self._frame_entries():
+            yield entry
+
+    def frame_files(self) -> Iterator[FrameEntry]:
+        """Entries whose file is there (inside the run); a missing one is skipped and counted."""
+        for number, entry in self._frame_entries():
+            if entry.path is None or not entry.path.is_file():
+                self._problems[("frames", number)] = LineProblem(
+                    "frames", number, f"{layout.FRAMES_INDEX} file {entry.file!r}: missing"
+                )
+                continue
+            yield entry
 
     def frames(self) -> Iterator[Frame]:
         """Recorded frames, decoded exactly as captured; unreadable files are skipped."""
-        for number, entry in enumerate(self.frame_entries(), start=1):
+        for number, entry in self._frame_entries():
             try:
-                image = _load_image(self.path / entry["file"])
-                truth = entry.get("truth")
-                yield Frame(
-                    image=image,
-                    capture_time_s=float(entry["capture_time_s"]),
-                    index=int(entry["index"]),
-                    source=str(entry.get("source", "")),
-                    truth=decode_as(PoseError, truth) if truth is not None else None,
-                )
-            except (KeyError, OSError, ValueError, CodecError) as exc:
+                image = _load_image(entry.path or self.path / entry.file)
+            except (OSError, ValueError) as exc:
                 self._problems[("frames", number)] = LineProblem("frames", number, f"frame: {exc}")
+                continue
+            yield Frame(
+                image=image,
+                capture_time_s=entry.capture_time_s,
+                index=entry.index,
+                source=entry.source,
+                truth=entry.truth,
+            )
 
 
 def _load_image(path: Path) -> Any:
@@ -252,9 +335,9 @@ def _partial_last_line(path: Path, stream: str) -> LineProblem | None:
         cut_at = tail.rfind(b"\n")
         partial = tail[cut_at + 1 :]
         try:
-            json.loads(partial)
+            loads(partial)
             return None  # a whole record whose newline never made it
-        except ValueError:
+        except CodecError:
             pass
         fh.seek(0)
         newlines = 0
@@ -277,9 +360,11 @@ class RunInfo:
     start_time: str | None
     profile_name: str | None
     simulated: bool | None
-    outcome: str  # from summary.json, or "incomplete" when the run never closed
+    outcome: str  # from summary.json, "incomplete" when the run never closed, or "unreadable"
     duration_s: float | None
     frames_recorded: int | None
+    #: Why the run could not be read (meta.json or summary.json refused), else None.
+    problem: str | None = None
 
 
 def default_directory() -> Path:
@@ -292,15 +377,33 @@ def _is_run(path: Path) -> bool:
 
 
 def list_runs(directory: Path | str) -> list[RunInfo]:
-    """Every run folder under ``directory``, oldest first (names sort by start time)."""
+    """Every run folder under ``directory``, oldest first (names sort by start time).
+
+    A run whose meta.json or summary.json is refused (wrong types, not JSON, outside the
+    folder) is listed with outcome "unreadable" and the reason: it never hides the others."""
     root = Path(directory)
     if not root.is_dir():
         return []
     out = []
     for path in sorted(p for p in root.iterdir() if _is_run(p)):
-        meta = _json_or_none(path / layout.META_FILE) or {}
-        summary = _json_or_none(path / layout.SUMMARY_FILE)
+        meta: dict[str, Any] = {}
+        summary: dict[str, Any] | None = None
+        problem = None
+        try:
+            meta = read_checked_json(inside(path, layout.META_FILE, layout.META_FILE), RunMeta)
+            if (path / layout.SUMMARY_FILE).exists():
+                summary = read_checked_json(
+                    inside(path, layout.SUMMARY_FILE, layout.SUMMARY_FILE), RunSummary
+                )
+        except (ContainmentError, CodecError) as exc:
+            problem = str(exc)
         logbook = (summary or {}).get("logbook") or {}
+        if problem is not None:
+            outcome = "unreadable"
+        elif summary is None:
+            outcome = "incomplete"
+        else:
+            outcome = str(summary.get("outcome") or "closed")
         out.append(
             RunInfo(
                 name=path.name,
@@ -308,22 +411,32 @@ def list_runs(directory: Path | str) -> list[RunInfo]:
                 start_time=meta.get("start_time"),
                 profile_name=meta.get("profile_name"),
                 simulated=meta.get("simulated"),
-                outcome=str(summary.get("outcome", "closed"))
-                if summary is not None
-                else "incomplete",
+                outcome=outcome,
                 duration_s=(summary or {}).get("duration_s"),
                 frames_recorded=logbook.get("frames_recorded"),
+                problem=problem,
             )
         )
     return out
 
 
-def _json_or_none(path: Path) -> dict[str, Any] | None:
+def read_checked_json(path: Path, model: type[BaseModel]) -> dict[str, Any]:
+    """A JSON object file validated by ``model`` (CodecError naming the file and the key)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
+        text = path.read_bytes()
+    except OSError as exc:
+        raise CodecError(f"{path.name}: unreadable: {exc}") from None
+    try:
+        data = loads(text)
+    except CodecError as exc:
+        raise CodecError(f"{path.name}: {exc}") from None
+    if not isinstance(data, dict):
+        raise CodecError(f"{path.name}: expected a JSON object, got {type(data).__name__}")
+    try:
+        model.model_validate(data)
+    except ValidationError as exc:
+        raise CodecError(f"{path.name}: {validation_reason(exc)}") from None
+    return data
 
 
 def resolve_run(run: str | Path, directory: Path | str | None = None) -> Path:

@@ -14,6 +14,10 @@ measurement either. A processed frame with a measurement missing from the record
 logger dropped it, or ``keep_detected_frames_every`` > 1) is stood in for by its recorded
 detections so that the filters stay in step, and counted; vision tracks corners frame to
 frame, so from there on the replay is close, not bit-exact, and ``identical`` is false.
+A frame the log names (a frames.jsonl line) whose entry is refused (wrong shape, a file
+outside the run folder) or whose image is missing or unreadable is counted in
+``frames_missing``, and the replay is then never ``identical``: only a replay of every
+recorded frame can be.
 
 The logbook does not build the stages: the composition layer (``groundstation.assembly.replay``)
 builds a Perception and an Estimator from a profile exactly as for a flight and hands them over.
@@ -112,6 +116,7 @@ class ReplayReport:
     frames_blank: int = 0  # left out (no measurement live): replayed as a blank frame
     blank_mismatches: int = 0  # blank frames that gave a measurement (should never happen)
     frames_not_in_log: int = 0  # replayed frames that have no recorded estimate
+    frames_missing: int = 0  # named by frames.jsonl but refused, missing or unreadable
     attitude: Counter[str] = field(default_factory=Counter)  # recorded / telemetry / level
     stage_agreement: float = 1.0
     stage_confusion: dict[str, int] = field(default_factory=dict)  # "recorded->replayed": n
@@ -128,6 +133,7 @@ class ReplayReport:
         ]
         return (
             self.frames_compared > 0
+            and self.frames_missing == 0
             and self.frames_stood_in == 0
             and self.blank_mismatches == 0
             and self.stage_agreement == 1.0
@@ -147,6 +153,7 @@ class ReplayReport:
             "frames_blank": self.frames_blank,
             "blank_mismatches": self.blank_mismatches,
             "frames_not_in_log": self.frames_not_in_log,
+            "frames_missing": self.frames_missing,
             "attitude": dict(self.attitude),
             "stage_agreement": self.stage_agreement,
             "stage_confusion": self.stage_confusion,
@@ -171,6 +178,16 @@ class ReplayReport:
                 + (" (frames missing: not exact)" if self.frames_stood_in else "")
                 + f", left out without a marker (blank) {self.frames_blank}, "
                 f"not in log {self.frames_not_in_log}"
+            ),
+            *(
+                [
+                    (
+                        f"  MISSING {self.frames_missing} frame(s) named by the log: refused, "
+                        "missing or unreadable (not every frame was replayed)"
+                    )
+                ]
+                if self.frames_missing
+                else []
             ),
             "  attitude per frame: "
             + ", ".join(f"{k} {v}" for k, v in sorted(self.attitude.items())),
@@ -304,6 +321,9 @@ def replay_run(
                 "give a video file or frame folder"
             )
         frames = run.frames()
+        recorded_frames = True
+    else:
+        recorded_frames = False
     recorded_dets = {d.frame_index: d for d in run.records(FrameDetections)}
     telemetry = _TelemetryAttitude(r for r in run.records("telemetry") if isinstance(r, DroneState))
     report = ReplayReport(run=run.name, profile_name=profile_name)
@@ -362,6 +382,8 @@ def replay_run(
     while p < len(pending):
         stand_in(pending[p])
         p += 1
+    if recorded_frames:
+        report.frames_missing = run.frames_refused
     compare_estimates(
         run.records(EstimateRecord),
         out_est,
