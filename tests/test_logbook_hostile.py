@@ -241,8 +241,10 @@ def _nested(depth: int) -> str:
 HOSTILE_LINES: dict[str, tuple[str, str]] = {
     "1e400 frame index": (
         "estimates",
-        '{"type":"EstimateRecord","frame_index":1e400,"capture_time_s":1000.1,"stage":null,'
-        '"tracks":{},"merged":null}',
+        (
+            '{"type":"EstimateRecord","frame_index":1e400,"capture_time_s":1000.1,"stage":null,'
+            '"tracks":{},"merged":null}'
+        ),
     ),
     "huge integer frame index": (
         "estimates",
@@ -251,18 +253,24 @@ HOSTILE_LINES: dict[str, tuple[str, str]] = {
     ),
     "1e400 position": (
         "telemetry",
-        '{"type":"DroneState","time_s":1000.2,"x_m":1e400,"y_m":0,"z_m":0,"vx_mps":0,'
-        '"vy_mps":0,"vz_mps":0,"roll_deg":0,"pitch_deg":0,"yaw_deg":0}',
+        (
+            '{"type":"DroneState","time_s":1000.2,"x_m":1e400,"y_m":0,"z_m":0,"vx_mps":0,'
+            '"vy_mps":0,"vz_mps":0,"roll_deg":0,"pitch_deg":0,"yaw_deg":0}'
+        ),
     ),
     "string for a number": (
         "telemetry",
-        '{"type":"DroneState","time_s":"1000.2","x_m":"0.1","y_m":0,"z_m":0,"vx_mps":0,'
-        '"vy_mps":0,"vz_mps":0,"roll_deg":0,"pitch_deg":0,"yaw_deg":0}',
+        (
+            '{"type":"DroneState","time_s":"1000.2","x_m":"0.1","y_m":0,"z_m":0,"vx_mps":0,'
+            '"vy_mps":0,"vz_mps":0,"roll_deg":0,"pitch_deg":0,"yaw_deg":0}'
+        ),
     ),
     "NaN time": (
         "phases",
-        '{"type":"PhaseChange","time_s":NaN,"phase":"search","previous":null,"reason":"x",'
-        '"attempt":1}',
+        (
+            '{"type":"PhaseChange","time_s":NaN,"phase":"search","previous":null,"reason":"x",'
+            '"attempt":1}'
+        ),
     ),
     "inf time": (
         "events",
@@ -270,8 +278,10 @@ HOSTILE_LINES: dict[str, tuple[str, str]] = {
     ),
     "list for an object": (
         "estimates",
-        '{"type":"EstimateRecord","frame_index":3,"capture_time_s":1000.1,"stage":2,'
-        '"tracks":[1,2],"merged":[0,0,0,0]}',
+        (
+            '{"type":"EstimateRecord","frame_index":3,"capture_time_s":1000.1,"stage":2,'
+            '"tracks":[1,2],"merged":[0,0,0,0]}'
+        ),
     ),
     "top-level list": ("detections", "[1, 2, 3]"),
     "deep nesting": ("estimates", _nested(200_000)),
@@ -283,8 +293,10 @@ HOSTILE_LINES: dict[str, tuple[str, str]] = {
     ),
     "bool for an int": (
         "phases",
-        '{"type":"PhaseChange","time_s":1000.4,"phase":"search","previous":null,"reason":"x",'
-        '"attempt":true}',
+        (
+            '{"type":"PhaseChange","time_s":1000.4,"phase":"search","previous":null,"reason":"x",'
+            '"attempt":true}'
+        ),
     ),
     "list for a level": (
         "events",
@@ -292,17 +304,21 @@ HOSTILE_LINES: dict[str, tuple[str, str]] = {
     ),
     "corners of the wrong shape": (
         "detections",
-        '{"type":"FrameDetections","frame_index":2,"capture_time_s":1000.05,"measurements":['
-        '{"marker":"large","dictionary":"d","id":1,"corners_px":[1,2,3],"rvec":[0,0,0],'
-        '"tvec_m":[0,0,1],"reprojection_error_px":0.1,"error":{"x_cm":0,"y_cm":0,"z_cm":1,'
-        '"psi_deg":0},"vision_tilt_deg":0,"capture_time_s":1000.05}]}',
+        (
+            '{"type":"FrameDetections","frame_index":2,"capture_time_s":1000.05,"measurements":['
+            '{"marker":"large","dictionary":"d","id":1,"corners_px":[1,2,3],"rvec":[0,0,0],'
+            '"tvec_m":[0,0,1],"reprojection_error_px":0.1,"error":{"x_cm":0,"y_cm":0,"z_cm":1,'
+            '"psi_deg":0},"vision_tilt_deg":0,"capture_time_s":1000.05}]}'
+        ),
     ),
     "string in an array": (
         "detections",
-        '{"type":"FrameDetections","frame_index":2,"capture_time_s":1000.05,"measurements":['
-        '{"marker":"large","dictionary":"d","id":1,"corners_px":[["a","b"],[1,2],[1,2],[1,2]],'
-        '"rvec":[0,0,0],"tvec_m":[0,0,1],"reprojection_error_px":0.1,"error":{"x_cm":0,'
-        '"y_cm":0,"z_cm":1,"psi_deg":0},"vision_tilt_deg":0,"capture_time_s":1000.05}]}',
+        (
+            '{"type":"FrameDetections","frame_index":2,"capture_time_s":1000.05,"measurements":['
+            '{"marker":"large","dictionary":"d","id":1,"corners_px":[["a","b"],[1,2],[1,2],[1,2]],'
+            '"rvec":[0,0,0],"tvec_m":[0,0,1],"reprojection_error_px":0.1,"error":{"x_cm":0,'
+            '"y_cm":0,"z_cm":1,"psi_deg":0},"vision_tilt_deg":0,"capture_time_s":1000.05}]}'
+        ),
     ),
     "frame entry with a string index": (
         "frames",
