@@ -291,6 +291,12 @@ HOSTILE_LINES: dict[str, tuple[str, str]] = {
         + _nested(100_000)
         + "}",
     ),
+    "nesting just parseable, in a free-form payload": (
+        "events",
+        '{"type":"Event","time_s":1000.3,"level":"warning","text":"x","data":{"a":'
+        + _nested(985)
+        + "}}",
+    ),
     "bool for an int": (
         "phases",
         (
@@ -369,6 +375,7 @@ BAD_META: dict[str, object] = {
     "object for versions": {"versions": [1, 2]},
     "meta is a list": [1, 2],
     "deep nesting": "deep",
+    "nesting just parseable": "deep-ish",
 }
 
 
@@ -379,6 +386,9 @@ def _break_meta(run: Path, how: object) -> None:
         meta_path.write_text(text)
     elif how == "deep":
         meta_path.write_text('{"start_time": ' + _nested(200_000) + "}")
+    elif how == "deep-ish":  # parses, but would overflow an encoder's stack (export)
+        meta = json.loads(meta_path.read_text())
+        meta_path.write_text(json.dumps(meta)[:-1] + ', "extra": ' + _nested(985) + "}")
     elif isinstance(how, list):
         meta_path.write_text(json.dumps(how))
     else:

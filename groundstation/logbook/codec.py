@@ -39,8 +39,10 @@ from groundstation.frames import PoseError
 
 __all__ = [
     "ARRAY_SHAPES",
+    "MAX_NESTING",
     "RECORD_TYPES",
     "CodecError",
+    "check_nesting",
     "decode",
     "decode_as",
     "encode",
@@ -157,6 +159,24 @@ ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
 }
 
 
+#: Deepest nesting accepted in a free-form value (``Event.data``, meta.json): far beyond what
+#: the writer writes, far below what would overflow the stack of an encoder or a viewer.
+MAX_NESTING = 32
+
+
+def check_nesting(value: Any, limit: int = MAX_NESTING) -> Any:
+    """``value`` if its lists/objects nest at most ``limit`` deep (walked without recursion)."""
+    stack = [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (dict, list)):
+            if depth >= limit:
+                raise CodecError(f"nested deeper than {limit} levels")
+            children = item.values() if isinstance(item, dict) else item
+            stack.extend((child, depth + 1) for child in children)
+    return value
+
+
 def _is_time_field(name: str) -> bool:
     return name == "time_s" or name.endswith("_time_s")
 
@@ -242,7 +262,7 @@ def decode_as(cls: type, data: dict[str, Any]) -> Any:
 def _decode_value(hint: Any, value: Any) -> Any:
     origin = typing.get_origin(hint)
     if hint is typing.Any:
-        return value
+        return check_nesting(value)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(hint)
         if value is None:

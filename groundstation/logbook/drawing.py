@@ -27,9 +27,10 @@ def draw_detections(image: np.ndarray, detections: FrameDetections | None) -> np
     for n, m in enumerate(detections.measurements):
         colour = _COLOURS.get(m.marker, _SPARE[n % len(_SPARE)])
         corners = np.asarray(m.corners_px, dtype=np.float64).reshape(-1, 2)
-        pts = np.round(corners).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(canvas, [pts], True, colour, 2, cv2.LINE_AA)
-        cv2.circle(canvas, tuple(int(v) for v in pts[0, 0]), 4, colour, -1, cv2.LINE_AA)
+        if len(corners) and np.isfinite(corners).all() and np.abs(corners).max() < 1e6:
+            pts = np.round(corners).astype(np.int32).reshape(-1, 1, 2)  # a log's corners: drawn
+            cv2.polylines(canvas, [pts], True, colour, 2, cv2.LINE_AA)  # only when they fit
+            cv2.circle(canvas, tuple(int(v) for v in pts[0, 0]), 4, colour, -1, cv2.LINE_AA)
         e = m.error
         label = (
             f"{m.marker}: x {e.x_cm:+.1f} y {e.y_cm:+.1f} z {e.z_cm:+.1f} cm  psi {e.psi_deg:+.1f}"

@@ -27,7 +27,7 @@ from pydantic import BaseModel, ValidationError
 
 from groundstation.errors import GroundStationError
 from groundstation.logbook import layout
-from groundstation.logbook.codec import CodecError, decode, decode_as, loads
+from groundstation.logbook.codec import CodecError, check_nesting, decode, decode_as, loads
 from groundstation.logbook.run_files import (
     ContainmentError,
     FrameEntry,
@@ -427,7 +427,7 @@ def read_checked_json(path: Path, model: type[BaseModel]) -> dict[str, Any]:
     except OSError as exc:
         raise CodecError(f"{path.name}: unreadable: {exc}") from None
     try:
-        data = loads(text)
+        data = check_nesting(loads(text))
     except CodecError as exc:
         raise CodecError(f"{path.name}: {exc}") from None
     if not isinstance(data, dict):
