@@ -533,3 +533,35 @@ def test_a_stream_cut_mid_record_reads_up_to_its_last_whole_record(run, stream):
     else:
         assert len(list(log.records(stream))) == len(lines) - 1
     assert [p for p in log.problems if p.stream not in log.truncated] == []
+
+
+NON_FINITE_VALUES: dict[str, tuple[str, str, str]] = {
+    "inf yaw": ("telemetry", "DroneState", "yaw_deg"),
+    "NaN roll": ("telemetry", "DroneState", "roll_deg"),
+    "inf truth yaw": ("truth", "SimTruth", "yaw_deg"),
+    "planner time in phase": ("planner", "PlannerTick", "time_in_phase_s"),
+}
+
+
+@pytest.mark.parametrize("value", ["Infinity", "-Infinity", "NaN", "1e300"])
+@pytest.mark.parametrize("case", list(NON_FINITE_VALUES), ids=list(NON_FINITE_VALUES))
+def test_a_non_finite_or_huge_value_is_kept_and_no_reader_breaks_on_it(
+    run, tmp_path, capsys, case, value
+):
+    """NaN/inf in a value (not a time) is what the writer writes for a non-finite float: it
+    is kept (the log says what happened) and no reader may crash on it (math.sin(inf)...)."""
+    stream, type_name, key = NON_FINITE_VALUES[case]
+    lines = _lines(run / layout.stream_file(stream))
+    n = next(i for i, line in enumerate(lines) if f'"type":"{type_name}"' in line and i > 0)
+    data = json.loads(lines[n])
+    assert key in data
+    text = json.dumps({**data, key: 0.0}).replace(f'"{key}": 0.0', f'"{key}": {value}')
+    _insert_line(run, stream, text, at=n + 1)
+    log = open_run(run)
+    assert len(list(log.records(stream))) == len(lines) + 1
+    assert log.problems == []
+    assert main(["logs", "show", str(run)]) == 0
+    assert main(["plot", str(run), "--out", str(tmp_path / "plots")]) == 0
+    assert main(["export", str(run), "--mcap", str(tmp_path / "o.mcap")]) == 0
+    assert main(["export", str(run), "--mp4", str(tmp_path / "o.mp4")]) == 0
+    assert "SKIPPED" not in capsys.readouterr().err

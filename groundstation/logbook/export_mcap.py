@@ -268,6 +268,8 @@ def _emit_3d(
     """The 3-D panel's messages (drone frames, target poses) a line implies."""
     fx = foxglove_schemas
     stamp = _time_msg(log_ns(t))
+    if type_name in ("DroneState", "SimTruth") and not fx.finite_pose(data):
+        return  # a logged NaN/inf state is on its /telemetry or /truth topic, not in the scene
     if type_name == "DroneState":
         latest["state"] = data
         tf = fx.drone_transform(data, stamp, fx.DRONE_FRAME)

@@ -84,8 +84,18 @@ def quaternion(roll_deg: float, pitch_deg: float, yaw_deg: float) -> dict[str, f
     }
 
 
+_POSE_KEYS = ("x_m", "y_m", "z_m", "roll_deg", "pitch_deg", "yaw_deg")
+
+
+def finite_pose(state: dict[str, Any]) -> bool:
+    """True when a DroneState/SimTruth line has a finite position and attitude (a logged NaN
+    or inf, or a huge value, has no place in a 3-D scene and no rotation)."""
+    return all(isinstance(state.get(k), (int, float)) and abs(state[k]) < 1e12 for k in _POSE_KEYS)
+
+
 def drone_transform(state: dict[str, Any], stamp: dict[str, int], child: str) -> dict[str, Any]:
-    """``world`` -> ``child`` from a DroneState or SimTruth line."""
+    """``world`` -> ``child`` from a DroneState or SimTruth line (check ``finite_pose`` first:
+    ``math.sin`` of an infinite angle raises)."""
     return {
         "timestamp": stamp,
         "parent_frame_id": WORLD_FRAME,
@@ -106,9 +116,13 @@ def target_pose(
     Target origin = gear contact point + R_WL e (``frames.error_to_world_offset_m``); its x
     axis at the drone's yaw plus e_psi, facing down (z_T = -z_W, as on a ceiling).
     """
-    if not error or any(
-        not isinstance(error.get(k), (int, float)) or not math.isfinite(error[k])
-        for k in ("x_cm", "y_cm", "z_cm", "psi_deg")
+    if (
+        not error
+        or not finite_pose(state)
+        or any(
+            not isinstance(error.get(k), (int, float)) or not abs(error[k]) < 1e12
+            for k in ("x_cm", "y_cm", "z_cm", "psi_deg")
+        )
     ):
         return None
     r_wb = rpy_to_matrix(state["roll_deg"], state["pitch_deg"], state["yaw_deg"])
