@@ -66,3 +66,20 @@ def test_fly_bad_override_names_the_key(capsys):
     assert "planner.serch_time_s: unknown key" in err and "planner.search_time_s" in err
     assert main(["fly", "--sim", "--headless", "--radio-loss", "1.5"]) == 2
     assert "sim.radio_loss_rate = 1.5" in capsys.readouterr().err
+
+
+def test_a_reader_that_leaves_the_pipe_early_is_no_traceback():
+    """`groundstation logs show RUN | head`: the command's next write raises BrokenPipeError;
+    the CLI ends quietly (rc 0) instead of printing a traceback."""
+    code = (
+        "import sys\n"
+        "import groundstation.commands.profile as cmd\n"
+        "def run(args):\n"
+        "    raise BrokenPipeError(32, 'Broken pipe')\n"
+        "cmd.run = run\n"
+        "from groundstation.cli import main\n"
+        "sys.exit(main(['profile', 'list']))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr
+    assert "Traceback" not in out.stderr
