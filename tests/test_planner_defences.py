@@ -463,17 +463,54 @@ def test_a_landing_still_in_the_air_at_its_deadline_lands_again_not_motors_off()
     assert len([c for c in world.commands if isinstance(c, records.Land)]) >= 2
 
 
-def test_a_drone_held_at_the_ceiling_through_the_land_time_is_perched() -> None:
-    """The magnet caught the drone though the attempt was judged failed and a landing began:
-    a descending Land cannot pull it off, and motors off there is a perch, not a fall."""
-    world, planner = drive_to(Phase.SEARCH, World(visible=False))
+class _AtTheCeiling(World):
+    """Stuck at the ceiling through a landing, reporting ``land_thrust`` as the controller's
+    thrust command meanwhile: low when the magnet holds the weight (the position controller,
+    asked to go down, cuts to its minimum), high when thrust presses it up there."""
+
+    land_thrust: float = 20000.0
+
+    def inputs(self) -> PlannerInputs:
+        inputs = super().inputs()
+        if isinstance(self.mode, records.Land) and inputs.drone is not None:
+            drone = dataclasses.replace(inputs.drone, thrust_cmd=self.land_thrust)
+            inputs = dataclasses.replace(inputs, drone=drone)
+        return inputs
+
+
+def _stuck_at_the_ceiling(land_thrust: float) -> tuple[World, Planner]:
+    world = _AtTheCeiling(visible=False, logs_thrust=True)
+    world.land_thrust = land_thrust
+    world, planner = drive_to(Phase.SEARCH, world)
     world.pos_m[2] = world.ceiling_m - 0.035
-    world.attached = True
+    world.attached = True  # the kinematic world holds it still either way
     step(world, planner)
+    return world, planner
+
+
+def test_a_drone_held_by_the_magnet_through_the_land_time_is_perched() -> None:
+    """The magnet caught the drone though the attempt was judged failed and a landing began:
+    a descending Land cannot pull it off, its controller asks for little thrust, and motors
+    off there is a perch, not a fall."""
+    world, planner = _stuck_at_the_ceiling(land_thrust=20000.0)
     z_at_stop_m = _land_from(world, planner)
     assert z_at_stop_m == pytest.approx(world.ceiling_m - 0.035)
     assert planner.outcome == "perched", planner.reason
     assert planner.reason.startswith("held at the ceiling")
+
+
+def test_a_drone_pressed_on_the_ceiling_by_its_thrust_is_never_cut() -> None:
+    """At the ceiling through the land time with hover-level thrust: the magnet may not hold
+    (in the soak, motors off there was a 1.7 m fall); it gets Land after Land instead."""
+    world, planner = _stuck_at_the_ceiling(land_thrust=44000.0)
+    planner.request_land()
+    end_s = world.now_s + 40.0
+    while world.now_s < end_s:
+        tick = step(world, planner)
+        assert not isinstance(tick.command, records.StopMotors), planner.reason
+    assert planner.phase is Phase.LANDING
+    texts = [e.text for e in events(planner)]
+    assert any("still at the ceiling" in t and "landing again" in t for t in texts), texts
 
 
 def test_a_drone_resting_above_the_floor_is_landed_after_a_second_land() -> None:

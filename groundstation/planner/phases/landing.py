@@ -12,7 +12,9 @@ is a fall:
 - no fresh state (a lost link or estimate): motors off; the firmware has flown the Land it was
   given, and its watchdog stops the motors anyway;
 - still, at ceiling height (above ``ceiling_height_m - min_ceiling_clearance_m``, where only the
-  climb and the push go): the magnet holds it against a descending setpoint, so PERCHED;
+  climb and the push go) with the logged thrust command at most ``HELD_THRUST_FRACTION`` of
+  hover: the magnet holds it against a descending setpoint, so PERCHED; with more thrust (or
+  no thrust log) something presses it up there and a cut would be a fall: land again;
 - still, above the floor, after a second Land that did not move it: it rests on something
   (a table, a wrong floor), so LANDED there;
 - otherwise (still moving, or the first Land did not bring it down): a new Land from where it
@@ -33,6 +35,11 @@ from groundstation.planner.inputs import EstimateView
 from groundstation.planner.phases.base import PhaseBehaviour
 from groundstation.planner.transition import Transition
 from groundstation.vocabulary import EventLevel, Phase
+
+#: Held at the ceiling under a descending Land with at most this fraction of the hover thrust:
+#: the magnet carries the weight (the firmware's position controller, asked to go down, has
+#: cut its thrust to its minimum, ~20000 of ~56000).
+HELD_THRUST_FRACTION = 0.6
 
 
 @dataclass(slots=True)
@@ -101,10 +108,18 @@ class Landing(PhaseBehaviour):
                 self._again(f, d, "still moving")
             return None
         if d.z_m >= s.ceiling_height_m - s.min_ceiling_clearance_m:
-            return Transition(
-                Phase.PERCHED,
-                f"held at the ceiling (z {d.z_m:.2f} m) through the land time: motors off",
-            )
+            # Up there and still under a descending Land: the magnet holds it, or thrust
+            # (a wound-up integrator, the ceiling effect) presses it on. Only a controller
+            # asking for little thrust shows the magnet carries the weight.
+            hover = f.hover_thrust.measured_cmd(s) or float(s.perch_thrust)
+            if d.thrust_cmd is not None and d.thrust_cmd <= HELD_THRUST_FRACTION * hover:
+                return Transition(
+                    Phase.PERCHED,
+                    f"held at the ceiling (z {d.z_m:.2f} m, thrust {d.thrust_cmd:.0f}) "
+                    "through the land time: motors off",
+                )
+            self._again(f, d, "still at the ceiling")
+            return None
         moved_m = abs(st.land_z_m - d.z_m) if st.land_z_m is not None else math.inf
         if st.lands >= 2 and moved_m <= s.landed_height_m:
             return Transition(
