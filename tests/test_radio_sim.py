@@ -550,3 +550,16 @@ async def test_a_toc_download_past_connect_max_fails_saying_how_far_it_got(rig_f
         async with radio:
             pass
     assert not radio.connected
+
+
+async def test_an_outage_during_the_set_up_is_retried_not_a_failed_connect(rig_factory):
+    """cflib gives a link up ("Too many packets lost") when an outage hits the set-up; the
+    soak lost 5 of 100 flights that way before take-off. The radio opens a new link within
+    connect_timeout_s; a missing dongle or a bad URI still fails at once."""
+    rig = rig_factory()
+    rig.world.link.start_outage(1.5, start_in_s=0.0)
+    async with rig.radio(connect_timeout_s=30.0) as radio:
+        assert radio.connected
+    texts = [e.text for e in radio.events]
+    assert any("connect lost its link" in t and "retrying" in t for t in texts), texts
+    assert radio.stats.connect_retries >= 1

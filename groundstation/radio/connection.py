@@ -136,20 +136,26 @@ class Connection:
             while True:
                 session = self._new_session(cache_dir)
                 await session.open()
-                if await session.handshake(
-                    deadline_wall_s,
-                    extend_until_wall_s=extend_until_wall_s,
-                    on_extend=slow_download,
-                ):
-                    break
-                # cflib's platform handshake (link source, protocol and firmware version)
-                # sends each request once: on a link that drops packets one lost request or
-                # answer stalls the connect for good. Opening the link again starts it over
-                # (the TOC cache keeps that cheap).
+                try:
+                    if await session.handshake(
+                        deadline_wall_s,
+                        extend_until_wall_s=extend_until_wall_s,
+                        on_extend=slow_download,
+                    ):
+                        break
+                    # cflib's platform handshake (link source, protocol and firmware version)
+                    # sends each request once: on a link that drops packets one lost request
+                    # or answer stalls the connect for good. Opening the link again starts it
+                    # over (the TOC cache keeps that cheap).
+                    why = "connect stalled (a set-up packet was lost)"
+                except ConnectionFailed as exc:
+                    if not _link_quality_failure(exc):
+                        raise  # no dongle, no driver, a bad URI: nothing to wait for
+                    # A bad stretch of link (an outage, interference) during set-up: cflib
+                    # gives this link up; the drone may be fine, so try a new one.
+                    why = f"connect lost its link ({exc.reason})"
                 ctx.stats.connect_retries += 1
-                ctx.event(
-                    EventLevel.WARNING, "connect stalled (a set-up packet was lost): retrying"
-                )
+                ctx.event(EventLevel.WARNING, f"{why}: retrying")
                 await self._drop_session()
         except TimeoutError:
             items = ctx.stats.toc_item_requests - toc_items_before
@@ -395,3 +401,9 @@ class Connection:
                 start.cancel()
                 await asyncio.wait({start})
         return True
+
+
+def _link_quality_failure(exc: ConnectionFailed) -> bool:
+    """cflib gave a link up because too many packets were lost (the radio found the drone's
+    channel, the packets did not get through): worth a new link within the connect time."""
+    return "Too many packets lost" in str(exc)
