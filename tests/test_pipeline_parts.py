@@ -137,9 +137,9 @@ def test_a_lost_link_reaches_the_planner_once_and_is_announced_once_per_loss() -
     assert announced == ["link lost", "link lost"]  # the two losses, not every tick
 
 
-def test_an_outage_the_radio_rides_out_is_not_announced_as_lost() -> None:
+def test_an_outage_the_radio_rides_out_is_surfaced_once_and_reaches_the_planner() -> None:
     """While the radio reconnects within the firmware's window the planner holds its phase
-    (planner/ride_out.py): the loop tells it so and does not call the link lost."""
+    (planner/ride_out.py): the loop tells it so, and tells the operator at once, once."""
     radio = _RecordingRadio()
     loop, _ = _control(radio)
     loop.desk.state = PipelineState.PERCHING
@@ -147,8 +147,9 @@ def test_an_outage_the_radio_rides_out_is_not_announced_as_lost() -> None:
     radio.riding_out = True
     inputs = loop._inputs()
     assert not inputs.link_ok and inputs.link_riding_out
-    assert not [e for e in loop.drained() if "link lost" in e.text]  # type: ignore[attr-defined]
-    radio.riding_out = False  # given up: now it is lost
+    loop._inputs()
+    texts = [e.text for e in loop.drained() if "link lost" in e.text]  # type: ignore[attr-defined]
+    assert texts == ["link lost: the radio is reconnecting"]
+    radio.riding_out = False  # given up: the same loss, the planner's link rule lands
     inputs = loop._inputs()
     assert not inputs.link_ok and not inputs.link_riding_out
-    assert [e.text for e in loop.drained() if "link lost" in e.text] == ["link lost"]  # type: ignore[attr-defined]

@@ -133,12 +133,11 @@ async def test_takeoff_stream_position_setpoints_and_land(rig):
         await rig.until(settled, 15.0, "reach the setpoint and settle")
         truth = rig.truth()
         assert np.hypot(truth.x_m - 0.4, truth.y_m + 0.3) < 0.05 and abs(truth.z_m - 0.7) < 0.06
-        # The rate is counted over the last clock second: hold the point for one, so the window
-        # is full (the firmware's controller gets there in under a second of streaming).
-        await rig.clock.sleep(1.0)
-        link = radio.link_state
-        assert 45.0 <= link.setpoint_rate_hz <= 52.0
+        await rig.clock.sleep(1.0)  # one more clock second of streaming at the point
         intervals = radio.setpoint_intervals_s
+        # The stream's rate from its intervals: a count over the last clock second at this
+        # 4x clock thins to ~40 Hz whenever another process holds a core for a moment.
+        assert 45.0 <= 1.0 / float(np.median(intervals[-50:])) <= 52.0
         assert intervals.max() < 0.5  # always inside the firmware's level-out watchdog
         assert np.mean(intervals) == pytest.approx(0.02, rel=0.1)
         await radio.land(0.0, 1.5)

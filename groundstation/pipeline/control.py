@@ -159,8 +159,9 @@ class ControlLoop:
         riding_out = not link_ok and radio.riding_out
         if link_ok:
             self._link_announced = False  # restored: a next loss is announced again
-        elif self.desk.state == PipelineState.PERCHING and not riding_out:
-            self._announce_link_lost()
+        elif self.desk.state == PipelineState.PERCHING:
+            # Surfaced at once either way; while the radio rides it out, the planner holds.
+            self._announce_link_lost("the radio is reconnecting" if riding_out else "")
         return PlannerInputs(
             now_s=now,
             drone=radio.state,
