@@ -13,10 +13,10 @@ A hang is the harness's verdict (the run's time limit), not this one's.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
+from groundstation.logbook.reader import open_run
 from groundstation.summary import RunSummary
 from groundstation.vocabulary import Outcome
 
@@ -67,14 +67,16 @@ def world_crash(world: Any) -> str:
 
 
 def log_problem(run_dir: Path) -> str:
-    """ "" for a complete log: summary.json and every stream readable but its last line."""
-    if not (run_dir / "summary.json").is_file():
-        return f"log {run_dir.name}: no summary.json"
-    for stream in sorted(run_dir.glob("*.jsonl")):
-        lines = stream.read_text(encoding="utf-8", errors="replace").splitlines()
-        for number, line in enumerate(lines[:-1], start=1):
-            try:
-                json.loads(line)
-            except ValueError:
-                return f"log {run_dir.name}/{stream.name}: line {number} does not parse"
+    """ "" for a complete log: summary.json written, and every stream read by the logbook's
+    own reader with nothing skipped but a partial last line (a killed process)."""
+    run = open_run(run_dir)
+    if not run.complete:
+        return f"log {run.name}: no summary.json ({run.unreadable or 'missing'})"
+    for stream in run.streams():
+        for _ in run.lines(stream):
+            pass
+    cut = {(p.stream, p.line) for p in run.truncated.values()}
+    for problem in run.problems:
+        if (problem.stream, problem.line) not in cut:
+            return f"log {run.name}/{problem.stream}: line {problem.line}: {problem.reason}"
     return ""
