@@ -14,6 +14,7 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
+from sim_kit import HOVERING_UNDER_TARGET, motors_off
 
 from groundstation.api import (
     AlreadyFlownError,
@@ -33,23 +34,12 @@ TIMEOUT_S = 240.0 / SCALE
 def _profile() -> Profile:
     return apply_overrides(
         load_profile(),
-        {
-            "sim.time_scale": SCALE,
-            "sim.start_flying": True,
-            "sim.start_position_m": [0.06, -0.04, 1.25],
-            "sim.start_yaw_deg": 30.0,
-            "planner.approach_position_m": None,
-            "logbook.enabled": False,
-        },
+        {**HOVERING_UNDER_TARGET, "sim.time_scale": SCALE, "logbook.enabled": False},
     )
 
 
-def _motors_off(world: Any) -> bool:
-    return bool(world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02)
-
-
 def _landed(world: Any) -> bool:
-    return bool(not world.crashed and world.drone.body.z < 0.05 and _motors_off(world))
+    return bool(not world.crashed and world.drone.body.z < 0.05 and motors_off(world))
 
 
 def _threads_started_since(before: set[threading.Thread]) -> list[str]:
@@ -94,7 +84,7 @@ async def test_a_whole_perch_streams_its_phases_and_estimates_and_flies_once() -
     assert summary.phases == names  # one flight, listed once
     assert estimate_records, "no estimate reached the estimates() stream"
     assert any(e.merged is not None and e.stage in (1, 2, 3) for e in estimate_records)
-    assert world.attached and _motors_off(world)
+    assert world.attached and motors_off(world)
     assert _threads_started_since(before) == []
 
 

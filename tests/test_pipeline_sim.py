@@ -12,6 +12,7 @@ import asyncio
 import signal
 
 import pytest
+from sim_kit import HOVERING_UNDER_TARGET, motors_off, motors_stop
 
 from groundstation.assembly import build_pipeline
 from groundstation.pipeline import Pipeline, PipelineError
@@ -24,14 +25,7 @@ SCALE = 1.5
 
 
 def _profile(**extra):
-    overrides = {
-        "sim.time_scale": SCALE,
-        "sim.start_flying": True,
-        "sim.start_position_m": [0.06, -0.04, 1.25],
-        "sim.start_yaw_deg": 30.0,
-        "planner.approach_position_m": None,
-        "logbook.enabled": False,
-    }
+    overrides = {**HOVERING_UNDER_TARGET, "sim.time_scale": SCALE, "logbook.enabled": False}
     overrides.update(extra)
     return apply_overrides(load_profile(), overrides)
 
@@ -69,25 +63,7 @@ async def _fly(
     return summary, phases, events
 
 
-def _motors_off(world) -> bool:
-    return world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02
-
-
-async def _motors_stop(world, within_s: float = 0.3) -> bool:
-    """The motors are off within ``within_s`` simulated seconds: the stop reaches the firmware
-    one radio hop later, and the rotors spin down with the motor time constant. Once the run
-    has stopped the world's physics the rotors no longer move: the firmware's command says."""
-    deadline_s = world.clock.now() + within_s
-    while not _motors_off(world):
-        if not world.running:
-            return bool(world.drone.body.thrust_cmd == 0)
-        if world.clock.now() > deadline_s:
-            return False
-        await world.clock.sleep(0.01)
-    return True
-
-
-async def test_whole_perch_ends_perched_with_motors_off():
+async def test_whole_perch_ends_perched_withmotors_off():
     pipeline = build_pipeline(_profile(), simulate=True, seed=11)
     summary, phases, _ = await _fly(pipeline)
     assert summary.outcome == "perched", summary
@@ -97,7 +73,7 @@ async def test_whole_perch_ends_perched_with_motors_off():
         assert p in phases
     world = pipeline.world
     assert world.attached and not world.crashed
-    assert _motors_off(world)
+    assert motors_off(world)
     assert summary.final_error_cm is not None and summary.final_error_cm < 2.0
     assert summary.frames_seen > 0 and summary.frames_processed > 0
     assert 45.0 <= summary.setpoint_rate_hz <= 55.0
@@ -111,7 +87,7 @@ async def test_emergency_stop_mid_climb_stops_the_motors():
     )
     assert summary.outcome in ("aborted", "crashed")  # the drone falls once its motors stop
     assert summary.exit_status in (2, 3)
-    assert await _motors_stop(pipeline.world)
+    assert await motors_stop(pipeline.world)
     assert not pipeline.world.attached
 
 
@@ -136,7 +112,7 @@ async def test_an_exception_in_a_task_lands_the_drone():
     assert summary.exit_status == 4
     world = pipeline.world
     assert not world.crashed
-    assert world.drone.body.z < 0.05 and await _motors_stop(world)
+    assert world.drone.body.z < 0.05 and await motors_stop(world)
 
 
 async def test_ctrl_c_lands_and_says_so():
@@ -145,7 +121,7 @@ async def test_ctrl_c_lands_and_says_so():
     assert summary.outcome == "landed" and summary.interrupted
     assert "landing" in phases or "landed" in phases
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await motors_stop(world)
 
 
 async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
@@ -160,7 +136,7 @@ async def test_cancelling_the_run_lands_before_the_cancellation_propagates():
     with pytest.raises(asyncio.CancelledError):
         await task
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await motors_stop(world)
 
 
 async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors():
@@ -176,7 +152,7 @@ async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors(
     assert surfaced, [e.text for e in events]
     assert surfaced[0].time_s - lost_at["t"] <= 1.0
     assert summary.outcome in ("aborted", "crashed")
-    assert await _motors_stop(pipeline.world)
+    assert await motors_stop(pipeline.world)
 
 
 async def test_lost_target_holds_then_searches_then_lands():
@@ -194,7 +170,7 @@ async def test_lost_target_holds_then_searches_then_lands():
     assert "search" in after and after[-1] == "landed", phases
     assert summary.outcome == "landed"
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await motors_stop(world)
 
 
 async def test_low_battery_lands_from_the_climb():
@@ -210,7 +186,7 @@ async def test_low_battery_lands_from_the_climb():
     assert summary.reason.startswith("landing: low battery"), summary.reason
     assert phases[-2:] == ["landing", "landed"], phases
     world = pipeline.world
-    assert not world.crashed and world.drone.body.z < 0.05 and await _motors_stop(world)
+    assert not world.crashed and world.drone.body.z < 0.05 and await motors_stop(world)
 
 
 async def test_operator_driven_run_waits_for_the_keys_and_quits_cleanly():
@@ -243,4 +219,4 @@ async def test_an_interrupt_while_connecting_ends_the_run_at_once_without_take_o
     assert summary.outcome == "never_flew" and summary.signal == "SIGTERM"
     assert summary.process_exit_status == 128 + signal.SIGTERM
     assert summary.phases == [] and pipeline.world.drone.body.z < 0.05
-    assert _motors_off(pipeline.world) and not pipeline.radio.connected
+    assert motors_off(pipeline.world) and not pipeline.radio.connected

@@ -13,6 +13,7 @@ import subprocess
 import sys
 
 import pytest
+from sim_kit import HOVERING_UNDER_TARGET
 
 from groundstation.assembly import build_pipeline
 from groundstation.profile import apply_overrides, load_profile
@@ -70,10 +71,8 @@ async def test_a_full_disk_when_the_log_closes_keeps_the_perch_and_its_summary(
     profile = apply_overrides(
         load_profile(),
         {
+            **HOVERING_UNDER_TARGET,
             "sim.time_scale": 1.5,
-            "sim.start_flying": True,
-            "sim.start_position_m": [0.06, -0.04, 1.25],
-            "planner.approach_position_m": None,
             "logbook.directory": str(tmp_path / "logs"),
             "logbook.record_frames": False,
         },

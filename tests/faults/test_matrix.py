@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sim_kit import HOVERING_UNDER_TARGET, motors_stop
 
 from groundstation.assembly import build_pipeline
 from groundstation.pipeline import Pipeline
@@ -181,34 +182,13 @@ ROWS = [
 
 def _profile(tmp_path: Any, extra: dict[str, Any]) -> Any:
     overrides: dict[str, Any] = {
+        **HOVERING_UNDER_TARGET,
         "sim.time_scale": SCALE,
-        "sim.start_flying": True,
-        "sim.start_position_m": [0.06, -0.04, 1.25],
-        "sim.start_yaw_deg": 30.0,
-        "planner.approach_position_m": None,
         "logbook.directory": str(tmp_path / "logs"),
         "logbook.record_frames": False,
     }
     overrides.update(extra)
     return apply_overrides(load_profile(), overrides)
-
-
-def _motors_off(world: Any) -> bool:
-    return bool(world.drone.body.thrust_cmd == 0 and world.drone.body.thrust_n < 0.02)
-
-
-async def _motors_stop(world, within_s: float = 0.3) -> bool:
-    """The motors are off within ``within_s`` simulated seconds: the stop reaches the firmware
-    one radio hop later, and the rotors spin down with the motor time constant. Once the run
-    has stopped the world's physics the rotors no longer move: the firmware's command says."""
-    deadline_s = world.clock.now() + within_s
-    while not _motors_off(world):
-        if not world.running:
-            return bool(world.drone.body.thrust_cmd == 0)
-        if world.clock.now() > deadline_s:
-            return False
-        await world.clock.sleep(0.01)
-    return True
 
 
 @pytest.mark.parametrize("row", ROWS, ids=lambda r: r.id)
@@ -244,7 +224,7 @@ async def test_fault(row: Row, tmp_path: Any) -> None:
     assert summary.outcome in row.outcomes, (summary.outcome, summary.reason, phases)
     world = pipeline.world
     # The safe final state, from the simulator's truth.
-    assert await _motors_stop(world), "motors still running"
+    assert await motors_stop(world), "motors still running"
     body = world.drone.body
     if summary.outcome == PERCHED:
         assert world.attached
