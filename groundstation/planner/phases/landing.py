@@ -84,25 +84,23 @@ class Landing(PhaseBehaviour):
         self, f: Flight, d: records.DroneState | None, view: EstimateView, dt_s: float
     ) -> Transition | None:
         s = f.settings
-        floor_m = self.state.floor_m
+        fresh = d if d is not None and f.now_s - d.time_s <= s.max_state_age_s else None
+        still = fresh is not None and abs(fresh.vz_mps) <= s.landed_max_speed_mps
         down = (
-            d is not None
-            and f.now_s - d.time_s <= s.max_state_age_s
-            and abs(d.z_m - floor_m) <= s.landed_height_m
-            and abs(d.vz_mps) <= s.landed_max_speed_mps
+            still and fresh is not None and abs(fresh.z_m - self.state.floor_m) <= s.landed_height_m
         )
-        if self.state.landed.update(down, f.now_s, s.landed_settle_s) and d is not None:
-            return Transition(Phase.LANDED, f"on the floor (z {d.z_m:.2f} m): motors off")
+        if self.state.landed.update(down, f.now_s, s.landed_settle_s) and fresh is not None:
+            return Transition(Phase.LANDED, f"on the floor (z {fresh.z_m:.2f} m): motors off")
         if f.now_s < self.state.deadline_s:
             return None
-        return self._after_deadline(f, d)
+        if fresh is None:
+            return Transition(Phase.LANDED, "land time elapsed (no state): motors off")
+        return self._after_deadline(f, fresh, still)
 
-    def _after_deadline(self, f: Flight, d: records.DroneState | None) -> Transition | None:
+    def _after_deadline(self, f: Flight, d: records.DroneState, still: bool) -> Transition | None:
+        """The deadline passed with a fresh state: see the module docstring."""
         s = f.settings
         st = self.state
-        if d is None or f.now_s - d.time_s > s.max_state_age_s:
-            return Transition(Phase.LANDED, "land time elapsed (no state): motors off")
-        still = abs(d.vz_mps) <= s.landed_max_speed_mps
         if not st.still.update(still, f.now_s, s.landed_settle_s):
             if not still:
                 self._again(f, d, "still moving")
