@@ -93,23 +93,30 @@ class Connection:
 
     # ---- connect, reconnect, teardown -------------------------------------------------------
 
-    async def connect(self) -> None:
+    async def connect(self, deadline_s: float | None = None) -> None:
         """Open the link, load (or download) the TOCs, start the log blocks and the stream.
 
+        ``deadline_s`` (clock) bounds the attempts as well as ``connect_timeout_s`` does: a
+        link cflib keeps dropping during set-up is not retried past it (ConnectionFailed).
         Cancellable at once in every stage: the half-open link is closed and cflib's threads
         stopped before the cancellation propagates."""
         if self.health.status != LinkStatus.DISCONNECTED:
             raise RadioError(f"{self._ctx.uri}: already connected")
         self.health.connecting()
         try:
-            await self._connect()
+            await self._connect(deadline_s)
         except BaseException:
             self.health.disconnected()
             await asyncio.shield(self._drop_session())
             raise
 
-    async def _connect(self) -> None:
+    async def _connect(self, deadline_s: float | None) -> None:
         ctx, settings = self._ctx, self._ctx.settings
+        clock = ctx.clock
+
+        def past_deadline() -> bool:
+            return deadline_s is not None and clock.now() >= deadline_s
+
         stream = self._require_stream()
         loop = ctx.bind_loop()
         await asyncio.to_thread(init_drivers)
@@ -139,6 +146,7 @@ class Connection:
                 try:
                     if await session.handshake(
                         deadline_wall_s,
+                        give_up=past_deadline,
                         extend_until_wall_s=extend_until_wall_s,
                         on_extend=slow_download,
                     ):
@@ -154,9 +162,16 @@ class Connection:
                     # A bad stretch of link (an outage, interference) during set-up: cflib
                     # gives this link up; the drone may be fine, so try a new one.
                     why = f"connect lost its link ({exc.reason})"
+                    if past_deadline():
+                        raise
                 ctx.stats.connect_retries += 1
                 ctx.event(EventLevel.WARNING, f"{why}: retrying")
                 await self._drop_session()
+        except GaveUp:
+            raise ConnectionFailed(
+                ctx.uri,
+                f"no connection by the caller's deadline ({loop.time() - started_wall_s:.1f} s)",
+            ) from None
         except TimeoutError:
             items = ctx.stats.toc_item_requests - toc_items_before
             if items:
@@ -194,8 +209,8 @@ class Connection:
         the streamed setpoint goes out again at the first answer (none after a loss for good:
         the radio stopped streaming then, and the firmware has stopped the motors). Otherwise
         the radio connects again. With ``timeout_s`` (clock seconds) failed attempts are
-        retried until it runs out (while connected, without it: until ``connect_timeout_s``);
-        then ConnectionFailed, and the radio is disconnected."""
+        retried until it runs out, and no attempt outlasts it (while connected, without it:
+        until ``connect_timeout_s``); then ConnectionFailed, and the radio is disconnected."""
         clock = self._ctx.clock
         deadline_s = None if timeout_s is None else clock.now() + timeout_s
         if self.connected:
@@ -211,7 +226,7 @@ class Connection:
         resume = stream.streamed_setpoint()
         while True:
             try:
-                await self.connect()
+                await self.connect(deadline_s)
                 break
             except ConnectionFailed:
                 if deadline_s is None or clock.now() + retry_every_s > deadline_s:

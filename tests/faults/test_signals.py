@@ -145,7 +145,9 @@ def test_a_signal_while_connecting_ends_at_once_and_never_flew(tmp_path):
     # A slow link keeps the set-up going long enough to be interrupted in it.
     fly = Fly(tmp_path, 45, "--set", "sim.radio_latency_ms=40", "--set",
               f"radio.toc_cache_dir={json.dumps(str(tmp_path / 'toc'))}")  # fmt: skip
-    time.sleep(4.0)
+    # The first progress line comes from inside the signal handlers; on a loaded machine the
+    # interpreter alone can take seconds to get there, so a fixed sleep can signal too early.
+    fly.wait_for("] idle")
     fly.send(signal.SIGTERM)
     rc = fly.finish(timeout_s=30.0)
     assert rc == 128 + signal.SIGTERM, fly.output
