@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import cv2
 import numpy as np
@@ -299,3 +300,14 @@ def test_code_reader_solves_blurred_cells_a_threshold_misreads():
     assert reader.matches(read) and reader.matches_at(img, corners)[0]
     # Shifted by a whole cell, the same pixels are not our code.
     assert not reader.matches_at(img, corners + cell_px)[0]
+
+
+def test_the_edge_models_normal_cdf_is_erf_to_a_millionth_of_a_grey_level():
+    """The blurred-border model's one-exp CDF (Abramowitz & Stegun 7.1.26) against math.erf:
+    at a contrast of 255 grey levels a 2e-7 error is 5e-5 of a level."""
+    from groundstation.vision.edges import _phi_pdf
+
+    for u in np.linspace(-9.0, 9.0, 3601):
+        phi, pdf = _phi_pdf(float(u))
+        assert abs(phi - 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))) < 2e-7
+        assert pdf == pytest.approx(math.exp(-0.5 * u * u) / math.sqrt(2.0 * math.pi), rel=1e-12)

@@ -228,3 +228,60 @@ def test_compiled_ippe_gives_opencvs_two_poses():
         checked += 1
     assert checked > 300
     assert _ippe_square(obj[[0, 1, 3, 2]], np.zeros((4, 2)))[0] == -1  # not the square layout
+
+
+def test_pose_covariance_is_the_first_order_propagation_of_the_corner_noise():
+    """The compiled covariance against a numpy reference built independently: central
+    differences of the normalised projection in (omega, t) and of the lens's pixel scale."""
+    from groundstation.vision.pose import MarkerPose, pose_covariance
+
+    lens = Lens(load_calibration(FISHEYE))
+    h = 0.075
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        rvec = rng.uniform(-0.4, 0.4, 3)
+        rot = cv2.Rodrigues(rvec)[0]
+        tvec = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(0.2, 1.5)])
+
+        def normalised(omega, t, rot=rot):
+            p = obj @ (cv2.Rodrigues(omega)[0] @ rot).T + t
+            return (p[:, :2] / p[:, 2:]).ravel()
+
+        x0 = np.zeros(6)
+        xy = normalised(x0[:3], tvec).reshape(-1, 2)
+        jac = np.empty((8, 6))
+        for j in range(6):
+            dx = np.zeros(6)
+            dx[j] = 1e-6
+            hi = normalised(dx[:3], tvec + dx[3:])
+            lo = normalised(-dx[:3], tvec - dx[3:])
+            jac[:, j] = (hi - lo) / 2e-6
+        px_per_n = np.empty(4)
+        for i in range(4):
+            p0 = lens.project(xy[i : i + 1])[0]
+            sx = np.linalg.norm(lens.project(xy[i : i + 1] + [1e-5, 0])[0] - p0) / 1e-5
+            sy = np.linalg.norm(lens.project(xy[i : i + 1] + [0, 1e-5])[0] - p0) / 1e-5
+            px_per_n[i] = 0.5 * (sx + sy)
+        weights = np.repeat((px_per_n / 0.4) ** 2, 2)  # 0.4 px per corner
+        reference = np.linalg.inv(jac.T @ (weights[:, None] * jac))
+        pose = MarkerPose(rvec, tvec, rot, 0.0, 0.0, 0.0)
+        cov = pose_covariance(pose, obj, xy, 0.4, lens)
+        assert cov.shape == (6, 6) and np.allclose(cov, cov.T)
+        assert np.allclose(cov, reference, rtol=2e-3, atol=1e-4 * np.abs(reference).max())
+    # A corner the lens cannot map: no covariance, not a made-up one.
+    bad = np.array([[np.nan, 0.0], [0.1, 0.0], [0.1, 0.1], [0.0, 0.1]])
+    assert np.isnan(pose_covariance(pose, obj, bad, 0.4, lens)).all()
+
+
+def test_small_inverse_matches_numpy_and_refuses_a_singular_matrix():
+    from groundstation.vision.small_linalg import invert_small
+
+    rng = np.random.default_rng(5)
+    for n in (2, 3, 6):
+        a = rng.normal(size=(n, n))
+        a = a @ a.T + 0.1 * np.eye(n)
+        assert np.allclose(invert_small(a), np.linalg.inv(a), rtol=1e-9, atol=1e-12)
+    swap = np.array([[0.0, 2.0], [3.0, 0.0]])  # needs the pivot
+    assert np.allclose(invert_small(swap), np.linalg.inv(swap))
+    assert np.isnan(invert_small(np.ones((3, 3)))).all()

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from groundstation.vision.lens import Lens, _project, _undistort
-from groundstation.vision.small_linalg import homography_4pt
+from groundstation.vision.small_linalg import homography_4pt, solve_small
 
 #: Corners that move more than this (px) in one pass are refined once more.
 _RECENTRE_PX = 0.05
@@ -153,9 +153,110 @@ def _robust_linear(
     return a, b, True
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _phi_pdf(u: float) -> tuple[float, float]:  # pragma: no cover - compiled
+    """Standard normal CDF and density at ``u`` from one exp.
+
+    The CDF is Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7, a millionth of a grey level on
+    these edges), whose exponential is the density's: half the transcendental calls of
+    ``math.erf`` plus ``math.exp``, in the loop that dominates the far marker's refinement.
+    """
+    g = math.exp(-0.5 * u * u)
+    t = 1.0 / (1.0 + 0.2316418925 * abs(u))  # 0.3275911 / sqrt(2)
+    poly = -1.453152027 + t * 1.061405429
+    poly = 0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * poly))
+    tail = 0.5 * g * t * poly
+    phi = 1.0 - tail if u >= 0.0 else tail
+    return phi, 0.3989422804014327 * g
+
+
 @njit(cache=True, nogil=True)
-def _norm_cdf(u: float) -> float:  # pragma: no cover - compiled
-    return 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))
+def _model_normal(
+    prof: np.ndarray,
+    s_grid: np.ndarray,
+    rows: np.ndarray,
+    white_inner: np.ndarray,
+    cell_px: float,
+    lo: float,
+    hi: float,
+    d: float,
+    a: float,
+    log_sig: float,
+    s_i: np.ndarray,
+    hqq: np.ndarray,
+    gq: np.ndarray,
+    hqs: np.ndarray,
+    hss: np.ndarray,
+    gs: np.ndarray,
+) -> float:  # pragma: no cover - compiled
+    """Sum of squared residuals of the blurred-border model at one point, and (into the
+    arrays) its Gauss-Newton normal equations: shared block ``hqq``/``gq`` (D, A, log sigma),
+    per-profile ``hss``/``gs`` and the coupling ``hqs``. One pass over the samples gives both,
+    so a Levenberg-Marquardt step costs one evaluation, not a cost pass plus a Jacobian pass.
+    """
+    n = rows.shape[0]
+    k = s_grid.shape[0]
+    inv_sig = math.exp(-log_sig)
+    shift_u = cell_px * inv_sig
+    # Scalar accumulators: numba keeps them in registers (array elements it re-loads).
+    h00 = h01 = h02 = h11 = h12 = h22 = 0.0
+    g0 = g1 = g2 = 0.0
+    acc = 0.0
+    for r in range(n):
+        w = white_inner[r]
+        row = rows[r]
+        s_r = s_i[r]
+        q0 = q1 = q2 = 0.0
+        h_ss = 0.0
+        g_s = 0.0
+        for j in range(k):
+            obs = prof[row, j]
+            if obs <= lo or obs >= hi:
+                continue
+            u = (s_grid[j] - s_r) * inv_sig
+            mdl, pdf = _phi_pdf(u)
+            dmdl_du = pdf  # d(model)/du; the inner edge enters with u + cell / sigma
+            dmdl_dlogsig = -pdf * u  # per unit of log sigma
+            if w:
+                v = u + shift_u
+                phi_v, pv = _phi_pdf(v)
+                mdl += 1.0 - phi_v
+                dmdl_du -= pv
+                dmdl_dlogsig += pv * v
+            e = obs - d - a * mdl
+            acc += e * e
+            j1 = mdl
+            j2 = a * dmdl_dlogsig
+            js = -a * dmdl_du * inv_sig
+            g0 += e
+            g1 += j1 * e
+            g2 += j2 * e
+            h00 += 1.0
+            h01 += j1
+            h02 += j2
+            h11 += j1 * j1
+            h12 += j1 * j2
+            h22 += j2 * j2
+            q0 += js
+            q1 += j1 * js
+            q2 += j2 * js
+            h_ss += js * js
+            g_s += js * e
+        hqs[r, 0] = q0
+        hqs[r, 1] = q1
+        hqs[r, 2] = q2
+        hss[r] = h_ss
+        gs[r] = g_s
+    hqq[0, 0] = h00
+    hqq[0, 1] = hqq[1, 0] = h01
+    hqq[0, 2] = hqq[2, 0] = h02
+    hqq[1, 1] = h11
+    hqq[1, 2] = hqq[2, 1] = h12
+    hqq[2, 2] = h22
+    gq[0] = g0
+    gq[1] = g1
+    gq[2] = g2
+    return acc
 
 
 @njit(cache=True, nogil=True)
@@ -168,6 +269,7 @@ def _model_side(
     cell_px: float,
     dark0: float,
     light0: float,
+    sigma0: float,
     lo: float,
     hi: float,
     iterations: int,
@@ -185,75 +287,39 @@ def _model_side(
     with the ink level D, the (unclipped) contrast A and the blur sigma shared by the side,
     one offset s_i per profile, w_i = 1 where the cell behind the border is white; samples at
     the clip levels are left out (censored). Levenberg-Marquardt on the block-arrow normal
-    equations (Schur complement on the three shared parameters).
+    equations (Schur complement on the three shared parameters), started from the blur
+    ``sigma0`` the profiles' rise measured (1 px when they could not). This runs for every
+    small-celled side of every frame, so its cost is the far marker's detection time.
     """
     n = rows.shape[0]
-    k = s_grid.shape[0]
     s_i = s_init.copy()
     d = dark0
     a = max(light0 - dark0, 8.0)
-    log_sig = 0.0
+    log_sig = math.log(min(max(sigma0, 0.1), 4.5)) if math.isfinite(sigma0) else 0.0
     lam = 1e-3
-    inv_sqrt2pi = 1.0 / math.sqrt(2.0 * math.pi)
-
-    def cost(d: float, a: float, log_sig: float, s_i: np.ndarray) -> float:
-        sig = math.exp(log_sig)
-        acc = 0.0
-        for r in range(n):
-            w = white_inner[r]
-            for j in range(k):
-                obs = prof[rows[r], j]
-                if obs <= lo or obs >= hi:
-                    continue
-                u = (s_grid[j] - s_i[r]) / sig
-                mdl = _norm_cdf(u)
-                if w:
-                    mdl += 1.0 - _norm_cdf(u + cell_px / sig)
-                e = obs - d - a * mdl
-                acc += e * e
-        return acc
-
-    current = cost(d, a, log_sig, s_i)
+    hqq = np.empty((3, 3))
+    gq = np.empty(3)
+    hqs = np.empty((n, 3))
+    hss = np.empty(n)
+    gs = np.empty(n)
+    t_hqq = np.empty((3, 3))
+    t_gq = np.empty(3)
+    t_hqs = np.empty((n, 3))
+    t_hss = np.empty(n)
+    t_gs = np.empty(n)
+    schur = np.empty((3, 3))
+    rhs = np.empty(3)
+    ds = np.empty(n)
+    ns = np.empty(n)
+    current = _model_normal(
+        prof, s_grid, rows, white_inner, cell_px, lo, hi, d, a, log_sig, s_i,
+        hqq, gq, hqs, hss, gs,
+    )  # fmt: skip
     for _ in range(iterations):
-        sig = math.exp(log_sig)
-        hqq = np.zeros((3, 3))
-        gq = np.zeros(3)
-        hqs = np.zeros((n, 3))
-        hss = np.zeros(n)
-        gs = np.zeros(n)
-        jq = np.empty(3)
-        for r in range(n):
-            w = white_inner[r]
-            for j in range(k):
-                obs = prof[rows[r], j]
-                if obs <= lo or obs >= hi:
-                    continue
-                u = (s_grid[j] - s_i[r]) / sig
-                mdl = _norm_cdf(u)
-                pdf = inv_sqrt2pi * math.exp(-0.5 * u * u)
-                dmdl_du = pdf  # d(model)/du; the inner edge enters with u + cell / sigma
-                dmdl_dsig = -pdf * u / sig
-                if w:
-                    v = u + cell_px / sig
-                    mdl += 1.0 - _norm_cdf(v)
-                    pv = inv_sqrt2pi * math.exp(-0.5 * v * v)
-                    dmdl_du -= pv
-                    dmdl_dsig += pv * v / sig
-                e = obs - d - a * mdl
-                jq[0] = 1.0
-                jq[1] = mdl
-                jq[2] = a * dmdl_dsig * sig  # per unit of log sigma
-                js = -a * dmdl_du / sig
-                for x in range(3):
-                    gq[x] += jq[x] * e
-                    hqs[r, x] += jq[x] * js
-                    for y in range(3):
-                        hqq[x, y] += jq[x] * jq[y]
-                hss[r] += js * js
-                gs[r] += js * e
-        schur = hqq.copy()
-        rhs = gq.copy()
         for x in range(3):
+            rhs[x] = gq[x]
+            for y in range(3):
+                schur[x, y] = hqq[x, y]
             schur[x, x] = schur[x, x] * (1.0 + lam) + 1e-9
         for r in range(n):
             h = hss[r] * (1.0 + lam) + 1e-9
@@ -261,19 +327,27 @@ def _model_side(
                 rhs[x] -= hqs[r, x] * gs[r] / h
                 for y in range(3):
                     schur[x, y] -= hqs[r, x] * hqs[r, y] / h
-        dq = np.linalg.solve(schur, rhs)
-        ds = np.empty(n)
+        dq = solve_small(schur, rhs)
+        step = 0.0
         for r in range(n):
             h = hss[r] * (1.0 + lam) + 1e-9
             ds[r] = (gs[r] - hqs[r, 0] * dq[0] - hqs[r, 1] * dq[1] - hqs[r, 2] * dq[2]) / h
+            ns[r] = s_i[r] + ds[r]
+            step = max(step, abs(ds[r]))
         nd, na, nl = d + dq[0], a + dq[1], min(max(log_sig + dq[2], -2.5), 1.6)
-        ns = s_i + ds
-        trial = cost(nd, na, nl, ns)
+        trial = _model_normal(
+            prof, s_grid, rows, white_inner, cell_px, lo, hi, nd, na, nl, ns,
+            t_hqq, t_gq, t_hqs, t_hss, t_gs,
+        )  # fmt: skip
         if trial < current:
-            step = 0.0
-            for r in range(n):
-                step = max(step, abs(ds[r]))
-            d, a, log_sig, s_i = nd, na, nl, ns
+            # Accepted: the trial's normal equations are the next step's, no second pass.
+            d, a, log_sig = nd, na, nl
+            s_i, ns = ns, s_i
+            hqq, t_hqq = t_hqq, hqq
+            gq, t_gq = t_gq, gq
+            hqs, t_hqs = t_hqs, hqs
+            hss, t_hss = t_hss, hss
+            gs, t_gs = t_gs, gs
             current = trial
             lam = max(lam * 0.3, 1e-7)
             if step < 1e-3 and abs(dq[2]) < 1e-3:
@@ -485,6 +559,7 @@ def _edge_points(
             cell_px,
             levels[e, 0],
             levels[e, 1],
+            width[e],
             _CLIP_LO,
             _CLIP_HI,
             12,

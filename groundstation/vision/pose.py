@@ -28,7 +28,7 @@ from numba import njit
 from groundstation.errors import GroundStationError
 from groundstation.frames import CameraMount, level_from_body
 from groundstation.vision.lens import Lens, _project
-from groundstation.vision.small_linalg import homography_4pt
+from groundstation.vision.small_linalg import homography_4pt, invert_small
 
 #: The other IPPE solution wins only if it fits this many times better and by this much (px).
 _AMBIGUITY_RATIO = 4.0
@@ -519,20 +519,59 @@ def pose_covariance(
     """
     obj = np.ascontiguousarray(object_points_m, np.float64).reshape(-1, 3)
     xy = np.ascontiguousarray(corners_n, np.float64).reshape(-1, 2)
+    return _covariance(
+        obj,
+        np.ascontiguousarray(pose.rotation, np.float64),
+        np.ascontiguousarray(pose.tvec_m, np.float64).reshape(3),
+        xy,
+        float(corner_sigma_px),
+        lens.k,
+        lens.d,
+        lens.r_max,
+        lens.fisheye,
+    )
+
+
+@njit(cache=True, nogil=True)
+def _covariance(
+    obj: np.ndarray,
+    rot: np.ndarray,
+    tvec: np.ndarray,
+    xy: np.ndarray,
+    sigma_px: float,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> np.ndarray:  # pragma: no cover - compiled
+    """``pose_covariance`` compiled: it runs for every measurement of every frame, and in
+    numpy its dozen small array calls cost a quarter of a tracked frame."""
+    n = xy.shape[0]
     step = 1e-4
-    px0 = lens.project(xy)
-    px1 = lens.project(xy + np.array([step, 0.0]))
-    px2 = lens.project(xy + np.array([0.0, step]))
-    scale = 0.5 * (np.linalg.norm(px1 - px0, axis=1) + np.linalg.norm(px2 - px0, axis=1)) / step
-    sigma_n = corner_sigma_px / np.where(np.isfinite(scale) & (scale > 0), scale, np.nan)
-    if not np.isfinite(sigma_n).all():
-        return np.full((6, 6), np.nan)
-    info = _information(obj, pose.rotation, pose.tvec_m, 1.0 / sigma_n**2)
-    try:
-        cov = np.linalg.inv(info + 1e-18 * np.eye(6))
-    except np.linalg.LinAlgError:
-        return np.full((6, 6), np.nan)
-    return 0.5 * (cov + cov.T)
+    pts = np.empty((3 * n, 2))
+    for i in range(n):
+        pts[i, 0], pts[i, 1] = xy[i, 0], xy[i, 1]
+        pts[n + i, 0], pts[n + i, 1] = xy[i, 0] + step, xy[i, 1]
+        pts[2 * n + i, 0], pts[2 * n + i, 1] = xy[i, 0], xy[i, 1] + step
+    px = _project(pts, k, d, r_max, fisheye)
+    weights = np.empty(n)
+    for i in range(n):
+        s1 = math.hypot(px[n + i, 0] - px[i, 0], px[n + i, 1] - px[i, 1])
+        s2 = math.hypot(px[2 * n + i, 0] - px[i, 0], px[2 * n + i, 1] - px[i, 1])
+        scale = 0.5 * (s1 + s2) / step  # px per normalised unit here
+        sigma_n = sigma_px / scale if (math.isfinite(scale) and scale > 0.0) else math.nan
+        if not math.isfinite(sigma_n):
+            return np.full((6, 6), np.nan)
+        weights[i] = 1.0 / (sigma_n * sigma_n)
+    info = _information(obj, rot, tvec, weights)
+    for u in range(6):
+        info[u, u] += 1e-18
+    cov = invert_small(info)
+    out = np.empty((6, 6))
+    for u in range(6):
+        for v in range(6):
+            out[u, v] = 0.5 * (cov[u, v] + cov[v, u])
+    return out
 
 
 def solve_points_pose(

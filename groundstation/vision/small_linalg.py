@@ -59,3 +59,37 @@ def homography_4pt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:  # pragma: n
         b[2 * i] = u
         b[2 * i + 1] = v
     return solve_small(a, b)
+
+
+@njit(cache=True, nogil=True)
+def invert_small(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Inverse of a small square matrix by Gauss-Jordan with partial pivoting (NaN if
+    singular)."""
+    n = a.shape[0]
+    m = a.copy()
+    inv = np.eye(n)
+    for c in range(n):
+        piv = c
+        big = abs(m[c, c])
+        for r in range(c + 1, n):
+            if abs(m[r, c]) > big:
+                big = abs(m[r, c])
+                piv = r
+        if not big > 1e-300:
+            return np.full((n, n), np.nan)
+        if piv != c:
+            for k in range(n):
+                m[c, k], m[piv, k] = m[piv, k], m[c, k]
+                inv[c, k], inv[piv, k] = inv[piv, k], inv[c, k]
+        f = 1.0 / m[c, c]
+        for k in range(n):
+            m[c, k] *= f
+            inv[c, k] *= f
+        for r in range(n):
+            if r != c:
+                g = m[r, c]
+                if g != 0.0:
+                    for k in range(n):
+                        m[r, k] -= g * m[c, k]
+                        inv[r, k] -= g * inv[c, k]
+    return inv
