@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -77,6 +78,36 @@ async def test_synthetic_run_streams_every_topic_in_the_export_schemas():
     tf = client.messages["/tf/drone"][-1]
     assert (tf["parent_frame_id"], tf["child_frame_id"]) == ("world", "drone")
     assert abs(math.hypot(*tf["rotation"].values()) - 1) < 1e-9
+
+
+async def test_a_non_finite_attitude_streams_the_state_but_no_transform(caplog):
+    """A NaN attitude in telemetry (a logged fault, a drone that tumbled) goes out on its
+    record topic as null; the 3-D scene gets no transform for it, and nothing warns per record."""
+    from groundstation.records import DroneState
+
+    bus = TelemetryBus()
+    view = LiveView(bus, port=0, gear_b_m=(0.0, 0.0, 0.035), max_image_hz=1000)
+    client = FoxgloveClient(view.url)
+    records = []
+    bad = good = 0
+    for record in synthetic_run(duration_s=2.0):
+        if type(record) is DroneState:
+            if (bad + good) % 2:
+                record = dataclasses.replace(record, roll_deg=math.nan, yaw_deg=math.inf)
+                bad += 1
+            else:
+                good += 1
+        records.append(record)
+    task = asyncio.create_task(view.run())
+    with caplog.at_level("WARNING", logger="groundstation"):
+        await asyncio.gather(client.run(3.5), _stream(bus, records, 1.5))
+        await task
+    states = client.messages["/telemetry/drone_state"]  # the bus may coalesce a few
+    nulls = sum(s["roll_deg"] is None for s in states)
+    assert bad > 10 and nulls > 5 and len(states) - nulls > 5
+    # A transform per finite state only (the client may stop before the last one arrives).
+    assert len(states) - nulls - 2 <= len(client.messages["/tf/drone"]) <= len(states) - nulls
+    assert not [r for r in caplog.records if "live view" in r.getMessage()]
 
 
 async def test_a_port_in_use_is_a_clear_error():

@@ -164,13 +164,15 @@ class LiveView:
             )
         elif type_name == "DroneState":
             self._latest_state = data
-            tf = fx.drone_transform(data, stamp, fx.DRONE_FRAME)
-            self._log(fx.TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, tf, ns)
+            if fx.finite_pose(data):  # a NaN attitude has no rotation (the record went out)
+                tf = fx.drone_transform(data, stamp, fx.DRONE_FRAME)
+                self._log(fx.TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, tf, ns)
         elif type_name == "SimTruth":
-            tf = fx.drone_transform(data, stamp, fx.TRUTH_FRAME)
-            self._log(
-                fx.TRUTH_TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, tf, ns
-            )
+            if fx.finite_pose(data):
+                tf = fx.drone_transform(data, stamp, fx.TRUTH_FRAME)
+                self._log(
+                    fx.TRUTH_TF_TOPIC, "foxglove.FrameTransform", fx.FRAME_TRANSFORM_SCHEMA, tf, ns
+                )
             pose = fx.target_pose(data, data.get("error"), self.gear_b_m, stamp)
             if pose is not None:
                 self._log(
