@@ -10,7 +10,9 @@ The drone starts hovering 0.75 m below the target so that a row costs one short 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -20,6 +22,7 @@ import pytest
 from sim_kit import HOVERING_UNDER_TARGET, motors_stop
 
 from groundstation.assembly import build_pipeline
+from groundstation.frames import PoseError
 from groundstation.pipeline import Pipeline
 from groundstation.profile import apply_overrides, load_profile
 from groundstation.records import PhaseChange
@@ -137,6 +140,58 @@ async def _tumble(p: Pipeline) -> None:
         await p.clock.sleep(0.005)
 
 
+def _estimates(change: Callable[[PoseError], PoseError], frames: int) -> Callable[[Pipeline], Any]:
+    """The next ``frames`` frames with a detection reach the filters with every marker's error
+    ``change``d (NaN, a wild outlier, the heading flipped): what a wrong decode or a corrupt
+    pose would hand the estimator."""
+
+    def inject(p: Pipeline) -> Any:
+        original = p.perception.process
+        left = [frames]
+        done = asyncio.Event()
+
+        def changed(frame: np.ndarray, roll_deg: float = 0.0, pitch_deg: float = 0.0) -> Any:
+            out = original(frame, roll_deg, pitch_deg)
+            if left[0] <= 0 or not out.measurements:
+                return out
+            left[0] -= 1
+            if left[0] == 0:
+                p.perception.process = original
+                done.set()
+            return dataclasses.replace(
+                out,
+                measurements=tuple(
+                    dataclasses.replace(m, error=change(m.error)) for m in out.measurements
+                ),
+            )
+
+        p.perception.process = changed
+        return done.wait()
+
+    return inject
+
+
+def _shifted(**delta: float) -> Callable[[PoseError], PoseError]:
+    return lambda e: PoseError(
+        e.x_cm + delta.get("x_cm", 0.0),
+        e.y_cm + delta.get("y_cm", 0.0),
+        e.z_cm + delta.get("z_cm", 0.0),
+        (e.psi_deg + delta.get("psi_deg", 0.0) + 180.0) % 360.0 - 180.0,
+    )
+
+
+def _not_a_number(e: PoseError) -> PoseError:
+    return PoseError(math.nan, math.nan, math.nan, math.nan)
+
+
+def _detach(p: Pipeline) -> None:
+    """The magnet lets go as the perch is being confirmed and holds nothing from then on (a
+    plate knocked off, a demagnetised pad): the ramp-down must see the drop, not report a perch."""
+    with p.world._lock:
+        p.world.drone.s.magnet_force_n = 0.0
+        p.world.drone.detach()
+
+
 def _vision_raises(p: Pipeline) -> None:
     def gone(*_a: object, **_k: object) -> Any:
         raise RuntimeError("camera device vanished")
@@ -177,6 +232,10 @@ ROWS = [
     Row("magnet never catches", "ascend", lambda p: None, (LANDED,), {"sim.magnet_force_n": 0.0}),
     Row("gust out of the gate", "ascend", _gust(0.8, 1.0), (PERCHED, LANDED)),
     Row("tumble", "alignment", _tumble, (CRASHED,)),
+    Row("estimate NaN 15 frames", "alignment", _estimates(_not_a_number, 15), (PERCHED, LANDED)),
+    Row("estimate wild outlier", "ascend", _estimates(_shifted(x_cm=80.0, z_cm=-60.0), 1), (PERCHED,)),
+    Row("estimate heading flipped 180 deg", "alignment", _estimates(_shifted(psi_deg=180.0), 30), (PERCHED, LANDED)),
+    Row("magnet lets go after the catch", "completion", _detach, (LANDED,)),
 ]  # fmt: skip
 
 
