@@ -172,6 +172,29 @@ def test_jsonl_reader_is_tolerant(tmp_path, wrapped):
     assert np.allclose(got.small, s.small)
 
 
+def test_jsonl_reader_skips_hostile_lines(tmp_path):
+    """A crafted estimates file: lines nested past the parser's recursion, NaN and huge
+    numbers, wrong types in every slot. Each is skipped; the good lines still count."""
+    s = synthetic(n=30, seed=6)
+    write_run(tmp_path / "run", s)
+    path = tmp_path / "run" / "estimates.jsonl"
+    good = path.read_text().rsplit("\n", 1)[0] + "\n"  # without the torn last line
+    pair = '{"tracks": {"large": {"raw": [LARGE, 0, 0, 0]}, "small": {"raw": [0, 0, 0, 0]}}, "truth": [0, 0, 0, 0]}'
+    hostile = [
+        "[" * 100_000 + "]" * 100_000,
+        '{"tracks": ' + "{" * 50_000 + "}" * 50_000 + "}",
+        pair.replace("LARGE", "NaN"),
+        pair.replace("LARGE", "1e400"),
+        '{"tracks": {"large": "raw", "small": 5}, "truth": {"x_cm": "a"}}',
+        '{"tracks": [1, 2], "truth": [0, 0, 0, 0]}',
+        '"just a string"',
+    ]
+    path.write_bytes((good + "\n".join(hostile) + "\n").encode() + b"\xff\xfe not UTF-8\n")
+    got = read_estimates_jsonl(path)
+    assert len(got) == 30
+    assert np.allclose(got.large, s.large) and np.isfinite(got.truth).all()
+
+
 def test_read_inputs_mixes_folders_and_csv(tmp_path):
     a, b = synthetic(n=50, seed=6), synthetic(n=70, seed=7)
     write_run(tmp_path / "logs" / "run-a", a)

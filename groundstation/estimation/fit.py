@@ -354,7 +354,7 @@ def _record_to_dict(rec: Any) -> Any:
 
 def _iter_jsonl(path: Path) -> Iterator[Any]:
     try:
-        handle = path.open(encoding="utf-8")
+        handle = path.open(encoding="utf-8", errors="replace")  # a bad byte spoils one line
     except OSError as exc:
         raise FitInputError(f"{path}: cannot read ({exc.strerror})") from None
     with handle:
@@ -364,8 +364,10 @@ def _iter_jsonl(path: Path) -> Iterator[Any]:
                 continue
             try:
                 yield json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a torn last line of a crashed run, or a foreign line: skip it
+            except (ValueError, RecursionError):
+                # A torn last line of a crashed run, a foreign line, or one nested past what
+                # the parser recurses into (a crafted file): skip it.
+                continue
 
 
 def read_estimates_jsonl(
