@@ -803,3 +803,20 @@ def test_a_search_that_starts_above_the_clearance_bound_moves_down_to_it():
     run_until(world, planner, in_phase(Phase.LANDING), max_s=10.0)
     last_sp = [c for c in world.commands if isinstance(c, records.PositionSetpoint)][-1]
     assert last_sp.z_m == pytest.approx(1.75)
+
+
+@pytest.mark.parametrize("phase", FLYING, ids=str)
+def test_an_operator_land_from_every_phase_ends_on_the_floor_or_perched(phase):
+    """What Ctrl+C and SIGTERM/SIGHUP/SIGQUIT ask of the planner, in every flying phase: the
+    drone lands where it is; during the push (magnet working) the catch may complete first,
+    and then it is perched with the motors off, never left pressed to the ceiling."""
+    world, planner = drive_to(phase)
+    planner.request_land("SIGTERM received: landing")
+    run_until(world, planner, lambda p, w: p.done, max_s=30.0)
+    assert isinstance(world.commands[-1], records.StopMotors)
+    if phase in (Phase.PERCH_EXECUTION, Phase.COMPLETION) and planner.outcome == "perched":
+        assert world.attached
+    else:
+        assert planner.outcome == "landed", (planner.outcome, planner.reason)
+        assert world.pos_m[2] == pytest.approx(0.0, abs=0.05) and not world.attached
+        assert Phase.LANDING.value in [c.phase for c in phase_changes(planner)]
