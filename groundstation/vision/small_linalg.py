@@ -11,19 +11,27 @@ from numba import njit
 
 
 @njit(cache=True, nogil=True)
+def _pivot_row(m: np.ndarray, c: int) -> int:  # pragma: no cover - compiled
+    """Row at or below ``c`` with the largest ``|m[r, c]|`` (partial pivoting); -1 if the
+    column is zero there (the matrix is singular)."""
+    piv = c
+    big = abs(m[c, c])
+    for r in range(c + 1, m.shape[0]):
+        if abs(m[r, c]) > big:
+            big = abs(m[r, c])
+            piv = r
+    return piv if big > 1e-300 else -1
+
+
+@njit(cache=True, nogil=True)
 def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """Gaussian elimination with partial pivoting of a small system (NaN if singular)."""
     n = a.shape[0]
     m = a.copy()
     x = b.copy()
     for c in range(n):
-        piv = c
-        big = abs(m[c, c])
-        for r in range(c + 1, n):
-            if abs(m[r, c]) > big:
-                big = abs(m[r, c])
-                piv = r
-        if not big > 1e-300:
+        piv = _pivot_row(m, c)
+        if piv < 0:
             return np.full(n, np.nan)
         if piv != c:
             for k in range(n):
@@ -69,13 +77,8 @@ def invert_small(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     m = a.copy()
     inv = np.eye(n)
     for c in range(n):
-        piv = c
-        big = abs(m[c, c])
-        for r in range(c + 1, n):
-            if abs(m[r, c]) > big:
-                big = abs(m[r, c])
-                piv = r
-        if not big > 1e-300:
+        piv = _pivot_row(m, c)
+        if piv < 0:
             return np.full((n, n), np.nan)
         if piv != c:
             for k in range(n):
