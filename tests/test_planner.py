@@ -394,19 +394,53 @@ def test_gates_act_on_the_low_passed_target_not_on_one_noisy_frame():
     assert align(0.0).phase is Phase.ALIGNMENT
 
 
-def test_push_waits_for_the_perch_gate_and_a_slow_drone():
+def test_off_the_perch_gate_at_the_push_distance_it_backs_off_centres_and_climbs_again():
+    """Where the push would start, off-centre: the gear backs off to ``ascend_backoff_gap_cm``
+    (closer in, the ceiling effect pulls a holding drone onto the bare ceiling), centres
+    there, then climbs again and pushes centred."""
     s = PlannerSettings()
     world, planner = drive_to(Phase.ASCEND)
     run_until(world, planner, lambda p, w: w.truth().z_cm < s.perch_start_distance_cm + 1)
     world.frozen = True
-    world.pos_m[0] += 0.02  # 2 cm: inside the near gate, outside the perch gate (1.5)
+    world.pos_m[0] += 0.02  # 2 cm: inside the near gate, outside the perch gate (1.0)
     world.pos_m[2] = world.ceiling_m - 0.035 - 0.045  # 4.5 cm below
+    planner.drain_events()
+    ticks = [step(world, planner) for _ in range(40)]
+    assert planner.phase is Phase.ASCEND
+    zs = [t.command.z_m for t in ticks[1:]]
+    assert all(b <= a + 1e-12 for a, b in itertools.pairwise(zs))  # never up while off-centre
+    gap_z = world.ceiling_m - 0.035 - s.ascend_backoff_gap_cm / 100
+    assert zs[-1] == pytest.approx(gap_z, abs=2e-3)  # ... down to the gap, and held there
+    texts = [e.text for e in planner.drain_events() if isinstance(e, records.Event)]
+    assert any("back off to 8 cm" in t for t in texts), texts
+    world.frozen = False
+    run_until(world, planner, in_phase(Phase.PERCH_EXECUTION), max_s=3.0)
+    assert world.horizontal_miss_m() <= s.perch_gate_cm / 100
+    assert world.truth().z_cm <= s.perch_start_distance_cm
+
+
+def test_without_a_back_off_gap_an_off_centre_drone_holds_its_setpoint():
+    s = PlannerSettings(ascend_backoff_gap_cm=0.0)
+    world, planner = drive_to(Phase.ASCEND, ascend_backoff_gap_cm=0.0)
+    run_until(world, planner, lambda p, w: w.truth().z_cm < s.perch_start_distance_cm + 1)
+    world.frozen = True
+    world.pos_m[0] += 0.02
+    world.pos_m[2] = world.ceiling_m - 0.035 - 0.045
     ticks = [step(world, planner) for _ in range(20)]
     assert planner.phase is Phase.ASCEND
     assert {t.command.z_m for t in ticks[1:]} == {ticks[1].command.z_m}  # no more climbing
-    world.frozen = False
-    run_until(world, planner, in_phase(Phase.PERCH_EXECUTION), max_s=2.0)
-    assert world.horizontal_miss_m() <= s.perch_gate_cm / 100
+
+
+def test_a_re_alignment_close_under_the_surface_moves_down_to_the_back_off_gap():
+    s = PlannerSettings()
+    world, planner = drive_to(Phase.ASCEND)
+    run_until(world, planner, lambda p, w: w.truth().z_cm < s.perch_start_distance_cm + 1)
+    world.frozen = True  # held off-centre: alignment cannot finish
+    world.pos_m[0] += 0.04  # 4 cm: outside the near gate (2.5): re-align
+    ticks = [step(world, planner) for _ in range(40)]
+    assert planner.phase is Phase.ALIGNMENT
+    gap_z = world.ceiling_m - 0.035 - s.ascend_backoff_gap_cm / 100
+    assert ticks[-1].command.z_m == pytest.approx(gap_z, abs=2e-3)
 
 
 # ---- phases 6 and 7: push, completion, retries -------------------------------------------

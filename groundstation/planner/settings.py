@@ -164,6 +164,13 @@ class PlannerSettings(StrictModel):
         description="Position control never aims the gear closer than this to the "
         "surface; the push does the last centimetres.",
     )
+    ascend_backoff_gap_cm: float = Field(
+        8.0,
+        ge=0,
+        description="At perch_start_distance_cm but off the perch gate: back the gear off to "
+        "this far below the surface and centre there (closer in, the ceiling effect pulls the "
+        "drone up onto the bare ceiling). 0: hold where it is.",
+    )
 
     # ---- Phase 6: perch execution ---------------------------------------------------------
     perch_start_distance_cm: float = Field(
@@ -346,6 +353,13 @@ def consistency_problems(s: PlannerSettings) -> list[str]:
         problems.append(
             f"planner.ascend_setpoint_margin_cm = {s.ascend_setpoint_margin_cm} must be "
             f"below perch_start_distance_cm = {s.perch_start_distance_cm}"
+        )
+    if s.ascend_backoff_gap_cm > 0 and not _ordered(
+        s.perch_start_distance_cm, s.ascend_backoff_gap_cm
+    ):
+        problems.append(
+            f"planner.ascend_backoff_gap_cm = {s.ascend_backoff_gap_cm} must be above "
+            f"perch_start_distance_cm = {s.perch_start_distance_cm} (or 0: no back-off)"
         )
     if not _ordered(s.perch_contact_distance_cm, s.perch_start_distance_cm):
         problems.append(

@@ -1,5 +1,10 @@
 """Phases 4 and 5, alignment and ascend: move onto the target seen in W, then climb to it.
 
+Centring never happens just under the surface: there the ceiling effect pulls a holding drone
+up onto the bare ceiling (docs/simulator.md, "Fidelity"), so an ascent off the perch gate at the
+push distance, and a re-alignment close under the surface, back the gear off to
+``ascend_backoff_gap_cm`` first.
+
 The goal is the low-passed target position (``target.py``) plus a slow integral, the heading
 the target's; every horizontal gate measures from it. Both phases hold position when the
 target is lost and search again after ``lost_target_hold_s``; the ascent pushes instead when
@@ -18,7 +23,7 @@ from groundstation.planner.held import HeldFor
 from groundstation.planner.inputs import EstimateView
 from groundstation.planner.phases.base import PhaseBehaviour
 from groundstation.planner.transition import Transition
-from groundstation.vocabulary import Phase
+from groundstation.vocabulary import EventLevel, Phase
 
 
 def lost(f: Flight, where: str) -> Transition | None:
@@ -72,6 +77,8 @@ class Alignment(PhaseBehaviour):
         if d is None:
             return None
         track_target(f, d, e, dt_s)
+        if 0 < e.z_cm < s.ascend_backoff_gap_cm:  # re-aligning just under the surface
+            f.ramp.goal[2] = d.z_m + (e.z_cm - s.ascend_backoff_gap_cm) / 100.0  # move away
         _, h_cm = f.horizontal_error(d, e)
         in_gate = h_cm <= s.align_gate_cm and abs(e.psi_deg) <= s.align_gate_deg
         if self.state.in_gate.update(in_gate, f.now_s, s.align_hold_s):
@@ -85,6 +92,8 @@ class Alignment(PhaseBehaviour):
 class AscendState:
     #: The last sighting: gear-to-surface (cm), horizontal error (cm), drone z (m).
     seen: tuple[float, float, float] | None = None
+    #: Off the perch gate at the push distance: centring ``ascend_backoff_gap_cm`` down.
+    backing_off: bool = False
 
 
 class Ascend(PhaseBehaviour):
@@ -164,15 +173,30 @@ class Ascend(PhaseBehaviour):
                 f"{s.ascend_gate_deg} deg: re-align",
             )
         track_target(f, d, e, dt_s)
+        speed_mps = math.hypot(d.vx_mps, d.vy_mps)
+        centred = h_cm <= s.perch_gate_cm and speed_mps <= s.perch_max_horizontal_speed_mps
         if e.z_cm <= s.perch_start_distance_cm:
-            speed_mps = math.hypot(d.vx_mps, d.vy_mps)
-            if h_cm <= s.perch_gate_cm and speed_mps <= s.perch_max_horizontal_speed_mps:
+            if centred:
                 return Transition(
                     Phase.PERCH_EXECUTION,
                     f"gear {e.z_cm:.1f} cm below the surface, {h_cm:.1f} cm off: push",
                 )
-            f.ramp.goal[2] = sp[2]  # close enough: stop climbing, keep centring
-            return None
+            if s.ascend_backoff_gap_cm <= 0:
+                f.ramp.goal[2] = sp[2]  # close enough: stop climbing, keep centring
+                return None
+            if not self.state.backing_off:
+                self.state.backing_off = True
+                f.event(
+                    EventLevel.INFO,
+                    f"{h_cm:.1f} cm off at {e.z_cm:.1f} cm below the surface: back off to "
+                    f"{s.ascend_backoff_gap_cm:.0f} cm and centre there",
+                )
+        if self.state.backing_off:
+            if not centred:  # the ceiling effect is weak at the gap: hold there, centring
+                f.ramp.speed_z_mps = s.ascend_near_speed_mps
+                f.ramp.goal[2] = d.z_m + (e.z_cm - s.ascend_backoff_gap_cm) / 100.0
+                return None
+            self.state.backing_off = False  # centred: the climb goes on
         f.ramp.speed_z_mps = s.ascend_near_speed_mps if near else s.ascend_speed_mps
         cap_m = d.z_m + (e.z_cm - s.ascend_setpoint_margin_cm) / 100.0
         f.ramp.goal[2] = min(cap_m, d.z_m + s.ascend_max_lead_m)
