@@ -80,6 +80,58 @@ def matrix_to_rpy(rotation: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def quaternion_to_matrix(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    """Rotation matrix of a quaternion in (x, y, z, w) order, cflib's ``send_extpose`` and the
+    motioncapture library's; normalised first (NaN matrix for a zero or non-finite one)."""
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not (math.isfinite(n) and n > 1e-12):
+        return np.full((3, 3), np.nan)
+    x, y, z, w = qx / n, qy / n, qz / n, qw / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation matrix, w >= 0 (Shepperd: the largest of the four first,
+    so no division by a small number)."""
+    r = np.asarray(rotation, dtype=float)
+    trace = float(r[0, 0] + r[1, 1] + r[2, 2])
+    i = int(np.argmax([trace, r[0, 0], r[1, 1], r[2, 2]]))
+    if i == 0:
+        w = 0.5 * math.sqrt(max(0.0, 1.0 + trace))
+        x, y, z = ((r[2, 1] - r[1, 2]), (r[0, 2] - r[2, 0]), (r[1, 0] - r[0, 1]))
+        x, y, z = x / (4 * w), y / (4 * w), z / (4 * w)
+    elif i == 1:
+        x = 0.5 * math.sqrt(max(0.0, 1.0 + r[0, 0] - r[1, 1] - r[2, 2]))
+        w, y, z = (
+            (r[2, 1] - r[1, 2]) / (4 * x),
+            (r[0, 1] + r[1, 0]) / (4 * x),
+            (r[0, 2] + r[2, 0]) / (4 * x),
+        )
+    elif i == 2:
+        y = 0.5 * math.sqrt(max(0.0, 1.0 - r[0, 0] + r[1, 1] - r[2, 2]))
+        w, x, z = (
+            (r[0, 2] - r[2, 0]) / (4 * y),
+            (r[0, 1] + r[1, 0]) / (4 * y),
+            (r[1, 2] + r[2, 1]) / (4 * y),
+        )
+    else:
+        z = 0.5 * math.sqrt(max(0.0, 1.0 - r[0, 0] - r[1, 1] + r[2, 2]))
+        w, x, y = (
+            (r[1, 0] - r[0, 1]) / (4 * z),
+            (r[0, 2] + r[2, 0]) / (4 * z),
+            (r[1, 2] + r[2, 1]) / (4 * z),
+        )
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    return float(x), float(y), float(z), float(w)
+
+
 def rvec_to_matrix(rvec: np.ndarray) -> np.ndarray:
     """Rodrigues vector to rotation matrix (numpy only, so frames do not need OpenCV)."""
     v = np.asarray(rvec, dtype=float).reshape(3)

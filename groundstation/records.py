@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from groundstation.frames import PoseError
-from groundstation.vocabulary import EventLevel, Phase
+from groundstation.vocabulary import EventLevel, Phase, TruthSource
 
 
 @dataclass(frozen=True, slots=True)
@@ -263,7 +263,11 @@ class Event:
 
 @dataclass(frozen=True, slots=True)
 class SimTruth:
-    """Simulator ground truth (only in dry runs)."""
+    """Ground truth: the simulator's in a dry run, or a motion-capture system's (``source``).
+
+    The name stays for the logs already written; a motion-capture system cannot tell
+    ``attached`` or ``crashed``, so both are False in its records.
+    """
 
     coalesce: ClassVar[bool] = True
     time_s: float
@@ -276,3 +280,4 @@ class SimTruth:
     error: PoseError
     attached: bool
     crashed: bool
+    source: TruthSource = TruthSource.SIMULATOR

@@ -135,6 +135,13 @@ class EventLevel(enum.StrEnum):
     ERROR = "error"
 
 
+class TruthSource(enum.StrEnum):
+    """Where a ground-truth record comes from."""
+
+    SIMULATOR = "simulator"  # a dry run's world
+    MOCAP = "mocap"  # a motion-capture system (real, or simulated in a dry run)
+
+
 #: The ``logging`` level an event of each level is logged at.
 LOG_LEVEL: dict[EventLevel, int] = {
     EventLevel.INFO: logging.INFO,

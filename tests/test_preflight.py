@@ -207,3 +207,19 @@ def test_clipped_fraction_counts_blown_out_pixels() -> None:
     assert clipped_fraction(gray) == 0.0
     gray[:5] = 255
     assert clipped_fraction(gray) == pytest.approx(0.5)
+
+
+def test_simulated_motion_capture_feeds_the_drone_and_has_its_own_row() -> None:
+    rows = rows_by_name(check("mocap.system=sim"))
+    assert rows["motion capture"].status is CheckStatus.PASS, rows["motion capture"]
+    assert "drone body 'cf' in" in rows["motion capture"].value
+    # The bridge's poses are what the drone's estimator sees (sim.extpos_source = radio).
+    assert rows["positioning"].status is CheckStatus.PASS, rows["positioning"]
+    assert "external pose (motion capture)" in rows["positioning"].value
+
+
+def test_a_motion_capture_system_that_is_not_there_fails_its_row() -> None:
+    pytest.importorskip("motioncapture")
+    rows = rows_by_name(check("mocap.system=mock", "mocap.drone_body=nobody"))
+    assert rows["motion capture"].status is CheckStatus.FAIL, rows["motion capture"]
+    assert "mocap.drone_body" in rows["motion capture"].detail

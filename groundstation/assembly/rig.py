@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 
+from groundstation.assembly.mocap import build_mocap, sim_profile_for_mocap
 from groundstation.assembly.parts import (
     build_estimator,
     build_perception,
@@ -58,6 +59,7 @@ def build_rig(
     world: SimWorld | None = None
     source: FrameSource
     if simulate:
+        profile = sim_profile_for_mocap(profile)
         seed = profile.sim.seed if seed is None else seed
         clock = clock or _clock(profile, simulate=True)
         world, uri, owned = reach_world(uri or "sim://", profile, clock, seed)
@@ -84,6 +86,7 @@ def build_rig(
     if enabled:
         meta = {"uri": uri, "simulated": simulate, "seed": seed, "time_scale": clock.scale}
         writer = build_writer(profile, meta)
+    radio = build_radio(profile, uri, clock)
     return Rig(
         uri=uri,
         clock=clock,
@@ -91,10 +94,11 @@ def build_rig(
         perception=perception,
         estimator=build_estimator(profile),
         planner=build_planner(profile),
-        radio=build_radio(profile, uri, clock),
+        radio=radio,
         control_rate_hz=profile.planner.rate_hz,
         writer=writer,
         world=world,
+        mocap=build_mocap(profile, radio.extpos, clock, world, seed),
         seed=seed,
         profile=profile,
         on_close=on_close,

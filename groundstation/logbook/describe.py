@@ -9,6 +9,7 @@ import numpy as np
 from groundstation.logbook.layout import stream_file
 from groundstation.logbook.reader import RunInfo, RunLog
 from groundstation.logbook.series import estimate_series
+from groundstation.vocabulary import TruthSource
 
 
 def _fmt(value: object, unit: str = "", digits: int = 1) -> str:
@@ -145,9 +146,11 @@ def describe_run(run: RunLog, *, events: int = 20, profile_problem: str | None =
                 d = estimates.merged[both] - estimates.truth[both]
                 d[:, 3] = (d[:, 3] + 180.0) % 360.0 - 180.0
                 rms = np.sqrt(np.mean(d**2, axis=0))
+                source = next((t.source for t in run.records("truth")), None)
+                truth = "motion-capture truth" if source == TruthSource.MOCAP else "truth"
                 add(
-                    f"  merged vs truth RMS x {rms[0]:.2f} y {rms[1]:.2f} z {rms[2]:.2f} cm, "
-                    f"psi {rms[3]:.2f} deg"
+                    f"  merged vs {truth} RMS x {rms[0]:.2f} y {rms[1]:.2f} z {rms[2]:.2f} cm, "
+                    f"psi {rms[3]:.2f} deg ({int(both.sum())} frames)"
                 )
     notable = [e for e in run.records("events") if e.level in ("warning", "error")]
     if notable:

@@ -1,5 +1,6 @@
 """The tasks that feed the bus and the estimator: camera frames through vision and estimation,
-the drone's telemetry, and the simulator's truth in a dry run.
+the drone's telemetry, and the simulator's truth in a dry run (motion capture's, when the rig
+has it: ``Rig.mocap``).
 
 Stages are joined by latest-value slots, so a slow stage drops stale frames instead of queueing
 them. Every record keeps its frame's capture time; vision takes "up" from the drone's attitude
@@ -49,6 +50,8 @@ class Feeds:
             stats.frames_seen += frame.index - last_index
             last_index = frame.index
             roll, pitch = self.attitude.at(frame.capture_time_s)
+            if rig.mocap is not None:  # the truth at the capture, as motion capture saw it
+                frame = dataclasses.replace(frame, truth=rig.mocap.error_at(frame.capture_time_s))
             self.bus.publish(frame)  # the logbook records it (replay needs the very frames)
             detections = await asyncio.to_thread(rig.perception.process, frame, roll, pitch)
             if detections.roll_deg is None:  # logged so that replay levels with the same attitude

@@ -191,7 +191,11 @@ class Pipeline:
                     tg.create_task(self.feeds.telemetry(), name="telemetry"),
                     tg.create_task(self.feeds.vision(), name="vision"),
                 ]
-                if rig.world is not None:
+                if rig.mocap is not None:  # its truth is the log's, as on a real flight
+                    aux.append(
+                        tg.create_task(rig.mocap.run(self.bus.publish, self._events), name="mocap")
+                    )
+                elif rig.world is not None:
                     aux.append(tg.create_task(self.feeds.truth(rig.world), name="sim-truth"))
                 if rig.writer is not None and log_subscription is not None:
                     aux.append(tg.create_task(rig.writer.run(log_subscription), name="logbook"))

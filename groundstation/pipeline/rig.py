@@ -14,6 +14,7 @@ from typing import Any, Protocol
 from groundstation.clock import Clock
 from groundstation.estimation.estimator import Estimator
 from groundstation.logbook.writer import RunWriter
+from groundstation.mocap.bridge import MocapBridge
 from groundstation.planner import Planner
 from groundstation.radio.radio import Radio
 from groundstation.records import SimTruth
@@ -56,6 +57,8 @@ class Rig:
     writer: RunWriter | None = None
     #: The simulated world of a dry run (None on a real drone).
     world: SimulatedWorld | None = None
+    #: Motion capture: the drone's pose to its estimator, and ground truth (None: no mocap).
+    mocap: MocapBridge | None = None
     #: The seed of a dry run's world (None on a real drone).
     seed: int | None = None
     #: The profile the rig was built from, for the operator surfaces (dashboard, api) only; the

@@ -13,11 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from groundstation.assembly import build_perception, build_radio, build_sim_camera
+from groundstation.assembly.mocap import build_mocap, sim_profile_for_mocap
 from groundstation.assembly.simulation import forget_world, is_sim_uri, reach_world
 from groundstation.clock import Clock, MonotonicClock, ScaledClock
 from groundstation.errors import GroundStationError
 from groundstation.preflight.camera import CAMERA_ROWS, camera_rows
 from groundstation.preflight.drone import DRONE_ROWS, drone_rows, radio_row
+from groundstation.preflight.mocap import beside_mocap
 from groundstation.preflight.report import CheckRow, PreflightReport
 from groundstation.profile import PROFILES_DIR, Profile, ProfileError, load_with_overrides
 from groundstation.sim.world import SimWorld
@@ -69,7 +71,9 @@ async def run_preflight(
     owned = False
     try:
         no_world = ""
+        seed = None
         if simulate:
+            profile = sim_profile_for_mocap(profile)
             seed = profile.sim.seed if options.seed is None else options.seed
             try:
                 world, uri, owned = reach_world(uri, profile, clock, seed)
@@ -106,20 +110,35 @@ async def run_preflight(
             marker_names=markers,
             unavailable=unavailable,
         )
+        mocap_row = None
         if radio_check.status is CheckStatus.FAIL:
             cam = await camera_task
             drone = [CheckRow.skipped(n, "no radio") for n in DRONE_ROWS]
+            if profile.mocap.system != "none":
+                mocap_row = CheckRow.skipped("motion capture", "no radio")
         else:
-            cam, drone = await asyncio.gather(
-                camera_task,
-                drone_rows(
-                    radio,
-                    link_window_s=options.link_window_s,
-                    drift_window_s=options.drift_window_s,
-                    row_timeout_s=options.row_timeout_s,
+            try:  # motion capture, when configured, feeds the drone while its rows measure
+                bridge = build_mocap(profile, radio.extpos, clock, world, seed)
+            except GroundStationError as exc:
+                bridge = None
+                mocap_row = CheckRow("motion capture", CheckStatus.FAIL, "cannot use", str(exc))
+            (cam, drone), measured = await beside_mocap(
+                bridge,
+                asyncio.gather(
+                    camera_task,
+                    drone_rows(
+                        radio,
+                        link_window_s=options.link_window_s,
+                        drift_window_s=options.drift_window_s,
+                        row_timeout_s=options.row_timeout_s,
+                    ),
                 ),
+                options.row_timeout_s,
             )
+            mocap_row = mocap_row or measured
         report.rows += [*cam, radio_check, *drone]
+        if mocap_row is not None:
+            report.rows.append(mocap_row)
     finally:
         if world is not None:
             world.stop()

@@ -15,6 +15,7 @@ from pydantic import Field
 from groundstation.dashboard.settings import DashboardSettings
 from groundstation.estimation.settings import EstimationSettings
 from groundstation.logbook.settings import LogbookSettings
+from groundstation.mocap.settings import MocapSettings
 from groundstation.planner.settings import PlannerSettings
 from groundstation.radio.settings import RadioSettings
 from groundstation.sim.settings import SimSettings
@@ -49,6 +50,7 @@ class Profile(StrictModel):
     sim: SimSettings = Field(default_factory=SimSettings)
     dashboard: DashboardSettings = Field(default_factory=DashboardSettings)
     logbook: LogbookSettings = Field(default_factory=LogbookSettings)
+    mocap: MocapSettings = Field(default_factory=MocapSettings)
 
     #: Folder of the file this profile came from; relative paths in it resolve against this.
     base_dir: Path = Field(PROFILES_DIR, exclude=True)

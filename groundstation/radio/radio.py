@@ -15,7 +15,9 @@ facade holding them:
 - ``radio.commander``: setpoints, high-level commands, stops, and the one mode that says
   whether the motors are driven (:mod:`~groundstation.radio.commander`,
   :mod:`~groundstation.radio.modes`);
-- ``radio.params``: parameter writes (:mod:`~groundstation.radio.params`).
+- ``radio.params``: parameter writes (:mod:`~groundstation.radio.params`);
+- ``radio.extpos``: external position and pose for the drone's estimator, e.g. from motion
+  capture (:mod:`~groundstation.radio.extpos`).
 
 The methods below are today's public surface, each a one-line delegation (docs/radio.md).
 """
@@ -37,6 +39,7 @@ from groundstation.radio.commander import Commander, ExitAction
 from groundstation.radio.connection import Connection
 from groundstation.radio.context import Publisher, RadioContext, RadioStats
 from groundstation.radio.errors import RadioError
+from groundstation.radio.extpos import ExternalPose
 from groundstation.radio.link_health import LinkStatus, LossReport
 from groundstation.radio.log_blocks import Telemetry
 from groundstation.radio.modes import CommanderMode
@@ -78,6 +81,7 @@ class Radio:
         self.params = Params(self._ctx, self.connection)
         self.commander = Commander(self._ctx, self.connection, self.telemetry, self.params)
         self.commander.on_exit = on_exit
+        self.extpos = ExternalPose(self._ctx, self.connection)
 
     # ---- identity and shared plumbing ---------------------------------------------------
 
