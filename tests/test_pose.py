@@ -285,3 +285,22 @@ def test_small_inverse_matches_numpy_and_refuses_a_singular_matrix():
     swap = np.array([[0.0, 2.0], [3.0, 0.0]])  # needs the pivot
     assert np.allclose(invert_small(swap), np.linalg.inv(swap))
     assert np.isnan(invert_small(np.ones((3, 3)))).all()
+
+
+def test_the_in_place_inverse_writes_the_inverse_and_reports_a_singular_matrix():
+    """``invert_into`` (the code reader's, allocating nothing) agrees with numpy, including
+    symmetric positive definite blocks whose first column is not led by its diagonal."""
+    from groundstation.vision.small_linalg import invert_into
+
+    rng = np.random.default_rng(6)
+    for n in (1, 4, 7):
+        a = rng.normal(size=(n, n))
+        a = a @ a.T + 0.05 * np.eye(n)
+        out = np.full((n, n), np.nan)
+        assert invert_into(a.copy(), out)
+        assert np.allclose(out, np.linalg.inv(a), rtol=1e-9, atol=1e-12)
+    spd = np.array([[1.0, 2.0], [2.0, 5.0]])  # pivots on the off-diagonal 2
+    out = np.empty((2, 2))
+    assert invert_into(spd.copy(), out)
+    assert np.allclose(out, np.linalg.inv(spd))
+    assert not invert_into(np.ones((3, 3)), np.empty((3, 3)))

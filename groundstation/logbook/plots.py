@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -103,8 +104,21 @@ def _spans(mask: np.ndarray, t: np.ndarray) -> list[tuple[float, float]]:
 
 
 def _shade(ax: Any, spans: list[tuple[float, float]], colour: str, label: str | None) -> None:
-    for k, (a, b) in enumerate(spans):
-        ax.axvspan(a, b, color=colour, alpha=0.45, lw=0, label=label if k == 0 else None)
+    """Full-height bands over ``spans``, as one collection (one ``axvspan`` per span cost
+    seconds on a run with hundreds of coasting spans)."""
+    if not spans:
+        return
+    bands = PolyCollection(
+        [[(a, 0.0), (a, 1.0), (b, 1.0), (b, 0.0)] for a, b in spans],
+        transform=ax.get_xaxis_transform(),
+        facecolors=colour,
+        alpha=0.45,
+        linewidths=0,
+        label=label,
+    )
+    ax.add_collection(bands, autolim=False)
+    ax.update_datalim([(spans[0][0], 0.0), (spans[-1][1], 0.0)], updatey=False)
+    ax.autoscale_view(scaley=False)
 
 
 def _marker_figure(data: _RunData, name: str, out: Path) -> Path:
@@ -191,9 +205,13 @@ def _stage_figure(data: _RunData, out: Path) -> Path:
         status = est.markers[name].status
         for code, label in ((2, "measured"), (1, "coasting"), (0, "lost")):
             mask = status == code if code else (status <= 0)
-            for a, b in _spans(mask, t):
-                ax_markers.barh(
-                    row, b - a, left=a, height=0.7, color=status_colours[code], label=label
+            spans = _spans(mask, t)
+            if spans:  # one collection per status, not one bar per span
+                ax_markers.broken_barh(
+                    [(a, b - a) for a, b in spans],
+                    (row - 0.35, 0.7),
+                    facecolors=status_colours[code],
+                    label=label,
                 )
     handles, labels = ax_markers.get_legend_handles_labels()
     unique = dict(zip(labels, handles))

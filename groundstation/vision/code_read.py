@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from groundstation.vision.small_linalg import homography_4pt
+from groundstation.vision.small_linalg import homography_4pt, invert_into
 
 #: Blur widths tried (px, Gaussian sigma of optics + pixel integration); the best fit wins.
 DEFAULT_SIGMAS_PX = (0.65, 0.85, 1.1)
@@ -82,31 +82,6 @@ def _phi(t: float, table: np.ndarray) -> float:  # pragma: no cover - compiled
         return 1.0
     f = s - i
     return float(table[i] * (1.0 - f) + table[i + 1] * f)
-
-
-@njit(cache=True, nogil=True)
-def _invert_into(a: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
-    """Gauss-Jordan inverse of a small symmetric positive definite matrix into ``out``
-    (no pivoting needed); False if it is singular. ``a`` is overwritten."""
-    k = a.shape[0]
-    for i in range(k):
-        for j in range(k):
-            out[i, j] = 1.0 if i == j else 0.0
-    for c in range(k):
-        d = a[c, c]
-        if not d > 0.0:
-            return False
-        for j in range(k):
-            a[c, j] /= d
-            out[c, j] /= d
-        for r in range(k):
-            if r != c:
-                f = a[r, c]
-                if f != 0.0:
-                    for j in range(k):
-                        a[r, j] -= f * a[c, j]
-                        out[r, j] -= f * out[c, j]
-    return True
 
 
 @njit(cache=True, nogil=True)
@@ -308,12 +283,12 @@ def _read(
         for r in range(k):
             for c in range(k):
                 sub[r, c] = gy[lo + r, lo + c]
-        if not _invert_into(sub, gy_inv):
+        if not invert_into(sub, gy_inv):
             continue
         for r in range(k):
             for c in range(k):
                 sub[r, c] = gx[lo + r, lo + c]
-        if not _invert_into(sub, gx_inv):
+        if not invert_into(sub, gx_inv):
             continue
         a00 = m * m
         a01 = 0.0

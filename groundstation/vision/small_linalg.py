@@ -70,29 +70,41 @@ def homography_4pt(src: np.ndarray, dst: np.ndarray) -> np.ndarray:  # pragma: n
 
 
 @njit(cache=True, nogil=True)
-def invert_small(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-    """Inverse of a small square matrix by Gauss-Jordan with partial pivoting (NaN if
-    singular)."""
+def invert_into(a: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """Inverse of a small square matrix into ``out`` by Gauss-Jordan with partial pivoting,
+    allocating nothing (the code reader inverts two blocks per candidate); False if it is
+    singular. ``a`` is overwritten."""
     n = a.shape[0]
-    m = a.copy()
-    inv = np.eye(n)
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
     for c in range(n):
-        piv = _pivot_row(m, c)
+        piv = _pivot_row(a, c)
         if piv < 0:
-            return np.full((n, n), np.nan)
+            return False
         if piv != c:
             for k in range(n):
-                m[c, k], m[piv, k] = m[piv, k], m[c, k]
-                inv[c, k], inv[piv, k] = inv[piv, k], inv[c, k]
-        f = 1.0 / m[c, c]
+                a[c, k], a[piv, k] = a[piv, k], a[c, k]
+                out[c, k], out[piv, k] = out[piv, k], out[c, k]
+        f = 1.0 / a[c, c]
         for k in range(n):
-            m[c, k] *= f
-            inv[c, k] *= f
+            a[c, k] *= f
+            out[c, k] *= f
         for r in range(n):
             if r != c:
-                g = m[r, c]
+                g = a[r, c]
                 if g != 0.0:
                     for k in range(n):
-                        m[r, k] -= g * m[c, k]
-                        inv[r, k] -= g * inv[c, k]
-    return inv
+                        a[r, k] -= g * a[c, k]
+                        out[r, k] -= g * out[c, k]
+    return True
+
+
+@njit(cache=True, nogil=True)
+def invert_small(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Inverse of a small square matrix (NaN if singular); ``a`` is left as it is."""
+    n = a.shape[0]
+    out = np.empty((n, n))
+    if not invert_into(a.copy(), out):
+        return np.full((n, n), np.nan)
+    return out
