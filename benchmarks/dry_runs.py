@@ -9,14 +9,21 @@ by default), each on a ``ScaledClock`` (``--time-scale``); the table reports the
 speed-up actually achieved, and how many runs were flagged because the simulator fell behind
 its clock (a loaded machine), which are not counted as planner failures.
 
+``--engine pool`` flies the very same plan (runs, seeds, profiles) in the process pool this
+benchmark used before the engine (``ProcessPoolExecutor`` on forkserver, runs one after another
+in each worker process, no per-run fork), and ``--engine both`` runs the engine and then the pool
+in one invocation and prints the two side by side (issue 15's "no slower than the pool").
+
     python benchmarks/dry_runs.py --runs 200 --conditions nominal --json out.json
     python benchmarks/dry_runs.py --runs 50 --conditions hard
+    python benchmarks/dry_runs.py --runs 200 --engine both
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import sys
 import tempfile
@@ -26,9 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.campaign.engine import run_campaign
-from groundstation.campaign.plan import plan_campaign
+from groundstation.campaign.plan import CampaignPlan, plan_campaign
 from groundstation.campaign.spec import load_spec, spec_from_dict
 from groundstation.campaign.status import RunStatus
+from groundstation.campaign.table import finish_row
 from groundstation.vocabulary import Outcome
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -46,6 +54,41 @@ def campaign_spec(conditions: str, runs: int, time_scale: float, first_seed: int
     if loss_mode:
         data["fixed"]["sim.radio_loss_mode"] = loss_mode
     return spec_from_dict(data, path)
+
+
+def _pool_run(task: dict) -> dict:
+    """One run in a pool worker process, as the old benchmark flew it (one thread for OpenCV)."""
+    import cv2
+
+    from groundstation.campaign.execute import execute_run
+
+    cv2.setNumThreads(1)
+    return execute_run(task)
+
+
+def run_pool(plan: CampaignPlan, workers: int) -> list[dict]:
+    """Every run of ``plan`` in the old process pool; rows as the engine finishes them."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    by_key = {run.key: run for run in plan.runs}
+    rows = []
+    context = multiprocessing.get_context("forkserver")
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        futures = [pool.submit(_pool_run, run.task()) for run in plan.runs]
+        for fut in as_completed(futures):
+            raw = fut.result()
+            run = by_key[raw["key"]]
+            raw.pop("output_tail", None)
+            row = finish_row(
+                raw,
+                cell=run.cell,
+                conditions=run.conditions,
+                replay=run.replay,
+                time_scale=plan.spec.time_scale,
+            )
+            rows.append(row)
+            print(f"[{len(rows)}/{len(plan.runs)}] seed {row['seed']}: {row.get('outcome')}")
+    return rows
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -156,6 +199,23 @@ def print_table(s: dict) -> None:
         print(f"  not perched: seed {f['seed']}: {what} ({f['reason']}){flag}")
 
 
+def print_side_by_side(engine: dict, pool: dict) -> None:
+    """The two engines on the same plan: wall time, throughput, per-run cost."""
+
+    def per_run_s(s: dict) -> float:
+        return s["wall_s"] * s["workers"] / max(1, s["runs"])
+
+    print("\n  | engine | wall | simulated | throughput | wall x workers per run | perched |")
+    print("  |---|---|---|---|---|---|")
+    for name, s in (("process pool", pool), ("campaign engine (Dask)", engine)):
+        print(
+            f"  | {name} | {s['wall_s']:.0f} s | {s['simulated_s']:.0f} s | "
+            f"{s['speedup_vs_real_time']:.2f}x real time | {per_run_s(s):.1f} s | "
+            f"{100 * s['success_rate']:.1f} % |"
+        )
+    print(f"  engine / pool wall time: {engine['wall_s'] / pool['wall_s']:.3f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -170,32 +230,48 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--loss-mode", choices=["retry", "drop"], help="override the radio loss model")
     p.add_argument("--json", type=str, help="write the figures here")
     p.add_argument("--out", type=Path, help="keep the campaign table and report here")
+    p.add_argument(
+        "--engine",
+        choices=["campaign", "pool", "both"],
+        default="campaign",
+        help="the campaign engine, the old process pool, or both in turn on the same plan",
+    )
     args = p.parse_args(argv)
     sets = list(CONDITIONS) if args.conditions == "both" else [args.conditions]
-    report = {}
+    engines = ["campaign", "pool"] if args.engine == "both" else [args.engine]
+    report: dict[str, dict] = {}
     for conditions in sets:
         spec = campaign_spec(
             conditions, args.runs, args.time_scale, args.first_seed, args.loss_mode
         )
         plan = plan_campaign(spec)
-        with tempfile.TemporaryDirectory(prefix="dry-runs-") as tmp:
-            out = args.out / conditions if args.out else Path(tmp)
+        for engine in engines:
             t0 = time.monotonic()
-            result = run_campaign(plan, out, workers=args.workers)
-            wall_s = time.monotonic() - t0
-            if args.out:
-                from groundstation.campaign.report import write_report
+            if engine == "pool":
+                rows = run_pool(plan, args.workers)
+                wall_s = time.monotonic() - t0
+            else:
+                with tempfile.TemporaryDirectory(prefix="dry-runs-") as tmp:
+                    out = args.out / conditions if args.out else Path(tmp)
+                    rows = run_campaign(plan, out, workers=args.workers).rows
+                    wall_s = time.monotonic() - t0
+                    if args.out:
+                        from groundstation.campaign.report import write_report
 
-                write_report(plan, result.rows, out)
-        s = summarise(
-            sorted(result.rows, key=lambda r: r["seed"]),
-            wall_s,
-            conditions,
-            args.workers,
-            args.time_scale,
-        )
-        print_table(s)
-        report[conditions] = s
+                        write_report(plan, rows, out)
+            s = summarise(
+                sorted(rows, key=lambda r: r["seed"]),
+                wall_s,
+                conditions,
+                args.workers,
+                args.time_scale,
+            )
+            s["engine"] = engine
+            print(f"\n  engine: {engine}")
+            print_table(s)
+            report[conditions if len(engines) == 1 else f"{conditions}/{engine}"] = s
+        if len(engines) == 2:
+            print_side_by_side(report[f"{conditions}/campaign"], report[f"{conditions}/pool"])
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(report, fh, indent=2)
