@@ -78,7 +78,6 @@ def run_pool(plan: CampaignPlan, workers: int) -> list[dict]:
         for fut in as_completed(futures):
             raw = fut.result()
             run = by_key[raw["key"]]
-            raw.pop("output_tail", None)
             row = finish_row(
                 raw,
                 cell=run.cell,
