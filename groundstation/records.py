@@ -70,6 +70,39 @@ class MarkerMeasurement:
 
 
 @dataclass(frozen=True, slots=True)
+class CornerTrack:
+    """One marker vision follows from frame to frame: where its corners were last seen."""
+
+    marker: str
+    corners_px: np.ndarray  # (4, 2), OpenCV corner order
+    velocity_px: np.ndarray | None = None  # (4, 2) corner motion per frame, if seen twice running
+    missed: int = 0  # frames since it was last seen
+
+
+@dataclass(frozen=True, slots=True)
+class PredictedQuad:
+    """Where a marker not seen in a frame must be, from the other marker's pose in it."""
+
+    marker: str
+    corners_px: np.ndarray  # (4, 2)
+
+
+@dataclass(frozen=True, slots=True)
+class VisionState:
+    """Everything vision carries from one frame to the next, as it was after one frame.
+
+    WHY it is a record: a log that leaves out frames with a marker (``logbook.
+    keep_detected_frames_every``) writes this state with their detections, and replay restores
+    it in place of the missing image, so the next recorded frame replays bit for bit.
+    """
+
+    tracks: tuple[CornerTrack, ...] = ()
+    predicted: tuple[PredictedQuad, ...] = ()
+    search_credit_ms: float = 0.0  # the whole-frame search budget banked (token bucket)
+    read_sigma_px: dict[str, float] = field(default_factory=dict)  # last code-read blur widths
+
+
+@dataclass(frozen=True, slots=True)
 class FrameDetections:
     """Everything vision found in one frame (possibly nothing)."""
 
@@ -82,6 +115,8 @@ class FrameDetections:
     # The drone attitude that levelled this frame's errors; logged so replay reuses it exactly.
     roll_deg: float | None = None
     pitch_deg: float | None = None
+    #: Vision's state after this frame; logged only with a frame the log leaves out.
+    vision_state: VisionState | None = None
 
     def by_marker(self) -> dict[str, MarkerMeasurement]:
         return {m.marker: m for m in self.measurements}

@@ -30,6 +30,7 @@ from groundstation.logbook.writer import RunWriter
 from groundstation.profile import load_profile
 from groundstation.records import (
     AttitudeSetpoint,
+    CornerTrack,
     EstimateRecord,
     Event,
     Frame,
@@ -37,7 +38,9 @@ from groundstation.records import (
     Land,
     PlannerTick,
     PositionSetpoint,
+    PredictedQuad,
     StopMotors,
+    VisionState,
 )
 
 
@@ -63,6 +66,7 @@ def profile():
     p = load_profile()
     p.logbook.frame_queue_max_frames = 100_000  # a test writes far faster than a camera
     p.logbook.keep_empty_frames_every = 1  # round trips compare every frame
+    p.logbook.keep_detected_frames_every = 1
     return p
 
 
@@ -510,6 +514,42 @@ def test_frame_selector_keeps_frames_whose_detections_never_come():
     for i in range(4, 4 + FrameSelector.MAX_HELD + 2):
         out = sel.frame(_frame(i))
     assert [f.index for f in out] == [4 + 1]  # never more than MAX_HELD wait
+
+
+def _state(index: int) -> VisionState:
+    corners = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]) * 100 + index / 3
+    return VisionState(
+        tracks=(CornerTrack("large", corners, corners * 0.01, 0),),
+        predicted=(PredictedQuad("small", corners / 7),),
+        search_credit_ms=index / 7,
+        read_sigma_px={"small": 0.1 + index / 11},
+    )
+
+
+def test_vision_state_is_logged_only_where_a_measured_frame_is_not(tmp_path, profile):
+    """Frames with a marker thinned to one in 3: the left-out ones carry vision's state, bit
+    for bit; the kept ones and the empty ones carry none."""
+    profile.logbook.keep_detected_frames_every = 3
+    writer = RunWriter(tmp_path, profile_copy(profile), meta={}, record_frames=True, run_name="r")
+    writer.open()
+    for i in range(1, 13):
+        if i != 11:  # frame 11 never reaches the writer: its image is not in the log either
+            writer.write(_frame(i))
+        writer.write(dataclasses.replace(_dets(i, i <= 11), vision_state=_state(i)))
+    writer.close({})
+    run = open_run(writer.path)
+    assert [f.index for f in run.frames()] == [1, 4, 7, 10, 12]
+    logged = {d.frame_index: d.vision_state for d in run.records(FrameDetections)}
+    with_state = sorted(i for i, state in logged.items() if state is not None)
+    assert with_state == [2, 3, 5, 6, 8, 9, 11]
+    for i in with_state:
+        got, want = logged[i], _state(i)
+        assert got.search_credit_ms == want.search_credit_ms
+        assert got.read_sigma_px == want.read_sigma_px
+        assert np.array_equal(got.tracks[0].corners_px, want.tracks[0].corners_px)
+        assert np.array_equal(got.tracks[0].velocity_px, want.tracks[0].velocity_px)
+        assert np.array_equal(got.predicted[0].corners_px, want.predicted[0].corners_px)
+    assert run.summary["logbook"]["frames_skipped_detected"] == 6
 
 
 def test_writer_leaves_out_empty_frames_and_counts_them(tmp_path, profile):

@@ -33,6 +33,7 @@ def _write(directory: Path, name: str) -> Path:
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 100_000
     profile.logbook.keep_empty_frames_every = 1
+    profile.logbook.keep_detected_frames_every = 1
     writer = RunWriter(
         directory,
         profile_copy(profile),

@@ -3,6 +3,7 @@ same estimates with its own profile, and reports the differences with another pr
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import replace
@@ -130,12 +131,41 @@ def test_replay_with_its_own_profile_reproduces_the_estimates_exactly(recorded):
     assert [e.stage for e in estimates] == [e.stage for e in recorded_est]
 
 
-def test_a_frame_the_logger_dropped_is_stood_in_and_the_rest_stays_close(tmp_path):
-    """Vision tracks corners from frame to frame, so after a frame missing from the log the
-    replay is no longer bit-exact; the filters stay in step and the report says so."""
-    run = open_run(_record(tmp_path, NOT_RECORDED, keep_empty=1))
+def test_a_frame_the_logger_never_got_is_restored_and_the_replay_stays_exact(tmp_path):
+    """The writer logs vision's state with a measured frame whose image is not in the log;
+    replay stands in the recorded detections there and carries on from that state."""
+    path = _record(tmp_path, NOT_RECORDED, keep_empty=1)
+    run = open_run(path)
+    with_state = [d.frame_index for d in run.records("detections") if d.vision_state is not None]
+    assert with_state == [NOT_RECORDED]  # written only where the image is missing
+    _, _, report = replay(run)
+    assert report.frames_stood_in == 1 and report.frames_restored == 1
+    assert report.frames_blank == 0
+    assert report.identical, report.format()
+    assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
+    assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
+
+
+def _strip_vision_state(path: Path) -> None:
+    """The run as an older writer wrote it: no vision state in its detections."""
+    lines = (path / "detections.jsonl").read_text().splitlines()
+    out = []
+    for line in lines:
+        record = json.loads(line)
+        record.pop("vision_state", None)
+        out.append(json.dumps(record))
+    (path / "detections.jsonl").write_text("\n".join(out) + "\n")
+
+
+def test_a_missing_frame_without_vision_state_is_stood_in_and_the_rest_stays_close(tmp_path):
+    """Vision tracks corners from frame to frame, so after a frame missing from a log that
+    has no vision state the replay is no longer bit-exact; the filters stay in step and the
+    report says so."""
+    path = _record(tmp_path, NOT_RECORDED, keep_empty=1)
+    _strip_vision_state(path)
+    run = open_run(path)
     _, estimates, report = replay(run)
-    assert report.frames_stood_in == 1 and report.frames_blank == 0
+    assert report.frames_stood_in == 1 and report.frames_restored == 0
     assert not report.identical  # a missing frame fails --check
     assert report.frames_replayed == N_FRAMES - len(SKIPPED_LIVE) - 1
     assert report.frames_compared == N_FRAMES - len(SKIPPED_LIVE)
@@ -210,12 +240,23 @@ def test_empty_frames_left_out_are_counted_and_the_run_replays_exactly(tmp_path)
     assert report.frames_blank == len(empty) - 1
 
 
-def test_keeping_one_in_n_detected_frames_makes_check_fail(tmp_path, capsys):
+def test_keeping_one_in_n_detected_frames_still_replays_exactly(tmp_path, capsys):
     path = _record(tmp_path, None, keep_detected=3)
     run = open_run(path)
-    assert run.summary["logbook"]["frames_skipped_detected"] > 0
+    skipped = run.summary["logbook"]["frames_skipped_detected"]
+    assert skipped > 0
     _, _, report = replay(run)
-    assert report.frames_stood_in == run.summary["logbook"]["frames_skipped_detected"]
+    assert report.frames_stood_in == skipped and report.frames_restored == skipped
+    assert report.identical, report.format()
+    assert main(["replay", str(path), "--check"]) == 0
+    assert f"vision state restored at {skipped}" in capsys.readouterr().out
+
+
+def test_a_thinned_log_without_vision_state_makes_check_fail(tmp_path, capsys):
+    path = _record(tmp_path, None, keep_detected=3)
+    _strip_vision_state(path)
+    _, _, report = replay(open_run(path))
+    assert report.frames_stood_in > 0 and report.frames_restored == 0
     assert not report.identical
     assert main(["replay", str(path), "--check"]) == 1
     assert "frames missing: not exact" in capsys.readouterr().out

@@ -26,6 +26,7 @@ def _write(directory: Path, records, name: str, *, close: bool = True, simulated
     profile = load_profile()
     profile.logbook.frame_queue_max_frames = 100_000
     profile.logbook.keep_empty_frames_every = 1  # these tests count every frame
+    profile.logbook.keep_detected_frames_every = 1
     writer = RunWriter(
         directory,
         profile_copy(profile),

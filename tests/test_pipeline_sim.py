@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import asyncio
 import signal
+import threading
+import time
 
 import pytest
 from sim_kit import HOVERING_UNDER_TARGET, motors_off, motors_stop
 
-from groundstation.assembly import build_pipeline
+from groundstation.assembly import build_pipeline, replay
+from groundstation.logbook.reader import open_run
 from groundstation.pipeline import Pipeline, PipelineError
 from groundstation.profile import apply_overrides, load_profile
 from groundstation.records import Event, PhaseChange
@@ -63,8 +66,9 @@ async def _fly(
     return summary, phases, events
 
 
-async def test_whole_perch_ends_perched_withmotors_off():
-    pipeline = build_pipeline(_profile(), simulate=True, seed=11)
+async def test_whole_perch_ends_perched_withmotors_off(tmp_path):
+    logging = {"logbook.enabled": True, "logbook.directory": str(tmp_path)}
+    pipeline = build_pipeline(_profile(**logging), simulate=True, seed=11)
     summary, phases, _ = await _fly(pipeline)
     assert summary.outcome == "perched", summary
     assert summary.exit_status == 0
@@ -78,6 +82,15 @@ async def test_whole_perch_ends_perched_withmotors_off():
     assert summary.frames_seen > 0 and summary.frames_processed > 0
     assert 45.0 <= summary.setpoint_rate_hz <= 55.0
     assert summary.attempts == 1 and summary.time_to_perch_s is not None
+    # The log keeps one in 8 frames with a marker, yet replays bit for bit.
+    (folder,) = tmp_path.iterdir()
+    run = open_run(folder)
+    assert run.summary["logbook"]["frames_skipped_detected"] > 0
+    _, _, report = await asyncio.to_thread(replay, run)
+    assert report.identical, report.format()
+    assert report.frames_restored >= run.summary["logbook"]["frames_skipped_detected"]
+    size_mb = sum(f.stat().st_size for f in folder.rglob("*") if f.is_file()) / 1e6
+    assert size_mb / summary.duration_s * 60.0 < 60.0  # MB per flight minute
 
 
 async def test_emergency_stop_mid_climb_stops_the_motors():
@@ -220,3 +233,39 @@ async def test_an_interrupt_while_connecting_ends_the_run_at_once_without_take_o
     assert summary.process_exit_status == 128 + signal.SIGTERM
     assert summary.phases == [] and pipeline.world.drone.body.z < 0.05
     assert motors_off(pipeline.world) and not pipeline.radio.connected
+
+
+async def test_an_interrupt_while_vision_compiles_ends_the_run_at_once(tmp_path):
+    """On a fresh install the vision warm-up (numba's compile) takes minutes; it ran on the
+    event loop, so a signal waited until it ended. Now it runs on a thread and the run ends."""
+    logging = {"logbook.enabled": True, "logbook.directory": str(tmp_path)}
+    pipeline = build_pipeline(_profile(**logging), simulate=True, seed=21)
+    started = threading.Event()
+
+    def slow_compile() -> None:
+        started.set()
+        time.sleep(60.0)
+
+    pipeline.rig.perception.warm_up = slow_compile  # type: ignore[method-assign]
+    task = asyncio.create_task(pipeline.run(autostart=True))
+    async with asyncio.timeout(10):
+        while not started.is_set():
+            await asyncio.sleep(0.01)
+    pipeline.interrupt("SIGTERM received", signal.SIGTERM)
+    async with asyncio.timeout(5):  # wall: at once, not after the compile
+        summary = await task
+    assert summary.outcome == "never_flew" and summary.signal == "SIGTERM"
+    assert summary.phases == [] and not pipeline.radio.connected
+    (folder,) = tmp_path.iterdir()  # the log was opened first, and is complete
+    assert open_run(folder).summary["outcome"] == "never_flew"
+
+
+async def test_an_unusable_log_folder_fails_before_vision_compiles(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    logging = {"logbook.enabled": True, "logbook.directory": str(blocker / "logs")}
+    pipeline = build_pipeline(_profile(**logging), simulate=True, seed=22)
+    compiled = []
+    pipeline.rig.perception.warm_up = lambda: compiled.append(1)  # type: ignore[method-assign]
+    summary = await pipeline.run(autostart=True)
+    assert summary.outcome == "never_flew" and compiled == []

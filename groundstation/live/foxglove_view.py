@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import logging
 import time
@@ -38,7 +39,7 @@ from groundstation.logbook.export_mcap import (
     json_schema_for,
     topic_for,
 )
-from groundstation.records import Frame
+from groundstation.records import Frame, FrameDetections
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +147,8 @@ class LiveView:
         """Log one record on its topics (everything but the camera image)."""
         if type(record) is Frame:
             return
+        if type(record) is FrameDetections and record.vision_state is not None:
+            record = dataclasses.replace(record, vision_state=None)  # for replay, not viewers
         ns = time.time_ns()
         stamp = fx.time_msg(ns)
         data = encode(record)

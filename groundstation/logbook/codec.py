@@ -153,6 +153,7 @@ def loads(raw: str | bytes) -> Any:
 #: Array fields and the shape records.py documents for them (anything else is refused).
 ARRAY_SHAPES: dict[str, tuple[int, ...]] = {
     "corners_px": (4, 2),
+    "velocity_px": (4, 2),
     "rvec": (3,),
     "tvec_m": (3,),
     "covariance": (4, 4),

@@ -12,8 +12,10 @@ size: a frame without a measurement moves vision's state (tracks and their misse
 whatever it showed, so the replay stays exact, and the blank frame is checked to give no
 measurement either. A processed frame with a measurement missing from the recording (the
 logger dropped it, or ``keep_detected_frames_every`` > 1) is stood in for by its recorded
-detections so that the filters stay in step, and counted; vision tracks corners frame to
-frame, so from there on the replay is close, not bit-exact, and ``identical`` is false.
+detections so that the filters stay in step, and counted. The writer logs vision's state after
+such a frame (``FrameDetections.vision_state``: tracks, predictions, search budget), and replay
+restores it there, so the next recorded frame replays bit for bit and the replay stays exact;
+a log without that state (an older one) is close from there on, not bit-exact.
 A frame the log names (a frames.jsonl line) whose entry is refused (wrong shape, a file
 outside the run folder) or whose image is missing or unreadable is counted in
 ``frames_missing``, and the replay is then never ``identical``: only a replay of every
@@ -40,7 +42,7 @@ from groundstation.logbook.codec import encode
 from groundstation.logbook.reader import RunLog
 from groundstation.logbook.series import AXES, axis_differences, estimate_series
 from groundstation.logbook.writer import dump_line
-from groundstation.records import DroneState, EstimateRecord, Frame, FrameDetections
+from groundstation.records import DroneState, EstimateRecord, Frame, FrameDetections, VisionState
 
 __all__ = [
     "AxisStats",
@@ -72,6 +74,8 @@ class FrameStage(Protocol):
     def process(
         self, frame: Frame, roll_deg: float = 0.0, pitch_deg: float = 0.0
     ) -> FrameDetections: ...
+
+    def restore(self, state: VisionState) -> None: ...  # carry on from a left-out frame
 
 
 class EstimateStage(Protocol):
@@ -113,6 +117,8 @@ class ReplayReport:
     frames_replayed: int = 0
     frames_compared: int = 0
     frames_stood_in: int = 0  # processed live, not recorded: recorded detections reused
+    #: Of those, left out with vision's state logged: restored, so the replay stays exact.
+    frames_restored: int = 0
     frames_blank: int = 0  # left out (no measurement live): replayed as a blank frame
     blank_mismatches: int = 0  # blank frames that gave a measurement (should never happen)
     frames_not_in_log: int = 0  # replayed frames that have no recorded estimate
@@ -134,7 +140,7 @@ class ReplayReport:
         return (
             self.frames_compared > 0
             and self.frames_missing == 0
-            and self.frames_stood_in == 0
+            and self.frames_stood_in == self.frames_restored
             and self.blank_mismatches == 0
             and self.stage_agreement == 1.0
             and self.validity_mismatches == 0
@@ -150,6 +156,7 @@ class ReplayReport:
             "frames_replayed": self.frames_replayed,
             "frames_compared": self.frames_compared,
             "frames_stood_in": self.frames_stood_in,
+            "frames_restored": self.frames_restored,
             "frames_blank": self.frames_blank,
             "blank_mismatches": self.blank_mismatches,
             "frames_not_in_log": self.frames_not_in_log,
@@ -175,7 +182,16 @@ class ReplayReport:
             (
                 f"  frames replayed {self.frames_replayed}, compared {self.frames_compared}, "
                 f"stood in by recorded detections {self.frames_stood_in}"
-                + (" (frames missing: not exact)" if self.frames_stood_in else "")
+                + (
+                    f" (vision state restored at {self.frames_restored})"
+                    if self.frames_restored
+                    else ""
+                )
+                + (
+                    " (frames missing: not exact)"
+                    if self.frames_stood_in > self.frames_restored
+                    else ""
+                )
                 + f", left out without a marker (blank) {self.frames_blank}, "
                 f"not in log {self.frames_not_in_log}"
             ),
@@ -358,6 +374,9 @@ def replay_run(
         if rec.measurements:  # cannot be reproduced without its image
             step(rec)
             report.frames_stood_in += 1
+            if rec.vision_state is not None:  # ... but vision can carry on from it exactly
+                perception.restore(rec.vision_state)
+                report.frames_restored += 1
             return
         frame = Frame(blank, rec.capture_time_s, index, "blank", rec.truth)
         roll, pitch = attitude_at(index, rec.capture_time_s)

@@ -31,10 +31,11 @@ class LogbookSettings(StrictModel):
         "showed, so replay stands in a blank frame for the ones not kept.",
     )
     keep_detected_frames_every: int = Field(
-        1,
+        8,
         ge=1,
-        description="Keep one in N frames in which vision found a marker (1: all, needed for an "
-        "exact replay; > 1 makes the log smaller and `replay --check` fail).",
+        description="Keep one in N frames in which vision found a marker (1: all). Replay stays "
+        "exact: with each frame left out the log keeps vision's state after it, which replay "
+        "restores. 8 keeps 3.75 frames/s of a 30 Hz camera.",
     )
     png_compression_level: int = Field(
         1, ge=0, le=9, description="zlib level of recorded frames: 1 is fast, 9 is small."

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import dataclasses
 import json
 import logging
 import os
@@ -200,6 +201,8 @@ class RunWriter:
         )
         self._subscription: Subscription | None = None
         self._closed = False
+        #: Frames queued for the encoder whose detections have not been written yet.
+        self._queued_frames: set[int] = set()
 
     # ---- lifecycle ------------------------------------------------------------------------
 
@@ -262,6 +265,18 @@ class RunWriter:
             )
             self._sink.start()
         return path
+
+    def update_meta(self, **meta: Any) -> None:
+        """Add keys to meta.json (rewritten atomically: a reader sees the old or the new)."""
+        if self.path is None:
+            raise LogbookError("RunWriter.update_meta before open()")
+        self.meta.update(meta)
+        try:
+            _atomic_write_text(
+                self.path / layout.META_FILE, json.dumps(self.meta, indent=2, default=str) + "\n"
+            )
+        except OSError as exc:
+            self._error(f"meta.json: {exc}")
 
     def _copy_calibration(self, path: Path) -> str | None:
         source = self.profile.calibration_path
@@ -327,18 +342,36 @@ class RunWriter:
             if type(record) is Frame:
                 self._write_frame(record)
                 return
+            if type(record) is FrameDetections:
+                record = self._judge(record)
             stream = layout.STREAM_OF.get(type(record), layout.OTHER_STREAM)
             line = dump_line(encode(record))
             fh = self._streams.get(stream) or self._open_stream(stream)
             fh.write(line)
             self.counts[stream] += 1
-            if type(record) is FrameDetections:
-                for frame in self.selector.detections(record):
-                    self._offer_frame(frame)
-                if self._sink is not None and self.record_video:
-                    self._sink.offer(record)
         except (OSError, ValueError, TypeError) as exc:
             self._error(f"{type(record).__name__}: {exc}")
+
+    def _judge(self, detections: FrameDetections) -> FrameDetections:
+        """Write or leave out the frame ``detections`` belong to; the record to log for it.
+
+        Vision's state after the frame is logged only when the frame has a measurement and its
+        image is not in the log (left out by the selector, dropped on a full queue, or never
+        handed to the writer): replay restores it there instead of reproducing it, and stays
+        exact.
+        """
+        index = detections.frame_index
+        for frame in self.selector.detections(detections):
+            self._offer_frame(frame)
+        if self._sink is not None and self.record_video:
+            self._sink.offer(detections)
+        image_logged = index in self._queued_frames
+        self._queued_frames = {i for i in self._queued_frames if i > index}
+        if detections.vision_state is None:
+            return detections
+        if self.record_frames and detections.measurements and not image_logged:
+            return detections
+        return dataclasses.replace(detections, vision_state=None)
 
     def _write_frame(self, frame: Frame) -> None:
         self.frames_seen += 1
@@ -350,7 +383,11 @@ class RunWriter:
     def _offer_frame(self, frame: Frame) -> None:
         if not self.record_frames:
             return
-        if self._sink is not None and not self._sink.offer(frame):
+        if self._sink is None:
+            return
+        if self._sink.offer(frame):
+            self._queued_frames.add(frame.index)
+        else:
             self.frames_dropped += 1
 
     def _error(self, message: str) -> None:

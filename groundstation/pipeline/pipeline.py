@@ -13,9 +13,11 @@ defined safe action and a :class:`RunSummary`. A pipeline flies its rig once.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
+import threading
 from collections.abc import Coroutine
-from typing import Any
+from typing import Any, Protocol
 
 from groundstation.bus import TelemetryBus
 from groundstation.errors import GroundStationError
@@ -172,11 +174,14 @@ class Pipeline:
         rig = self.rig
         error: BaseException | None = None
         try:
-            rig.perception.warm_up()  # compile the vision hot loops before the link is up
+            if rig.writer is not None:  # first: an unusable log folder fails at once
+                rig.writer.open()
+            # Compile the vision hot loops before the link is up; an interrupt ends it at once.
+            await self.control.bring_up(_warm_up(rig.perception))
             self.journal.start_time_s = self.clock.now()
             log_subscription = None
             if rig.writer is not None:
-                rig.writer.open(clock_start_s=self.clock.now())
+                rig.writer.update_meta(clock_start_s=self.journal.start_time_s)
                 log_subscription = rig.writer.subscribe(self.bus)  # bounded by the profile
             if rig.world is not None:
                 rig.world.start()
@@ -224,3 +229,38 @@ class Pipeline:
         task = asyncio.get_running_loop().create_task(coro)
         self._background.add(task)
         task.add_done_callback(self._background.discard)
+
+
+class _WarmsUp(Protocol):
+    def warm_up(self) -> None: ...
+
+
+async def _warm_up(perception: _WarmsUp) -> None:
+    """``perception.warm_up()`` on a daemon thread, awaited.
+
+    WHY a thread: on a fresh install the numba compile takes minutes on a small laptop; on the
+    event loop it would hold Ctrl+C and SIGTERM until it ends. WHY a daemon thread: a run
+    cancelled meanwhile exits at once (nothing has flown), without joining the compile.
+    """
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[None] = loop.create_future()
+
+    def finish(exc: BaseException | None) -> None:
+        if done.cancelled():
+            return
+        if exc is None:
+            done.set_result(None)
+        else:
+            done.set_exception(exc)
+
+    def work() -> None:
+        failure: BaseException | None = None
+        try:
+            perception.warm_up()
+        except BaseException as exc:  # noqa: BLE001 - handed to the awaiting task
+            failure = exc
+        with contextlib.suppress(RuntimeError):  # the loop closed: the run ended meanwhile
+            loop.call_soon_threadsafe(finish, failure)
+
+    threading.Thread(target=work, name="vision-warm-up", daemon=True).start()
+    await done

@@ -292,6 +292,25 @@ class MarkerDetector:
         self._read_sigma_px.clear()
         self._search_credit_ms = self._credit_cap_ms
 
+    @property
+    def search_credit_ms(self) -> float:
+        """The whole-frame search budget banked for the next frames (ms, modelled)."""
+        return self._search_credit_ms
+
+    @property
+    def read_sigma_px(self) -> dict[str, float]:
+        """The blur width of each marker's last successful code read."""
+        return {name: float(sigma[0]) for name, sigma in self._read_sigma_px.items()}
+
+    def restore(self, search_credit_ms: float, read_sigma_px: Mapping[str, float]) -> None:
+        """Take up the state another run of this detector had after some frame (replay)."""
+        self._search_credit_ms = min(self._credit_cap_ms, float(search_credit_ms))
+        self._read_sigma_px = {
+            name: np.array([float(sigma)])
+            for name, sigma in read_sigma_px.items()
+            if name in self._index_of
+        }
+
     def search_cost_ms(self, gray: np.ndarray, level: int) -> float:
         """Modelled cost of a whole-frame pass (``search_cost_ms_per_mpx`` x megapixels).
 

@@ -239,6 +239,7 @@ class Perception:
         with self._lock:
             measurements, problems = self._process(gray, frame.capture_time_s, roll_deg, pitch_deg)
             self.last_problems = tuple(problems)
+            state = self._state()
         return records.FrameDetections(
             frame_index=frame.index,
             capture_time_s=frame.capture_time_s,
@@ -247,7 +248,49 @@ class Perception:
             truth=frame.truth,
             roll_deg=float(roll_deg),
             pitch_deg=float(pitch_deg),
+            vision_state=state,
         )
+
+    # ---- the state carried between frames ------------------------------------------------
+
+    def _state(self) -> records.VisionState:
+        return records.VisionState(
+            tracks=tuple(
+                records.CornerTrack(
+                    name,
+                    track.corners_px.copy(),
+                    None if track.velocity_px is None else track.velocity_px.copy(),
+                    track.missed,
+                )
+                for name, track in self._tracks.items()
+            ),
+            predicted=tuple(
+                records.PredictedQuad(name, quad.copy()) for name, quad in self._predicted.items()
+            ),
+            search_credit_ms=self.detector.search_credit_ms,
+            read_sigma_px=self.detector.read_sigma_px,
+        )
+
+    def restore(self, state: records.VisionState) -> None:
+        """Carry on from ``state`` as if this stage had just processed the frame it came
+        from (replay, at a frame the log left out). Markers this target does not have are
+        ignored; the counters are kept."""
+        with self._lock:
+            self._tracks = {
+                t.marker: _Track(
+                    np.array(t.corners_px, float),
+                    None if t.velocity_px is None else np.array(t.velocity_px, float),
+                    int(t.missed),
+                )
+                for t in state.tracks
+                if t.marker in self._markers
+            }
+            self._predicted = {
+                q.marker: np.array(q.corners_px, float)
+                for q in state.predicted
+                if q.marker in self._markers
+            }
+            self.detector.restore(state.search_credit_ms, state.read_sigma_px)
 
     def _process(
         self, gray: np.ndarray, capture_time_s: float, roll_deg: float, pitch_deg: float
