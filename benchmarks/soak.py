@@ -12,7 +12,11 @@ left flying, motors cut in the air by anything but an emergency stop or the firm
 after a link loss that could not be ridden out, a wrong outcome, a truncated log, or a hang
 (the run's time limit).
 
-    python benchmarks/soak.py --runs 1000 --workers 2 --time-scale 1.5 --json soak.json
+    python benchmarks/soak.py --runs 1000 --workers 2 --time-scale 1.5 --rows soak.jsonl
+
+``--rows`` appends each run's row as it ends and skips the seeds already in the file, so the
+1000 runs (about 3.7 hours on 2 cores) can be flown in several sittings or after a kill;
+``--report soak.jsonl`` prints the tables of what is there (each row names its commit).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -145,42 +150,41 @@ def unsafe_reason(row: dict[str, Any]) -> str:
     return str(row.get("unsafe") or "")
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--runs", type=int, default=100)
-    ap.add_argument("--first-seed", type=int, default=20000)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
-    ap.add_argument("--time-scale", type=float, default=1.5)
-    ap.add_argument("--time-limit-s", type=float, default=240.0, help="wall seconds per run")
-    ap.add_argument("--json", type=Path, help="write every row here")
-    args = ap.parse_args()
+def _commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(Path(__file__).resolve().parent), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+        dirty = subprocess.run(
+            ["git", "-C", str(Path(__file__).resolve().parent), "status", "--porcelain", "-uno"],
+            capture_output=True,
+            text=True,
+            check=False,
+        ).stdout.strip()
+        return out.stdout.strip() + ("+dirty" if dirty else "") if out.returncode == 0 else "?"
+    except OSError:
+        return "?"
 
-    logs = Path(tempfile.mkdtemp(prefix="soak-logs-"))
-    tasks = [
-        make_task(args.first_seed + i, args.time_scale, args.time_limit_s, logs)
-        for i in range(args.runs)
-    ]
+
+def read_rows(paths: list[Path]) -> list[dict[str, Any]]:
+    """Rows of earlier (or killed) soaks: one JSON object per line; a cut last line skipped."""
     rows: list[dict[str, Any]] = []
-    t0 = time.monotonic()
-    load_start = os.getloadavg()[0]
-    with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        futures = {pool.submit(run_isolated, t): t for t in tasks}
-        for n, fut in enumerate(as_completed(futures), start=1):
-            task = futures[fut]
-            row = fut.result()
-            row["faults"] = task["faults"]
-            row["unsafe"] = unsafe_reason(row)
-            row.pop("state_after", None)
-            row.pop("output_tail", None)
-            rows.append(row)
-            flag = f"UNSAFE: {row['unsafe']}" if row["unsafe"] else ""
-            print(
-                f"[{n:4d}/{args.runs}] seed {row.get('seed')} {row.get('outcome') or row.get('status')}"
-                f" {flag}  ({'; '.join(task['faults'])})",
-                file=sys.stderr,
-                flush=True,
-            )
-    wall_s = time.monotonic() - t0
+    for path in paths:
+        if not path.exists():
+            continue
+        for line in path.read_text().splitlines():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a soak killed mid-line
+    return rows
+
+
+def report(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Print the tables; returns the unsafe rows."""
     unsafe = [r for r in rows if r["unsafe"]]
     outcomes: dict[str, int] = {}
     for r in rows:
@@ -194,9 +198,11 @@ def main() -> int:
             cell[0] += 1
             cell[1] += int(r.get("outcome") == "perched")
             cell[2] += int(bool(r["unsafe"]))
-    print(f"\nfault soak: {len(rows)} runs, {args.workers} workers, clock x{args.time_scale:g}")
+    commits = sorted({str(r.get("commit", "?")) for r in rows})
+    seeds = sorted(int(r["seed"]) for r in rows if r.get("seed") is not None)
     print(
-        f"wall {wall_s:.0f} s, load 1-min at start {load_start:.2f}, at end {os.getloadavg()[0]:.2f}"
+        f"\n{len(rows)} runs, seeds {seeds[0] if seeds else '-'}-{seeds[-1] if seeds else '-'}, "
+        f"code {', '.join(commits)}"
     )
     print("\n| outcome | runs |\n|---|---|")
     for what, n in sorted(outcomes.items()):
@@ -207,8 +213,82 @@ def main() -> int:
     print(f"\n**unsafe runs: {len(unsafe)} of {len(rows)}**")
     for r in unsafe:
         print(f"- seed {r.get('seed')}: {r['unsafe']} ({'; '.join(r['faults'])})")
+    return unsafe
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--runs", type=int, default=100)
+    ap.add_argument("--first-seed", type=int, default=20000)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--time-scale", type=float, default=1.5)
+    ap.add_argument("--time-limit-s", type=float, default=240.0, help="wall seconds per run")
+    ap.add_argument("--json", type=Path, help="write every row here (a JSON list, at the end)")
+    ap.add_argument(
+        "--rows",
+        type=Path,
+        help="append each row here as it finishes (JSON lines); seeds already in it are not "
+        "flown again, so a soak split over several sittings (or killed) goes on where it was",
+    )
+    ap.add_argument(
+        "--report",
+        type=Path,
+        nargs="+",
+        help="fly nothing: print the tables of these --rows files together",
+    )
+    args = ap.parse_args()
+
+    if args.report:
+        return 1 if report(read_rows(args.report)) else 0
+    seeds = [args.first_seed + i for i in range(args.runs)]
+    earlier = read_rows([args.rows]) if args.rows else []
+    done = {int(r["seed"]) for r in earlier if r.get("seed") is not None}
+    todo = [seed for seed in seeds if seed not in done]
+    if done:
+        print(
+            f"{len(seeds) - len(todo)} of {len(seeds)} seeds already in {args.rows}",
+            file=sys.stderr,
+        )
+    commit = _commit()
+    logs = Path(tempfile.mkdtemp(prefix="soak-logs-"))
+    tasks = [make_task(seed, args.time_scale, args.time_limit_s, logs) for seed in todo]
+    rows: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    load_start = os.getloadavg()[0]
+    loads = [load_start]
+    with ThreadPoolExecutor(max_workers=args.workers) as pool:
+        futures = {pool.submit(run_isolated, t): t for t in tasks}
+        for n, fut in enumerate(as_completed(futures), start=1):
+            task = futures[fut]
+            row = fut.result()
+            row["faults"] = task["faults"]
+            row["unsafe"] = unsafe_reason(row)
+            row["commit"] = commit
+            row.pop("state_after", None)
+            row.pop("output_tail", None)
+            rows.append(row)
+            loads.append(os.getloadavg()[0])
+            if args.rows:
+                with open(args.rows, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row, default=str) + "\n")
+            flag = f"UNSAFE: {row['unsafe']}" if row["unsafe"] else ""
+            print(
+                f"[{n:4d}/{len(tasks)}] seed {row.get('seed')} {row.get('outcome') or row.get('status')}"
+                f" {flag}  ({'; '.join(task['faults'])})",
+                file=sys.stderr,
+                flush=True,
+            )
+    wall_s = time.monotonic() - t0
+    print(
+        f"\nfault soak: {len(rows)} runs flown now, {args.workers} workers, clock x{args.time_scale:g}"
+    )
+    print(
+        f"wall {wall_s:.0f} s, load 1-min at start {load_start:.2f}, "
+        f"min / max {min(loads):.2f} / {max(loads):.2f}, at end {os.getloadavg()[0]:.2f}"
+    )
+    unsafe = report(earlier + rows)
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=1, default=str) + "\n")
+        args.json.write_text(json.dumps(earlier + rows, indent=1, default=str) + "\n")
     return 1 if unsafe else 0
 
 

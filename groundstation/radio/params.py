@@ -118,5 +118,12 @@ class Params:
             if current is not None and int(float(current)) == 1:
                 return
             await self.set(HIGH_LEVEL_PARAM, 1)
-        except (TimeoutError, ParamError) as exc:
+        except TimeoutError:
+            self._ctx.event(
+                EventLevel.WARNING,
+                "could not enable the high-level commander: the parameter values (or the write) "
+                "did not arrive within radio.command_timeout_s = "
+                f"{self._ctx.settings.command_timeout_s:g} s",
+            )
+        except ParamError as exc:
             self._ctx.event(EventLevel.WARNING, f"could not enable the high-level commander: {exc}")
