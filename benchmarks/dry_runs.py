@@ -36,7 +36,6 @@ from groundstation.campaign.engine import run_campaign
 from groundstation.campaign.plan import CampaignPlan, plan_campaign
 from groundstation.campaign.spec import load_spec, spec_from_dict
 from groundstation.campaign.status import RunStatus
-from groundstation.campaign.table import finish_row
 from groundstation.vocabulary import Outcome
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -78,13 +77,7 @@ def run_pool(plan: CampaignPlan, workers: int) -> list[dict]:
         for fut in as_completed(futures):
             raw = fut.result()
             run = by_key[raw["key"]]
-            row = finish_row(
-                raw,
-                cell=run.cell,
-                conditions=run.conditions,
-                replay=run.replay,
-                time_scale=plan.spec.time_scale,
-            )
+            row = run.finish(raw, plan.spec.time_scale)
             rows.append(row)
             print(f"[{len(rows)}/{len(plan.runs)}] seed {row['seed']}: {row.get('outcome')}")
     return rows

@@ -567,3 +567,29 @@ def test_writer_leaves_out_empty_frames_and_counts_them(tmp_path, profile):
     lb = run.summary["logbook"]
     assert lb["frames_recorded"] == 9 and lb["frames_skipped_empty"] == 11
     assert lb["frames_dropped"] == 0
+
+
+@pytest.mark.parametrize("color", ["grey", "as_captured"])
+def test_a_colour_camera_is_stored_as_the_grey_image_vision_takes_unless_asked(
+    tmp_path, profile, color
+):
+    from groundstation.assembly import build_writer
+    from groundstation.vision.image import to_gray
+
+    profile.logbook.directory = tmp_path
+    profile.logbook.frame_color = color
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (48, 64, 3), dtype=np.uint8) for _ in range(3)]
+    writer = build_writer(profile, {"simulated": False})
+    writer.open()
+    for i, image in enumerate(images, start=1):
+        writer.write(Frame(image, 10.0 + i / 30, i, "usb"))
+        writer.write(_dets(i, True))
+    writer.close({})
+    run = open_run(writer.path)
+    assert run.meta["frame_color"] == color
+    stored = [f.image for f in run.frames()]
+    assert len(stored) == len(images)
+    for got, image in zip(stored, images, strict=True):
+        want = to_gray(image) if color == "grey" else image
+        assert got.shape == want.shape and np.array_equal(got, want)

@@ -12,6 +12,7 @@ from groundstation.planner import Planner
 from groundstation.profile import Profile
 from groundstation.radio.radio import Radio
 from groundstation.vision.calibration import CameraCalibration, load_calibration
+from groundstation.vision.image import to_gray
 from groundstation.vision.perception import Perception
 from groundstation.vision.target import NestedTarget
 
@@ -60,6 +61,8 @@ def build_writer(profile: Profile, meta: dict[str, Any]) -> RunWriter:
     return RunWriter(
         profile.logbook.directory,
         profile_copy(profile),
-        meta=meta,
+        meta={**meta, "frame_color": profile.logbook.frame_color},
         record_frames=profile.logbook.record_frames,
+        # Vision's own conversion: what replay feeds it is what it took live, bit for bit.
+        store_frame=to_gray if profile.logbook.frame_color == "grey" else None,
     )

@@ -23,7 +23,7 @@ from groundstation.campaign.plan import CampaignPlan, PlannedRun
 from groundstation.campaign.progress import Progress
 from groundstation.campaign.spec import CampaignSpecError
 from groundstation.campaign.status import RunStatus
-from groundstation.campaign.table import ResultsTable, finish_row
+from groundstation.campaign.table import ResultsTable
 from groundstation.vocabulary import Outcome
 
 TABLE = "results.csv"
@@ -133,13 +133,7 @@ def run_campaign(
                         run = by_key[fut.key]
                         raw = _result(fut, run)
                         _keep_output(raw, run, out)
-                        row = finish_row(
-                            raw,
-                            cell=run.cell,
-                            conditions=run.conditions,
-                            replay=run.replay,
-                            time_scale=plan.spec.time_scale,
-                        )
+                        row = run.finish(raw, plan.spec.time_scale)
                         table.append(row)
                         rows.append(row)
                         if show_progress:

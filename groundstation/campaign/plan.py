@@ -22,6 +22,7 @@ from typing import Any
 
 from groundstation.campaign.conditions import CONDITIONS, DECIMALS, resolve_conditions, stream
 from groundstation.campaign.spec import CampaignSpec, CampaignSpecError
+from groundstation.campaign.table import finish_row
 from groundstation.profile import (
     PROFILES_DIR,
     Profile,
@@ -57,6 +58,16 @@ class PlannedRun:
             "base_dir": self.base_dir,
             "time_limit_s": self.time_limit_s,
         }
+
+    def finish(self, raw: dict[str, Any], time_scale: float) -> dict[str, Any]:
+        """The table row of this run from what its worker returned (``table.finish_row``)."""
+        return finish_row(
+            raw,
+            cell=self.cell,
+            conditions=self.conditions,
+            replay=self.replay,
+            time_scale=time_scale,
+        )
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 
@@ -19,6 +20,12 @@ class LogbookSettings(StrictModel):
         True,
         description="Keep every camera frame losslessly (PNG) so `groundstation replay` "
         "reproduces the estimates exactly.",
+    )
+    frame_color: Literal["grey", "as_captured"] = Field(
+        "grey",
+        description="How frames are stored: `grey` is the grey image vision works on (replay "
+        "from it is exact; a colour camera's frames take a third of the space), `as_captured` "
+        "keeps the camera's colour.",
     )
     record_video: bool = Field(
         False, description="Also write preview.mp4: the camera video with the detections drawn."

@@ -25,6 +25,7 @@ import shutil
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from datetime import datetime
 from importlib import metadata
 from pathlib import Path
@@ -40,6 +41,8 @@ from groundstation.logbook.profile_copy import ProfileCopy
 from groundstation.records import Frame, FrameDetections
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from groundstation.bus import Subscription, TelemetryBus
 
 log = logging.getLogger(__name__)
@@ -178,6 +181,7 @@ class RunWriter:
         record_frames: bool,
         record_video: bool | None = None,
         run_name: str | None = None,
+        store_frame: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         self.directory = Path(directory)
         self.profile = profile
@@ -185,6 +189,8 @@ class RunWriter:
         self.record_frames = record_frames
         self.record_video = profile.logbook.record_video if record_video is None else record_video
         self.run_name = run_name
+        #: What a frame's image is stored as (vision's grey conversion; None: as captured).
+        self.store_frame = store_frame
         self.path: Path | None = None
         self.meta: dict[str, Any] = {}
         self.counts: Counter[str] = Counter()
@@ -262,6 +268,7 @@ class RunWriter:
                 png_level=settings.png_compression_level,
                 max_frames=settings.frame_queue_max_frames,
                 video_fps=self.profile.frame_rate_hz,
+                store_frame=self.store_frame,
             )
             self._sink.start()
         return path
@@ -489,8 +496,10 @@ class _FrameSink:
         png_level: int,
         max_frames: int,
         video_fps: float,
+        store_frame: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         self.path = path
+        self.store_frame = store_frame
         self.record_frames = record_frames
         self.record_video = record_video
         self.png_level = png_level
@@ -562,6 +571,11 @@ class _FrameSink:
     def _save(self, frame: Frame) -> None:
         cv2 = self._cv2
         image = frame.image
+        if self.store_frame is not None:
+            try:
+                image = self.store_frame(image)
+            except Exception:  # noqa: BLE001 - a frame vision cannot take either: keep it as it is
+                image = frame.image
         if image.dtype.kind == "u" and image.itemsize <= 2 and image.ndim in (2, 3):
             rel = layout.frame_file(frame.index, ".png")
             ok, buf = cv2.imencode(
