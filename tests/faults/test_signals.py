@@ -8,6 +8,7 @@ the drone's end state, and a complete flight log (summary.json written by the lo
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import queue
@@ -19,6 +20,8 @@ import time
 from pathlib import Path
 
 import pytest
+
+from groundstation.vocabulary import Phase
 
 pytestmark = pytest.mark.slow
 
@@ -154,3 +157,72 @@ def test_a_signal_while_connecting_ends_at_once_and_never_flew(tmp_path):
     summary = fly.summary()
     assert summary["outcome"] == "never_flew", summary
     assert summary["signal"] == "SIGTERM"
+
+
+#: Every flying phase of the paper's seven, each with one of the signals, delivered by the OS
+#: to this process while ``landing_on_signals`` routes them (the handlers ``fly`` installs).
+SIGNAL_IN_PHASE = [
+    (Phase.APPROACH, signal.SIGTERM),
+    (Phase.SEARCH, signal.SIGHUP),
+    (Phase.POSE_ESTIMATION, signal.SIGQUIT),
+    (Phase.ALIGNMENT, signal.SIGINT),
+    (Phase.ASCEND, signal.SIGTERM),
+    (Phase.PERCH_EXECUTION, signal.SIGHUP),
+    (Phase.COMPLETION, signal.SIGQUIT),
+]
+
+
+@pytest.mark.parametrize(
+    ("phase", "sig"), SIGNAL_IN_PHASE, ids=lambda v: str(getattr(v, "name", v))
+)
+async def test_a_signal_in_each_flying_phase_ends_in_a_defined_state(phase, sig):
+    """A signal in any phase lands (or, once the gear has caught, ends perched with the motors
+    off): never left flying, never motors cut in the air, the summary names the signal."""
+    from sim_kit import HOVERING_UNDER_TARGET, motors_off
+
+    from groundstation.assembly import build_pipeline
+    from groundstation.pipeline.signals import landing_on_signals
+    from groundstation.profile import apply_overrides, load_profile
+    from groundstation.records import PhaseChange
+
+    overrides = {**HOVERING_UNDER_TARGET, "sim.time_scale": 1.5, "logbook.enabled": False}
+    if phase == Phase.APPROACH:
+        overrides["planner.approach_position_m"] = [0.0, 0.0, 1.0]
+    pipeline = build_pipeline(
+        apply_overrides(load_profile(), overrides),
+        simulate=True,
+        seed=60 + SIGNAL_IN_PHASE.index((phase, sig)),
+    )
+    phases: list[str] = []
+    sent = asyncio.Event()
+    sub = pipeline.bus.subscribe(PhaseChange)
+
+    async def watch() -> None:
+        async for rec in sub:
+            phases.append(rec.phase)
+            if rec.phase == phase and not sent.is_set():
+                sent.set()
+                os.kill(os.getpid(), sig)
+
+    with landing_on_signals(pipeline.interrupt):
+        watcher = asyncio.create_task(watch())
+        try:
+            async with asyncio.timeout(PHASE_WALL_S + END_WALL_S):
+                summary = await pipeline.run(autostart=True)
+        finally:
+            watcher.cancel()
+            sub.close()
+    assert sent.is_set(), f"never reached {phase}: {phases}"
+    world = pipeline.world
+    assert summary.signal == sig.name and summary.interrupted, summary
+    assert summary.process_exit_status == (0 if summary.outcome == "perched" else 128 + sig)
+    if phase in (Phase.PERCH_EXECUTION, Phase.COMPLETION):  # the catch may complete first
+        assert summary.outcome in ("landed", "perched"), summary
+    else:
+        assert summary.outcome == "landed", summary
+    if summary.outcome == "perched":
+        assert world.attached
+    else:
+        assert phases[-2:] == ["landing", "landed"], phases
+        assert world.drone.body.z < 0.05
+    assert motors_off(world) and not world.crashed
