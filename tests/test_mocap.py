@@ -314,8 +314,12 @@ async def test_a_mocap_sourced_dry_run_perches_and_its_log_fits_weights(tmp_path
     assert summary.outcome == "perched", summary.reason
     bridge = pipeline.rig.mocap
     assert bridge is not None and bridge.stats.stale_spells == 0 and bridge.stats.frames > 200
-    assert bridge.stats.sent >= 0.95 * bridge.stats.frames  # 100 Hz system, 100 Hz to the drone
+    # 100 Hz system, 100 Hz to the drone (refused only while the link was not yet up).
+    assert bridge.stats.sent + bridge.stats.not_sent >= 0.95 * bridge.stats.frames
     run = RunLog(summary.log_dir)
+    said = [e.text for e in run.records("events")]
+    receives = said.index("motion capture: the drone receives its pose")
+    assert receives < said.index("armed")  # its estimator had a pose before take-off
     truths = list(run.records("truth"))
     assert truths and all(t.source is TruthSource.MOCAP for t in truths)
     estimates = list(run.records("estimates"))
@@ -326,3 +330,45 @@ async def test_a_mocap_sourced_dry_run_perches_and_its_log_fits_weights(tmp_path
     out = tmp_path / "fitted.toml"
     assert main(["fit-weights", str(tmp_path / "logs"), "--out", str(out)]) == 0
     assert "weights" in capsys.readouterr().out.lower()
+
+
+async def test_a_drone_the_system_does_not_see_never_takes_off(tmp_path):
+    """Before, the mocap stream began with the perch: a drone whose body the system does not
+    see took off on dead reckoning. Now no pose before arming means no take-off."""
+    from sim_kit import motors_off
+
+    from groundstation.assembly import build_pipeline
+    from groundstation.profile import apply_overrides, load_profile
+
+    class Blind:
+        """A system that runs but sees only another body (the drone's markers covered)."""
+
+        name = "blind test system"
+
+        async def frames(self):
+            t_s = 0.0
+            while True:
+                await asyncio.sleep(0.01)
+                t_s += 0.01
+                yield MocapFrame(t_s, {"wand": BodyPose((0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 1.0))})
+
+        async def aclose(self) -> None:
+            pass
+
+    overrides = {
+        "sim.start_flying": False,
+        "sim.start_position_m": [0.0, 0.0, 0.0],
+        "sim.time_scale": 1.5,
+        "mocap.system": "sim",
+        "mocap.arm_wait_s": 1.0,
+        "logbook.enabled": False,
+    }
+    pipeline = build_pipeline(apply_overrides(load_profile(), overrides), simulate=True, seed=32)
+    assert pipeline.rig.mocap is not None
+    pipeline.rig.mocap.source = Blind()
+    async with asyncio.timeout(60):
+        summary = await pipeline.run(autostart=True)
+    assert summary.outcome == "never_flew", summary
+    assert "never seen" in summary.reason and "mocap.arm_wait_s" in summary.reason
+    assert summary.phases == [] and pipeline.world.drone.body.z < 0.05
+    assert motors_off(pipeline.world)

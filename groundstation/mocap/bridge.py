@@ -33,7 +33,7 @@ from groundstation.frames import (
     true_error,
 )
 from groundstation.mocap.settings import MocapSettings
-from groundstation.mocap.source import BodyPose, MocapFrame, MocapSource
+from groundstation.mocap.source import BodyPose, MocapError, MocapFrame, MocapSource
 from groundstation.records import SimTruth
 from groundstation.vocabulary import EventLevel, TruthSource
 
@@ -90,6 +90,7 @@ class MocapBridge:
         self._last_seen_s: float | None = None
         self._stale = False
         self._started_s = clock.now()
+        self._streaming = asyncio.Event()  # set once a pose has reached the drone
 
     @property
     def has_truth(self) -> bool:
@@ -135,6 +136,21 @@ class MocapBridge:
             await frames.aclose()
             await self.source.aclose()
 
+    async def wait_streaming(self) -> None:
+        """Return once a pose of the drone has reached it (the radio took it); a
+        ``MocapError`` after ``mocap.arm_wait_s`` without one. Awaited before arming."""
+        wait_s = self.settings.arm_wait_s
+        try:
+            async with asyncio.timeout(wait_s / self.clock.scale):
+                await self._streaming.wait()
+        except TimeoutError:
+            seen = "never seen" if self._last_seen_s is None else "seen, but the radio took none"
+            raise MocapError(
+                f"motion capture ({self.source.name}): no pose of drone body "
+                f"{self.settings.drone_body!r} reached the drone within mocap.arm_wait_s = "
+                f"{wait_s:g} s ({seen}; {self.stats.frames} frames): no take-off"
+            ) from None
+
     def on_frame(self, frame: MocapFrame, publish: Callable[[Any], None], event: EventSink) -> None:
         s = self.settings
         self.stats.frames += 1
@@ -160,6 +176,7 @@ class MocapBridge:
             if self.sink.send(drone.position_m, quat):
                 self.stats.sent += 1
                 self._last_sent_s = frame.time_s
+                self._streaming.set()
             else:
                 self.stats.not_sent += 1
         if self.target is not None and frame.time_s - self._last_truth_s >= TRUTH_PERIOD_S - 1e-6:

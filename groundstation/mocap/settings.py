@@ -74,6 +74,13 @@ class MocapSettings(StrictModel):
     history_s: float = Field(
         3.0, gt=0, le=60, description="Poses kept to look up the truth at a frame's time."
     )
+    arm_wait_s: float = Field(
+        5.0,
+        gt=0,
+        le=60,
+        description="Before arming, wait at most this long for the first pose to reach the "
+        "drone (its estimator must have one before take-off); none by then: no take-off.",
+    )
     # ---- system = "sim" ------------------------------------------------------------------
     sim_rate_hz: float = Field(100.0, gt=0, le=1000, description="Simulated capture rate.")
     sim_latency_ms: float = Field(10.0, ge=0, le=500, description="Simulated capture delay.")

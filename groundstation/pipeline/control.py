@@ -87,6 +87,9 @@ class ControlLoop:
         self.events(EventLevel.INFO, f"connected to {self.rig.uri}")
 
     async def arm(self) -> None:
+        if self.rig.mocap is not None:  # the drone's estimator needs its pose before take-off
+            await self.rig.mocap.wait_streaming()
+            self.events(EventLevel.INFO, "motion capture: the drone receives its pose")
         await self.rig.radio.arm()
         self.desk.state = PipelineState.ARMED
         self.events(EventLevel.INFO, "armed")

@@ -185,22 +185,26 @@ class Pipeline:
                 log_subscription = rig.writer.subscribe(self.bus)  # bounded by the profile
             if rig.world is not None:
                 rig.world.start()
-            if autostart:
-                control = self.control
-                if await control.bring_up(control.connect()) and await control.bring_up(
-                    control.arm()
-                ):
-                    control.start_perch()
             async with asyncio.TaskGroup() as tg:
-                aux = [
-                    tg.create_task(self.feeds.telemetry(), name="telemetry"),
-                    tg.create_task(self.feeds.vision(), name="vision"),
-                ]
-                if rig.mocap is not None:  # its truth is the log's, as on a real flight
+                aux: list[asyncio.Task[Any]] = []
+                if rig.mocap is not None:
+                    # From before the connect: the drone has its pose before it arms (and a
+                    # system that is down ends the run before take-off). Its truth is the
+                    # log's, as on a real flight.
                     aux.append(
                         tg.create_task(rig.mocap.run(self.bus.publish, self._events), name="mocap")
                     )
-                elif rig.world is not None:
+                if autostart:
+                    control = self.control
+                    if await control.bring_up(control.connect()) and await control.bring_up(
+                        control.arm()
+                    ):
+                        control.start_perch()
+                aux += [
+                    tg.create_task(self.feeds.telemetry(), name="telemetry"),
+                    tg.create_task(self.feeds.vision(), name="vision"),
+                ]
+                if rig.mocap is None and rig.world is not None:
                     aux.append(tg.create_task(self.feeds.truth(rig.world), name="sim-truth"))
                 if rig.writer is not None and log_subscription is not None:
                     aux.append(tg.create_task(rig.writer.run(log_subscription), name="logbook"))
