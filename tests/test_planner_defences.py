@@ -499,18 +499,49 @@ def test_a_drone_held_by_the_magnet_through_the_land_time_is_perched() -> None:
     assert planner.reason.startswith("held at the ceiling")
 
 
+def _land_ends_in_the_air(world: World, planner: Planner, run_s: float) -> list[float]:
+    """Fly ``run_s`` and return the z of every Land whose trajectory ran out (the firmware
+    stops the motors there) without a newer Land having replaced it first. The planner may
+    stop the motors only on the floor."""
+    ends: list[tuple[float, float]] = []  # (end time, z at the end) of Lands not replaced
+    current_end_s: float | None = None
+    end_s = world.now_s + run_s
+    while world.now_s < end_s and not planner.done:
+        tick = step(world, planner)
+        if isinstance(tick.command, records.StopMotors):  # the planner's own cut: on the floor
+            assert world.pos_m[2] <= planner.settings.landed_height_m, planner.reason
+        if isinstance(tick.command, records.Land):
+            current_end_s = world.now_s + tick.command.duration_s
+        if current_end_s is not None and world.now_s >= current_end_s:
+            ends.append((current_end_s, float(world.pos_m[2])))
+            current_end_s = None
+    return [z for _, z in ends]
+
+
 def test_a_drone_pressed_on_the_ceiling_by_its_thrust_is_never_cut() -> None:
-    """At the ceiling through the land time with hover-level thrust: the magnet may not hold
-    (in the soak, motors off there was a 1.7 m fall); it gets Land after Land instead."""
+    """At the ceiling through a landing with hover-level thrust (a wound-up integrator): the
+    magnet may not hold. The firmware stops the motors when a Land's trajectory ends, so each
+    Land is replaced before it ends; before, the trajectory ran out and the drone fell 1.96 m
+    (soak seed 20010). The planner itself never commands a stop either."""
     world, planner = _stuck_at_the_ceiling(land_thrust=44000.0)
     planner.request_land()
-    end_s = world.now_s + 40.0
-    while world.now_s < end_s:
-        tick = step(world, planner)
-        assert not isinstance(tick.command, records.StopMotors), planner.reason
+    assert _land_ends_in_the_air(world, planner, 40.0) == []
     assert planner.phase is Phase.LANDING
     texts = [e.text for e in events(planner)]
-    assert any("still at the ceiling" in t and "landing again" in t for t in texts), texts
+    assert any(
+        "pressed against the ceiling as its Land ends" in t and "landing again" in t for t in texts
+    ), texts
+
+
+def test_a_land_slower_than_its_trajectory_is_replaced_before_it_runs_out() -> None:
+    """The drone descends at 40 % of its Land's speed: each trajectory would end ~1 m up,
+    where the firmware cuts the motors. Every one is replaced in time, and the last one ends
+    on the floor."""
+    world, planner = drive_to(Phase.SEARCH, _SlowLander(0.4))
+    planner.request_land()
+    ended_at_m = _land_ends_in_the_air(world, planner, 60.0)
+    assert all(z <= planner.settings.land_renew_height_m for z in ended_at_m), ended_at_m
+    assert planner.outcome == "landed", planner.reason
 
 
 def test_a_drone_resting_above_the_floor_is_landed_after_a_second_land() -> None:

@@ -298,6 +298,19 @@ class PlannerSettings(StrictModel):
         "descending through the floor height is not on the floor yet.",
     )
     landed_settle_s: float = Field(0.3, ge=0)
+    land_renew_lead_s: float = Field(
+        0.5,
+        gt=0,
+        le=5.0,
+        description="The firmware stops the motors when a Land's trajectory ends: this long "
+        "before it ends, a drone still in the air and not held gets a new Land from where it is.",
+    )
+    land_renew_height_m: float = Field(
+        0.3,
+        gt=0,
+        description="Touching down: within this of the floor as its Land ends, a drone is let "
+        "finish it (above it, a new Land; phases/landing.py).",
+    )
     land_timeout_margin_s: float = Field(
         3.0,
         ge=0,

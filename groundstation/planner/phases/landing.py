@@ -6,6 +6,13 @@ configured floor is not on it) and still (``landed_max_speed_mps`` vertically), 
 ``landed_settle_s``. The floor is the configured one unless the drone stood lower
 (``floor.py``).
 
+The firmware stops the motors when a Land's trajectory ends, wherever the drone is. So
+``land_renew_lead_s`` before it ends, a drone that is neither touching down (within
+``land_renew_height_m`` of the floor), nor held at the ceiling by the magnet (its controller
+asking for little thrust), nor resting on something after a second Land, gets a new Land from
+where it is: a drone pinned on the ceiling by a wound-up integrator, or descending slower than
+its Land, is never let fall when its trajectory runs out (in the soak, one fell 1.96 m).
+
 The Land duration, bounded by the room, plus ``land_timeout_margin_s`` is a deadline, and what
 happens at it depends on what the drone shows, because cutting the motors of a drone in the air
 is a fall:
@@ -50,6 +57,7 @@ class LandingState:
     still: HeldFor = field(default_factory=HeldFor)  # after the deadline, at any height
     lands: int = 1  # Land commands given in this landing
     land_z_m: float | None = None  # z when the last Land was given
+    land_end_s: float = math.inf  # when the last Land's trajectory ends (motors off there)
 
 
 class Landing(PhaseBehaviour):
@@ -76,6 +84,7 @@ class Landing(PhaseBehaviour):
         if not math.isfinite(duration_s):
             duration_s = s.land_min_duration_s
         self.state.deadline_s = f.now_s + duration_s + s.land_timeout_margin_s
+        self.state.land_end_s = f.now_s + duration_s
         self.state.land_z_m = d.z_m if d is not None else None
         self.state.still.reset()
         f.command = records.Land(height_m=floor_m, duration_s=duration_s)
@@ -91,11 +100,36 @@ class Landing(PhaseBehaviour):
         )
         if self.state.landed.update(down, f.now_s, s.landed_settle_s) and fresh is not None:
             return Transition(Phase.LANDED, f"on the floor (z {fresh.z_m:.2f} m): motors off")
+        if fresh is not None and f.now_s >= self.state.land_end_s - s.land_renew_lead_s:
+            self._before_the_end(f, fresh, still)
         if f.now_s < self.state.deadline_s:
             return None
         if fresh is None:
             return Transition(Phase.LANDED, "land time elapsed (no state): motors off")
         return self._after_deadline(f, fresh, still)
+
+    def _before_the_end(self, f: Flight, d: records.DroneState, still: bool) -> None:
+        """The Land's trajectory is about to end, and with it the motors: see the docstring."""
+        s = f.settings
+        st = self.state
+        if d.z_m - st.floor_m <= s.land_renew_height_m:
+            return  # touching down: the trajectory's end is the floor
+        if d.z_m >= s.ceiling_height_m - s.min_ceiling_clearance_m:
+            if still and self._held(f, d):
+                return  # the magnet carries it: motors off up there is a perch
+            self._again(f, d, "pressed against the ceiling as its Land ends", warn_ahead=True)
+            return
+        moved_m = abs(st.land_z_m - d.z_m) if st.land_z_m is not None else math.inf
+        if st.lands >= 2 and still and moved_m <= s.landed_height_m:
+            return  # rests on something: the deadline lands it there
+        self._again(f, d, "in the air as its Land ends", warn_ahead=True)
+
+    @staticmethod
+    def _held(f: Flight, d: records.DroneState) -> bool:
+        """The controller asks for little thrust: the magnet, not the rotors, holds it up."""
+        s = f.settings
+        hover = f.hover_thrust.measured_cmd(s) or float(s.perch_thrust)
+        return d.thrust_cmd is not None and d.thrust_cmd <= HELD_THRUST_FRACTION * hover
 
     def _after_deadline(self, f: Flight, d: records.DroneState, still: bool) -> Transition | None:
         """The deadline passed with a fresh state: see the module docstring."""
@@ -109,8 +143,7 @@ class Landing(PhaseBehaviour):
             # Up there and still under a descending Land: the magnet holds it, or thrust
             # (a wound-up integrator, the ceiling effect) presses it on. Only a controller
             # asking for little thrust shows the magnet carries the weight.
-            hover = f.hover_thrust.measured_cmd(s) or float(s.perch_thrust)
-            if d.thrust_cmd is not None and d.thrust_cmd <= HELD_THRUST_FRACTION * hover:
+            if self._held(f, d):
                 return Transition(
                     Phase.PERCHED,
                     f"held at the ceiling (z {d.z_m:.2f} m, thrust {d.thrust_cmd:.0f}) "
@@ -128,12 +161,15 @@ class Landing(PhaseBehaviour):
         self._again(f, d, "still")
         return None
 
-    def _again(self, f: Flight, d: records.DroneState, how: str) -> None:
-        """A new Land from where the drone is: the last one ended with it in the air."""
+    def _again(
+        self, f: Flight, d: records.DroneState, how: str, *, warn_ahead: bool = False
+    ) -> None:
+        """A new Land from where the drone is: the last one ends (or ended) with it in the air."""
         self.state.lands += 1
+        when = "" if warn_ahead else "land time elapsed "
         f.event(
             EventLevel.WARNING,
-            f"land time elapsed {how} at z {d.z_m:.2f} m: landing again (Land {self.state.lands})",
+            f"{when}{how} at z {d.z_m:.2f} m: landing again (Land {self.state.lands})",
             z_m=d.z_m,
             lands=self.state.lands,
         )
