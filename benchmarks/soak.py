@@ -256,28 +256,42 @@ def main() -> int:
     t0 = time.monotonic()
     load_start = os.getloadavg()[0]
     loads = [load_start]
-    with ThreadPoolExecutor(max_workers=args.workers) as pool:
-        futures = {pool.submit(run_isolated, t): t for t in tasks}
-        for n, fut in enumerate(as_completed(futures), start=1):
-            task = futures[fut]
-            row = fut.result()
-            row["faults"] = task["faults"]
-            row["unsafe"] = unsafe_reason(row)
-            row["commit"] = commit
-            row.pop("state_after", None)
-            row.pop("output_tail", None)
-            rows.append(row)
-            loads.append(os.getloadavg()[0])
-            if args.rows:
-                with open(args.rows, "a", encoding="utf-8") as fh:
-                    fh.write(json.dumps(row, default=str) + "\n")
-            flag = f"UNSAFE: {row['unsafe']}" if row["unsafe"] else ""
-            print(
-                f"[{n:4d}/{len(tasks)}] seed {row.get('seed')} {row.get('outcome') or row.get('status')}"
-                f" {flag}  ({'; '.join(task['faults'])})",
-                file=sys.stderr,
-                flush=True,
-            )
+    recorded: set[int] = set()
+
+    def record(fut: Any, task: dict[str, Any]) -> None:
+        row = fut.result()
+        row["faults"] = task["faults"]
+        row["unsafe"] = unsafe_reason(row)
+        row["commit"] = commit
+        row.pop("state_after", None)
+        row.pop("output_tail", None)
+        rows.append(row)
+        recorded.add(int(task["seed"]))
+        loads.append(os.getloadavg()[0])
+        if args.rows:
+            with open(args.rows, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps(row, default=str) + "\n")
+        flag = f"UNSAFE: {row['unsafe']}" if row["unsafe"] else ""
+        print(
+            f"[{len(rows):4d}/{len(tasks)}] seed {row.get('seed')} "
+            f"{row.get('outcome') or row.get('status')} {flag}  ({'; '.join(task['faults'])})",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    pool = ThreadPoolExecutor(max_workers=args.workers)
+    futures = {pool.submit(run_isolated, t): t for t in tasks}
+    try:
+        for fut in as_completed(futures):
+            record(fut, futures[fut])
+    except KeyboardInterrupt:  # Ctrl+C: no new runs; the ones in flight end and are kept
+        print("interrupted: finishing the runs in flight", file=sys.stderr, flush=True)
+        pool.shutdown(wait=True, cancel_futures=True)
+        for fut, task in futures.items():
+            if fut.done() and not fut.cancelled() and int(task["seed"]) not in recorded:
+                record(fut, task)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     wall_s = time.monotonic() - t0
     print(
         f"\nfault soak: {len(rows)} runs flown now, {args.workers} workers, clock x{args.time_scale:g}"
