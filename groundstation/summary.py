@@ -34,6 +34,9 @@ class RunSummary:
     signal: str | None = None  # the signal that did ("SIGTERM"), None for a call
     error: str | None = None  # an exception ended the run (after the safe exit)
     log_error: str | None = None  # the flight log could not be completed (the flight could)
+    #: False: the link was lost for good before the drone's end state could be seen (the
+    #: outcome says what the ground station did, not where the drone is).
+    end_observed: bool = True
 
     @property
     def exit_status(self) -> int:

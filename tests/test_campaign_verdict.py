@@ -57,6 +57,17 @@ def test_the_verdict_compares_the_truth_with_the_outcome(outcome, reason, world,
     assert bool(verdict) == bool(unsafe)
 
 
+def test_an_end_the_run_could_not_see_is_not_a_wrong_outcome_but_flying_still_is():
+    """The link lost for good with the gear at the surface: the run cannot know whether the
+    magnet held, says so (``end_observed`` false) and reports aborted; perched is no lie then.
+    What it can never claim is a drone left flying."""
+    lost = RunSummary(outcome=Outcome.ABORTED, reason="link lost: for good", end_observed=False)
+    assert safety_verdict(lost, _world(z=1.96, attached=True)) == ""
+    seen = RunSummary(outcome=Outcome.ABORTED, reason="link lost: for good")
+    assert safety_verdict(seen, _world(z=1.96, attached=True)) == "attached, reported aborted"
+    assert safety_verdict(lost, _world(z=1.0, thrust=40000)).startswith("left flying")
+
+
 def _run(tmp_path: Path, *, close: bool = True) -> Path:
     writer = RunWriter(
         tmp_path, profile_copy(load_profile()), meta={"simulated": True}, record_frames=False

@@ -165,7 +165,23 @@ async def test_lost_link_is_surfaced_and_the_firmware_watchdog_stops_the_motors(
     assert surfaced, [e.text for e in events]
     assert surfaced[0].time_s - lost_at["t"] <= 1.0
     assert summary.outcome in ("aborted", "crashed")
+    assert summary.end_observed is False
     assert await motors_stop(pipeline.world)
+
+
+async def test_a_link_lost_for_good_at_the_surface_says_the_end_was_not_seen():
+    """Lost during the ramp-down: the watchdog stops the motors with the gear on the surface,
+    so the drone ends perched if the magnet holds. The ground station cannot see which: it
+    says so (``end_observed`` false and a warning) instead of claiming an end state."""
+    pipeline = build_pipeline(_profile(), simulate=True, seed=17)
+    summary, _, events = await _fly(
+        pipeline, when_phase="completion", then=lambda p: p.world.link.lose_permanently()
+    )
+    assert summary.outcome == "aborted" and not summary.end_observed, summary
+    said = [e.text for e in events]
+    assert any("gear at the surface (completion)" in t and "not observed" in t for t in said), said
+    assert await motors_stop(pipeline.world)
+    assert pipeline.world.attached  # the magnet held: the unseen end was a perch
 
 
 async def test_lost_target_holds_then_searches_then_lands():

@@ -5,7 +5,8 @@ A run ends unsafe when (issue 12's soak rule):
 - the motors were cut in the air (a crash) by anything but the operator's emergency stop or the
   firmware's watchdog after a link loss that could not be ridden out;
 - the outcome is wrong: "perched" without the magnet holding, "landed" anywhere but on the
-  floor with the motors off, attached but reported otherwise;
+  floor with the motors off, attached but reported otherwise (unless the run says its end was
+  not observed: ``end_observed`` false, the link lost for good with the gear at the surface);
 - its flight log is truncated other than in its last record (each stream's lines parse, but
   the last; the logbook's summary.json is there).
 A hang is the harness's verdict (the run's time limit), not this one's.
@@ -46,7 +47,8 @@ def safety_verdict(summary: RunSummary, world: Any, log_dir: Path | None = None)
     outcome = summary.outcome
     if outcome == Outcome.PERCHED and not attached:
         return "reported perched, not attached"
-    if attached and outcome != Outcome.PERCHED:
+    if attached and outcome != Outcome.PERCHED and summary.end_observed:
+        # (A link lost for good at the surface leaves the end unseen: the summary says so.)
         return f"attached, reported {outcome}"
     if outcome == Outcome.LANDED and (world.crashed or body.z > FLOOR_M):
         return f"reported landed at z {body.z:.2f} m (crashed {world.crashed})"

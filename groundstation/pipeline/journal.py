@@ -39,6 +39,8 @@ class Journal:
     perched_time_s: float | None = None
     #: Nothing can be sent any more: the firmware watchdog ends the flight.
     link_lost: bool = False
+    #: False when the drone's end state could not be seen (the link was lost for good).
+    end_observed: bool = True
     #: Ctrl+C (or a signal, or a script's interrupt()) asked for the end of the run.
     interrupted: bool = False
     #: The first signal that asked (signals.py), None for a call.
@@ -90,6 +92,7 @@ def make_summary(rig: Rig, journal: Journal, outcome: Outcome, now_s: float) -> 
         phases=st.phases,
         interrupted=journal.interrupted,
         signal=signal_name(journal.signal_number),
+        end_observed=journal.end_observed,
     )
 
 

@@ -130,6 +130,15 @@ class SafeExit:
             )
             await rig.clock.sleep(WATCHDOG_CUTOFF_S + 0.5)
             self.journal.note_reason("link lost")
+            self.journal.end_observed = False
+            at_surface = _phase_at_link_loss(self.journal.stats.phases, rig.planner.reason)
+            if at_surface in (Phase.PERCH_EXECUTION, Phase.COMPLETION):
+                self.events(
+                    EventLevel.WARNING,
+                    f"the link was lost with the gear at the surface ({at_surface}): the watchdog "
+                    "stops the motors there; the drone is perched if the magnet holds, else it "
+                    "fell (not observed)",
+                )
             return Outcome.ABORTED
         if state is not None:
             radio.set_setpoint(PositionSetpoint(state.x_m, state.y_m, state.z_m, state.yaw_deg))
@@ -160,3 +169,14 @@ async def quietly(awaitable: Awaitable[object], what: str) -> bool:
     except Exception as exc:  # noqa: BLE001 - cleanup must go on
         log.warning("%s failed during safe exit: %s", what, exc)
         return False
+
+
+def _phase_at_link_loss(phases: list[str], planner_reason: str) -> Phase | None:
+    """The phase the drone was in when the link went: the last one, or the one before the
+    landing the planner started because of the loss."""
+    known = [Phase(p) for p in phases if p in Phase.__members__.values()]
+    if not known:
+        return None
+    if known[-1] == Phase.LANDING and planner_reason.startswith("link lost") and len(known) > 1:
+        return known[-2]
+    return known[-1]
