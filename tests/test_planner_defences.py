@@ -501,8 +501,9 @@ def test_a_drone_held_by_the_magnet_through_the_land_time_is_perched() -> None:
 
 def _land_ends_in_the_air(world: World, planner: Planner, run_s: float) -> list[float]:
     """Fly ``run_s`` and return the z of every Land whose trajectory ran out (the firmware
-    stops the motors there) without a newer Land having replaced it first. The planner may
-    stop the motors only on the floor."""
+    stops the motors there) without having been replaced first: by a streamed setpoint, which
+    ends it, since the firmware refuses a Land while one flies. The planner may stop the motors
+    only on the floor."""
     ends: list[tuple[float, float]] = []  # (end time, z at the end) of Lands not replaced
     current_end_s: float | None = None
     end_s = world.now_s + run_s
@@ -511,7 +512,11 @@ def _land_ends_in_the_air(world: World, planner: Planner, run_s: float) -> list[
         if isinstance(tick.command, records.StopMotors):  # the planner's own cut: on the floor
             assert world.pos_m[2] <= planner.settings.landed_height_m, planner.reason
         if isinstance(tick.command, records.Land):
+            # The firmware refuses a Land while another one flies: that one would run out.
+            assert current_end_s is None, "a Land given while the last one still flies"
             current_end_s = world.now_s + tick.command.duration_s
+        elif isinstance(tick.command, records.PositionSetpoint):
+            current_end_s = None  # a streamed setpoint ends the high-level trajectory
         if current_end_s is not None and world.now_s >= current_end_s:
             ends.append((current_end_s, float(world.pos_m[2])))
             current_end_s = None

@@ -92,7 +92,7 @@ def make_summary(rig: Rig, journal: Journal, outcome: Outcome, now_s: float) -> 
         phases=st.phases,
         interrupted=journal.interrupted,
         signal=signal_name(journal.signal_number),
-        end_observed=journal.end_observed,
+        end_observed=journal.end_observed and not journal.link_lost,
     )
 
 

@@ -18,6 +18,7 @@ from groundstation.pipeline.desk import OperatorDesk
 from groundstation.pipeline.events import Events
 from groundstation.pipeline.journal import Journal, make_summary
 from groundstation.pipeline.rig import Rig
+from groundstation.planner.phases.landing import NO_STATE_AT_THE_DEADLINE
 from groundstation.records import DroneState, PositionSetpoint
 from groundstation.summary import RunSummary
 from groundstation.vocabulary import EventLevel, Outcome, Phase, PipelineState
@@ -79,6 +80,14 @@ class SafeExit:
                     outcome = Outcome.CRASHED
                 rig.world.stop()
             rig.release()
+        if (
+            outcome == Outcome.LANDED
+            and self.journal.link_lost
+            and rig.planner.reason == NO_STATE_AT_THE_DEADLINE
+        ):
+            # "Landed" by the clock alone, the link gone for good: nobody saw where it is.
+            outcome = Outcome.ABORTED
+            self.journal.end_observed = False
         if outcome is None:
             # The planner never started: the motors never ran (set-up failed, quit before
             # flight). Otherwise the safe exit put it down.

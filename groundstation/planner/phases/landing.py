@@ -11,7 +11,10 @@ The firmware stops the motors when a Land's trajectory ends, wherever the drone 
 ``land_renew_height_m`` of the floor), nor held at the ceiling by the magnet (its controller
 asking for little thrust), nor resting on something after a second Land, gets a new Land from
 where it is: a drone pinned on the ceiling by a wound-up integrator, or descending slower than
-its Land, is never let fall when its trajectory runs out (in the soak, one fell 1.96 m).
+its Land, is never let fall when its trajectory runs out (in the soak, one fell 1.96 m). The
+firmware refuses a Land while one is flying, so the renewal first streams a hold where the
+drone is for ``RENEW_HOLD_S`` (a streamed setpoint ends the high-level trajectory), then
+gives the new Land.
 
 The Land duration, bounded by the room, plus ``land_timeout_margin_s`` is a deadline, and what
 happens at it depends on what the drone shows, because cutting the motors of a drone in the air
@@ -48,6 +51,13 @@ from groundstation.vocabulary import EventLevel, Phase
 #: cut its thrust to its minimum, ~20000 of ~56000).
 HELD_THRUST_FRACTION = 0.6
 
+#: The reason of a LANDED no state confirmed: the drone's end was not seen.
+NO_STATE_AT_THE_DEADLINE = "land time elapsed (no state): motors off"
+
+#: A renewal streams a hold this long (several setpoints, in order before the new Land) to end
+#: the Land still flying: the firmware's high-level commander refuses a Land while landing.
+RENEW_HOLD_S = 0.2
+
 
 @dataclass(slots=True)
 class LandingState:
@@ -58,6 +68,8 @@ class LandingState:
     lands: int = 1  # Land commands given in this landing
     land_z_m: float | None = None  # z when the last Land was given
     land_end_s: float = math.inf  # when the last Land's trajectory ends (motors off there)
+    #: A renewal in progress: the hold streamed until then, then the new Land.
+    renew_at_s: float | None = None
 
 
 class Landing(PhaseBehaviour):
@@ -100,12 +112,18 @@ class Landing(PhaseBehaviour):
         )
         if self.state.landed.update(down, f.now_s, s.landed_settle_s) and fresh is not None:
             return Transition(Phase.LANDED, f"on the floor (z {fresh.z_m:.2f} m): motors off")
+        if self.state.renew_at_s is not None:
+            if f.now_s < self.state.renew_at_s:
+                return None  # the hold streams on (it preempted the old trajectory)
+            self.state.renew_at_s = None
+            self._land(f)
+            return None
         if fresh is not None and f.now_s >= self.state.land_end_s - s.land_renew_lead_s:
             self._before_the_end(f, fresh, still)
         if f.now_s < self.state.deadline_s:
             return None
         if fresh is None:
-            return Transition(Phase.LANDED, "land time elapsed (no state): motors off")
+            return Transition(Phase.LANDED, NO_STATE_AT_THE_DEADLINE)
         return self._after_deadline(f, fresh, still)
 
     def _before_the_end(self, f: Flight, d: records.DroneState, still: bool) -> None:
@@ -173,7 +191,14 @@ class Landing(PhaseBehaviour):
             z_m=d.z_m,
             lands=self.state.lands,
         )
-        self._land(f)
+        if not warn_ahead:
+            self._land(f)  # the old trajectory has ended: the commander takes a new Land
+            return
+        # The firmware refuses a Land while one is still flying: a streamed hold where the
+        # drone is first preempts (and ends) it, then the new Land follows.
+        f.command = records.PositionSetpoint(d.x_m, d.y_m, d.z_m, d.yaw_deg)
+        self.state.renew_at_s = f.now_s + RENEW_HOLD_S
+        self.state.land_end_s = math.inf
 
 
 class Terminal(PhaseBehaviour):
