@@ -71,7 +71,9 @@ def test_the_log_writer_is_built_but_not_opened(tmp_path: Path) -> None:
             "simulated": True,
             "seed": 6,
             "time_scale": 2.0,
+            "frame_color": "grey",  # frames stored as vision's grey image
         }
+        assert rig.writer.store_frame is not None
         assert list(tmp_path.iterdir()) == []
     finally:
         rig.release()
