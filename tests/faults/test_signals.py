@@ -145,8 +145,9 @@ def test_a_second_signal_is_an_emergency_stop(tmp_path):
 
 def test_a_signal_while_connecting_ends_at_once_and_never_flew(tmp_path):
     """SIGTERM before take-off: nothing to land; the run says it never flew."""
-    # A slow link keeps the set-up going long enough to be interrupted in it.
-    fly = Fly(tmp_path, 45, "--set", "sim.radio_latency_ms=40", "--set",
+    # A slow link (150 ms: the TOC download alone takes ~40 s) keeps the set-up going long
+    # enough to be interrupted in it, however fast the machine.
+    fly = Fly(tmp_path, 45, "--set", "sim.radio_latency_ms=150", "--set",
               f"radio.toc_cache_dir={json.dumps(str(tmp_path / 'toc'))}")  # fmt: skip
     # The first progress line comes from inside the signal handlers; on a loaded machine the
     # interpreter alone can take seconds to get there, so a fixed sleep can signal too early.
