@@ -67,8 +67,12 @@ def _vision_input(
     def inject(p: Pipeline) -> Any:
         original = p.perception.process
 
-        def changed(frame: np.ndarray, roll_deg: float = 0.0, pitch_deg: float = 0.0) -> Any:
-            return original(change(frame), roll_deg, pitch_deg)
+        def changed(frame: Any, roll_deg: float = 0.0, pitch_deg: float = 0.0) -> Any:
+            # The image changes, not the Frame record around it (before, ``change`` got the
+            # record, raised, and the row passed through the exception path instead).
+            return original(
+                dataclasses.replace(frame, image=change(frame.image)), roll_deg, pitch_deg
+            )
 
         def on() -> None:
             p.perception.process = changed
