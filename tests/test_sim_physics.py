@@ -19,6 +19,7 @@ import struct
 import numpy as np
 import pytest
 
+from groundstation.clock import ManualClock
 from groundstation.frames import true_error
 from groundstation.sim import protocol as P
 from groundstation.sim.drone import ceiling_effect_factor
@@ -288,11 +289,22 @@ def approach(x: float, y: float, **settings) -> SimWorld:
     return world
 
 
+def gear_offset_cm(world: SimWorld) -> float:
+    """The gear's horizontal distance from the target centre (cm)."""
+    x, y, _ = world.drone.gear_world()
+    tx, ty = world.settings.target_position_m
+    return math.hypot(x - tx, y - ty) * 100.0
+
+
 def test_magnet_captures_within_the_radius_and_holds_with_motors_off():
     world = approach(0.01, -0.005)
+    # The flow estimate drifts a few mm in a second of hover: the push starts from the truth.
+    before_cm = gear_offset_cm(world)
+    assert before_cm == pytest.approx(math.hypot(1.0, 0.5), abs=0.5)
     perch(world)
     assert world.attached
-    assert world.attach_error_cm == pytest.approx(math.hypot(1.0, 0.5), abs=0.3)
+    assert world.attach_error_cm == pytest.approx(before_cm, abs=0.3)
+    assert world.attach_error_cm < world.settings.magnet_capture_radius_m * 100.0
     stream(world, 0.2, lambda: stop_setpoint(world))
     notify_stop(world)
     world.advance(10.0)
@@ -301,6 +313,33 @@ def test_magnet_captures_within_the_radius_and_holds_with_motors_off():
     truth = world.truth()
     assert truth.attached and abs(truth.error.z_cm) < 0.01
     assert state(world) != State.LOCKED
+
+
+def _perch_track(start_s: float, estimator: str) -> list[tuple[float, ...]]:
+    """Hover, push and perch on a world whose clock starts at ``start_s``; the flown track."""
+    z = 2.0 - 0.035 - 0.08
+    world = SimWorld(
+        SimSettings(start_position_m=(0.01, -0.005, z), start_flying=True, estimator=estimator),
+        clock=ManualClock(start_s),
+    )
+    world.advance(0.3)
+    stream(world, 1.0, lambda: position(world, 0.01, -0.005, z))
+    perch(world)
+    assert world.attached
+    return [(t - start_s, *x) for t, x in zip(world._hist_t, world._hist_x)]
+
+
+@pytest.mark.parametrize("estimator", ["mocap", "flow"])
+def test_a_flight_does_not_depend_on_where_the_clock_starts(estimator):
+    # On a MonotonicClock the start is the machine's uptime. Schedules that fall due exactly
+    # on a physics step used to be decided by rounding at that magnitude: the same test drew a
+    # noise sample a step apart on two machines and attached 1.12 or 1.46 cm off.
+    reference = _perch_track(0.013, estimator)
+    for start_s in (0.0, 72386.2, 1.0e6):
+        track = _perch_track(start_s, estimator)
+        assert len(track) == len(reference)
+        worst = max(abs(a - b) for ra, rb in zip(reference, track) for a, b in zip(ra, rb))
+        assert worst < 1e-6, (start_s, worst)
 
 
 def test_no_capture_outside_the_radius():

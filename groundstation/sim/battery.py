@@ -11,6 +11,7 @@ after 5 s below ``pm.lowVoltage``, shutdown after 5 s below ``pm.criticalLowVolt
 from __future__ import annotations
 
 from groundstation.sim.power import PROPELLERS
+from groundstation.sim.schedule import lasted
 from groundstation.sim.settings import SimSettings
 
 LOW_VOLTAGE_DURATION_S = 5.0  # DEFAULT_BAT_LOW_DURATION_TO_TRIGGER_SEC
@@ -61,14 +62,13 @@ class Battery:
                 self._low_since_s = now_s
         elif self.state != 4:
             self._low_since_s = None
-        if (
-            self._critical_since_s is not None
-            and now_s - self._critical_since_s >= LOW_VOLTAGE_DURATION_S
+        if self._critical_since_s is not None and lasted(
+            now_s, self._critical_since_s, LOW_VOLTAGE_DURATION_S
         ):
             self.state = 4
         elif (
             self._low_since_s is not None
-            and now_s - self._low_since_s >= LOW_VOLTAGE_DURATION_S
+            and lasted(now_s, self._low_since_s, LOW_VOLTAGE_DURATION_S)
             and self.state != 4
         ):
             self.state = 3

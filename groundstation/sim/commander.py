@@ -23,6 +23,7 @@ from groundstation.sim import protocol as P
 from groundstation.sim import trajectory as tr
 from groundstation.sim.drone import ControlTarget, Estimate, Mode, null_target
 from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE
+from groundstation.sim.schedule import lasted
 from groundstation.sim.supervisor import WDT_TIMEOUT_S
 
 PRIORITY_DISABLE = 0
@@ -505,7 +506,7 @@ class HighLevelPlanner:
 
     def get_setpoint(self, now_s: float, est: Estimate) -> ControlTarget | None:
         """The setpoint to push this HL tick, or None when it pushes nothing."""
-        if now_s - self._last_push_s < HL_PERIOD_S - 1e-9:
+        if not lasted(now_s, self._last_push_s, HL_PERIOD_S):
             return None
         self._last_push_s = now_s
         self._now_s = now_s

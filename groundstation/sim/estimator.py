@@ -30,6 +30,7 @@ import numpy as np
 
 from groundstation.frames import wrap_deg
 from groundstation.sim.drone import DroneBody, Estimate
+from groundstation.sim.schedule import Periodic, reached
 from groundstation.sim.settings import SimSettings
 
 PREDICT_PERIOD_S = 0.01  # the Kalman filter's prediction rate (100 Hz)
@@ -97,7 +98,7 @@ class Axis:
 
 
 class OnboardEstimator:
-    def __init__(self, settings: SimSettings, rng: np.random.Generator):
+    def __init__(self, settings: SimSettings, rng: np.random.Generator, now_s: float = 0.0):
         s = settings
         noise = s.estimate_noise()
         self.position_noise_m = noise["position_noise_m"]
@@ -117,8 +118,8 @@ class OnboardEstimator:
         bias = rng.standard_normal(3) * s.imu_accel_bias_mps2
         self.acc_bias_mps2 = (float(bias[0]), float(bias[1]), float(bias[2]) / 3.0)
         self.ext_std_m = 0.01  # locSrv.extPosStdDev
-        self.time_s = 0.0
-        self._next_predict_s = 0.0
+        self.time_s = now_s  # the clock's reading: schedules fall due the same wherever it started
+        self._next_predict_s: float | None = None  # None: the first predict spans one step
         self._acc_sum = [0.0, 0.0, 0.0]
         self._acc_n = 0
         # the room's mocap feed
@@ -130,7 +131,7 @@ class OnboardEstimator:
             (a, a + d) for a, d in s.mocap_outages_s
         ]  # relative to start_feed()
         self._feed_t0: float | None = None
-        self._next_feed_s = 0.0
+        self._feed_schedule: Periodic | None = None
         self._in_flight: deque[tuple[float, tuple[float, float, float]]] = deque()
         self.initial = (0.0, 0.0, 0.0, 0.0)  # kalman.initialX/Y/Z (m), initialYaw (rad)
         self.last_external: tuple[float, float, float] | None = None
@@ -186,7 +187,7 @@ class OnboardEstimator:
     def start_feed(self, now_s: float) -> None:
         """The room's mocap system starts streaming (when the world starts)."""
         self._feed_t0 = now_s
-        self._next_feed_s = now_s
+        self._feed_schedule = Periodic(self.feed_period_s, now_s)
 
     def mocap_outage(self, duration_s: float) -> None:
         """Break the room's mocap feed for ``duration_s`` from now (a runtime fault)."""
@@ -218,8 +219,9 @@ class OnboardEstimator:
 
     # ---- the update -------------------------------------------------------------------------
 
-    def update(self, body: DroneBody, dt: float) -> Estimate:
-        self.time_s += dt
+    def update(self, body: DroneBody, dt: float, now_s: float | None = None) -> Estimate:
+        """One physics step of ``dt`` ending at ``now_s`` (the world's time; None: ``dt`` on)."""
+        self.time_s = self.time_s + dt if now_s is None else now_s
         n = self._n.next
         e = self.estimate
         an = self.attitude_noise_deg
@@ -257,8 +259,8 @@ class OnboardEstimator:
         self._acc_sum[1] += body.ay
         self._acc_sum[2] += body.az
         self._acc_n += 1
-        if t + 1e-9 >= self._next_predict_s:
-            span = PREDICT_PERIOD_S if self._next_predict_s > 0 else dt
+        if self._next_predict_s is None or reached(t, self._next_predict_s):
+            span = dt if self._next_predict_s is None else PREDICT_PERIOD_S
             self._next_predict_s = t + PREDICT_PERIOD_S
             n = self._n.next
             k = 1.0 / max(self._acc_n, 1)
@@ -277,17 +279,14 @@ class OnboardEstimator:
         e.vx, e.vy, e.vz = self.axes[0].v, self.axes[1].v, self.axes[2].v
 
     def _feed(self, body: DroneBody, t: float) -> None:
-        if t >= self._next_feed_s:
-            self._next_feed_s += self.feed_period_s
-            if self._next_feed_s <= t:
-                self._next_feed_s = t + self.feed_period_s
+        if self._feed_schedule is not None and self._feed_schedule.take(t):
             rel = t - (self._feed_t0 or 0.0)
             if not any(a <= rel < b for a, b in self.feed_outages):
                 n = self._n.next
                 fn = self.feed_noise_m
                 sample = (body.x + fn * n(), body.y + fn * n(), body.z + fn * n())
                 self._in_flight.append((t + self.feed_latency_s, sample))
-        while self._in_flight and self._in_flight[0][0] <= t:
+        while self._in_flight and reached(t, self._in_flight[0][0]):
             _, (x, y, z) = self._in_flight.popleft()
             self.external_position(x, y, z)
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from groundstation.clock import Clock
 from groundstation.sim.protocol import NULL_HEADER, NULL_RSSI_TAG
+from groundstation.sim.schedule import lasted, reached
 from groundstation.sim.settings import SimSettings
 
 RawPacket = tuple[int, bytes]  # (CRTP header, payload)
@@ -62,7 +63,7 @@ class DelayLine:
         """Every item due by ``now_s``, oldest first, without blocking."""
         out: list[RawPacket] = []
         with self._cond:
-            while self._heap and self._heap[0][0] <= now_s:
+            while self._heap and reached(now_s, self._heap[0][0]):
                 out.append(heapq.heappop(self._heap)[3])
         return out
 
@@ -311,7 +312,7 @@ class SimLink:
     def tick(self, now_s: float) -> None:
         """Empty ack payloads (with the RSSI byte) when nothing else went down for a while."""
         hz = self.settings.radio_null_packet_hz
-        if not self.attached or hz <= 0 or now_s - self._last_down_s < 1.0 / hz:
+        if not self.attached or hz <= 0 or not lasted(now_s, self._last_down_s, 1.0 / hz):
             return
         with self._lock:
             rssi = abs(self.rssi_dbm) + self._rng.normal(0.0, 1.0)

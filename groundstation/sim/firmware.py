@@ -46,6 +46,7 @@ from groundstation.sim.drone import (
 )
 from groundstation.sim.estimator import OnboardEstimator
 from groundstation.sim.memory import TRAJECTORY_MEMORY_SIZE, MemorySystem, NonVolatile
+from groundstation.sim.schedule import Periodic
 from groundstation.sim.settings import SimSettings
 from groundstation.sim.stabilizer import Stabilizer
 from groundstation.sim.supervisor import State, Supervisor
@@ -63,7 +64,7 @@ class LogBlock:
     ops: list[tuple[int, int]]  # (toc index, fetch type id)
     period_s: float = 0.1
     started: bool = False
-    next_due_s: float = 0.0
+    schedule: Periodic | None = None  # when started: the moments it is sent
 
     def payload_size(self) -> int:
         return sum(P.LOG_TYPES[t][1] for _, t in self.ops)
@@ -539,7 +540,7 @@ class SimFirmware:
             period_10ms = data[2] if len(data) > 2 else 10
             block.period_s = max(1, period_10ms) * 0.01
             block.started = True
-            block.next_due_s = now_s + block.period_s
+            block.schedule = Periodic(block.period_s, now_s + block.period_s)
             reply(block_id, 0)
         elif cmd == P.LOG_STOP:
             block = self.log_blocks.get(block_id)
@@ -587,11 +588,8 @@ class SimFirmware:
 
     def _emit_logs(self, now_s: float) -> None:
         for block in self.log_blocks.values():
-            if not block.started or now_s < block.next_due_s:
+            if not block.started or block.schedule is None or not block.schedule.take(now_s):
                 continue
-            block.next_due_s += block.period_s
-            if block.next_due_s <= now_s:  # fell behind (lag skip): realign instead of bursting
-                block.next_due_s = now_s + block.period_s
             ts = self.now_ms(now_s) & 0xFFFFFF
             out = bytearray([block.block_id, ts & 0xFF, (ts >> 8) & 0xFF, (ts >> 16) & 0xFF])
             for index, fetch in block.ops:

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from groundstation.sim import protocol as P
 from groundstation.sim import toc_entries as T
+from groundstation.sim.schedule import lasted
 from groundstation.sim.toc import LogVar, ParamVar
 
 RATE_HZ = 25  # RATE_SUPERVISOR
@@ -245,7 +246,7 @@ class Supervisor:
         tumbled = self._tumble_check(now_s, acc_g)
         estop = self.emergency_stop_requested or self.param_emergency_stop
         if self.estop_watchdog_last_s is not None:
-            estop = estop or now_s >= self.estop_watchdog_last_s + EMERGENCY_STOP_WATCHDOG_S
+            estop = estop or lasted(now_s, self.estop_watchdog_last_s, EMERGENCY_STOP_WATCHDOG_S)
         c = Conditions(
             armed=self.armed,
             is_flying=is_flying,

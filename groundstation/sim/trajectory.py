@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from groundstation.frames import wrap_deg
+from groundstation.sim.schedule import lasted
 
 GRAVITY_MPS2 = 9.81
 PP_SIZE = 8
@@ -216,7 +217,7 @@ class Piecewise:
         return sum(p.duration_s for p in self.pieces) * self.timescale
 
     def finished(self, t_s: float) -> bool:
-        return t_s - self.t_begin_s >= self.duration_s
+        return lasted(t_s, self.t_begin_s, self.duration_s)
 
     def eval(self, t_s: float) -> TrajEval:
         t = t_s - self.t_begin_s
@@ -298,7 +299,7 @@ class Compressed:
         return sum(p.duration_s for p in self.pieces)
 
     def finished(self, t_s: float) -> bool:
-        return t_s - self.t_begin_s >= self.duration_s
+        return lasted(t_s, self.t_begin_s, self.duration_s)
 
     def eval(self, t_s: float) -> TrajEval:
         t = t_s - self.t_begin_s

@@ -184,7 +184,7 @@ class SimWorld:
             else:
                 self.drone.place(x, y, z, s.start_yaw_deg)
             self.battery = Battery(s)
-        self.estimator = OnboardEstimator(s, self._rng_estimate)
+        self.estimator = OnboardEstimator(s, self._rng_estimate, self.time_s)
         self.estimator.reset(self.drone.body)
         if s.start_flying and not self.drone.body.on_floor:
             self.estimator.seed(self.drone.body)
@@ -250,15 +250,28 @@ class SimWorld:
         self.stats.events.append((self.time_s, text))
         log.info("sim world %s: %s", self.name or "", text)
 
+    @property
+    def time_s(self) -> float:
+        """The world's clock time (s), at the end of the last physics step."""
+        return self._time_s
+
+    @time_s.setter
+    def time_s(self, value_s: float) -> None:
+        # Steps count from here: t = origin + n * dt rounds once, where summing dt would drift
+        # with the count and the clock's magnitude (sim/schedule.py).
+        self._time_s = self._time_origin_s = value_s
+        self._steps_since_origin = 0
+
     def _step(self, dt: float) -> None:
-        t = self.time_s + dt
-        self.time_s = t
+        self._steps_since_origin += 1
+        t = self._time_origin_s + self._steps_since_origin * dt
+        self._time_s = t
         fw = self.firmware
         for header, data in self.link.pop_up(t):
             fw.handle(header, data, t)
         body = self.drone.body
         wind = self.wind.step(dt)
-        self.estimator.update(body, dt)
+        self.estimator.update(body, dt, t)
         pwm = fw.tick(t, dt)
         battery = self.battery
         events = self.drone.step(pwm, wind, dt, battery.voltage_v, fw.stabilizer.control.thrust)

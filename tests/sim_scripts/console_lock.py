@@ -16,13 +16,14 @@ if __name__ == "__main__":
     with SyncCrazyflie(uri, cf=cf) as scf:
         cf.supervisor.send_arming_request(True)
         time.sleep(0.5)
-        for _ in range(30):
+        # 3 s of setpoints: from the floor the z integrator needs ~2 s to reach hover thrust.
+        for _ in range(60):
             cf.commander.send_position_setpoint(0.0, 0.0, 0.15, 0.0)
             time.sleep(0.05)
         cf.commander.send_stop_setpoint()  # from 15 cm: a hard landing, not a crash
         cf.commander.send_notify_setpoint_stop()
         time.sleep(1.0)
-        for _ in range(30):
+        for _ in range(60):
             cf.commander.send_position_setpoint(0.0, 0.0, 0.5, 0.0)
             time.sleep(0.05)
         time.sleep(3.0)  # no setpoints: level-out, then the watchdog locks it
