@@ -17,6 +17,7 @@ from planner_kit import World, in_phase, run_until, step
 from groundstation import records
 from groundstation.planner import Phase, Planner, PlannerError, PlannerInputs, PlannerSettings
 from groundstation.planner.phases import TERMINAL_PHASES
+from groundstation.planner.transition import Cause
 from groundstation.vocabulary import PAPER_PHASES
 
 DT_S = 1.0 / 50.0
@@ -611,12 +612,13 @@ def test_lost_link_lands_from_every_phase(phase, how):
         planner.link_lost("radio: no packet for 0.5 s")
     tick = step(world, planner)
     assert planner.phase is Phase.LANDING and isinstance(tick.command, records.Land)
-    assert "land" in planner.reason
+    assert "land" in planner.reason and planner.cause is Cause.LINK_LOST
     # Nothing more is heard from the drone: the land deadline still ends it.
     world.drone_state_missing = True
     world.frozen = True
     run_until(world, planner, lambda p, w: p.done, max_s=20.0)
     assert planner.outcome == "landed" and "land time elapsed (no state)" in planner.reason
+    assert planner.cause is Cause.NO_STATE_AT_THE_DEADLINE  # what the safe exit reads
 
 
 def test_stale_state_estimate_lands():

@@ -18,7 +18,7 @@ from groundstation.pipeline.desk import OperatorDesk
 from groundstation.pipeline.events import Events
 from groundstation.pipeline.journal import Journal, make_summary
 from groundstation.pipeline.rig import Rig
-from groundstation.planner.phases.landing import NO_STATE_AT_THE_DEADLINE
+from groundstation.planner.transition import Cause
 from groundstation.records import DroneState, PositionSetpoint
 from groundstation.summary import RunSummary
 from groundstation.vocabulary import EventLevel, Outcome, Phase, PipelineState
@@ -83,7 +83,7 @@ class SafeExit:
         if (
             outcome == Outcome.LANDED
             and self.journal.link_lost
-            and rig.planner.reason == NO_STATE_AT_THE_DEADLINE
+            and rig.planner.cause == Cause.NO_STATE_AT_THE_DEADLINE
         ):
             # "Landed" by the clock alone, the link gone for good: nobody saw where it is.
             outcome = Outcome.ABORTED
@@ -140,7 +140,7 @@ class SafeExit:
             await rig.clock.sleep(WATCHDOG_CUTOFF_S + 0.5)
             self.journal.note_reason("link lost")
             self.journal.end_observed = False
-            at_surface = _phase_at_link_loss(self.journal.stats.phases, rig.planner.reason)
+            at_surface = _phase_at_link_loss(self.journal.stats.phases, rig.planner.cause)
             if at_surface in (Phase.PERCH_EXECUTION, Phase.COMPLETION):
                 self.events(
                     EventLevel.WARNING,
@@ -180,12 +180,12 @@ async def quietly(awaitable: Awaitable[object], what: str) -> bool:
         return False
 
 
-def _phase_at_link_loss(phases: list[str], planner_reason: str) -> Phase | None:
+def _phase_at_link_loss(phases: list[str], cause: Cause | None) -> Phase | None:
     """The phase the drone was in when the link went: the last one, or the one before the
     landing the planner started because of the loss."""
     known = [Phase(p) for p in phases if p in Phase.__members__.values()]
     if not known:
         return None
-    if known[-1] == Phase.LANDING and planner_reason.startswith("link lost") and len(known) > 1:
+    if known[-1] == Phase.LANDING and cause == Cause.LINK_LOST and len(known) > 1:
         return known[-2]
     return known[-1]

@@ -33,7 +33,7 @@ from groundstation.planner.phases.sets import POSITION_PHASES, TERMINAL_PHASES
 from groundstation.planner.ride_out import RideOut
 from groundstation.planner.safety import Facts, judge
 from groundstation.planner.settings import PlannerSettings
-from groundstation.planner.transition import Note, Transition
+from groundstation.planner.transition import Cause, Note, Transition
 from groundstation.vocabulary import OUTCOME_OF, EventLevel, Outcome, Phase
 
 __all__ = ["Phase", "Planner", "PlannerError", "PlannerInputs"]
@@ -67,6 +67,8 @@ class Planner:
         self.phase: Phase | None = None
         self.outcome: Outcome | None = None
         self.reason = ""
+        #: The last transition's :class:`Cause` (None: none that matters downstream).
+        self.cause: Cause | None = None
         self._flight = Flight(s)
         self._phases = behaviours()
         self._guard = SetpointGuard()
@@ -207,6 +209,7 @@ class Planner:
         self.phase = t.to
         f.phase_since_s = f.now_s
         self.reason = t.reason
+        self.cause = t.cause
         f.log.append(
             records.PhaseChange(
                 time_s=f.now_s, phase=t.to, previous=previous, reason=t.reason, attempt=f.attempt

@@ -17,7 +17,7 @@ from groundstation import records
 from groundstation.planner.phases.sets import PUSH_PHASES, TIMED_PHASES
 from groundstation.planner.requests import Requests
 from groundstation.planner.settings import PlannerSettings
-from groundstation.planner.transition import Note, Transition
+from groundstation.planner.transition import Cause, Note, Transition
 from groundstation.vocabulary import EventLevel, Phase
 
 
@@ -76,7 +76,7 @@ def judge(phase: Phase, facts: Facts, requests: Requests, s: PlannerSettings) ->
         r = dataclasses.replace(r, hold=None, land=None, resume=False)
         return verdict(None)
     if r.link_lost is not None:
-        return verdict(Transition(Phase.LANDING, f"{r.link_lost}: land"))
+        return verdict(Transition(Phase.LANDING, f"{r.link_lost}: land", cause=Cause.LINK_LOST))
     if facts.state_age_s > s.max_state_age_s:
         shown = "none" if facts.state_missing else f"{facts.state_age_s:.2f} s old"
         return verdict(

@@ -43,7 +43,7 @@ from groundstation.planner.flight import Flight
 from groundstation.planner.held import HeldFor
 from groundstation.planner.inputs import EstimateView
 from groundstation.planner.phases.base import PhaseBehaviour
-from groundstation.planner.transition import Transition
+from groundstation.planner.transition import Cause, Transition
 from groundstation.vocabulary import EventLevel, Phase
 
 #: Held at the ceiling under a descending Land with at most this fraction of the hover thrust:
@@ -123,7 +123,9 @@ class Landing(PhaseBehaviour):
         if f.now_s < self.state.deadline_s:
             return None
         if fresh is None:
-            return Transition(Phase.LANDED, NO_STATE_AT_THE_DEADLINE)
+            return Transition(
+                Phase.LANDED, NO_STATE_AT_THE_DEADLINE, cause=Cause.NO_STATE_AT_THE_DEADLINE
+            )
         return self._after_deadline(f, fresh, still)
 
     def _before_the_end(self, f: Flight, d: records.DroneState, still: bool) -> None:
