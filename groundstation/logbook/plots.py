@@ -58,8 +58,42 @@ class _RunData:
     title: str
 
 
-def _figure(width_in: float, height_in: float) -> Figure:
-    return Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
+def _figure(
+    width_in: float,
+    height_in: float,
+    *,
+    left_in: float = 0.95,
+    right_in: float = 0.3,
+    top_in: float = 0.75,
+    bottom_in: float = 1.0,
+    hspace: float = 0.12,
+    wspace: float = 0.2,
+) -> Figure:
+    """A figure with margins fixed in inches (room for the two-line title on top, the x label
+    and the figure legend below). Constrained layout measured every tick label of every axes
+    and was 40 % of the time of a plot."""
+    fig = Figure(figsize=(width_in, height_in), dpi=110)
+    fig.subplots_adjust(
+        left=left_in / width_in,
+        right=1.0 - right_in / width_in,
+        top=1.0 - top_in / height_in,
+        bottom=bottom_in / height_in,
+        hspace=hspace,
+        wspace=wspace,
+    )
+    return fig
+
+
+def _figure_legend(fig: Figure, handles: list[Any], labels: list[str]) -> None:
+    """The figure's legend, one row along its bottom edge (below the x label)."""
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 0.0),
+        ncol=len(labels),
+        frameon=False,
+    )
 
 
 def _load(run: RunLog) -> _RunData:
@@ -146,7 +180,7 @@ def _marker_figure(data: _RunData, name: str, out: Path) -> Path:
         f"{len(coasting)} coasting spans)\n{data.title}"
     )
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    _figure_legend(fig, handles, labels)
     path = out / f"errors_{name}.png"
     fig.savefig(path)
     return path
@@ -181,7 +215,7 @@ def _merged_figure(data: _RunData, out: Path) -> Path:
             )
     fig.suptitle(f"{title}\n{data.title}")
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncol=len(labels), frameon=False)
+    _figure_legend(fig, handles, labels)
     path = out / "merged.png"
     fig.savefig(path)
     return path
@@ -190,7 +224,7 @@ def _merged_figure(data: _RunData, out: Path) -> Path:
 def _stage_figure(data: _RunData, out: Path) -> Path:
     est = data.estimates
     t = est.time_s - data.t0_s
-    fig = _figure(11, 6)
+    fig = _figure(11, 6, left_in=1.3, bottom_in=0.6)
     ax_stage, ax_markers, ax_z = fig.subplots(
         3, 1, sharex=True, gridspec_kw={"height_ratios": [2, 1.2, 2]}
     )
@@ -251,7 +285,7 @@ def _gear_in_target(error: np.ndarray) -> np.ndarray:
 
 def _trajectory_figure(data: _RunData, out: Path) -> Path:
     est = data.estimates
-    fig = _figure(13, 5.2)
+    fig = _figure(13, 5.2, left_in=0.8, top_in=1.0, bottom_in=0.6, wspace=0.25)
     ax_top, ax_side_x, ax_side_y = fig.subplots(1, 3, gridspec_kw={"width_ratios": [1.2, 1, 1]})
     tracks = [("estimate (merged)", est.merged, FILTERED_COLOUR, "-")]
     if data.truth.error.size:
@@ -307,7 +341,7 @@ def _phase_spans(data: _RunData) -> list[tuple[str, float, float]]:
 
 
 def _phases_figure(data: _RunData, out: Path) -> Path:
-    fig = _figure(11, 7)
+    fig = _figure(11, 7, left_in=1.4, top_in=1.0, bottom_in=0.6)
     ax_gantt, ax_z, ax_err = fig.subplots(
         3, 1, sharex=True, gridspec_kw={"height_ratios": [2.2, 1.5, 1.5]}
     )
