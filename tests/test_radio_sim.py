@@ -26,6 +26,7 @@ from groundstation.radio import (
     NotConnected,
     Radio,
 )
+from groundstation.radio.modes import CommanderMode
 from groundstation.records import AttitudeSetpoint, PositionSetpoint
 
 
@@ -143,6 +144,10 @@ async def test_takeoff_stream_position_setpoints_and_land(rig):
         assert intervals.max() < 0.5  # always inside the firmware's level-out watchdog
         await radio.land(0.0, 1.5)
         assert radio.state.z_m < 0.06
+        # "Landed" means the motors are off, seen by the firmware, before land() returns: the
+        # close that follows may drop its last packet (a run once ended with rotors turning).
+        assert rig.world.drone.body.thrust_cmd == 0
+        assert radio.state.thrust_cmd == 0
     truth = rig.truth()
     assert truth.z_m < 0.06 and not truth.crashed
     assert not radio.supervisor_state.locked
@@ -221,6 +226,22 @@ async def test_perched_exit_stops_the_motors_instead_of_landing(rig_factory):
     await rig.clock.sleep(2.5)
     assert rig.world.attached
     assert not rig.world.firmware.supervisor.locked
+
+
+async def test_motors_that_still_run_after_a_land_are_stopped_before_it_returns(
+    hovering, monkeypatch
+):
+    # The high-level stop does not arrive and the Land's trajectory still has > 1 s to run on
+    # the floor (a slow land): land() must not return "landed" with the rotors turning.
+    rig = hovering
+    async with rig.radio() as radio:
+        monkeypatch.setattr(radio.crazyflie.high_level_commander, "stop", lambda *_a: None)
+        await radio.land(0.0, 8.0)
+        assert rig.world.drone.body.thrust_cmd == 0
+        assert radio.mode is CommanderMode.MOTORS_STOPPED
+        assert any("still ran after the land" in e.text for e in radio.events)
+    assert rig.truth().z_m < 0.06 and not rig.truth().crashed
+    assert not radio.supervisor_state.locked
 
 
 async def test_leaving_the_block_while_flying_lands_before_closing(hovering):
@@ -385,10 +406,14 @@ async def test_packet_loss_lowers_link_quality_but_the_drone_still_follows(hover
 async def test_added_latency_shows_in_the_link_state(rig):
     async with rig.radio() as radio:
         rig.world.link.set_latency(40.0, 0.0)  # one way, clock milliseconds
+        # 2 x 40 ms plus the radio's own ~4 ms; not over 200 (a double count, a unit slip). One
+        # sample can catch a scheduling stall of the 4x clock (a 95 ms stall read 382 ms): the
+        # figure must settle in the band, not hold there on every sample.
         await rig.until(
-            lambda: (radio.link_state.latency_ms or 0) > 70.0, 4.0, "latency reflects 2 x 40 ms"
+            lambda: 70.0 < (radio.link_state.latency_ms or 0) < 200.0,
+            4.0,
+            "latency reflects 2 x 40 ms",
         )
-        assert radio.link_state.latency_ms < 200.0
 
 
 # ---- typed errors --------------------------------------------------------------------------

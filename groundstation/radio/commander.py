@@ -49,6 +49,10 @@ logger = logging.getLogger(__name__)
 ExitAction = Literal["land", "stop_motors"]
 Job = Callable[[Any], object]
 
+#: After a land's high-level stop: how long (clock s) the logged thrust command may take to
+#: show the motors off (the idle high-level commander sends null setpoints every 10 ms).
+MOTORS_OFF_WAIT_S = 0.5
+
 
 class Commander:
     """``radio.commander``: setpoints, takeoff/land, stops, and the mode they leave."""
@@ -263,7 +267,8 @@ class Commander:
     async def land(
         self, height_m: float = 0.0, duration_s: float = 3.0, *, wait: bool = True
     ) -> None:
-        """High-level land to ``height_m`` in ``duration_s``; waits until landed, then idles it."""
+        """High-level land to ``height_m`` in ``duration_s``; waits until landed, then idles it
+        and returns once the motors are seen off (see :meth:`_confirm_motors_off`)."""
         await self._health.ready("land")
         await self._params.ensure_high_level()
         await self._command(
@@ -287,7 +292,34 @@ class Commander:
             detail=self._height_detail,
         )
         await self._run_job("high-level stop", lambda cf: cf.high_level_commander.stop())
-        self._enter(next_mode(self.mode, CommanderEvent.LANDED), CommanderEvent.LANDED)
+        if await self._confirm_motors_off():
+            self._enter(next_mode(self.mode, CommanderEvent.LANDED), CommanderEvent.LANDED)
+
+    async def _confirm_motors_off(self) -> bool:
+        """Down after a land: wait until the logged thrust command is 0, so that "landed"
+        means the firmware has the motors off before anything closes the link (a close may
+        drop its last packet). Not off in time: a stop setpoint, on the floor, does it, and is
+        waited for the same way (False: the mode is then MOTORS_STOPPED). Without a thrust log
+        nothing can be seen: True."""
+        telemetry = self._telemetry
+
+        def off() -> bool:
+            state = telemetry.state
+            return state is None or state.thrust_cmd is None or state.thrust_cmd == 0
+
+        try:
+            await self._wait_for("the motors off after the land", off, MOTORS_OFF_WAIT_S)
+            return True
+        except CommandTimeout:
+            self._ctx.event(
+                EventLevel.WARNING, "the motors still ran after the land: stop setpoint sent"
+            )
+        await self.stop_motors()
+        try:
+            await self._wait_for("the motors off after the stop", off, MOTORS_OFF_WAIT_S)
+        except CommandTimeout:
+            self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
+        return False
 
     async def emergency_stop(self) -> None:
         """Cut the motors now (supervisor emergency stop; the firmware then needs a restart)."""
