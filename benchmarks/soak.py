@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -279,12 +280,19 @@ def main() -> int:
             flush=True,
         )
 
+    def stop(_signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    # SIGTERM too (kill, a scheduler), and SIGINT set explicitly: a sitting started in the
+    # background (nohup ... &) inherits SIGINT ignored.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, stop)
     pool = ThreadPoolExecutor(max_workers=args.workers)
     futures = {pool.submit(run_isolated, t): t for t in tasks}
     try:
         for fut in as_completed(futures):
             record(fut, futures[fut])
-    except KeyboardInterrupt:  # Ctrl+C: no new runs; the ones in flight end and are kept
+    except KeyboardInterrupt:  # Ctrl+C, SIGTERM: no new runs; the ones in flight end, kept
         print("interrupted: finishing the runs in flight", file=sys.stderr, flush=True)
         pool.shutdown(wait=True, cancel_futures=True)
         for fut, task in futures.items():
