@@ -19,7 +19,7 @@ import struct
 import numpy as np
 import pytest
 
-from groundstation.clock import ManualClock
+from groundstation.clock import Clock, ManualClock
 from groundstation.frames import true_error
 from groundstation.sim import protocol as P
 from groundstation.sim.drone import ceiling_effect_factor
@@ -30,8 +30,8 @@ from groundstation.sim.world import SimWorld
 STEP_S = 0.02  # a 50 Hz setpoint stream
 
 
-def make_world(**settings) -> SimWorld:
-    world = SimWorld(SimSettings(**settings))
+def make_world(clock: Clock | None = None, **settings) -> SimWorld:
+    world = SimWorld(SimSettings(**settings), clock=clock)
     world.advance(0.3)  # boot: the 25 Hz supervisor auto-arms (5 updates)
     return world
 
@@ -281,10 +281,10 @@ def perch(world: SimWorld, thrust: int = 60000, seconds: float = 1.5) -> None:
             break
 
 
-def approach(x: float, y: float, **settings) -> SimWorld:
+def approach(x: float, y: float, clock: Clock | None = None, **settings) -> SimWorld:
     """Hover with the gear 8 cm under the ceiling (closer, the ceiling effect snaps it up)."""
     z = 2.0 - 0.035 - 0.08
-    world = make_world(start_position_m=(x, y, z), start_flying=True, **settings)
+    world = make_world(clock, start_position_m=(x, y, z), start_flying=True, **settings)
     stream(world, 1.0, lambda: position(world, x, y, z))
     return world
 
@@ -298,7 +298,7 @@ def gear_offset_cm(world: SimWorld) -> float:
 
 def test_magnet_captures_within_the_radius_and_holds_with_motors_off():
     world = approach(0.01, -0.005)
-    # The flow estimate drifts a few mm in a second of hover: the push starts from the truth.
+    # The estimate's noise moves the hover a few mm in a second: the push starts from the truth.
     before_cm = gear_offset_cm(world)
     assert before_cm == pytest.approx(math.hypot(1.0, 0.5), abs=0.5)
     perch(world)
@@ -317,13 +317,7 @@ def test_magnet_captures_within_the_radius_and_holds_with_motors_off():
 
 def _perch_track(start_s: float, estimator: str) -> list[tuple[float, ...]]:
     """Hover, push and perch on a world whose clock starts at ``start_s``; the flown track."""
-    z = 2.0 - 0.035 - 0.08
-    world = SimWorld(
-        SimSettings(start_position_m=(0.01, -0.005, z), start_flying=True, estimator=estimator),
-        clock=ManualClock(start_s),
-    )
-    world.advance(0.3)
-    stream(world, 1.0, lambda: position(world, 0.01, -0.005, z))
+    world = approach(0.01, -0.005, ManualClock(start_s), estimator=estimator)
     perch(world)
     assert world.attached
     return [(t - start_s, *x) for t, x in zip(world._hist_t, world._hist_x)]
