@@ -317,10 +317,11 @@ async def test_link_outage_is_surfaced_within_a_second_and_reconnect_recovers(ho
         await radio.reconnect(timeout_s=3.0)
         assert radio.link_state.connected and not radio.link_lost.is_set()
         assert radio.sender.setpoint == hold  # streaming resumed at once
-        await rig.clock.sleep(0.5)
         # The drone rode out the outage on the level-out and never reached the 2 s cut-off.
+        # It sank while levelled out, for as long as the reconnect took (cflib's handshake, in
+        # wall time), so it is given time to climb back to the hold.
+        await rig.until(lambda: near(radio.state, 0.0, 0.0, 0.6, 0.1), 3.0, "back at the hold")
         assert not radio.supervisor_state.locked
-        assert near(radio.state, 0.0, 0.0, 0.6, 0.1)
         assert radio.stats.link_losses == 1 and radio.stats.connects == 2
 
 

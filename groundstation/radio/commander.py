@@ -321,6 +321,25 @@ class Commander:
             self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
         return False
 
+    async def _confirm_stopped(self) -> None:
+        """Perched exit: wait until the logged thrust command is 0 before the link closes (a
+        close may drop the stop's packets, and the firmware's watchdog would then lock it);
+        not off in time: the stop is sent once more and waited for the same way."""
+        telemetry = self._telemetry
+
+        def off() -> bool:
+            state = telemetry.state
+            return state is None or state.thrust_cmd is None or state.thrust_cmd == 0
+
+        for attempt in range(2):
+            try:
+                await self._wait_for("the motors off after the stop", off, MOTORS_OFF_WAIT_S)
+                return
+            except CommandTimeout:
+                if attempt == 0:
+                    await self.stop_motors()
+        self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
+
     async def emergency_stop(self) -> None:
         """Cut the motors now (supervisor emergency stop; the firmware then needs a restart)."""
         self._health.require_connected("emergency stop")
@@ -345,6 +364,7 @@ class Commander:
             if self.is_flying():
                 if action == "stop_motors":
                     await self.stop_motors()
+                    await self._confirm_stopped()
                 else:
                     # If landing fails (timeout) the high-level land goes on on board
                     # without the link; cutting the motors here could drop the drone.
