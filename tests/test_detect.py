@@ -198,6 +198,27 @@ def test_edges_are_unbiased_where_corner_refinement_is_pulled_inward(target):
     assert biases["subpix"] > 0.1
 
 
+def test_one_pass_is_enough_when_the_edges_sit_well_inside_its_window(target):
+    """A start within the window's margin (the ramp inside it with 2.5 blur sigmas to spare)
+    gives the same sub-0.05 px corners in one pass as re-centring would; a start too far off
+    for that is re-centred, and is as accurate."""
+    from groundstation.vision.edges import EdgeRefiner
+
+    drone = drone_at(0.0, 0.0, 60.0, 30.0)
+    truth = camera(supersample=4).marker_corners_px(drone, target_pose())["large"]
+    gray = frame(drone, supersample=4, seed=3, blur_sigma_px=0.6).image
+    refiner = EdgeRefiner(Lens(load_calibration(profile().calibration_path)))
+    cells = target.large.cells_white
+    one = refiner.refine(gray, truth + np.array([0.3, -0.2]), cells.shape[0], cells_white=cells)
+    far = refiner.refine(gray, truth + np.array([2.0, 1.5]), cells.shape[0], cells_white=cells)
+    assert one is not None and far is not None
+    assert one.passes == 1
+    assert far.passes >= 2
+    for fit in (one, far):
+        assert np.abs(fit.corners_px - truth).max() < 0.05
+    assert np.abs(one.corners_px - far.corners_px).max() < 0.03
+
+
 def _flipped_small_target(row: int, col: int) -> NestedTarget:
     """The profile's target with one code cell of the small marker printed the other way."""
     real = NestedTarget.from_settings(profile().target)
@@ -303,11 +324,13 @@ def test_code_reader_solves_blurred_cells_a_threshold_misreads():
 
 
 def test_the_edge_models_normal_cdf_is_erf_to_a_millionth_of_a_grey_level():
-    """The blurred-border model's one-exp CDF (Abramowitz & Stegun 7.1.26) against math.erf:
-    at a contrast of 255 grey levels a 2e-7 error is 5e-5 of a level."""
+    """The blurred-border model's tabulated CDF against math.erf, off the nodes and on them:
+    at a contrast of 255 grey levels a 1e-7 error is 3e-5 of a level. The density (the slope
+    of the same cubic) only steers the Gauss-Newton step, so 2e-6 is plenty; the fit's
+    minimum is where the CDF puts it."""
     from groundstation.vision.edges import _phi_pdf
 
-    for u in np.linspace(-9.0, 9.0, 3601):
+    for u in np.linspace(-9.0, 9.0, 36001):
         phi, pdf = _phi_pdf(float(u))
-        assert abs(phi - 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))) < 2e-7
-        assert pdf == pytest.approx(math.exp(-0.5 * u * u) / math.sqrt(2.0 * math.pi), rel=1e-12)
+        assert abs(phi - 0.5 * (1.0 + math.erf(u / math.sqrt(2.0)))) < 1e-7
+        assert abs(pdf - math.exp(-0.5 * u * u) / math.sqrt(2.0 * math.pi)) < 2e-6

@@ -407,14 +407,21 @@ async def test_packet_loss_lowers_link_quality_but_the_drone_still_follows(hover
 async def test_added_latency_shows_in_the_link_state(rig):
     async with rig.radio() as radio:
         rig.world.link.set_latency(40.0, 0.0)  # one way, clock milliseconds
-        # 2 x 40 ms plus the radio's own ~4 ms; not over 200 (a double count, a unit slip). One
-        # sample can catch a scheduling stall of the 4x clock (a 95 ms stall read 382 ms): the
-        # figure must settle in the band, not hold there on every sample.
-        await rig.until(
-            lambda: 70.0 < (radio.link_state.latency_ms or 0) < 200.0,
-            4.0,
-            "latency reflects 2 x 40 ms",
-        )
+        # 2 x 40 ms plus the radio's own ~4 ms; not over 200 (a double count, a unit slip).
+        # cflib reports the 95th percentile of every ping since connect (up to 100): a few
+        # scheduling stalls of the 4x clock in a short window (a 95 ms stall read 382 ms) hold
+        # it high until enough pings have come after them, so the figure must settle in the
+        # band within 3 wall seconds (30 pings), not hold there on every sample.
+        seen_ms: list[float | None] = []
+
+        def in_band() -> bool:
+            seen_ms.append(radio.link_state.latency_ms)
+            return 70.0 < (seen_ms[-1] or 0.0) < 200.0
+
+        try:
+            await rig.until(in_band, 12.0, "latency reflects 2 x 40 ms")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; last figures (ms): {seen_ms[-10:]}") from None
 
 
 # ---- typed errors --------------------------------------------------------------------------

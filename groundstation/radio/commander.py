@@ -295,50 +295,46 @@ class Commander:
         if await self._confirm_motors_off():
             self._enter(next_mode(self.mode, CommanderEvent.LANDED), CommanderEvent.LANDED)
 
+    def _motors_seen_off(self) -> bool:
+        """The logged thrust command is 0 (or nothing is logged, so nothing can be seen)."""
+        state = self._telemetry.state
+        return state is None or state.thrust_cmd is None or state.thrust_cmd == 0
+
+    async def _wait_motors_off(self, after: str) -> bool:
+        """Wait up to MOTORS_OFF_WAIT_S for the motors to be seen off: True if they were."""
+        try:
+            what = f"the motors off after the {after}"
+            await self._wait_for(what, self._motors_seen_off, MOTORS_OFF_WAIT_S)
+            return True
+        except CommandTimeout:
+            return False
+
+    async def _stop_and_confirm(self) -> None:
+        """A stop setpoint, waited for like the rest; an error event if still not off."""
+        await self.stop_motors()
+        if not await self._wait_motors_off("stop"):
+            self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
+
     async def _confirm_motors_off(self) -> bool:
         """Down after a land: wait until the logged thrust command is 0, so that "landed"
         means the firmware has the motors off before anything closes the link (a close may
         drop its last packet). Not off in time: a stop setpoint, on the floor, does it, and is
         waited for the same way (False: the mode is then MOTORS_STOPPED). Without a thrust log
         nothing can be seen: True."""
-        telemetry = self._telemetry
-
-        def off() -> bool:
-            state = telemetry.state
-            return state is None or state.thrust_cmd is None or state.thrust_cmd == 0
-
-        try:
-            await self._wait_for("the motors off after the land", off, MOTORS_OFF_WAIT_S)
+        if await self._wait_motors_off("land"):
             return True
-        except CommandTimeout:
-            self._ctx.event(
-                EventLevel.WARNING, "the motors still ran after the land: stop setpoint sent"
-            )
-        await self.stop_motors()
-        try:
-            await self._wait_for("the motors off after the stop", off, MOTORS_OFF_WAIT_S)
-        except CommandTimeout:
-            self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
+        self._ctx.event(
+            EventLevel.WARNING, "the motors still ran after the land: stop setpoint sent"
+        )
+        await self._stop_and_confirm()
         return False
 
     async def _confirm_stopped(self) -> None:
         """Perched exit: wait until the logged thrust command is 0 before the link closes (a
         close may drop the stop's packets, and the firmware's watchdog would then lock it);
         not off in time: the stop is sent once more and waited for the same way."""
-        telemetry = self._telemetry
-
-        def off() -> bool:
-            state = telemetry.state
-            return state is None or state.thrust_cmd is None or state.thrust_cmd == 0
-
-        for attempt in range(2):
-            try:
-                await self._wait_for("the motors off after the stop", off, MOTORS_OFF_WAIT_S)
-                return
-            except CommandTimeout:
-                if attempt == 0:
-                    await self.stop_motors()
-        self._ctx.event(EventLevel.ERROR, "the motors were not seen off after the stop")
+        if not await self._wait_motors_off("stop"):
+            await self._stop_and_confirm()
 
     async def emergency_stop(self) -> None:
         """Cut the motors now (supervisor emergency stop; the firmware then needs a restart)."""

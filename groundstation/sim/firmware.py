@@ -63,8 +63,7 @@ class LogBlock:
     block_id: int
     ops: list[tuple[int, int]]  # (toc index, fetch type id)
     period_s: float = 0.1
-    started: bool = False
-    schedule: Periodic | None = None  # when started: the moments it is sent
+    schedule: Periodic | None = None  # the moments it is sent; None while stopped
 
     def payload_size(self) -> int:
         return sum(P.LOG_TYPES[t][1] for _, t in self.ops)
@@ -539,7 +538,6 @@ class SimFirmware:
                 return
             period_10ms = data[2] if len(data) > 2 else 10
             block.period_s = max(1, period_10ms) * 0.01
-            block.started = True
             block.schedule = Periodic(block.period_s, now_s + block.period_s)
             reply(block_id, 0)
         elif cmd == P.LOG_STOP:
@@ -547,7 +545,7 @@ class SimFirmware:
             if block is None:
                 reply(block_id, P.ENOENT)
                 return
-            block.started = False
+            block.schedule = None
             reply(block_id, 0)
         elif cmd == P.LOG_DELETE_BLOCK:
             err = 0 if self.log_blocks.pop(block_id, None) is not None else P.ENOENT
@@ -588,7 +586,7 @@ class SimFirmware:
 
     def _emit_logs(self, now_s: float) -> None:
         for block in self.log_blocks.values():
-            if not block.started or block.schedule is None or not block.schedule.take(now_s):
+            if block.schedule is None or not block.schedule.take(now_s):
                 continue
             ts = self.now_ms(now_s) & 0xFFFFFF
             out = bytearray([block.block_id, ts & 0xFF, (ts >> 8) & 0xFF, (ts >> 16) & 0xFF])

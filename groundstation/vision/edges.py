@@ -46,6 +46,10 @@ _CLIP_HI = 253.5
 #: Below this cell size (px) sides with white cells behind the border are located with the
 #: blurred-border model (the profile's half-length, half a cell, no longer clears the blur).
 _MODEL_BELOW_CELL_PX = 8.0
+#: The model's fit stops once an accepted step moves no offset more than this (px) and the
+#: log blur less than this: Gauss-Newton near the minimum shrinks the step ~10x per
+#: iteration, so what is left is a few 1e-4 px, a tenth of the corners' noise.
+_MODEL_STEP_PX = 5e-3
 #: Least robust scale (px) of the line fits: below it the biweight would reject noise.
 _RESIDUAL_FLOOR_PX = 0.03
 #: Longest half-profile (px) of the first pass and of the re-centred passes.
@@ -153,21 +157,50 @@ def _robust_linear(
     return a, b, True
 
 
+#: The standard normal CDF and density tabulated for ``_phi_pdf`` (16 nodes per sigma to 8
+#: sigma; beyond, 0 or 1 and 0 to double precision's use here).
+_PHI_STEPS_PER_U = 16.0
+_PHI_U_MAX = 8.0
+_PHI_NODES = np.arange(-_PHI_U_MAX, _PHI_U_MAX + 0.5 / _PHI_STEPS_PER_U, 1.0 / _PHI_STEPS_PER_U)
+_PHI_TABLE = np.array([0.5 * math.erfc(-u / math.sqrt(2.0)) for u in _PHI_NODES])
+_PDF_TABLE = np.exp(-0.5 * _PHI_NODES**2) / math.sqrt(2.0 * math.pi)
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _phi_pdf(u: float) -> tuple[float, float]:  # pragma: no cover - compiled
-    """Standard normal CDF and density at ``u`` from one exp.
+    """Standard normal CDF and density at ``u``, by cubic Hermite interpolation of tables.
 
-    The CDF is Abramowitz & Stegun 7.1.26 (|error| <= 1.5e-7, a millionth of a grey level on
-    these edges), whose exponential is the density's: half the transcendental calls of
-    ``math.erf`` plus ``math.exp``, in the loop that dominates the far marker's refinement.
+    The CDF's derivative is the density, so each interval's cubic matches both at its nodes:
+    |error| <= 6e-8 (a ten-millionth of a grey level on these edges), the density from the
+    cubic's slope to ~1e-6 (it only steers the Gauss-Newton step). No transcendental call:
+    this is the inner loop of the far marker's refinement.
     """
-    g = math.exp(-0.5 * u * u)
-    t = 1.0 / (1.0 + 0.2316418925 * abs(u))  # 0.3275911 / sqrt(2)
-    poly = -1.453152027 + t * 1.061405429
-    poly = 0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * poly))
-    tail = 0.5 * g * t * poly
-    phi = 1.0 - tail if u >= 0.0 else tail
-    return phi, 0.3989422804014327 * g
+    if u <= -_PHI_U_MAX:
+        return 0.0, 0.0
+    if u >= _PHI_U_MAX:
+        return 1.0, 0.0
+    x = (u + _PHI_U_MAX) * _PHI_STEPS_PER_U
+    i = int(x)
+    t = x - i
+    h = 1.0 / _PHI_STEPS_PER_U
+    p0 = _PHI_TABLE[i]
+    p1 = _PHI_TABLE[i + 1]
+    m0 = _PDF_TABLE[i] * h
+    m1 = _PDF_TABLE[i + 1] * h
+    t2 = t * t
+    t3 = t2 * t
+    phi = (
+        (2.0 * t3 - 3.0 * t2 + 1.0) * p0
+        + (t3 - 2.0 * t2 + t) * m0
+        + (-2.0 * t3 + 3.0 * t2) * p1
+        + (t3 - t2) * m1
+    )
+    slope = (
+        (6.0 * t2 - 6.0 * t) * (p0 - p1)
+        + (3.0 * t2 - 4.0 * t + 1.0) * m0
+        + (3.0 * t2 - 2.0 * t) * m1
+    )
+    return phi, slope * _PHI_STEPS_PER_U
 
 
 @njit(cache=True, nogil=True)
@@ -350,7 +383,7 @@ def _model_side(
             gs, t_gs = t_gs, gs
             current = trial
             lam = max(lam * 0.3, 1e-7)
-            if step < 1e-3 and abs(dq[2]) < 1e-3:
+            if step < _MODEL_STEP_PX and abs(dq[2]) < _MODEL_STEP_PX:
                 break
         else:
             lam *= 10.0
@@ -399,14 +432,19 @@ def _edge_points(
         ny = -orient * tx / norm
         normal[i, 0] = nx
         normal[i, 1] = ny
+        # The image is convex: both ends inside means every sample between them is.
+        x0 = base[i, 0] - reach * nx
+        y0 = base[i, 1] - reach * ny
+        x1 = base[i, 0] + (0.5 * (k - 1) - reach) * nx
+        y1 = base[i, 1] + (0.5 * (k - 1) - reach) * ny
+        lo_x = min(x0, x1)
+        lo_y = min(y0, y1)
+        if not (lo_x >= 0.0 and lo_y >= 0.0 and max(x0, x1) <= w - 1.0 and max(y0, y1) <= h - 1.0):
+            inside[i] = False
+            continue
         for j in range(k):
             s = -reach + 0.5 * j
-            x = base[i, 0] + s * nx
-            y = base[i, 1] + s * ny
-            if not (x >= 0.0 and y >= 0.0 and x <= w - 1.0 and y <= h - 1.0):
-                inside[i] = False
-                break
-            prof[i, j] = _bilinear(gray, x, y)
+            prof[i, j] = _bilinear(gray, base[i, 0] + s * nx, base[i, 1] + s * ny)
     # Levels: the mean of the two outermost samples at each end (a symmetric pair about the
     # edge, which is all the area estimate needs), fitted linearly along each side. The
     # ink level is fitted to the profiles whose inner neighbour cell is black: with small
@@ -611,6 +649,7 @@ def _fit_corners(
         ny = 0.0
         mx = 0.0
         my = 0.0
+        last = np.full(3, np.nan)  # the line (theta, mx, my) of the previous iteration
         for it in range(6):
             sw = 0.0
             mx = 0.0
@@ -639,6 +678,16 @@ def _fit_corners(
             ny = math.cos(theta)
             if it == 5:
                 break
+            # Converged (1e-9 normalised is ~1e-6 px): the same weights would come again.
+            if (
+                abs(theta - last[0]) < 1e-9
+                and abs(mx - last[1]) < 1e-9
+                and abs(my - last[2]) < 1e-9
+            ):
+                break
+            last[0] = theta
+            last[1] = mx
+            last[2] = my
             c = 0
             for i in range(n):
                 p = e * n + i
@@ -1012,6 +1061,14 @@ def _refine(
             continue
         if moved < max(_RECENTRE_PX, 0.02 * reach):
             break
+        # The ramp was inside this pass's window with 2.5 blur sigmas of plateau to spare
+        # at either end: the cut tail moves the area by < 0.01 px (a Gaussian edge, 1 px
+        # blur, 1 px off centre), under the corners' noise, so a re-centred pass would only
+        # resample the same edge. Within a tenth of a cell, which profiles have a white
+        # code cell behind them (the model's w_i) stays right too.
+        sigma = quality[3]
+        if math.isfinite(sigma) and moved <= min(reach - 0.5 - 2.5 * sigma, 0.1 * cell):
+            break
     return c_px, cn, dark, light, passes, True, quality
 
 
@@ -1027,21 +1084,13 @@ def _code_mismatches(
     r_max: float,
     fisheye: bool,
 ) -> int:  # pragma: no cover
-    """Cells that do not read as ``cells_white`` (-1 if a sample falls outside the image)."""
+    """Cells that do not read as ``cells_white`` (-1 if a sample falls outside the image
+    or the quad is degenerate)."""
     n = cells_white.shape[0]
     fn = float(n)
     # Homography from the cell grid (x = column, y = row, 0..n) to the normalised corners.
     src = np.array([[0.0, 0.0], [fn, 0.0], [fn, fn], [0.0, fn]])
-    a = np.zeros((8, 8))
-    b = np.zeros(8)
-    for i in range(4):
-        x, y = src[i, 0], src[i, 1]
-        u, v = cn[i, 0], cn[i, 1]
-        a[2 * i] = np.array([x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y])
-        a[2 * i + 1] = np.array([0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y])
-        b[2 * i] = u
-        b[2 * i + 1] = v
-    h = np.linalg.solve(a, b)
+    h = homography_4pt(src, cn)
     pts = np.empty((4 * n * n, 2))
     sub = np.array([[-0.25, -0.25], [0.25, -0.25], [-0.25, 0.25], [0.25, 0.25]])
     for r in range(n):

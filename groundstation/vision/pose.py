@@ -28,7 +28,7 @@ from numba import njit
 from groundstation.errors import GroundStationError
 from groundstation.frames import CameraMount, level_from_body
 from groundstation.vision.lens import Lens, _project
-from groundstation.vision.small_linalg import homography_4pt, invert_small
+from groundstation.vision.small_linalg import homography_4pt, invert_small, matmul3
 
 #: The other IPPE solution wins only if it fits this many times better and by this much (px).
 _AMBIGUITY_RATIO = 4.0
@@ -203,7 +203,7 @@ def _refine_pose(
         if not np.isfinite(step).all():
             break
         theta = math.sqrt(step[0] ** 2 + step[1] ** 2 + step[2] ** 2)
-        r = _exp_so3(step[0], step[1], step[2]) @ r
+        r = matmul3(_exp_so3(step[0], step[1], step[2]), r)
         t = t + step[3:]
         if theta < 1e-10 and abs(step[3]) + abs(step[4]) + abs(step[5]) < 1e-11:
             break
@@ -321,7 +321,7 @@ def _ippe_square(
         rt = np.empty((3, 3))
         for r in range(3):
             rt[r, 0], rt[r, 1], rt[r, 2] = col0[r], col1[r], col2[r]
-        rot = rv @ rt
+        rot = matmul3(rv, rt)
         # Translation: x_i (r3 . X_i + t_z) = r1 . X_i + t_x (and y), least squares in t.
         ata = np.zeros((3, 3))
         atb = np.zeros(3)

@@ -108,3 +108,14 @@ def invert_small(a: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     if not invert_into(a.copy(), out):
         return np.full((n, n), np.nan)
     return out
+
+
+@njit(cache=True, nogil=True)
+def matmul3(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``a @ b`` of two 3x3 matrices. WHY not ``@``: in compiled code it is a BLAS call,
+    ~1 us of overhead for 27 multiplications, and the pose polish makes up to 12 per pose."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+    return out
