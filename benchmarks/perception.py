@@ -426,7 +426,10 @@ def run_speed(repeats: int, quick: bool) -> dict:
     baseline = Baseline(scene)
     seq = approach_sequence(scene, 100 if quick else 300, seed=7)
     # Warm-up outside the timing: the first call loads the compiled kernels from numba's
-    # on-disk cache (~0.5 s once per process; a first run ever compiles them, ~20 s).
+    # on-disk cache (~0.5 s once per process; a first run ever compiles them, ~20 s), and
+    # warm_up runs every detection path once (three frames of this sequence reach only some:
+    # a kernel first met in the timed loop put its compile into the mean).
+    perception.warm_up()  # ends with reset(): no track or counter carries over
     for img, r, p in seq[:3]:
         perception.process(records.Frame(img, 0.0, 0), r, p)
         baseline.detect_and_pose(img)
