@@ -15,6 +15,7 @@ from groundstation.assembly import build_perception
 from groundstation.vision.calibration import load_calibration
 from groundstation.vision.code_read import CodeReader
 from groundstation.vision.detect import MarkerDetector
+from groundstation.vision.edges import EdgeRefiner
 from groundstation.vision.lens import Lens
 from groundstation.vision.render import SyntheticCamera
 from groundstation.vision.settings import DetectionSettings
@@ -202,8 +203,6 @@ def test_one_pass_is_enough_when_the_edges_sit_well_inside_its_window(target):
     """A start within the window's margin (the ramp inside it with 2.5 blur sigmas to spare)
     gives the same sub-0.05 px corners in one pass as re-centring would; a start too far off
     for that is re-centred, and is as accurate."""
-    from groundstation.vision.edges import EdgeRefiner
-
     drone = drone_at(0.0, 0.0, 60.0, 30.0)
     truth = camera(supersample=4).marker_corners_px(drone, target_pose())["large"]
     gray = frame(drone, supersample=4, seed=3, blur_sigma_px=0.6).image

@@ -433,13 +433,15 @@ def _edge_points(
         normal[i, 0] = nx
         normal[i, 1] = ny
         # The image is convex: both ends inside means every sample between them is.
-        x0 = base[i, 0] - reach * nx
-        y0 = base[i, 1] - reach * ny
-        x1 = base[i, 0] + (0.5 * (k - 1) - reach) * nx
-        y1 = base[i, 1] + (0.5 * (k - 1) - reach) * ny
-        lo_x = min(x0, x1)
-        lo_y = min(y0, y1)
-        if not (lo_x >= 0.0 and lo_y >= 0.0 and max(x0, x1) <= w - 1.0 and max(y0, y1) <= h - 1.0):
+        s_end = -reach + 0.5 * (k - 1)  # the last sample's offset
+        x0, x1 = base[i, 0] - reach * nx, base[i, 0] + s_end * nx
+        y0, y1 = base[i, 1] - reach * ny, base[i, 1] + s_end * ny
+        if not (
+            min(x0, x1) >= 0.0
+            and min(y0, y1) >= 0.0
+            and max(x0, x1) <= w - 1.0
+            and max(y0, y1) <= h - 1.0
+        ):
             inside[i] = False
             continue
         for j in range(k):
@@ -649,7 +651,7 @@ def _fit_corners(
         ny = 0.0
         mx = 0.0
         my = 0.0
-        last = np.full(3, np.nan)  # the line (theta, mx, my) of the previous iteration
+        last_theta = last_mx = last_my = math.nan  # the previous iteration's line
         for it in range(6):
             sw = 0.0
             mx = 0.0
@@ -680,14 +682,12 @@ def _fit_corners(
                 break
             # Converged (1e-9 normalised is ~1e-6 px): the same weights would come again.
             if (
-                abs(theta - last[0]) < 1e-9
-                and abs(mx - last[1]) < 1e-9
-                and abs(my - last[2]) < 1e-9
+                abs(theta - last_theta) < 1e-9
+                and abs(mx - last_mx) < 1e-9
+                and abs(my - last_my) < 1e-9
             ):
                 break
-            last[0] = theta
-            last[1] = mx
-            last[2] = my
+            last_theta, last_mx, last_my = theta, mx, my
             c = 0
             for i in range(n):
                 p = e * n + i
