@@ -91,8 +91,21 @@ def test_shipped_schema_is_current():
 
 def test_profile_check_command(tmp_path, capsys):
     assert main(["profile", "check", str(PROFILES_DIR / "default.toml")]) == 0
-    assert main(["profile", "check", str(_write(tmp_path, "[radio]\nurl = 'x'\n"))]) == 1
+    assert main(["profile", "check", str(_write(tmp_path, "[radio]\nurl = 'x'\n"))]) == 2
     assert "radio.url: unknown key; did you mean 'radio.uri'?" in capsys.readouterr().err
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(b"\xff\xfe\x00[radio]")
+    assert main(["profile", "check", str(binary)]) == 2
+    assert "not a text file" in capsys.readouterr().err
+    # The ok one is still checked and reported when another in the same call is not.
+    assert main(["profile", "check", "default", str(binary)]) == 2
+    assert ": ok (profile 'default')" in capsys.readouterr().out
+
+
+def test_profile_schema_to_an_unwritable_path_is_one_line(tmp_path, capsys):
+    assert main(["profile", "schema", "--out", str(tmp_path / "no" / "such" / "s.json")]) == 4
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write" in err
 
 
 def test_unknown_top_level_section_lists_nothing_silently():

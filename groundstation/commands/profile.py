@@ -46,17 +46,22 @@ def run(args: argparse.Namespace) -> int:
     if args.profile_command == "schema":
         text = json.dumps(profile_schema(), indent=2) + "\n"
         if args.out:
-            args.out.write_text(text, encoding="utf-8")
+            try:
+                args.out.write_text(text, encoding="utf-8")
+            except OSError as exc:
+                print(f"{args.out}: cannot write: {exc.strerror}", file=sys.stderr)
+                return 4
         else:
             sys.stdout.write(text)
         return 0
+    # 2 for a profile that is not valid: the CLI's "bad input" status, as `fly` gives for it.
     status = 0
     for path in args.files:
         try:
             profile = load_profile(path)
         except ProfileError as exc:
             print(exc, file=sys.stderr)
-            status = 1
+            status = 2
             continue
         problems = []
         if not profile.calibration_path.is_file():
@@ -74,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                 f"{path}: invalid profile\n" + "\n".join(f"  - {p}" for p in problems),
                 file=sys.stderr,
             )
-            status = 1
+            status = 2
         else:
             print(f"{path}: ok (profile {profile.name!r})")
     return status
