@@ -14,6 +14,7 @@ from groundstation import records
 from groundstation.assembly import build_perception
 from groundstation.frames import CameraMount, rot_x
 from groundstation.vision.calibration import CalibrationError, CameraCalibration, load_calibration
+from groundstation.vision.detect import quad_side_px
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import PoseRejected, expected_target_normal_c, solve_marker_pose
 from groundstation.vision.target import make_marker
@@ -41,26 +42,56 @@ def lens_path(request):
     return request.param
 
 
+#: From these cells up a marker alone meets the per-frame goal; below, it is weighed by its
+#: covariance (the pose gate, ``min_pose_cell_px``, lets it through from 1.5 px).
+ACCURATE_CELL_PX = 2.5
+
+
 @pytest.mark.parametrize("pose", POSES, ids=lambda p: f"{p[:4]}-att{p[4:]}")
 def test_rendered_pose_gives_true_error(pose, lens_path):
+    """Every marker is right within the per-frame goal or, below 2.5 px cells, within three of
+    its own sigmas (and those sigmas are small enough to count); the inverse-variance blend of
+    all markers, what the filters and the merge make of them, meets the per-frame goal."""
     perception = build_perception(profile(), load_calibration(lens_path))
     drone = drone_at(*pose)
     expected = truth(drone)
     detections = perception.process(frame(drone, calibration_path=lens_path), pose[4], pose[5])
     assert detections.measurements, f"nothing detected at {pose}: {perception.last_problems}"
     assert detections.truth == expected
+    tol = _tolerance_cm(expected)
+    want = np.array([expected.x_cm, expected.y_cm, expected.z_cm])
+    weights, weighted = np.zeros(3), np.zeros(3)
+    cells = {spec.name: spec.cells for spec in perception.target.markers}
     for m in detections.measurements:
         e = m.error
-        tol = _tolerance_cm(expected)
-        assert abs(e.x_cm - expected.x_cm) <= tol, (m.marker, e, expected)
-        assert abs(e.y_cm - expected.y_cm) <= tol, (m.marker, e, expected)
-        assert abs(e.z_cm - expected.z_cm) <= tol, (m.marker, e, expected)
-        assert abs(heading_diff_deg(e.psi_deg, expected.psi_deg)) <= 1.5, (m.marker, e, expected)
+        got = np.array([e.x_cm, e.y_cm, e.z_cm])
+        assert m.covariance is not None, m.marker
+        sigma = np.sqrt(np.diag(m.covariance))
+        cell_px = quad_side_px(m.corners_px) / cells[m.marker]
+        if cell_px >= ACCURATE_CELL_PX:
+            assert np.all(np.abs(got - want) <= tol), (m.marker, cell_px, e, expected)
+            assert abs(heading_diff_deg(e.psi_deg, expected.psi_deg)) <= 1.5, (m.marker, e)
+            assert m.vision_tilt_deg < 5.0
+        else:
+            # Honest and still useful: within 3 sigma, and sigma small enough to weigh in.
+            assert np.all(sigma[:3] < 2.5), (m.marker, cell_px, sigma)
+            assert np.all(np.abs(got - want) <= np.maximum(tol, 3 * sigma[:3])), (
+                m.marker,
+                cell_px,
+                e,
+                expected,
+                sigma,
+            )
+            psi_bound = max(1.5, 3 * float(sigma[3]))
+            assert abs(heading_diff_deg(e.psi_deg, expected.psi_deg)) <= psi_bound, (m.marker, e)
+        weights += 1.0 / sigma[:3] ** 2
+        weighted += got / sigma[:3] ** 2
         assert -180.0 < e.psi_deg <= 180.0
         assert m.reprojection_error_px < 0.5
-        assert m.vision_tilt_deg < 5.0
         assert m.capture_time_s == detections.capture_time_s
         assert m.corners_px.shape == (4, 2) and m.rvec.shape == (3,) and m.tvec_m.shape == (3,)
+    blend = weighted / weights
+    assert np.all(np.abs(blend - want) <= tol), (blend, expected)
 
 
 def test_up_comes_from_the_attitude_not_from_the_marker_tilt():

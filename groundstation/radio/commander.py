@@ -3,10 +3,11 @@
 cflib's ``cf.commander`` (streamed setpoints), ``cf.high_level_commander`` and
 ``cf.supervisor`` (arming, emergency stop) behind one :class:`CommanderMode`, stepped only by
 the rule table in :mod:`groundstation.radio.modes`. Every packet leaves from one
-:class:`SetpointSender` thread, so the event loop never blocks on the radio. Firmware facts
-(docs/radio.md): stopping is "stop setpoint, then notify-setpoint-stop", which keeps the
-supervisor out of the locked state; high-level commands after streaming need a notify first (a
-streamed setpoint outranks them); the legacy RPYT commander ignores thrust until it saw a zero.
+:class:`SetpointSender` thread (:mod:`groundstation.radio.jobs`), so the event loop never
+blocks on the radio. Firmware facts (docs/radio.md): stopping is "stop setpoint, then
+notify-setpoint-stop", which keeps the supervisor out of the locked state; high-level commands
+after streaming need a notify first (a streamed setpoint outranks them); the legacy RPYT
+commander ignores thrust until it saw a zero.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from groundstation.radio.errors import (
     NotConnected,
     RadioError,
 )
+from groundstation.radio.jobs import CommandJobs, Job
 from groundstation.radio.link_health import LinkStatus
 from groundstation.radio.log_blocks import Telemetry
 from groundstation.radio.modes import (
@@ -47,7 +49,6 @@ from groundstation.vocabulary import EventLevel
 logger = logging.getLogger(__name__)
 
 ExitAction = Literal["land", "stop_motors"]
-Job = Callable[[Any], object]
 
 #: After a land's high-level stop: how long (clock s) the logged thrust command may take to
 #: show the motors off (the idle high-level commander sends null setpoints every 10 ms).
@@ -70,6 +71,7 @@ class Commander:
         #: What a safe close does if the drone is flying: "land" (high-level land) or
         #: "stop_motors" (the drone is perched: landing would pull it off the ceiling).
         self.on_exit: ExitAction = "land"
+        self._jobs = CommandJobs(ctx, connection, lambda: self.sender)
         connection.bind_stream(self)
 
     def _enter(self, transition: Transition, event: CommanderEvent) -> None:
@@ -189,9 +191,9 @@ class Commander:
                     "the supervisor cannot arm (pre-flight checks not passed: level "
                     "surface, sensors calibrated, battery)",
                 )
-            await self._run_job("arm", lambda cf: cf.supervisor.send_arming_request(True))
+            await self._jobs.run("arm", lambda cf: cf.supervisor.send_arming_request(True))
             try:
-                await self._wait_for(
+                await self._jobs.wait_for(
                     "arm", _armed(self._telemetry), self._ctx.settings.command_timeout_s
                 )
             except CommandTimeout as exc:
@@ -207,7 +209,7 @@ class Commander:
                 cf.commander.send_setpoint(0.0, 0.0, 0.0, 0)
                 cf.commander.send_notify_setpoint_stop(remain_ms)
 
-            await self._run_job("unlock thrust", unlock)
+            await self._jobs.run("unlock thrust", unlock)
 
     async def stop_motors(self) -> None:
         """Stop setpoint, then notify-setpoint-stop: motors off, firmware not locked."""
@@ -257,7 +259,7 @@ class Commander:
                 state = telemetry.state
                 return state is not None and state.z_m >= height_m - tol_m
 
-            await self._wait_for(
+            await self._jobs.wait_for(
                 f"takeoff to {height_m:.2f} m",
                 there,
                 duration_s + self._ctx.settings.command_timeout_s,
@@ -285,13 +287,13 @@ class Commander:
             state = telemetry.state
             return state is not None and state.z_m <= limit_m and abs(state.vz_mps) < 0.2
 
-        await self._wait_for(
+        await self._jobs.wait_for(
             f"land to {height_m:.2f} m",
             landed,
             duration_s + self._ctx.settings.command_timeout_s,
             detail=self._height_detail,
         )
-        await self._run_job("high-level stop", lambda cf: cf.high_level_commander.stop())
+        await self._jobs.run("high-level stop", lambda cf: cf.high_level_commander.stop())
         if await self._confirm_motors_off():
             self._enter(next_mode(self.mode, CommanderEvent.LANDED), CommanderEvent.LANDED)
 
@@ -304,7 +306,7 @@ class Commander:
         """Wait up to MOTORS_OFF_WAIT_S for the motors to be seen off: True if they were."""
         try:
             what = f"the motors off after the {after}"
-            await self._wait_for(what, self._motors_seen_off, MOTORS_OFF_WAIT_S)
+            await self._jobs.wait_for(what, self._motors_seen_off, MOTORS_OFF_WAIT_S)
             return True
         except CommandTimeout:
             return False
@@ -391,68 +393,12 @@ class Commander:
 
         clear = CommanderAction.STOP_STREAM in actions
         try:
-            await self._run_job(name, run, clear_setpoint=clear, urgent=urgent)
+            await self._jobs.run(name, run, clear_setpoint=clear, urgent=urgent)
         except BaseException:
             if clear:  # the stream stopped although the command may not have been sent
                 self._enter(next_mode(self.mode, CommanderEvent.PAUSE_STREAM), event)
             raise
         self._enter(transition, event)
-
-    async def _run_job(
-        self, name: str, job: Job, *, clear_setpoint: bool = False, urgent: bool = False
-    ) -> object:
-        """Run ``job(crazyflie)`` on the sender thread (on the link current when it runs).
-
-        CommandTimeout if it does not get sent in time (the sender is held while a lost link
-        is being opened again), LinkLost if the link is lost for good meanwhile."""
-        sender = self.sender
-        if sender is None:
-            raise NotConnected(self._ctx.uri, name)
-        connection = self._connection
-        future = asyncio.wrap_future(
-            sender.submit(
-                lambda: job(connection.crazyflie), clear_setpoint=clear_setpoint, urgent=urgent
-            )
-        )
-        gone = asyncio.ensure_future(self._health.wait_gone())
-        timeout_s = self._ctx.settings.command_timeout_s
-        try:
-            done, _ = await asyncio.wait(
-                {future, gone},
-                timeout=self._ctx.wall(timeout_s),
-                return_when=asyncio.FIRST_COMPLETED,
-            )
-        finally:
-            gone.cancel()
-            if not future.done():
-                future.cancel()  # a command given up on must not go out later
-        if future in done:
-            try:
-                return future.result()
-            except RuntimeError as exc:  # the sender stopped before the job ran
-                raise NotConnected(self._ctx.uri, name) from exc
-        if gone in done:
-            raise self._health.lost_error()
-        raise CommandTimeout(self._ctx.uri, name, timeout_s, "the radio did not take the packet")
-
-    async def _wait_for(
-        self,
-        name: str,
-        predicate: Callable[[], bool],
-        timeout_s: float,
-        detail: Callable[[], str] | None = None,
-    ) -> None:
-        """Wait (clock time) until ``predicate()``; LinkLost if the link goes for good."""
-        clock = self._ctx.clock
-        deadline_s = clock.now() + timeout_s
-        step_s = min(0.02, self._ctx.settings.link_timeout_s / 5)
-        while True:
-            self._health.check_link(name)
-            if predicate():
-                return
-            if clock.now() >= deadline_s:
-                raise CommandTimeout(self._ctx.uri, name, timeout_s, detail() if detail else "")
-            await clock.sleep(step_s)
 
     def _check_not_locked(self, action: str) -> None:
         sup = self._telemetry.supervisor_state

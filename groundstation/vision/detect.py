@@ -55,8 +55,12 @@ __all__ = [
     "single_code_dictionary",
 ]
 
-#: Smallest predicted side, in pixels per cell, worth tracking (below it nothing reads).
-_MIN_PX_PER_CELL = 1.6
+#: Smallest predicted side, in pixels per cell, worth tracking, detecting in a window or
+#: searching for. Below it the per-cell code check after a track fails (at ~1.9 px cells on
+#: every frame of a clean approach) and OpenCV's contour pass finds a marker in well under
+#: half of the frames: a smaller nested marker is identified by reading its code through the
+#: blur where its host puts it, and edge-fitted there for a pose (``_read_predicted``).
+_TRACK_MIN_PX_PER_CELL = 2.75
 #: Margin (px) a predicted marker must keep from the image border to be worth tracking.
 _BORDER_PX = 2.0
 
@@ -228,9 +232,10 @@ class MarkerDetector:
             np.ascontiguousarray(np.asarray(m.object_points_m, np.float64)[:, :2]) for m in markers
         ]
         self._edges = EdgeRefiner(lens) if lens is not None else None
-        # A predicted marker smaller than the pose gate accepts is not worth tracking or
-        # detecting (its pose would be dropped); it is only identified by reading its code.
-        self._min_cell_px = max(_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
+        # A predicted marker smaller than this is not tracked, detected in a window or searched
+        # for (nor, under the pose gate, worth it: its pose would be dropped); it is
+        # identified by reading its code, and edge-fitted there from ``_pose_cell_px``.
+        self._min_cell_px = max(_TRACK_MIN_PX_PER_CELL, 0.9 * settings.min_pose_cell_px)
         self._min_read_cell_px = settings.nested_read_min_cell_px
         #: A marker read by its code gets its own edge fit only if a pose could use it.
         self._pose_cell_px = max(settings.min_pose_cell_px, 1.8)
@@ -542,10 +547,23 @@ class MarkerDetector:
         """
         result = DetectResult()
         found = result.detections
+        tried: set[tuple[str, str]] = set()
         size = (gray.shape[1], gray.shape[0])
         budget = self.settings.search_budget_ms
         self._search_credit_ms = min(self._credit_cap_ms, self._search_credit_ms + budget)
-        hints = dict(hints or {}) if self.settings.track_roi else {}
+        # A hint too small to track (a nested marker last seen through its code read) is left
+        # to the read at its host's prediction.
+        hints = (
+            {
+                name: hint
+                for name, hint in (hints or {}).items()
+                if name in self._index_of
+                and quad_side_px(hint.corners_px)
+                >= self._min_cell_px * self._cells[self._index_of[name]]
+            }
+            if self.settings.track_roi
+            else {}
+        )
         if self.can_track:
             for name, hint in hints.items():
                 if hint.tracked and name in self._index_of:
@@ -554,7 +572,7 @@ class MarkerDetector:
                         found[name] = Detection(
                             name, fit.corners_px, "track", fit.corners_n, "edges", fit
                         )
-            self._track_predicted(gray, found, size)
+            self._track_predicted(gray, found, size, tried)
         for name, hint in hints.items():
             if name in found or name not in self._index_of:
                 continue
@@ -569,7 +587,7 @@ class MarkerDetector:
             for level in self._levels():
                 self._search_into(gray, level, result)
                 if refine_nested:
-                    self._track_predicted(gray, found, size)
+                    self._track_predicted(gray, found, size, tried)
                 if found:
                     break
         else:
@@ -585,10 +603,10 @@ class MarkerDetector:
                 self._search_credit_ms -= cost
                 self._search_into(gray, level, result, only=missing)
                 if refine_nested:
-                    self._track_predicted(gray, found, size)
+                    self._track_predicted(gray, found, size, tried)
                 missing = [n for n in missing if n not in found]
         if refine_nested:
-            self._track_predicted(gray, found, size)
+            self._track_predicted(gray, found, size, tried)
             self._read_predicted(gray, found, size)
         return result
 
@@ -706,13 +724,26 @@ class MarkerDetector:
         return ok
 
     def _track_predicted(
-        self, gray: np.ndarray, found: dict[str, Detection], size: tuple[int, int]
+        self,
+        gray: np.ndarray,
+        found: dict[str, Detection],
+        size: tuple[int, int],
+        tried: set[tuple[str, str]],
     ) -> None:
-        """Track every missing marker from the position a found marker predicts for it."""
+        """Track every missing marker from the position a found marker predicts for it.
+
+        ``tried`` holds the (missing, host) pairs already tried on this frame: a host found
+        once keeps its corners, so trying its prediction again would fail again, at the cost
+        of an edge fit (``detect`` calls this after each stage that may find a host).
+        """
         for marker in self.markers:
             if marker.name in found:
                 continue
             for seen in list(found.values()):
+                key = (marker.name, seen.marker)
+                if key in tried:
+                    continue
+                tried.add(key)
                 quad = self.predict_from(seen, marker.name, size)
                 if quad is None:
                     continue

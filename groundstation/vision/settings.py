@@ -236,14 +236,16 @@ class DetectionSettings(StrictModel):
         "edges bent by a wide lens near the image border still pass.",
     )
     min_pose_cell_px: float = Field(
-        2.5,
+        1.5,
         ge=0,
         le=50,
         description="Ignore a marker whose code cells are smaller than this in the image (px). "
-        "Smaller-celled markers that pass still carry the larger covariance their size implies "
-        "(the filter and the merge weigh them accordingly). 2.5 px keeps the small 25 mm marker "
-        "to ~48 cm on the default lens, within the per-frame accuracy goal (0.3 cm or 0.5 % of "
-        "range); at 2 px cells (~60 cm) its range is off by ~0.6 cm.",
+        "A marker that passes carries the covariance its size, blur and fit imply, and the "
+        "filter and the merge weigh it by that, so a small-celled pose counts little next to a "
+        "large marker's. With 1.5 px the small 25 mm marker has a pose to ~65 cm on the default "
+        "lens (a marker found by reading its code gets an edge fit from 1.8 px cells); from "
+        "2.5 px cells (~48 cm) up it alone meets the per-frame accuracy goal (0.3 cm or 0.5 % of "
+        "range), at 2 px (~60 cm) its range is off by ~0.6 cm, within its 3 sigma.",
     )
     nested_read_min_cell_px: float = Field(
         1.2,
