@@ -267,6 +267,37 @@ def test_small_marker_too_small_for_a_pose_is_identified_by_its_code():
         assert perception.stats.detected.get("small", 0) == read
 
 
+def test_a_small_marker_under_the_tracking_size_is_read_and_fitted_once_a_frame(monkeypatch):
+    """At 60 cm the small marker's cells are ~1.9 px: too small for the per-cell code check
+    after a track, above the pose gate. Each frame it is read where the large marker puts it and
+    edge-fitted there once (two edge fits a frame in all), gets a pose, and tracking the large
+    marker never triggers a whole-frame search for it."""
+    drone = drone_at(2.0, -1.0, 60.0, 25.0)
+    truth = camera().marker_corners_px(drone, target_pose())["small"]
+    assert 1.7 < np.linalg.norm(truth[1] - truth[0]) / 7 < 2.2
+    perception = build_perception(profile())
+    fits = []
+    refine = EdgeRefiner.refine
+
+    def counted(self, *args, **kwargs):
+        fits.append(1)
+        return refine(self, *args, **kwargs)
+
+    monkeypatch.setattr(EdgeRefiner, "refine", counted)
+    frames = _frames_at(camera(), drone, 8)
+    perception.process(frames[0])  # acquisition: one search
+    for f in frames[1:]:
+        fits.clear()
+        out = perception.process(f)
+        dets = {d.marker: d for d in perception.last_detections}
+        assert (dets["large"].via, dets["small"].via) == ("track", "read")
+        assert dets["small"].refined == "edges"
+        assert np.abs(dets["small"].corners_px - truth).max() < 0.6
+        assert set(out.by_marker()) == {"large", "small"}
+        assert len(fits) == 2
+    assert perception.stats.searches == 1
+
+
 @pytest.mark.parametrize("cell", [(1, 1), (3, 2), (5, 4)])
 def test_a_look_alike_with_one_flipped_bit_is_not_read_as_our_small_marker(cell):
     """The same blurred 1.7 px cells with one code bit printed the other way are rejected."""
