@@ -19,6 +19,7 @@ from sim_kit import HOVERING_UNDER_TARGET, motors_off, motors_stop
 from groundstation.assembly import build_pipeline, replay
 from groundstation.logbook.reader import open_run
 from groundstation.pipeline import Pipeline, PipelineError
+from groundstation.planner.transition import Cause
 from groundstation.profile import apply_overrides, load_profile
 from groundstation.records import Event, PhaseChange
 
@@ -182,6 +183,42 @@ async def test_a_link_lost_for_good_at_the_surface_says_the_end_was_not_seen():
     assert any("gear at the surface (completion)" in t and "not observed" in t for t in said), said
     assert await motors_stop(pipeline.world)
     assert pipeline.world.attached  # the magnet held: the unseen end was a perch
+
+
+async def test_a_landing_that_loses_the_link_for_good_is_aborted_with_its_end_unseen():
+    """The link goes for good a second into a landing: the firmware flies the Land it was
+    given on its own, the planner sees no state until its land deadline, and the run does not
+    claim "landed" on the clock alone: aborted, end not observed, the motors stopped on the
+    floor."""
+    pipeline = build_pipeline(
+        _profile(**{"planner.search_max_attempts": 1, "planner.search_time_s": 1.0}),
+        simulate=True,
+        seed=18,
+    )
+
+    watch = pipeline.bus.subscribe(PhaseChange)
+
+    async def blind_then_cut() -> None:
+        async for rec in watch:
+            if rec.phase == "approach":
+                pipeline.source.set_faults(drop_rate=1.0)  # the target never seen
+            if rec.phase == "landing":
+                await pipeline.clock.sleep(1.0)  # the Land is on board by then
+                pipeline.world.link.lose_permanently()
+                return
+
+    hook = asyncio.create_task(blind_then_cut())
+    try:
+        summary, phases, _ = await _fly(pipeline)
+    finally:
+        hook.cancel()
+        watch.close()
+    assert phases[-2:] == ["landing", "landed"], phases
+    assert pipeline.rig.planner.cause == Cause.NO_STATE_AT_THE_DEADLINE
+    assert summary.outcome == "aborted" and summary.end_observed is False, summary
+    world = pipeline.world
+    assert not world.crashed and world.drone.body.z < 0.05
+    assert await motors_stop(world)
 
 
 async def test_lost_target_holds_then_searches_then_lands():
