@@ -57,9 +57,10 @@ __all__ = [
 
 #: Smallest predicted side, in pixels per cell, worth tracking, detecting in a window or
 #: searching for. Below it the per-cell code check after a track fails (at ~1.9 px cells on
-#: every frame of a clean approach) and OpenCV's contour pass finds a marker in well under
-#: half of the frames: a smaller nested marker is identified by reading its code through the
-#: blur where its host puts it, and edge-fitted there for a pose (``_read_predicted``).
+#: every frame of a clean hover, at ~2.6 px on a quarter of them) and OpenCV's contour pass
+#: finds the marker in about half of the frames (0.48-0.6 in the benchmarks): a smaller
+#: nested marker is identified by reading its code through the blur where its host puts it,
+#: which works in all of them, and edge-fitted there for a pose (``_read_predicted``).
 _TRACK_MIN_PX_PER_CELL = 2.75
 #: Margin (px) a predicted marker must keep from the image border to be worth tracking.
 _BORDER_PX = 2.0
