@@ -567,7 +567,7 @@ class MarkerDetector:
         )
         if self.can_track:
             for name, hint in hints.items():
-                if hint.tracked and name in self._index_of:
+                if hint.tracked:
                     fit = self.track(gray, name, hint.corners_px)
                     if fit is not None:
                         found[name] = Detection(
@@ -575,7 +575,7 @@ class MarkerDetector:
                         )
             self._track_predicted(gray, found, size, tried)
         for name, hint in hints.items():
-            if name in found or name not in self._index_of:
+            if name in found:
                 continue
             corners, problem = self.detect_in_window(gray, name, hint.corners_px)
             if problem:
