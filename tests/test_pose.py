@@ -305,6 +305,102 @@ def test_pose_covariance_is_the_first_order_propagation_of_the_corner_noise():
     assert np.isnan(pose_covariance(pose, obj, bad, 0.4, lens)).all()
 
 
+def test_rotation_log_is_opencvs_rodrigues_at_every_angle_even_near_180_deg():
+    """The compiled log map against cv2.Rodrigues: random rotations, near identity and near
+    180 deg (where an up-looking camera sees the ceiling target), and exactly 180 deg."""
+    from groundstation.frames import rvec_to_matrix
+    from groundstation.vision.pose import rotation_log
+
+    rng = np.random.default_rng(11)
+    axes = rng.normal(size=(300, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate(
+        [
+            rng.uniform(0.0, math.pi, 100),
+            rng.uniform(0.0, 1e-5, 50),
+            math.pi - rng.uniform(0.0, 1e-2, 100),
+            math.pi - rng.uniform(0.0, 1e-7, 49),
+            [math.pi],
+        ]
+    )
+    for axis, angle in zip(axes, angles):
+        rot = cv2.Rodrigues(axis * angle)[0]
+        got = rotation_log(np.ascontiguousarray(rot))
+        # The same rotation, to rounding.
+        assert np.allclose(rvec_to_matrix(got), rot, atol=1e-12)
+        assert np.linalg.norm(got) <= math.pi + 1e-12
+        # Away from both ends OpenCV's vector (within 1e-5 rad of 0 it returns zero, and
+        # at 180 deg the sign of the axis is a convention).
+        if 1e-4 < angle < math.pi - 1e-4:
+            assert np.allclose(got, cv2.Rodrigues(rot)[0].ravel(), atol=1e-9)
+    assert np.array_equal(rotation_log(np.eye(3)), np.zeros(3))
+
+
+def test_marker_error_terms_are_frames_conversion_and_its_jacobian():
+    """The compiled error, tilt and error covariance against the reference in ``frames``:
+    the error and tilt from ``frames.error_from_camera_pose`` / ``vision_tilt_deg``; the
+    covariance from central differences of ``frames.error_from_camera_pose`` in (omega, t)
+    (R <- exp(omega) R) applied to the pose's covariance."""
+    from groundstation.frames import (
+        error_from_camera_pose,
+        target_origin_in_camera,
+        vision_tilt_deg,
+    )
+    from groundstation.vision.error_terms import level_from_camera, marker_error_terms
+    from groundstation.vision.pose import MarkerPose, pose_covariance
+
+    lens = Lens(load_calibration(FISHEYE))
+    h = 0.0125
+    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]], float)
+    offset = np.array([0.004, -0.006, 0.0])
+    gear = np.array([0.01, -0.02, -0.03])
+    mount = CameraMount.from_tilt((2.0, -3.0, 90.0), (0.012, 0.004, 0.02))
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        # A ceiling target seen from below: R_CT about 180 deg, headings all round.
+        rot = cv2.Rodrigues(np.array([math.pi, 0.0, 0.0]) + rng.uniform(-0.2, 0.2, 3))[0]
+        rot = rot @ cv2.Rodrigues(np.array([0.0, 0.0, rng.uniform(-math.pi, math.pi)]))[0]
+        tvec = np.array([*rng.uniform(-0.2, 0.2, 2), rng.uniform(0.2, 1.5)])
+        roll, pitch = rng.uniform(-8, 8, 2)
+        p = obj @ rot.T + tvec
+        xy = np.ascontiguousarray(p[:, :2] / p[:, 2:])
+        r_lc = level_from_camera(mount, roll, pitch)
+        gear_c = np.ascontiguousarray(mount.rotation_bc.T @ (gear - mount.position_b_m))
+
+        def error(omega, t, rot=rot, roll=roll, pitch=pitch):
+            r = cv2.Rodrigues(omega)[0] @ rot
+            e = error_from_camera_pose(
+                r, target_origin_in_camera(r, t, offset), mount, gear, roll, pitch
+            )
+            return e.as_array()
+
+        err, tilt, cov = marker_error_terms(
+            obj, rot, tvec, xy, 0.3, lens.k, lens.d, lens.r_max, lens.fisheye, offset, r_lc, gear_c
+        )
+        assert np.allclose(err, error(np.zeros(3), tvec), atol=1e-10)
+        assert tilt == pytest.approx(vision_tilt_deg(rot, mount, roll, pitch), abs=1e-9)
+        jac = np.empty((4, 6))
+        for j in range(6):
+            dx = np.zeros(6)
+            dx[j] = 1e-6
+            diff = error(dx[:3], tvec + dx[3:]) - error(-dx[:3], tvec - dx[3:])
+            diff[3] = (diff[3] + 180.0) % 360.0 - 180.0
+            jac[:, j] = diff / 2e-6
+        cov6 = pose_covariance(
+            MarkerPose(np.zeros(3), tvec, rot, 0.0, 0.0, 0.0), obj, xy, 0.3, lens
+        )
+        reference = jac @ cov6 @ jac.T
+        assert np.allclose(cov, cov.T)
+        assert np.allclose(cov, reference, rtol=1e-4, atol=1e-6 * np.abs(reference).max())
+    # A corner the lens cannot map: no covariance (NaN), the error still converted.
+    bad = xy.copy()
+    bad[0] = np.nan
+    err, _, cov = marker_error_terms(
+        obj, rot, tvec, bad, 0.3, lens.k, lens.d, lens.r_max, lens.fisheye, offset, r_lc, gear_c
+    )
+    assert np.isnan(cov).all() and np.isfinite(err).all()
+
+
 def test_small_inverse_matches_numpy_and_refuses_a_singular_matrix():
     from groundstation.vision.small_linalg import invert_small
 

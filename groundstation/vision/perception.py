@@ -18,28 +18,19 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
 from groundstation import records
-from groundstation.frames import (
-    CameraMount,
-    Pose,
-    ceiling_target_pose,
-    error_from_camera_pose,
-    level_from_body,
-    target_origin_in_camera,
-    vision_tilt_deg,
-)
+from groundstation.frames import CameraMount, Pose, PoseError, ceiling_target_pose
 from groundstation.vision.calibration import CalibrationError, CameraCalibration
 from groundstation.vision.detect import Detection, Hint, MarkerDetector, quad_side_px
+from groundstation.vision.error_terms import level_from_camera, marker_error_terms
 from groundstation.vision.image import INTERLACE_MODES, FrameFormatError, single_field, to_gray
 from groundstation.vision.lens import Lens
 from groundstation.vision.pose import (
     MarkerPose,
     PoseRejected,
-    expected_target_normal_c,
-    pose_covariance,
+    rotation_log,
     solve_marker_pose,
     solve_points_pose,
 )
@@ -103,6 +94,14 @@ class PerceptionStats:
         return 1e3 * self.search_time_s / n if n else 0.0
 
 
+@dataclass(frozen=True, slots=True)
+class _Attitude:
+    """One frame's attitude, as the error conversion uses it (made once per frame)."""
+
+    r_lc: np.ndarray  # R_LC = R_LB R_BC
+    gear_c_m: np.ndarray  # landing gear relative to the camera, in C
+
+
 @dataclass
 class _Track:
     corners_px: np.ndarray
@@ -147,6 +146,10 @@ class Perception:
         self._markers = {m.name: m for m in self.target.markers}
         self._local = {
             m.name: np.ascontiguousarray(m.local_object_points_m()) for m in self.target.markers
+        }
+        self._offsets = {
+            m.name: np.ascontiguousarray(m.offset_m, np.float64).reshape(3)
+            for m in self.target.markers
         }
         self._lock = threading.Lock()
         self.reset()
@@ -311,7 +314,16 @@ class Perception:
         self.last_detections = tuple(result.detections.values())
         for name in result.detections:
             stats.detected[name] = stats.detected.get(name, 0) + 1
-        expected = expected_target_normal_c(self.mount, roll_deg, pitch_deg)
+        # The attitude's rotations, once per frame: R_LC, and gravity-down in C (the facing
+        # ``solve_marker_pose`` expects of a level ceiling target) is R_LC^T (0, 0, -1).
+        r_lc = level_from_camera(self.mount, roll_deg, pitch_deg)
+        expected = -r_lc[2]
+        attitude = _Attitude(
+            r_lc,
+            np.ascontiguousarray(
+                self.mount.rotation_bc.T @ (self.gear_b_m - self.mount.position_b_m), np.float64
+            ),
+        )
         poses: dict[str, tuple[Detection, MarkerPose]] = {}
         failed: dict[str, Detection] = {}
         for name, det in result.detections.items():
@@ -356,9 +368,7 @@ class Perception:
         stats.last_pose_s = time.perf_counter() - t1
         stats.rejected += len(problems)
         measured = {
-            name: self._measure(
-                name, det, pose, partial.get(name), capture_time_s, roll_deg, pitch_deg
-            )
+            name: self._measure(name, det, pose, partial.get(name), capture_time_s, attitude)
             for name, (det, pose) in poses.items()
         }
         disagreement = self._check_agreement(measured)
@@ -367,9 +377,7 @@ class Perception:
             det = poses[name][0]
             got = self._partial_pose(name, det, {n: poses[n] for n in measured}, expected)
             if got is not None:
-                m = self._measure(
-                    name, det, got[0], (got[1], got[2]), capture_time_s, roll_deg, pitch_deg
-                )
+                m = self._measure(name, det, got[0], (got[1], got[2]), capture_time_s, attitude)
                 if not self._check_agreement({**measured, name: m}):
                     measured[name] = m
                     poses[name] = (det, got[0])
@@ -392,8 +400,7 @@ class Perception:
         pose: MarkerPose,
         points: tuple[np.ndarray, np.ndarray] | None,
         capture_time_s: float,
-        roll_deg: float,
-        pitch_deg: float,
+        attitude: _Attitude,
     ) -> records.MarkerMeasurement:
         """The measurement of one posed marker, with its propagated covariance.
 
@@ -403,7 +410,6 @@ class Perception:
         raised to what the residual shows, so it counts less.
         """
         marker = self._markers[name]
-        p_t = target_origin_in_camera(pose.rotation, pose.tvec_m, marker.offset_m)
         quality = corner_quality(det)
         if points is None:
             obj = self._local[name]
@@ -426,7 +432,21 @@ class Perception:
             quality = dataclasses.replace(
                 quality, corner_sigma_px=max(quality.corner_sigma_px, sigma)
             )
-        cov6 = pose_covariance(pose, obj, corners_n, quality.corner_sigma_px, self.lens)
+        lens = self.lens
+        err, tilt_deg, cov = marker_error_terms(
+            np.ascontiguousarray(obj, np.float64).reshape(-1, 3),
+            np.ascontiguousarray(pose.rotation, np.float64),
+            np.ascontiguousarray(pose.tvec_m, np.float64).reshape(3),
+            np.ascontiguousarray(corners_n, np.float64).reshape(-1, 2),
+            float(quality.corner_sigma_px),
+            lens.k,
+            lens.d,
+            lens.r_max,
+            lens.fisheye,
+            self._offsets[name],
+            attitude.r_lc,
+            attitude.gear_c_m,
+        )
         return records.MarkerMeasurement(
             marker=name,
             dictionary=marker.dictionary,
@@ -435,14 +455,10 @@ class Perception:
             rvec=pose.rvec,
             tvec_m=pose.tvec_m,
             reprojection_error_px=pose.reprojection_error_px,
-            error=error_from_camera_pose(
-                pose.rotation, p_t, self.mount, self.gear_b_m, roll_deg, pitch_deg
-            ),
-            vision_tilt_deg=vision_tilt_deg(pose.rotation, self.mount, roll_deg, pitch_deg),
+            error=PoseError(float(err[0]), float(err[1]), float(err[2]), float(err[3])),
+            vision_tilt_deg=float(tilt_deg),
             capture_time_s=capture_time_s,
-            covariance=error_covariance(
-                pose.rotation, cov6, marker.offset_m, self.mount, roll_deg, pitch_deg
-            ),
+            covariance=cov if np.isfinite(cov).all() else None,
             quality=quality,
         )
 
@@ -496,8 +512,7 @@ class Perception:
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, cos))))
         if tilt > self.settings.max_tilt_from_up_deg:
             return None
-        rvec = cv2.Rodrigues(rot)[0].reshape(3)
-        return MarkerPose(rvec, t, rot, rms, math.inf, tilt), obj, xy
+        return MarkerPose(rotation_log(rot), t, rot, rms, math.inf, tilt), obj, xy
 
     def _check_agreement(self, measured: dict[str, records.MarkerMeasurement]) -> list[str]:
         """Drop the less certain of two markers whose errors disagree beyond their
@@ -638,36 +653,3 @@ def corner_quality(det: Detection) -> records.MeasurementQuality:
     return records.MeasurementQuality(
         math.sqrt(variance), side, residual, fit.inliers, fit.clipped, fit.blur_px, "edges"
     )
-
-
-def _cross(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def error_covariance(
-    r_cm: np.ndarray,
-    cov6: np.ndarray,
-    offset_m: np.ndarray,
-    mount: CameraMount,
-    roll_deg: float,
-    pitch_deg: float,
-) -> np.ndarray | None:
-    """4x4 covariance of the drone-to-target error (x, y, z cm, psi deg) from the 6x6
-    covariance of the marker pose (omega, t), to first order through the same conversion as
-    ``frames.error_from_camera_pose``; None if the pose covariance is not finite."""
-    if not np.isfinite(cov6).all():
-        return None
-    q = level_from_body(roll_deg, pitch_deg) @ mount.rotation_bc
-    a = 100.0 * q
-    ro = r_cm @ np.asarray(offset_m, float).reshape(3)
-    jac = np.zeros((4, 6))
-    jac[:3, :3] = a @ _cross(ro)
-    jac[:3, 3:] = a
-    x_l = q @ r_cm[:, 0]
-    den = x_l[0] ** 2 + x_l[1] ** 2
-    if den > 1e-12:
-        g = np.array([-x_l[1], x_l[0], 0.0]) / den
-        jac[3, :3] = math.degrees(1.0) * (g @ (-q @ _cross(r_cm[:, 0])))
-    cov = jac @ cov6 @ jac.T
-    symmetric: np.ndarray = 0.5 * (cov + cov.T)
-    return symmetric

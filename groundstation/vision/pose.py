@@ -391,6 +391,83 @@ def _polish(
     return rots, ts, errs, tilts
 
 
+@njit(cache=True, nogil=True)
+def rotation_log(r: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """Rodrigues vector of a rotation matrix (``cv2.Rodrigues``'s, without its call cost).
+
+    The angle from atan2(|antisymmetric part| / 2, (trace - 1) / 2), accurate at every angle;
+    near 180 deg (an up-looking camera sees a ceiling target at about that) the axis comes
+    from the symmetric part, signed by the antisymmetric part where that still has one.
+    """
+    ax = r[2, 1] - r[1, 2]
+    ay = r[0, 2] - r[2, 0]
+    az = r[1, 0] - r[0, 1]
+    s = 0.5 * math.sqrt(ax * ax + ay * ay + az * az)
+    c = 0.5 * (r[0, 0] + r[1, 1] + r[2, 2] - 1.0)
+    theta = math.atan2(s, c)
+    out = np.empty(3)
+    if s > 1e-6:
+        f = theta / (2.0 * s)
+        out[0], out[1], out[2] = f * ax, f * ay, f * az
+        return out
+    if c > 0.0:  # ~identity: theta ~ s
+        out[0], out[1], out[2] = 0.5 * ax, 0.5 * ay, 0.5 * az
+        return out
+    # ~180 deg: the symmetric part is cos(theta) I + (1 - cos(theta)) u u^T, so without
+    # its cos(theta) I it is a multiple of u u^T, whose largest column is along u.
+    best = 0
+    for i in range(1, 3):
+        if r[i, i] > r[best, best]:
+            best = i
+    u = np.empty(3)
+    for i in range(3):
+        u[i] = 0.5 * (r[i, best] + r[best, i]) - (c if i == best else 0.0)
+    norm = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
+    if u[0] * ax + u[1] * ay + u[2] * az < 0.0:
+        norm = -norm
+    for i in range(3):
+        out[i] = theta * u[i] / norm
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _square_pose(
+    obj: np.ndarray,
+    xy: np.ndarray,
+    corners: np.ndarray,
+    expected: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float, float, float]:  # pragma: no cover
+    """IPPE, both solutions polished, the ambiguity resolved (``solve_marker_pose``'s rule),
+    in one call: (n solutions (-1: not the IPPE_SQUARE layout), rvec, tvec, R, px error,
+    the other solution's px error, tilt deg). ``expected`` of zeros: no expected facing."""
+    rvec = np.zeros(3)
+    n, rots0, ts0 = _ippe_square(obj, xy)
+    if n <= 0:
+        return n, rvec, np.zeros(3), np.eye(3), math.inf, math.inf, math.nan
+    rots, ts, errs, tilts = _polish(obj, xy, corners, rots0, ts0, expected, k, d, r_max, fisheye)
+    first = 1 if errs[1] < errs[0] else 0  # Python's stable sort by error
+    second = 1 - first
+    has_expected = expected[0] != 0.0 or expected[1] != 0.0 or expected[2] != 0.0
+    best = first
+    other_err = errs[second]
+    if has_expected:
+        prior = first if tilts[first] <= tilts[second] else second
+        alt = 1 - prior
+        if (
+            errs[alt] * _AMBIGUITY_RATIO < errs[prior]
+            and errs[prior] - errs[alt] > _AMBIGUITY_MIN_GAIN_PX
+        ):
+            best, other_err = alt, errs[prior]
+        else:
+            best, other_err = prior, errs[alt]
+    rot = rots[best].copy()
+    return n, rotation_log(rot), ts[best].copy(), rot, errs[best], other_err, tilts[best]
+
+
 _IDENTITY = np.eye(3)
 _NO_NORMAL = np.zeros(3)
 
@@ -418,45 +495,18 @@ def solve_marker_pose(
     if not np.isfinite(xy).all():
         raise PoseRejected("corner outside the lens model's valid field")
     xy2 = np.ascontiguousarray(xy.reshape(4, 2))
-    n_sol, rots0, ts0 = _ippe_square(obj, xy2)
-    if n_sol < 0:  # not the layout the compiled IPPE assumes: OpenCV's (which then refuses it too)
-        n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
-        )
-        rots0 = np.array(
-            [cv2.Rodrigues(np.asarray(r, np.float64))[0] for r in rvecs[:n_sol]]
-        ).reshape(-1, 3, 3)
-        ts0 = np.asarray(tvecs[:n_sol], np.float64).reshape(-1, 3)
-    if n_sol == 0:
-        raise PoseRejected("IPPE found no pose")
     expected = (
         _NO_NORMAL if expected_normal_c is None else np.asarray(expected_normal_c, np.float64)
     )
-    rots, ts, errs, tilts = _polish(
-        obj,
-        xy2,
-        corners,
-        rots0[:n_sol],
-        ts0[:n_sol],
-        expected,
-        lens.k,
-        lens.d,
-        lens.r_max,
-        lens.fisheye,
+    n_sol, rv, tv, rot, err, other_err, tilt = _square_pose(
+        obj, xy2, corners, expected, lens.k, lens.d, lens.r_max, lens.fisheye
     )
-    candidates = [(None, ts[i], rots[i], float(errs[i]), float(tilts[i])) for i in range(n_sol)]
-    candidates.sort(key=lambda c: c[3])  # best fit first
-    best = candidates[0]
-    other_err = candidates[1][3] if len(candidates) > 1 else math.inf
-    if expected_normal_c is not None and len(candidates) > 1:
-        a, b = candidates[0], candidates[1]
-        prior, alt = (a, b) if a[4] <= b[4] else (b, a)
-        clearly_better = (
-            alt[3] * _AMBIGUITY_RATIO < prior[3] and prior[3] - alt[3] > _AMBIGUITY_MIN_GAIN_PX
+    if n_sol < 0:  # not the layout the compiled IPPE assumes: OpenCV's (which then refuses it too)
+        rv, tv, rot, err, other_err, tilt = _opencv_square_pose(
+            obj, xy, corners, expected_normal_c, expected, lens
         )
-        best, other_err = (alt, prior[3]) if clearly_better else (prior, alt[3])
-    _, tv, rot, err, tilt = best
-    rv = cv2.Rodrigues(rot)[0].reshape(3)
+    elif n_sol == 0:
+        raise PoseRejected("IPPE found no pose")
     if tv[2] <= 0 or not math.isfinite(err):
         raise PoseRejected(f"marker behind the camera (z = {tv[2]:.3f} m)")
     if err > max_reprojection_error_px:
@@ -468,6 +518,44 @@ def solve_marker_pose(
             f"marker normal {tilt:.1f} deg from the attitude's down > max_tilt_from_up_deg {max_tilt_deg:g}"
         )
     return MarkerPose(rv, tv, rot, err, other_err, tilt)
+
+
+def _opencv_square_pose(
+    obj: np.ndarray,
+    xy: np.ndarray,
+    corners: np.ndarray,
+    expected_normal_c: np.ndarray | None,
+    expected: np.ndarray,
+    lens: Lens,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, float]:
+    """``_square_pose`` through OpenCV's IPPE_SQUARE, for object points in another layout
+    (which it refuses too: "IPPE found no pose")."""
+    n_sol, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+        obj, xy, _IDENTITY, None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+    )
+    if n_sol == 0:
+        raise PoseRejected("IPPE found no pose")
+    rots0 = np.array([cv2.Rodrigues(np.asarray(r, np.float64))[0] for r in rvecs[:n_sol]]).reshape(
+        -1, 3, 3
+    )
+    ts0 = np.asarray(tvecs[:n_sol], np.float64).reshape(-1, 3)
+    rots, ts, errs, tilts = _polish(
+        obj, np.ascontiguousarray(xy.reshape(-1, 2)), corners, rots0, ts0, expected,
+        lens.k, lens.d, lens.r_max, lens.fisheye,
+    )  # fmt: skip
+    candidates = [(ts[i], rots[i], float(errs[i]), float(tilts[i])) for i in range(n_sol)]
+    candidates.sort(key=lambda c: c[2])
+    best = candidates[0]
+    other_err = candidates[1][2] if len(candidates) > 1 else math.inf
+    if expected_normal_c is not None and len(candidates) > 1:
+        a, b = candidates[0], candidates[1]
+        prior, alt = (a, b) if a[3] <= b[3] else (b, a)
+        clearly_better = (
+            alt[2] * _AMBIGUITY_RATIO < prior[2] and prior[2] - alt[2] > _AMBIGUITY_MIN_GAIN_PX
+        )
+        best, other_err = (alt, prior[2]) if clearly_better else (prior, alt[2])
+    tv, rot, err, tilt = best
+    return cv2.Rodrigues(rot)[0].reshape(3), tv, rot, err, other_err, tilt
 
 
 @njit(cache=True, nogil=True)
