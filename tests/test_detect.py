@@ -218,6 +218,29 @@ def test_one_pass_is_enough_when_the_edges_sit_well_inside_its_window(target):
     assert np.abs(one.corners_px - far.corners_px).max() < 0.03
 
 
+def test_track_is_refine_then_the_code_check_and_refuses_another_code(target):
+    """``EdgeRefiner.track`` (the tracking path's one compiled call) gives exactly what
+    ``refine`` and ``code_matches`` give, and nothing where the cells read as another code."""
+    drone = drone_at(1.0, -2.0, 60.0, 30.0)
+    truth = camera().marker_corners_px(drone, target_pose())["large"]
+    gray = frame(drone, seed=5, blur_sigma_px=0.6).image
+    refiner = EdgeRefiner(Lens(load_calibration(profile().calibration_path)))
+    cells = target.large.cells_white
+    start = truth + np.array([0.4, -0.3])
+    tracked = refiner.track(gray, start, cells)
+    refined = refiner.refine(gray, start, cells.shape[0], cells_white=cells)
+    assert tracked is not None and refined is not None
+    assert refiner.code_matches(gray, refined, cells)
+    assert np.array_equal(tracked.corners_px, refined.corners_px)
+    assert np.array_equal(tracked.corners_n, refined.corners_n)
+    assert tracked[2:] == refined[2:]
+    flipped = cells.copy()
+    flipped[2, 3] = not flipped[2, 3]
+    assert refiner.track(gray, start, flipped) is None
+    # A start the lens cannot map (off the image's valid field): nothing, not an exception.
+    assert refiner.track(gray, np.full((4, 2), 1e6), cells) is None
+
+
 def _flipped_small_target(row: int, col: int) -> NestedTarget:
     """The profile's target with one code cell of the small marker printed the other way."""
     real = NestedTarget.from_settings(profile().target)
@@ -277,13 +300,18 @@ def test_a_small_marker_under_the_tracking_size_is_read_and_fitted_once_a_frame(
     assert 1.7 < np.linalg.norm(truth[1] - truth[0]) / 7 < 2.2
     perception = build_perception(profile())
     fits = []
-    refine = EdgeRefiner.refine
 
-    def counted(self, *args, **kwargs):
-        fits.append(1)
-        return refine(self, *args, **kwargs)
+    def counting(method):
+        def counted(self, *args, **kwargs):
+            fits.append(method.__name__)
+            return method(self, *args, **kwargs)
 
-    monkeypatch.setattr(EdgeRefiner, "refine", counted)
+        return counted
+
+    # An edge fit is a refine (from detector corners or a prediction) or a track (refine
+    # and code check in one call).
+    monkeypatch.setattr(EdgeRefiner, "refine", counting(EdgeRefiner.refine))
+    monkeypatch.setattr(EdgeRefiner, "track", counting(EdgeRefiner.track))
     frames = _frames_at(camera(), drone, 8)
     perception.process(frames[0])  # acquisition: one search
     for f in frames[1:]:
@@ -294,7 +322,7 @@ def test_a_small_marker_under_the_tracking_size_is_read_and_fitted_once_a_frame(
         assert dets["small"].refined == "edges"
         assert np.abs(dets["small"].corners_px - truth).max() < 0.6
         assert set(out.by_marker()) == {"large", "small"}
-        assert len(fits) == 2
+        assert sorted(fits) == ["refine", "track"]
     assert perception.stats.searches == 1
 
 

@@ -232,6 +232,7 @@ class MarkerDetector:
         self._plane_xy = [
             np.ascontiguousarray(np.asarray(m.object_points_m, np.float64)[:, :2]) for m in markers
         ]
+        self._cells_white = [np.ascontiguousarray(m.cells_white, np.bool_) for m in markers]
         self._edges = EdgeRefiner(lens) if lens is not None else None
         # A predicted marker smaller than this is not tracked, detected in a window or searched
         # for (nor, under the pose gate, worth it: its pose would be dropped); it is
@@ -425,13 +426,7 @@ class MarkerDetector:
         """Refine a marker's edges from its predicted corners and check its code cells."""
         if self._edges is None:
             return None
-        i = self._index_of[name]
-        fit = self._edges.refine(
-            gray, quad_px, self._cells[i], cells_white=self.markers[i].cells_white
-        )
-        if fit is None or not self._edges.code_matches(gray, fit, self.markers[i].cells_white):
-            return None
-        return fit
+        return self._edges.track(gray, quad_px, self._cells_white[self._index_of[name]])
 
     # ---- full-resolution corner refinement ---------------------------------------------
 

@@ -1116,6 +1116,32 @@ def _code_mismatches(
     return bad
 
 
+@njit(cache=True, nogil=True)
+def _track(
+    gray: np.ndarray,
+    c_px: np.ndarray,
+    cells_white: np.ndarray,
+    k: np.ndarray,
+    d: np.ndarray,
+    r_max: float,
+    fisheye: bool,
+    tangential: bool,
+    max_passes: int,
+) -> tuple[bool, np.ndarray, np.ndarray, float, float, int, np.ndarray]:  # pragma: no cover
+    """``EdgeRefiner.track`` in one call: undistort, refine, read every cell.
+    (ok, corners_px, corners_n, dark, light, passes, quality)."""
+    cn = _undistort(c_px, k, d, r_max, fisheye, tangential)
+    for i in range(4):
+        if not (math.isfinite(cn[i, 0]) and math.isfinite(cn[i, 1])):
+            return False, c_px, cn, math.nan, math.nan, 0, np.full(8, np.nan)
+    new_px, new_n, dark, light, passes, ok, q = _refine(
+        gray, c_px, cn, cells_white, k, d, r_max, fisheye, tangential, max_passes
+    )
+    if ok:
+        ok = _code_mismatches(gray, new_n, cells_white, dark, light, k, d, r_max, fisheye) == 0
+    return ok, new_px, new_n, dark, light, passes, q
+
+
 # ---- refinement ------------------------------------------------------------------------
 
 
@@ -1167,20 +1193,26 @@ class EdgeRefiner:
             lens.tangential,
             self.max_passes,
         )
-        if not ok:
-            return None
-        return EdgeFit(
-            new_px,
-            new_n,
-            dark,
-            light,
-            passes,
-            float(q[0]),
-            float(q[1]),
-            float(q[2]),
-            float(q[3]),
-            (float(q[4]), float(q[5]), float(q[6]), float(q[7])),
+        return _edge_fit(new_px, new_n, dark, light, passes, q) if ok else None
+
+    def track(
+        self, gray: np.ndarray, corners_px: np.ndarray, cells_white: np.ndarray
+    ) -> EdgeFit | None:
+        """``refine`` from predicted corners, kept only if every cell then reads as
+        ``cells_white`` says (``code_matches``): one compiled call, for the tracking path."""
+        lens = self.lens
+        ok, new_px, new_n, dark, light, passes, q = _track(
+            gray,
+            np.ascontiguousarray(corners_px, np.float64).reshape(4, 2),
+            np.ascontiguousarray(cells_white, np.bool_),
+            lens.k,
+            lens.d,
+            lens.r_max,
+            lens.fisheye,
+            lens.tangential,
+            self.max_passes,
         )
+        return _edge_fit(new_px, new_n, dark, light, passes, q) if ok else None
 
     def code_matches(self, gray: np.ndarray, fit: EdgeFit, cells_white: np.ndarray) -> bool:
         """True if every cell (border included) reads as ``cells_white`` says.
@@ -1201,3 +1233,10 @@ class EdgeRefiner:
             lens.fisheye,
         )
         return bad == 0
+
+
+def _edge_fit(
+    new_px: np.ndarray, new_n: np.ndarray, dark: float, light: float, passes: int, q: np.ndarray
+) -> EdgeFit:
+    (q0, q1, q2, q3, q4, q5, q6, q7) = q.tolist()
+    return EdgeFit(new_px, new_n, dark, light, passes, q0, q1, q2, q3, (q4, q5, q6, q7))

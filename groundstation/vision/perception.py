@@ -35,6 +35,7 @@ from groundstation.vision.pose import (
     solve_points_pose,
 )
 from groundstation.vision.settings import DetectionSettings
+from groundstation.vision.small_linalg import solve_small
 from groundstation.vision.target import NestedTarget
 
 __all__ = ["CalibrationError", "FrameFormatError", "Perception", "PerceptionStats"]
@@ -46,6 +47,7 @@ _VELOCITY_GAIN = 0.5
 #: What the corner model does not know (cm, cm, cm, deg): added to each marker's covariance
 #: before the two markers are compared.
 _MODEL_STD = np.array([0.3, 0.3, 0.5, 0.5])
+_MODEL_VAR = np.diag(np.square(_MODEL_STD))
 #: Chi-square (4 degrees of freedom, 0.999) beyond which two markers disagree.
 _AGREEMENT_CHI2 = 18.47
 #: Corner noise floors (px): what the fit's residuals cannot show (renderer-scale model
@@ -525,11 +527,8 @@ class Perception:
             return []
         diff = a.error.as_array() - b.error.as_array()
         diff[3] = (diff[3] + 180.0) % 360.0 - 180.0
-        s_mat = a.covariance + b.covariance + np.diag(np.square(_MODEL_STD))
-        try:
-            d2 = float(diff @ np.linalg.solve(s_mat, diff))
-        except np.linalg.LinAlgError:
-            return []
+        s_mat = a.covariance + b.covariance + _MODEL_VAR
+        d2 = float(diff @ solve_small(s_mat, diff))  # NaN if singular: no verdict
         if not d2 > _AGREEMENT_CHI2:
             return []
         worse = na if np.trace(a.covariance[:3, :3]) >= np.trace(b.covariance[:3, :3]) else nb
