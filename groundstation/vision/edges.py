@@ -1061,6 +1061,13 @@ def _refine(
             continue
         if moved < max(_RECENTRE_PX, 0.02 * reach):
             break
+        # Small cells: the blurred-border model fits the whole profile (the border and the
+        # cell behind it) wherever the window sits, so re-centring pays only while the corners
+        # still move by more than a tenth of a cell (the profiles' w_i then stay right).
+        # Measured on real-photo frames at 45-55 cm and 150 cm (8 conditions, 640 fits):
+        # the same mean corner error in half the passes.
+        if cell < _MODEL_BELOW_CELL_PX and moved <= 0.1 * cell:
+            break
         # The ramp was inside this pass's window with 2.5 blur sigmas of plateau to spare
         # at either end: the cut tail moves the area by < 0.01 px (a Gaussian edge, 1 px
         # blur, 1 px off centre), under the corners' noise, so a re-centred pass would only
