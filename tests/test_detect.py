@@ -241,6 +241,29 @@ def test_track_is_refine_then_the_code_check_and_refuses_another_code(target):
     assert refiner.track(gray, np.full((4, 2), 1e6), cells) is None
 
 
+def test_small_cells_stop_re_centring_once_the_corners_move_less_than_a_tenth_of_a_cell(
+    target,
+):
+    """The small marker at 45-55 cm (2.1-2.6 px cells, the blurred-border model) on noisy,
+    blurred frames, from starts 0.3 px off: about two passes (re-centring until the corners
+    stop moving took 3.7 on these frames), and corners as good."""
+    refiner = EdgeRefiner(Lens(load_calibration(profile().calibration_path)))
+    cells = target.small.cells_white
+    passes, errors = [], []
+    for dist in (45.0, 55.0):
+        drone = drone_at(0.0, 0.0, dist, 30.0)
+        truth = camera(supersample=4).marker_corners_px(drone, target_pose())["small"]
+        for seed in range(8):
+            gray = frame(drone, supersample=4, seed=seed, blur_sigma_px=1.0, noise_sigma=6.0).image
+            start = truth + np.random.default_rng(seed).normal(0.0, 0.3, (4, 2))
+            fit = refiner.refine(gray, start, cells.shape[0], cells_white=cells)
+            assert fit is not None
+            passes.append(fit.passes)
+            errors.append(np.abs(fit.corners_px - truth).max())
+    assert np.mean(passes) <= 2.5
+    assert np.mean(errors) < 0.3
+
+
 def _flipped_small_target(row: int, col: int) -> NestedTarget:
     """The profile's target with one code cell of the small marker printed the other way."""
     real = NestedTarget.from_settings(profile().target)
