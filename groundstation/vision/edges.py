@@ -65,8 +65,8 @@ class EdgeFit(NamedTuple):
     passes: int
     #: Worst side's RMS distance (px) of its edge points to its robust line.
     residual_px: float = math.nan
-    #: Fewest edge points that carry weight on one side, as a fraction of its profiles
-    #: (low when part of a side is occluded or glared).
+    #: Fewest edge points that carry weight on one side, as a fraction of its profiles that
+    #: could be used (low when part of a side is occluded or glared).
     inliers: float = math.nan
     #: Fraction of profiles with clipped samples (located by the censored edge model).
     clipped: float = 0.0
@@ -236,7 +236,7 @@ def _model_normal(
     g0 = g1 = g2 = 0.0
     acc = 0.0
     for r in range(n):
-        w = white_inner[r]
+        w = white_inner[r]  # blurred fraction of white behind the border (0..1)
         row = rows[r]
         s_r = s_i[r]
         q0 = q1 = q2 = 0.0
@@ -250,12 +250,12 @@ def _model_normal(
             mdl, pdf = _phi_pdf(u)
             dmdl_du = pdf  # d(model)/du; the inner edge enters with u + cell / sigma
             dmdl_dlogsig = -pdf * u  # per unit of log sigma
-            if w:
+            if w > 0.0:
                 v = u + shift_u
                 phi_v, pv = _phi_pdf(v)
-                mdl += 1.0 - phi_v
-                dmdl_du -= pv
-                dmdl_dlogsig += pv * v
+                mdl += w * (1.0 - phi_v)
+                dmdl_du -= w * pv
+                dmdl_dlogsig += w * pv * v
             e = obs - d - a * mdl
             acc += e * e
             j1 = mdl
@@ -318,7 +318,8 @@ def _model_side(
     outward. The model is the border as printed, blurred:
     ``I = D + A [Phi((s - s_i) / sigma) + w_i (1 - Phi((s - s_i + cell) / sigma))]``
     with the ink level D, the (unclipped) contrast A and the blur sigma shared by the side,
-    one offset s_i per profile, w_i = 1 where the cell behind the border is white; samples at
+    one offset s_i per profile, w_i the fraction of white behind the border there, blurred
+    along the side (``_inner_white``: 0 or 1 mid-cell, between near a cell boundary); samples at
     the clip levels are left out (censored). Levenberg-Marquardt on the block-arrow normal
     equations (Schur complement on the three shared parameters), started from the blur
     ``sigma0`` the profiles' rise measured (1 px when they could not). This runs for every
@@ -404,9 +405,14 @@ def _edge_points(
     inner_black: np.ndarray,
     cell_px: float,
     long_window: bool,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    cells_white: np.ndarray,
+    t0: float,
+) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]:  # pragma: no cover
     """Edge point per profile (px), its validity, the dark/light levels per side, and per
-    side: clipped profiles, blur width estimate (px).
+    side: clipped profiles, blur width estimate (px), profiles eligible (sampled, and not
+    left out by design: a long window's white-backed profiles).
 
     ``base`` (4n, 2) are points on the current sides (n per side), ``plus`` the same points
     nudged along the side (for the tangent), ``inner_black`` (4n,) whether the code cell
@@ -507,11 +513,14 @@ def _edge_points(
     clipped = np.zeros(4)
     width = np.full(4, np.nan)
     is_clipped = np.zeros(m, np.bool_)
+    eligible = np.zeros(4)
     for i in range(m):
         e = i // n
         q = i - e * n
         edge[i, 0] = base[i, 0]
         edge[i, 1] = base[i, 1]
+        if inside[i] and not (long_window and not inner_black[i] and black_count[e] >= 3):
+            eligible[e] += 1.0
         if not inside[i] or not math.isfinite(dark_fit[e, 0]):
             continue
         tq = q / max(n - 1, 1)
@@ -579,31 +588,38 @@ def _edge_points(
             continue  # clipped sides: the area, corrected with the inner edges (_one_pass)
         rows = np.empty(n, np.int64)
         init = np.empty(n)
-        white = np.zeros(n, np.bool_)
+        tq = np.empty(n)
         c = 0
         for q in range(n):
             i = e * n + q
             if good[i]:
                 rows[c] = i
                 init[c] = s_edge[i]
-                white[c] = not inner_black[i]
+                tq[c] = t0 + (1.0 - 2.0 * t0) * q / max(n - 1, 1)
                 c += 1
         if c < 3:
             continue
-        offs, ok, sig = _model_side(
-            prof,
-            s_grid,
-            rows[:c],
-            init[:c],
-            white[:c],
-            cell_px,
-            levels[e, 0],
-            levels[e, 1],
-            width[e],
-            _CLIP_LO,
-            _CLIP_HI,
-            12,
+        # The side's length (px) from its first and last profile, for the blur along it.
+        a0, a1 = e * n, e * n + n - 1
+        side_e = math.hypot(base[a1, 0] - base[a0, 0], base[a1, 1] - base[a0, 1]) / max(
+            1.0 - 2.0 * t0, 1e-6
         )
+        # w_i from the measured blur, then once more from the model's if that differs.
+        sigma_w = width[e] if math.isfinite(width[e]) else 1.0
+        white = np.empty(c)
+        offs = init[:c].copy()
+        ok = False
+        sig = sigma_w
+        for _ in range(2):
+            for r in range(c):
+                white[r] = _inner_white(cells_white, e, tq[r], sigma_w / max(side_e, 1.0))
+            offs, ok, sig = _model_side(
+                prof, s_grid, rows[:c], offs, white, cell_px, levels[e, 0], levels[e, 1],
+                sigma_w, _CLIP_LO, _CLIP_HI, 12,
+            )  # fmt: skip
+            if not ok or abs(sig - sigma_w) < 0.1:
+                break
+            sigma_w = sig
         width[e] = sig
         for r in range(c):
             i = rows[r]
@@ -617,7 +633,7 @@ def _edge_points(
             edge[i, 1] = base[i, 1] + s_edge[i] * normal[i, 1]
     for e in range(4):
         clipped[e] /= n
-    return edge, good, levels, clipped, width
+    return edge, good, levels, clipped, width, eligible
 
 
 @njit(cache=True, nogil=True)
@@ -765,6 +781,38 @@ def _inner_black(cells_white: np.ndarray, e: int, t: float) -> bool:  # pragma: 
 
 
 @njit(cache=True, nogil=True)
+def _inner_white(
+    cells_white: np.ndarray, e: int, t: float, sigma_t: float
+) -> float:  # pragma: no cover - compiled
+    """Fraction of white just inside the border at ``t`` along side ``e``, blurred along the
+    side by ``sigma_t`` (a Gaussian, in units of the side): the model's w_i.
+
+    WHY not the cell's colour: with cells of two pixels and a one-pixel blur, a profile near
+    the boundary of a white and a black code cell sees half of each. The blurred border is
+    separable along and across the side (the code cells behind it are one strip), so the
+    profile's inner step is the strip's pattern blurred along the side.
+    """
+    n = cells_white.shape[0]
+    if not sigma_t > 1e-6:
+        return 0.0 if _inner_black(cells_white, e, t) else 1.0
+    total = 0.0
+    for c in range(1, n - 1):  # cells 0 and n - 1 of the strip are the border's corners
+        if e == 0:
+            white = cells_white[1, c]
+        elif e == 1:
+            white = cells_white[c, n - 2]
+        elif e == 2:
+            white = cells_white[n - 2, n - 1 - c]
+        else:
+            white = cells_white[n - 1 - c, 1]
+        if white:
+            hi, _ = _phi_pdf(((c + 1) / n - t) / sigma_t)
+            lo, _ = _phi_pdf((c / n - t) / sigma_t)
+            total += hi - lo
+    return min(max(total, 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True)
 def _inner_edge_shift(
     gray: np.ndarray,
     cn: np.ndarray,
@@ -899,8 +947,8 @@ def _one_pass(
     """One refinement pass: (new_px, new_n, dark, light, ok, quality).
 
     ``quality`` (8,): worst side RMS residual (px), fewest inliers on a side (fraction of its
-    profiles), clipped fraction, blur sigma (px, median of the sides), then the four sides'
-    RMS residuals are not kept; slots 4-7 hold each side's inlier fraction.
+    profiles that could be used), clipped fraction, blur sigma (px, median of the sides);
+    slots 4-7 hold each side's inlier fraction.
     """
     cells = cells_white.shape[0]
     side = 0.0
@@ -917,7 +965,13 @@ def _one_pass(
     long_window = reach > 0.6 * cell
     # One profile per 1.5 px of side (up to 32): line jitter and noise average over rows.
     n = int(min(32.0, max(6.0, side / 1.5)))
-    t0 = min(0.3, (reach + 2.0) / max(side, 1.0))
+    # The profiles stay clear of the corners by their reach and a margin for the blur of the
+    # perpendicular side: 2 px, or 1 px with small cells. WHY less there: on a 13 px side
+    # the 2 px margin leaves the profiles half the side, and the line's angle then errs by
+    # ~1 deg (0.1 px at the corners, 0.26 px worst); measured with 1 px: 0.3 deg and a
+    # third of the corner error on rendered frames at 55-60 cm, and on real-photo frames
+    # at 40-65 cm more fits accepted with lower mean error at all but 50 cm.
+    t0 = min(0.3, (reach + (1.0 if cell < _MODEL_BELOW_CELL_PX else 2.0)) / max(side, 1.0))
     pts = np.empty((8 * n, 2))
     inner = np.empty(4 * n, np.bool_)
     for e in range(4):
@@ -939,8 +993,8 @@ def _one_pass(
         j = (i + 1) % 4
         area2 += c_px[i, 0] * c_px[j, 1] - c_px[j, 0] * c_px[i, 1]
     orient = 1.0 if area2 > 0 else -1.0
-    edge_px, good, levels, clipped, width = _edge_points(
-        gray, base, plus, n, reach, orient, inner, cell, long_window
+    edge_px, good, levels, clipped, width, eligible = _edge_points(
+        gray, base, plus, n, reach, orient, inner, cell, long_window, cells_white, t0
     )
     new_px = np.full((4, 2), np.nan)
     quality = np.full(8, np.nan)
@@ -979,9 +1033,12 @@ def _one_pass(
     worst = 0.0
     fewest = 1.0
     for e in range(4):
+        # Of the profiles that could have been used: a long window leaves out by design
+        # those with a white code cell behind the border, which is no sign of occlusion.
+        kept = min(1.0, stats[e, 1] / max(eligible[e], 1.0))
         worst = max(worst, stats[e, 0] * px_per_n)
-        fewest = min(fewest, stats[e, 1] / n)
-        quality[4 + e] = stats[e, 1] / n
+        fewest = min(fewest, kept)
+        quality[4 + e] = kept
     widths = np.empty(4)
     c = 0
     for e in range(4):
