@@ -588,14 +588,14 @@ def _edge_points(
             continue  # clipped sides: the area, corrected with the inner edges (_one_pass)
         rows = np.empty(n, np.int64)
         init = np.empty(n)
-        tq = np.empty(n)
+        t_prof = np.empty(n)
         c = 0
         for q in range(n):
             i = e * n + q
             if good[i]:
                 rows[c] = i
                 init[c] = s_edge[i]
-                tq[c] = t0 + (1.0 - 2.0 * t0) * q / max(n - 1, 1)
+                t_prof[c] = t0 + (1.0 - 2.0 * t0) * q / max(n - 1, 1)
                 c += 1
         if c < 3:
             continue
@@ -612,7 +612,7 @@ def _edge_points(
         sig = sigma_w
         for _ in range(2):
             for r in range(c):
-                white[r] = _inner_white(cells_white, e, tq[r], sigma_w / max(side_e, 1.0))
+                white[r] = _inner_white(cells_white, e, t_prof[r], sigma_w / max(side_e, 1.0))
             offs, ok, sig = _model_side(
                 prof, s_grid, rows[:c], offs, white, cell_px, levels[e, 0], levels[e, 1],
                 sigma_w, _CLIP_LO, _CLIP_HI, 12,
