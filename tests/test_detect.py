@@ -264,6 +264,24 @@ def test_small_cells_stop_re_centring_once_the_corners_move_less_than_a_tenth_of
     assert np.mean(errors) < 0.3
 
 
+def test_two_pixel_cells_are_fitted_to_a_tenth_of_a_pixel(target):
+    """The small marker at 60 cm (1.95 px cells, 13.6 px sides) with a 1 px blur, headings all
+    round, started at the true corners: the worst corner within ~0.1 px. (Profiles kept 2 px
+    clear of the corners leave half a side and the lines' angles err by ~1 deg: 0.27 px.)"""
+    refiner = EdgeRefiner(Lens(load_calibration(profile().calibration_path)))
+    cells = target.small.cells_white
+    worst = []
+    for k, psi in enumerate((0.0, 17.0, 33.0, 71.0, 122.0, 200.0)):
+        drone = drone_at(1.0 * k, -1.0, 60.0, psi)
+        truth = camera(supersample=4).marker_corners_px(drone, target_pose())["small"]
+        gray = frame(drone, supersample=4, seed=k, blur_sigma_px=1.0, noise_sigma=2.0).image
+        fit = refiner.refine(gray, truth, cells.shape[0], cells_white=cells)
+        assert fit is not None and fit.inliers >= 0.9  # no profile lost but by design
+        worst.append(np.abs(fit.corners_px - truth).max())
+    assert np.mean(worst) < 0.13
+    assert max(worst) < 0.25
+
+
 def _flipped_small_target(row: int, col: int) -> NestedTarget:
     """The profile's target with one code cell of the small marker printed the other way."""
     real = NestedTarget.from_settings(profile().target)
