@@ -180,6 +180,29 @@ def test_nested_marker_is_tracked_from_the_large_one():
     assert perception.stats.via.get("nested", 0) + perception.stats.via.get("track", 0) >= 6
 
 
+def test_a_small_marker_the_search_found_off_is_refitted_from_the_large_ones_prediction(
+    detector, monkeypatch
+):
+    """A whole-frame search (at half resolution) can return the small marker's corners a
+    few pixels off: too far for its edge fit, so it was kept at cornerSubPix's corners, a
+    cell off on cells of 3.6 px. The large marker's edge-fitted prediction is the start."""
+    drone = drone_at(1.0, -2.0, 30.0, 40.0)
+    truth = camera().marker_corners_px(drone, target_pose())
+    gray = frame(drone, seed=2).image
+    off = truth["small"] + np.array([[3.4, -3.1], [3.6, 3.3], [-3.2, 3.5], [-3.5, -3.0]])
+
+    def search(gray, level=0):
+        return {"large": truth["large"] + 0.3, "small": off}, []
+
+    monkeypatch.setattr(detector, "search", search)
+    detector.reset()
+    found = detector.detect(gray).detections
+    assert found["large"].refined == "edges"
+    small = found["small"]
+    assert (small.via, small.refined) == ("nested", "edges")
+    assert np.abs(small.corners_px - truth["small"]).max() < 0.1
+
+
 def test_edges_are_unbiased_where_corner_refinement_is_pulled_inward(target):
     """At 1.2 m the corner detector's blur bias is a range error; the edge fit has none."""
     drone = drone_at(0.0, 0.0, 120.0, 30.0)

@@ -731,11 +731,19 @@ class MarkerDetector:
         ``tried`` holds the (missing, host) pairs already tried on this frame: a host found
         once keeps its corners, so trying its prediction again would fail again, at the cost
         of an edge fit (``detect`` calls this after each stage that may find a host).
+
+        A marker found by a detector whose edges did not fit from the detector's corners
+        (``refined == "subpix"``: a small marker found at half resolution starts a pixel or
+        more off, beyond the fit's reach) is tried too: the host's prediction is a far better
+        start, and cornerSubPix on cells of a few pixels can be a cell off.
         """
         for marker in self.markers:
-            if marker.name in found:
+            have = found.get(marker.name)
+            if have is not None and have.refined != "subpix":
                 continue
             for seen in list(found.values()):
+                if seen.marker == marker.name:
+                    continue
                 key = (marker.name, seen.marker)
                 if key in tried:
                     continue
