@@ -203,6 +203,34 @@ def test_a_small_marker_the_search_found_off_is_refitted_from_the_large_ones_pre
     assert np.abs(small.corners_px - truth["small"]).max() < 0.1
 
 
+def test_detector_corners_beyond_the_edge_fits_reach_get_a_second_start_from_cornersubpix(
+    detector, monkeypatch
+):
+    """The large marker at 120 cm, whites clipped (x2.2): detector corners 4 px inside are
+    beyond its edge fit's reach. cornerSubPix's corners are a second start, held to the code
+    check; before, the frame kept cornerSubPix's corners, biased by the clipping."""
+    drone = drone_at(4.0, -3.0, 120.0, 40.0)
+    truth = camera().marker_corners_px(drone, target_pose())
+    gray = camera().render(
+        drone, target_pose(), rng=np.random.default_rng(1), noise_sigma=2.0, exposure_gain=2.2
+    )
+    centre = truth["large"].mean(axis=0)
+    outward = (truth["large"] - centre) / np.linalg.norm(truth["large"] - centre, axis=1)[:, None]
+    start = truth["large"] - 4.0 * outward
+
+    def search(gray, level=0):
+        return {"large": start}, []
+
+    monkeypatch.setattr(detector, "search", search)
+    detector.reset()
+    assert (
+        detector._edges.refine(gray, start, 6, cells_white=detector.markers[0].cells_white) is None
+    )
+    large = detector.detect(gray).detections["large"]
+    assert large.refined == "edges"
+    assert np.abs(large.corners_px - truth["large"]).max() < 0.1
+
+
 def test_edges_are_unbiased_where_corner_refinement_is_pulled_inward(target):
     """At 1.2 m the corner detector's blur bias is a range error; the edge fit has none."""
     drone = drone_at(0.0, 0.0, 120.0, 30.0)

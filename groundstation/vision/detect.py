@@ -435,12 +435,20 @@ class MarkerDetector:
         if self._refinement == "edges":
             assert self._edges is not None
             i = self._index_of[name]
-            fit = self._edges.refine(
-                gray, corners_px, self._cells[i], cells_white=self.markers[i].cells_white
-            )
+            white = self._cells_white[i]
+            fit = self._edges.refine(gray, corners_px, self._cells[i], cells_white=white)
             if fit is not None:
                 return Detection(name, fit.corners_px, via, fit.corners_n, "edges", fit)
-            return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
+            # The detector's corners may be beyond the fit's reach (clipped whites dilate the
+            # border; a half-resolution search is a pixel or two off): cornerSubPix's are a
+            # second start. Measured at 150 cm under x2.2 overexposure: the fit then holds in
+            # every frame where cornerSubPix's corners alone put the pose 8-11 cm off.
+            # Not the detector's quad: held to the code check, as a track is.
+            sub = self._subpix(gray, name, corners_px)
+            fit = self._edges.track(gray, sub, white)
+            if fit is not None:
+                return Detection(name, fit.corners_px, via, fit.corners_n, "edges", fit)
+            return Detection(name, sub, via, None, "subpix")
         if self._refinement == "subpix":
             return Detection(name, self._subpix(gray, name, corners_px), via, None, "subpix")
         return Detection(name, corners_px, via, None, self._refinement)
