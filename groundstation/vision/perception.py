@@ -56,6 +56,9 @@ _CORNER_FLOOR_PX = 0.02
 #: A pose's RMS corner residual above this (and 3x what its sigma predicts) is a misfit.
 _MISFIT_PX = 0.15
 _CORNER_SIGMA_PX = {"subpix": 0.25, "contour": 0.4, "none": 0.5}
+#: Below this cell size (px) the corner sigma grows by this much per pixel of cell lost.
+_SMALL_CELL_PX = 3.0
+_SMALL_CELL_SIGMA_PX = 0.1
 
 
 @dataclass
@@ -412,7 +415,7 @@ class Perception:
         raised to what the residual shows, so it counts less.
         """
         marker = self._markers[name]
-        quality = corner_quality(det)
+        quality = corner_quality(det, marker.cells)
         if points is None:
             obj = self._local[name]
             corners_n = (
@@ -621,14 +624,18 @@ class Perception:
         return hints
 
 
-def corner_quality(det: Detection) -> records.MeasurementQuality:
-    """A 1-sigma corner error for ``det`` from what its edge fit measured.
+def corner_quality(det: Detection, cells: int) -> records.MeasurementQuality:
+    """A 1-sigma corner error for ``det`` (a marker ``cells`` cells across, border included)
+    from what its edge fit measured.
 
     The fit's own scatter (worst side's RMS residual over the square root of its inlier
     count, doubled for the end of a line fitted over the middle of a side), plus model terms
     that residuals cannot show: a floor, blur wider than a pixel (the edge model is less
-    exact), clipped profiles (located through the dilation correction) and occluded or
-    glared stretches of a side (fewer inliers: the robust fit may have kept a wrong part).
+    exact), cells under 3 px (the printed-border model's profiles then span few pixels and
+    its residuals stay small while the sides' angles err: 0.05-0.1 px worst corner at 2 px
+    cells on rendered frames, more on real ones), clipped profiles (located through the
+    dilation correction) and occluded or glared stretches of a side (fewer inliers: the
+    robust fit may have kept a wrong part).
     """
     side = quad_side_px(det.corners_px)
     fit = det.fit
@@ -637,6 +644,7 @@ def corner_quality(det: Detection) -> records.MeasurementQuality:
         return records.MeasurementQuality(
             sigma, side, math.nan, math.nan, math.nan, math.nan, det.refined
         )
+    cell_px = side / cells
     profiles = min(16.0, max(6.0, side // 2))
     count = max(3.0, fit.inliers * profiles) if math.isfinite(fit.inliers) else 3.0
     residual = fit.residual_px if math.isfinite(fit.residual_px) else 0.1
@@ -646,6 +654,7 @@ def corner_quality(det: Detection) -> records.MeasurementQuality:
         (2.0 * residual / math.sqrt(count)) ** 2
         + _CORNER_FLOOR_PX**2
         + (0.03 * max(0.0, blur - 1.0)) ** 2
+        + (_SMALL_CELL_SIGMA_PX * max(0.0, _SMALL_CELL_PX - cell_px)) ** 2
         + (0.1 * fit.clipped) ** 2
         + (0.3 * missing) ** 2
     )
