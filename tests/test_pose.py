@@ -365,6 +365,8 @@ def test_marker_error_terms_are_frames_conversion_and_its_jacobian():
         p = obj @ rot.T + tvec
         xy = np.ascontiguousarray(p[:, :2] / p[:, 2:])
         r_lc = level_from_camera(mount, roll, pitch)
+        # Perception's expected facing, gravity-down in C, is R_LC's third row negated.
+        assert np.allclose(-r_lc[2], expected_target_normal_c(mount, roll, pitch), atol=1e-15)
         gear_c = np.ascontiguousarray(mount.rotation_bc.T @ (gear - mount.position_b_m))
 
         def error(omega, t, rot=rot, roll=roll, pitch=pitch):
