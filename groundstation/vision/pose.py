@@ -431,6 +431,30 @@ def rotation_log(r: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
+def _choose_solution(
+    errs: np.ndarray, tilts: np.ndarray, n: int, has_expected: bool
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    """The ambiguity rule over ``n`` (1 or 2) polished IPPE solutions: (index of the one
+    kept, the other's px error). The better fit first; with an expected facing, the one
+    closer to it unless the other fits clearly better (``_AMBIGUITY_RATIO`` times and by
+    ``_AMBIGUITY_MIN_GAIN_PX``)."""
+    if n < 2:
+        return 0, math.inf
+    first = 1 if errs[1] < errs[0] else 0  # a stable sort by error
+    second = 1 - first
+    if not has_expected:
+        return first, errs[second]
+    prior = first if tilts[first] <= tilts[second] else second
+    alt = 1 - prior
+    if (
+        errs[alt] * _AMBIGUITY_RATIO < errs[prior]
+        and errs[prior] - errs[alt] > _AMBIGUITY_MIN_GAIN_PX
+    ):
+        return alt, errs[prior]
+    return prior, errs[alt]
+
+
+@njit(cache=True, nogil=True)
 def _square_pose(
     obj: np.ndarray,
     xy: np.ndarray,
@@ -449,21 +473,8 @@ def _square_pose(
     if n <= 0:
         return n, rvec, np.zeros(3), np.eye(3), math.inf, math.inf, math.nan
     rots, ts, errs, tilts = _polish(obj, xy, corners, rots0, ts0, expected, k, d, r_max, fisheye)
-    first = 1 if errs[1] < errs[0] else 0  # Python's stable sort by error
-    second = 1 - first
     has_expected = expected[0] != 0.0 or expected[1] != 0.0 or expected[2] != 0.0
-    best = first
-    other_err = errs[second]
-    if has_expected:
-        prior = first if tilts[first] <= tilts[second] else second
-        alt = 1 - prior
-        if (
-            errs[alt] * _AMBIGUITY_RATIO < errs[prior]
-            and errs[prior] - errs[alt] > _AMBIGUITY_MIN_GAIN_PX
-        ):
-            best, other_err = alt, errs[prior]
-        else:
-            best, other_err = prior, errs[alt]
+    best, other_err = _choose_solution(errs, tilts, n, has_expected)
     rot = rots[best].copy()
     return n, rotation_log(rot), ts[best].copy(), rot, errs[best], other_err, tilts[best]
 
@@ -543,19 +554,16 @@ def _opencv_square_pose(
         obj, np.ascontiguousarray(xy.reshape(-1, 2)), corners, rots0, ts0, expected,
         lens.k, lens.d, lens.r_max, lens.fisheye,
     )  # fmt: skip
-    candidates = [(ts[i], rots[i], float(errs[i]), float(tilts[i])) for i in range(n_sol)]
-    candidates.sort(key=lambda c: c[2])
-    best = candidates[0]
-    other_err = candidates[1][2] if len(candidates) > 1 else math.inf
-    if expected_normal_c is not None and len(candidates) > 1:
-        a, b = candidates[0], candidates[1]
-        prior, alt = (a, b) if a[3] <= b[3] else (b, a)
-        clearly_better = (
-            alt[2] * _AMBIGUITY_RATIO < prior[2] and prior[2] - alt[2] > _AMBIGUITY_MIN_GAIN_PX
-        )
-        best, other_err = (alt, prior[2]) if clearly_better else (prior, alt[2])
-    tv, rot, err, tilt = best
-    return cv2.Rodrigues(rot)[0].reshape(3), tv, rot, err, other_err, tilt
+    best, other_err = _choose_solution(errs, tilts, int(n_sol), expected_normal_c is not None)
+    rot = rots[best]
+    return (
+        cv2.Rodrigues(rot)[0].reshape(3),
+        ts[best],
+        rot,
+        float(errs[best]),
+        float(other_err),
+        float(tilts[best]),
+    )
 
 
 @njit(cache=True, nogil=True)
