@@ -764,6 +764,19 @@ def _cell_means(
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _strip_white(cells_white: np.ndarray, e: int, c: int) -> bool:  # pragma: no cover - compiled
+    """Whether cell ``c`` (1 .. n - 2) of the strip just inside side ``e``'s border is white."""
+    n = cells_white.shape[0]
+    if e == 0:
+        return bool(cells_white[1, c])
+    if e == 1:
+        return bool(cells_white[c, n - 2])
+    if e == 2:
+        return bool(cells_white[n - 2, n - 1 - c])
+    return bool(cells_white[n - 1 - c, 1])
+
+
 @njit(cache=True, nogil=True)
 def _inner_black(cells_white: np.ndarray, e: int, t: float) -> bool:  # pragma: no cover - compiled
     """Whether the cell just inside the border at fraction ``t`` along side ``e`` is black."""
@@ -771,13 +784,7 @@ def _inner_black(cells_white: np.ndarray, e: int, t: float) -> bool:  # pragma: 
     c = min(max(int(t * n), 0), n - 1)
     if c == 0 or c == n - 1:
         return True  # a corner cell of the border
-    if e == 0:
-        return not cells_white[1, c]
-    if e == 1:
-        return not cells_white[c, n - 2]
-    if e == 2:
-        return not cells_white[n - 2, n - 1 - c]
-    return not cells_white[n - 1 - c, 1]
+    return not _strip_white(cells_white, e, c)
 
 
 @njit(cache=True, nogil=True)
@@ -797,15 +804,7 @@ def _inner_white(
         return 0.0 if _inner_black(cells_white, e, t) else 1.0
     total = 0.0
     for c in range(1, n - 1):  # cells 0 and n - 1 of the strip are the border's corners
-        if e == 0:
-            white = cells_white[1, c]
-        elif e == 1:
-            white = cells_white[c, n - 2]
-        elif e == 2:
-            white = cells_white[n - 2, n - 1 - c]
-        else:
-            white = cells_white[n - 1 - c, 1]
-        if white:
+        if _strip_white(cells_white, e, c):
             hi, _ = _phi_pdf(((c + 1) / n - t) / sigma_t)
             lo, _ = _phi_pdf((c / n - t) / sigma_t)
             total += hi - lo
